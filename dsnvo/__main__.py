@@ -1,0 +1,5 @@
+import sys
+
+from dsnvo.cli import main
+
+sys.exit(main())
