@@ -3,7 +3,8 @@
 Pixel convention: integer pixel ``(u, v)`` is the *centre* of column ``u`` /
 row ``v`` (OpenCV/KITTI). Resizing an image by ``(sx, sy)`` therefore maps
 ``u' = (u + 0.5) * sx - 0.5``, which :meth:`PinholeCamera.resized` applies to
-the principal point; pyramid level ``L`` is a resize by ``2**-L``.
+the principal point. Pyramid levels made by ``cv2.pyrDown`` follow
+``u_L = u_0 / 2**L`` instead (see :meth:`PinholeCamera.pyramid_level`).
 """
 
 from __future__ import annotations
@@ -126,7 +127,11 @@ class PinholeCamera:
         )
 
     def pyramid_level(self, level: int) -> "PinholeCamera":
-        """Camera of pyramid level ``level`` (image halved ``level`` times, cv2.pyrDown sizes)."""
+        """Camera of pyramid level ``level`` (image halved ``level`` times by cv2.pyrDown).
+
+        ``cv2.pyrDown`` centres output pixel ``i`` on input pixel ``2 i``, so
+        ``u_L = u_0 / 2**L`` (SVO's convention), unlike a plain resize.
+        """
         cam = self
         for _ in range(level):
             w, h = (cam.width + 1) // 2, (cam.height + 1) // 2
@@ -134,8 +139,8 @@ class PinholeCamera:
                 cam,
                 fx=cam.fx * 0.5,
                 fy=cam.fy * 0.5,
-                cx=(cam.cx + 0.5) * 0.5 - 0.5,
-                cy=(cam.cy + 0.5) * 0.5 - 0.5,
+                cx=cam.cx * 0.5,
+                cy=cam.cy * 0.5,
                 width=w,
                 height=h,
             )
