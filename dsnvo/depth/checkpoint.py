@@ -1,0 +1,122 @@
+"""DSN checkpoints: a dict of tensors plus plain metadata, loadable with ``weights_only=True``.
+
+Layout of a model checkpoint (``save_model``)::
+
+    {"format": "dsnvo-dsn/1",
+     "state_dict": {name: tensor},
+     "meta": {"encoder": str, "decoder_width": int, "max_depth": float (m),
+              "sparse_input": bool, "normals": bool,
+              "input_size": [H, W] (px, the training resolution),
+              "normalisation": "rgb01-imagenet" (RGB in [0,1], ImageNet mean/std inside the net),
+              "dsnvo_version": str, "command": str, "seed": int, ...}}
+
+A training checkpoint (``save_training``) adds ``optimizer``, ``scheduler``,
+``epoch``, ``step`` and ``rng`` (torch / numpy / python generator states as plain
+tensors, ints and lists), so an interrupted ``dsnvo train --resume`` continues
+bit-for-bit on CPU.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from dsnvo.core.errors import CheckpointError
+
+FORMAT = "dsnvo-dsn/1"
+META_KEYS = ("encoder", "decoder_width", "max_depth", "input_size")
+
+
+def model_meta(model, input_size, command: str = "", seed: int | None = None, **extra) -> dict:
+    from dsnvo import __version__
+
+    meta = dict(model.config())
+    meta.update(
+        input_size=[int(input_size[0]), int(input_size[1])],
+        normalisation="rgb01-imagenet",
+        dsnvo_version=__version__,
+        command=command,
+        seed=seed,
+    )
+    meta.update(extra)
+    return meta
+
+
+def _atomic_save(obj, path: Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def save_model(path, model, meta: dict, half: bool = False) -> Path:
+    """Write the model's weights (float16 when ``half``, to save space) and metadata."""
+    sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone() for k, v in model.state_dict().items()}
+    _atomic_save({"format": FORMAT, "state_dict": sd, "meta": dict(meta)}, Path(path))
+    return Path(path)
+
+
+def read_checkpoint(path) -> dict:
+    """Load a checkpoint dict with ``weights_only=True``; anything odd is a CheckpointError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt zip, pickle with foreign classes, truncated file...
+        reason = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: not a readable dsnvo checkpoint ({reason})") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a dsnvo DSN checkpoint (missing format tag {FORMAT!r})")
+    if not isinstance(obj.get("state_dict"), dict) or not isinstance(obj.get("meta"), dict):
+        raise CheckpointError(f"{path}: dsnvo checkpoint lacks state_dict/meta")
+    missing = [k for k in META_KEYS if k not in obj["meta"]]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint metadata lacks {', '.join(missing)}")
+    return obj
+
+
+def load_checkpoint(path, device: str = "cpu"):
+    """``(model, meta)`` from a checkpoint written by :func:`save_model` or :func:`save_training`.
+
+    The model is in eval mode, float32, on ``device``.
+    """
+    from .dsn import build_dsn
+
+    obj = read_checkpoint(path)
+    meta = obj["meta"]
+    try:
+        model = build_dsn(
+            meta["encoder"],
+            int(meta["decoder_width"]),
+            float(meta["max_depth"]),
+            bool(meta.get("sparse_input", False)),
+            bool(meta.get("normals", False)),
+        )
+        sd = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+        model.load_state_dict(sd, strict=True)
+    except CheckpointError:
+        raise
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: weights do not fit the DSN described by its metadata ({first})") from None
+    model.eval().to(device)
+    return model, dict(meta)
+
+
+def save_training(path, model, optimizer, scheduler, epoch: int, step: int, rng: dict, meta: dict) -> Path:
+    obj = {
+        "format": FORMAT,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "meta": dict(meta),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "epoch": int(epoch),
+        "step": int(step),
+        "rng": rng,
+    }
+    _atomic_save(obj, Path(path))
+    return Path(path)
