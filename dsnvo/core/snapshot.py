@@ -1,0 +1,68 @@
+"""Resumable-run snapshots of dsnvo's own state, loaded with a restricted unpickler.
+
+A snapshot is written by dsnvo itself (atomically) into the run directory so
+that ``dsnvo run --resume`` can continue after a crash or SIGKILL. Because the
+file lives in a user-writable directory, loading never trusts it: only classes
+from the ``dsnvo`` package, numpy's array reconstruction and a few builtins
+may be instantiated; anything else raises :class:`DataError`.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+from .errors import DataError
+
+_ALLOWED_MODULE_PREFIXES = ("dsnvo.",)
+_ALLOWED = {
+    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "complex"), ("builtins", "slice"),
+    ("builtins", "range"), ("builtins", "bytearray"),
+    ("collections", "OrderedDict"), ("collections", "deque"), ("collections", "defaultdict"),
+    ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy", "bool_"),
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
+    ("numpy.random._pickle", "__randomstate_ctor"), ("numpy.random._pickle", "__generator_ctor"),
+    ("numpy.random._pickle", "__bit_generator_ctor"),
+    ("copyreg", "_reconstructor"), ("builtins", "object"),
+}
+_NUMPY_DTYPES = ("numpy.dtypes",)
+
+
+class _RestrictedUnpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        if module.startswith(_ALLOWED_MODULE_PREFIXES) or (module, name) in _ALLOWED or module in _NUMPY_DTYPES:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"forbidden global {module}.{name}")
+
+
+def save_snapshot(path: str | Path, obj) -> None:
+    """Pickle ``obj`` to ``path`` atomically (temp file + fsync + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_snapshot(path: str | Path):
+    """Load a snapshot written by :func:`save_snapshot`; refuse foreign content."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        return _RestrictedUnpickler(io.BytesIO(data)).load()
+    except FileNotFoundError:
+        raise DataError(f"{path}: resume snapshot not found") from None
+    except Exception as e:  # corrupt or foreign
+        raise DataError(f"{path}: not a valid dsnvo resume snapshot ({e})") from None
