@@ -3,8 +3,9 @@
 Pixel convention: integer pixel ``(u, v)`` is the *centre* of column ``u`` /
 row ``v`` (OpenCV/KITTI). Resizing an image by ``(sx, sy)`` therefore maps
 ``u' = (u + 0.5) * sx - 0.5``, which :meth:`PinholeCamera.resized` applies to
-the principal point. Pyramid levels made by ``cv2.pyrDown`` follow
-``u_L = u_0 / 2**L`` instead (see :meth:`PinholeCamera.pyramid_level`).
+the principal point; a 2x2 box pyramid level is the same geometry, while
+``cv2.pyrDown`` levels follow ``u_L = u_0 / 2**L`` (see
+:meth:`PinholeCamera.pyramid_level`).
 """
 
 from __future__ import annotations
@@ -126,24 +127,26 @@ class PinholeCamera:
             height=h,
         )
 
-    def pyramid_level(self, level: int) -> "PinholeCamera":
-        """Camera of pyramid level ``level`` (image halved ``level`` times by cv2.pyrDown).
+    def pyramid_level(self, level: int, method: str = "box") -> "PinholeCamera":
+        """Camera of pyramid level ``level`` (image halved ``level`` times).
 
-        ``cv2.pyrDown`` centres output pixel ``i`` on input pixel ``2 i``, so
-        ``u_L = u_0 / 2**L`` (SVO's convention), unlike a plain resize.
+        ``method="box"`` (default, SVO's ``halfSample``): each output pixel is the
+        mean of a 2x2 block, so ``u_L = (u_0 + 0.5) / 2**L - 0.5`` and the size is
+        ``floor(w / 2)``. ``method="pyrdown"``: ``cv2.pyrDown`` centres output
+        pixel ``i`` on input pixel ``2 i``, so ``u_L = u_0 / 2**L`` and the size
+        is ``ceil(w / 2)``.
         """
+        if method not in ("box", "pyrdown"):
+            raise ValueError(f"pyramid method must be 'box' or 'pyrdown', got {method!r}")
         cam = self
         for _ in range(level):
-            w, h = (cam.width + 1) // 2, (cam.height + 1) // 2
-            cam = replace(
-                cam,
-                fx=cam.fx * 0.5,
-                fy=cam.fy * 0.5,
-                cx=cam.cx * 0.5,
-                cy=cam.cy * 0.5,
-                width=w,
-                height=h,
-            )
+            if method == "box":
+                w, h = cam.width // 2, cam.height // 2
+                cx, cy = (cam.cx + 0.5) * 0.5 - 0.5, (cam.cy + 0.5) * 0.5 - 0.5
+            else:
+                w, h = (cam.width + 1) // 2, (cam.height + 1) // 2
+                cx, cy = cam.cx * 0.5, cam.cy * 0.5
+            cam = replace(cam, fx=cam.fx * 0.5, fy=cam.fy * 0.5, cx=cx, cy=cy, width=w, height=h)
         return cam
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "PinholeCamera":

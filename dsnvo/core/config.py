@@ -6,8 +6,9 @@ or YAML, applies ``--set a.b=value`` overrides, checks every key and type, and
 prints the resolved tree with each field's documentation. Nothing is global.
 
 Documentation of a field is, in order of preference: ``field(metadata={"doc": ...})``,
-the string literal right after the field in the class body, or the comment on
-the field's line.
+the string literal right after the field in the class body, the comment on
+the field's line, or a numpy-style ``name : text`` (or ``a, b : text``) entry
+of the class docstring.
 """
 
 from __future__ import annotations
@@ -34,10 +35,11 @@ def field_docs(cls) -> dict[str, str]:
     for f in dataclasses.fields(cls):
         if f.metadata.get("doc"):
             docs[f.name] = str(f.metadata["doc"])
+    docs_from_docstring = _docstring_entries(cls.__doc__ or "")
     try:
         src = textwrap.dedent(inspect.getsource(cls))
     except (OSError, TypeError):
-        return docs
+        return {**docs_from_docstring, **docs}
     tree = ast.parse(src)
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
     comments: dict[int, str] = {}
@@ -54,7 +56,38 @@ def field_docs(cls) -> dict[str, str]:
                 docs[name] = " ".join(nxt.value.value.split())
             elif node.lineno in comments:
                 docs[name] = comments[node.lineno]
+            elif name in docs_from_docstring:
+                docs[name] = docs_from_docstring[name]
     return docs
+
+
+def _docstring_entries(doc: str) -> dict[str, str]:
+    """``name : text`` entries (numpy style, continuation lines indented) of a docstring."""
+    import re
+
+    out: dict[str, str] = {}
+    current: list[str] = []
+    text_lines: list[str] = []
+
+    def flush():
+        if current and text_lines:
+            txt = " ".join(" ".join(text_lines).split())
+            for n in current:
+                out.setdefault(n, txt)
+
+    for line in textwrap.dedent(doc).splitlines():
+        m = re.match(r"^\s{0,4}([A-Za-z_][\w]*(?:\s*,\s*[A-Za-z_][\w]*)*)\s+:\s+(.*)$", line)
+        if m:
+            flush()
+            current = [n.strip() for n in m.group(1).split(",")]
+            text_lines = [m.group(2)]
+        elif current and line.strip() and line.startswith((" ", "\t")) and not set(line.strip()) <= set("-="):
+            text_lines.append(line.strip())
+        else:
+            flush()
+            current, text_lines = [], []
+    flush()
+    return out
 
 
 # ----------------------------------------------------------------------------- typing

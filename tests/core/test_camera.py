@@ -52,13 +52,25 @@ def test_resized_camera_agrees_with_resized_image(size):
     np.testing.assert_allclose(_peak(small), cs.project(X[None])[0], atol=0.05)
 
 
+def test_pyramid_level_agrees_with_box_half_sampling():
+    c = cam()
+    X = np.array([-2.0, 0.5, 15.0])
+    img = _render_dot_image(c, X)
+    for level in range(1, 4):
+        h, w = img.shape[0] // 2 * 2, img.shape[1] // 2 * 2
+        img = img[:h, :w].reshape(h // 2, 2, w // 2, 2).mean(axis=(1, 3))
+        cl = c.pyramid_level(level)
+        assert (cl.width, cl.height) == (img.shape[1], img.shape[0])
+        np.testing.assert_allclose(_peak(img), cl.project(X[None])[0], atol=0.1)
+
+
 def test_pyramid_level_agrees_with_pyrdown():
     c = cam()
     X = np.array([-2.0, 0.5, 15.0])
     img = _render_dot_image(c, X).astype(np.float32)
     for level in range(1, 4):
         img = cv2.pyrDown(img)
-        cl = c.pyramid_level(level)
+        cl = c.pyramid_level(level, method="pyrdown")
         assert (cl.width, cl.height) == (img.shape[1], img.shape[0])
         np.testing.assert_allclose(_peak(img), cl.project(X[None])[0], atol=0.1)
 

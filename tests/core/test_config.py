@@ -69,3 +69,23 @@ def test_describe_shows_docs_from_strings_and_comments():
     text = C.describe(Outer())
     assert "inner.max_features = 200  # Features tracked per frame." in text
     assert "inner.kernel = \"tukey\"  # robust kernel" in text
+
+
+@dataclass
+class Documented:
+    """Options.
+
+    alpha : first option, in metres
+        continued here.
+    beta, gamma : shared text.
+    """
+
+    alpha: float = 1.0
+    beta: int = 2
+    gamma: int = 3
+
+
+def test_docs_from_numpy_style_class_docstring():
+    d = C.field_docs(Documented)
+    assert d["alpha"] == "first option, in metres continued here."
+    assert d["beta"] == d["gamma"] == "shared text."
