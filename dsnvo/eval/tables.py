@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import numbers
 
 from dsnvo.core.errors import EvalError
 
@@ -28,7 +29,7 @@ def _methods(rows: Rows) -> list[str]:
 
 
 def _is_num(v) -> bool:
-    return v is not None and isinstance(v, (int, float)) and math.isfinite(float(v))
+    return v is not None and isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
 def _best(row: dict, methods: list[str], best: str | None) -> set[str]:
