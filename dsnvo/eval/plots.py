@@ -47,7 +47,7 @@ def plot_trajectories(gt: Trajectory, estimates: dict[str, Trajectory], out_path
     plt, fig = _figure(figsize=(6.4, 6.0))
     ax = fig.add_subplot(111)
     p = gt.positions
-    ax.plot(p[:, 0], p[:, 2], "k--", lw=1.2, label="ground truth")
+    ax.plot(p[:, 0], p[:, 2], "k--", lw=1.2, label="ground truth", zorder=3)
     ax.plot(p[:1, 0], p[:1, 2], "ko", ms=5)
     for name, est in estimates.items():
         q = est.positions

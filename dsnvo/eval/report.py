@@ -139,13 +139,15 @@ def format_report(result: dict) -> str:
         f"poses        : {result['n_matched']} matched (ground truth {result['n_gt']}, estimate {result['n_est']}); "
         f"tracked {100 * result['tracked_fraction']:.1f}%" + ("  ** FAILED **" if result["failed"] else "")
     )
+    ate_label = f"ATE ({result['align']})"
     lines.append(
-        f"ATE ({result['align']})   : rmse {a['rmse']:.6f} m  mean {a['mean']:.6f} m  median {a['median']:.6f} m  "
+        f"{ate_label:<13}: rmse {a['rmse']:.6f} m  mean {a['mean']:.6f} m  median {a['median']:.6f} m  "
         f"max {a['max']:.6f} m"
     )
     du = "frame" if r["unit"] == "frames" else "m"
+    rpe_label = f"RPE ({r['delta']:g} {du})"
     lines.append(
-        f"RPE ({r['delta']:g} {du}) : trans rmse {r['trans_rmse']:.6f} m  mean {r['trans_mean']:.6f} m; "
+        f"{rpe_label:<13}: trans rmse {r['trans_rmse']:.6f} m  mean {r['trans_mean']:.6f} m; "
         f"rot rmse {r['rot_rmse_deg']:.6f} deg  mean {r['rot_mean_deg']:.6f} deg"
     )
     lines.append(
