@@ -68,3 +68,37 @@ def test_dsnvo_eval_bad_file_names_it(tmp_path, capsys):
     rc = main(["eval", "--gt", str(bad), "--est", str(bad)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1 and "bad.txt" in err[0]
+
+
+def test_evaluate_files_with_times_txt_and_sim3_copy(tmp_path):
+    from dsnvo.core.lie import Sim3, so3_exp
+    from dsnvo.eval.report import evaluate_files, format_report
+
+    rng = np.random.default_rng(4)
+    n = 120
+    yaw = np.cumsum(rng.normal(0, 0.05, n))
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    p = np.zeros(3)
+    for i in range(n):
+        gt[i, :3, :3] = so3_exp([0.0, yaw[i], 0.0])
+        p = p + gt[i, :3, :3] @ np.array([0.0, 0.02 * rng.normal(), 1.2])
+        gt[i, :3, 3] = p
+    S = Sim3(so3_exp([0.2, 0.4, -0.3]), np.array([5.0, 0.0, -2.0]), 0.25)
+    est = gt.copy()
+    est[:, :3, :3] = S.R @ gt[:, :3, :3]
+    est[:, :3, 3] = (S.matrix()[:3, :3] @ gt[:, :3, 3].T).T + S.t
+    np.savetxt(tmp_path / "gt.txt", gt[:, :3, :].reshape(n, 12))
+    np.savetxt(tmp_path / "est.txt", est[:, :3, :].reshape(n, 12))
+    np.savetxt(tmp_path / "times.txt", 0.1037 * np.arange(n))  # not the 0.1 s default
+    res = evaluate_files(tmp_path / "gt.txt", tmp_path / "est.txt", times=tmp_path / "times.txt",
+                         json_out=tmp_path / "m.json")
+    assert res["ate"]["rmse"] < 1e-6 and res["scale"] == pytest.approx(4.0, rel=1e-6)
+    assert res["rpe"]["trans_rmse"] < 1e-6 and res["kitti"]["t_rel"] < 1e-4
+    assert "only" in res["kitti"]["note"]  # ~143 m path: only the 100 m segments fit, and it says so
+    assert "note" in format_report(res)
+    assert json.loads((tmp_path / "m.json").read_text())["n_matched"] == n
+    np.savetxt(tmp_path / "short_times.txt", 0.1 * np.arange(n - 5))
+    from dsnvo.core.errors import EvalError
+
+    with pytest.raises(EvalError, match="short_times.txt"):
+        evaluate_files(tmp_path / "gt.txt", tmp_path / "est.txt", times=tmp_path / "short_times.txt")
