@@ -31,11 +31,13 @@ import json
 import math
 import os
 import shutil
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Iterator
 
 import cv2
+import numba
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
@@ -690,7 +692,7 @@ class StreetWorld:
         rays = np.empty((len(b), 6), np.float32)
         rays[:, :3] = T_w_c.t.astype(np.float32)
         rays[:, 3:] = dirs
-        ans = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=1)
+        ans = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays), nthreads=0)
         return dirs, ans
 
     def render(self, T_w_c: SE3, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
@@ -715,104 +717,133 @@ class StreetWorld:
         """Float grey image (0-255 display scale, before quantisation) and depth."""
         H, W = camera.height, camera.width
         dirs, ans = self._cast(T_w_c, camera)
-        t = ans["t_hit"].numpy()
-        hit = np.isfinite(t)
+        t = ans["t_hit"].numpy().reshape(-1)
+        prim = ans["primitive_ids"].numpy().reshape(-1)
+        bary = ans["primitive_uvs"].numpy().reshape(-1, 2)
+        nrm = ans["primitive_normals"].numpy().reshape(-1, 3)
         out = np.empty(H * W, np.float32)
-        depth = np.where(hit, t, 0.0).astype(np.float32)
-        # sky: brighter towards the horizon, soft clouds
-        sky = ~hit
-        if sky.any():
-            dsk = dirs[sky]
-            up = -dsk[:, 1] / np.linalg.norm(dsk, axis=1)
-            e = np.clip(up, 0.02, 1.0)
-            cu = dsk[:, 0] / (dsk[:, 1] - 1e-3) * 40.0
-            cv = dsk[:, 2] / (dsk[:, 1] - 1e-3) * 40.0
-            cl = _sample_tile(self._tile_blur, cu, cv)
-            out[sky] = 215.0 - 55.0 * e + 10.0 * np.clip(cl, -1.5, 2.5) * np.clip(e * 4, 0, 1)
-        if hit.any():
-            out[hit] = self._shade(ans, hit, t, dirs, camera)
+        depth = np.empty(H * W, np.float32)
+        with warnings.catch_warnings():  # numba's notice about an old TBB (it falls back to OpenMP)
+            warnings.filterwarnings("ignore", message=".*TBB.*")
+            _shade_kernel(
+                t, prim, bary, nrm, dirs, self.triangles, self.vertex_uv, self.tri_material, self.tri_object,
+                self.obj_albedo, self.obj_win_dx, self.obj_floor_h, self.obj_win_w, self.obj_brick, self.obj_offset,
+                self._tile, self._tile_blur, self.sun, float(camera.fx), float(self.road_half_width), out, depth,
+            )
         return out.reshape(H, W), depth.reshape(H, W)
 
-    def _shade(self, ans, hit, t, dirs, camera) -> np.ndarray:
-        prim = ans["primitive_ids"].numpy()[hit].astype(np.int64)
-        bary = ans["primitive_uvs"].numpy()[hit]
-        nrm = ans["primitive_normals"].numpy()[hit]
-        th = t[hit]
-        d = dirs[hit]
-        tri = self.triangles[prim]
-        w1, w2 = bary[:, 0:1], bary[:, 1:2]
-        uv = (1 - w1 - w2) * self.vertex_uv[tri[:, 0]] + w1 * self.vertex_uv[tri[:, 1]] + w2 * self.vertex_uv[tri[:, 2]]
-        tu, tv = uv[:, 0], uv[:, 1]
-        mat = self.tri_material[prim]
-        obj = self.tri_object[prim]
-        # normal facing the camera, Lambert sun + sky ambient
-        flip = np.einsum("ij,ij->i", nrm, d) > 0
-        nrm = np.where(flip[:, None], -nrm, nrm)
-        lam = np.clip(nrm @ self.sun, 0.0, None)
-        light = 0.55 + 0.5 * lam + 0.08 * np.clip(-nrm[:, 1], 0, 1)
-        # texture noise with distance-based mip blend (metres per pixel vs texel size)
+
+# ------------------------------------------------------------------------------- shading kernel
+_BASE_ALBEDO = np.array([85, 150, 170, 105, 0, 95, 120, 0, 40, 70, 80], np.float32)
+
+
+@numba.njit(cache=True, inline="always")
+def _samp(tile, u, v):
+    """Bilinear periodic lookup, texel coords (u = column, v = row)."""
+    n = tile.shape[0]
+    u = u - math.floor(u / n) * n
+    v = v - math.floor(v / n) * n
+    i0 = int(math.floor(u))
+    j0 = int(math.floor(v))
+    fu = u - i0
+    fv = v - j0
+    i0 %= n
+    j0 %= n
+    i1 = (i0 + 1) % n
+    j1 = (j0 + 1) % n
+    a = tile[j0, i0] * (1 - fu) + tile[j0, i1] * fu
+    b = tile[j1, i0] * (1 - fu) + tile[j1, i1] * fu
+    return a * (1 - fv) + b * fv
+
+
+@numba.njit(cache=True, parallel=True)
+def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
+                  tile, tile_blur, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
+    """Per-pixel procedural shading (see module docstring); writes ``out`` (grey) and ``depth`` (0 = sky)."""
+    n = t.shape[0]
+    for i in numba.prange(n):
+        dx, dy, dz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        th = t[i]
+        if not math.isfinite(th):
+            depth[i] = 0.0
+            up = -dy / dn
+            e = min(max(up, 0.02), 1.0)
+            den = dy - 1e-3
+            cl = _samp(tile_blur, dx / den * 40.0, dz / den * 40.0)
+            cl = min(max(cl, -1.5), 2.5)
+            out[i] = 215.0 - 55.0 * e + 10.0 * cl * min(e * 4.0, 1.0)
+            continue
+        depth[i] = th
+        p = prim[i]
+        w1 = bary[i, 0]
+        w2 = bary[i, 1]
+        w0 = 1.0 - w1 - w2
+        a0, a1, a2 = tris[p, 0], tris[p, 1], tris[p, 2]
+        tu = w0 * vuv[a0, 0] + w1 * vuv[a1, 0] + w2 * vuv[a2, 0]
+        tv = w0 * vuv[a0, 1] + w1 * vuv[a1, 1] + w2 * vuv[a2, 1]
+        mat = tmat[p]
+        obj = tobj[p]
+        nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        if nx * dx + ny * dy + nz * dz > 0:
+            nx, ny, nz = -nx, -ny, -nz
+        lam = max(nx * sun[0] + ny * sun[1] + nz * sun[2], 0.0)
+        light = 0.55 + 0.5 * lam + 0.08 * min(max(-ny, 0.0), 1.0)
         scale = _MAT_TEX_SCALE[mat]
-        footprint = th * np.linalg.norm(d, axis=1) / camera.fx  # metres per pixel (frontal)
-        mip = np.clip(footprint * scale / 3.0, 0.0, 1.0)
-        off = (obj % 97).astype(np.float32) * 37.0
-        fine = _sample_tile(self._tile, tu * scale + off, tv * scale)
-        blur = _sample_tile(self._tile_blur, tu * scale + off, tv * scale)
-        coarse = _sample_tile(self._tile_blur, tu * scale * 0.07 + 101.0, tv * scale * 0.07 + off)
+        footprint = th * dn / fx  # metres per pixel, frontal
+        mip = min(max(footprint * scale / 3.0, 0.0), 1.0)
+        off = (obj % 97) * 37.0
+        su = tu * scale + off
+        sv = tv * scale
+        fine = _samp(tile, su, sv)
+        blur = _samp(tile_blur, su, sv)
+        coarse = _samp(tile_blur, tu * scale * 0.07 + 101.0, tv * scale * 0.07 + off)
         noise = fine * (1 - mip) + blur * mip * 0.6
-        alb = np.empty(len(mat), np.float32)
-        base = np.array([85, 150, 170, 105, 0, 95, 120, 0, 40, 70, 80], np.float32)
-        alb[:] = base[mat]
-        per_obj = (mat == M_FACADE) | (mat == M_CAR)
-        alb[per_obj] = self.obj_albedo[obj[per_obj]]
+        if mat == M_FACADE or mat == M_CAR:
+            alb = alb_o[obj]
+        else:
+            alb = _BASE_ALBEDO[mat]
         alb += _MAT_FINE_AMP[mat] * noise + _MAT_COARSE_AMP[mat] * coarse
-        aa = 1.0 - np.clip(footprint / 0.06, 0, 1)  # pattern contrast fade where patterns alias
-        # road: lane markings from (s, d)
-        m = mat == M_ROAD
-        if m.any():
-            s_, d_ = tu[m], tv[m]
-            hwid = self.road_half_width
-            centre_dash = (np.abs(d_) < 0.08) & (np.mod(s_, 9.0) < 3.0)
-            lane = (np.abs(np.abs(d_) - 3.5) < 0.07)
-            edge = np.abs(np.abs(d_) - (hwid - 0.25)) < 0.1
-            mark = centre_dash | edge | lane & (np.mod(s_ + 1.5, 6.0) < 1.0)
-            wear = 0.8 + 0.2 * fine[m]
-            alb[m] = np.where(mark, 215.0 * wear, alb[m])
-        # sidewalk: 0.5 m slabs with joints
-        m = mat == M_SIDEWALK
-        if m.any():
-            fu, fv = np.mod(tu[m], 0.5), np.mod(tv[m], 0.5)
-            joint = (np.minimum(fu, 0.5 - fu) < 0.012) | (np.minimum(fv, 0.5 - fv) < 0.012)
-            alb[m] -= joint * 45.0 * aa[m]
-        # facades: windows on a per-building grid, bricks on some
-        m = mat == M_FACADE
-        if m.any():
-            o = obj[m]
-            fu = np.mod(tu[m] + self.obj_offset[o], self.obj_win_dx[o])
-            fv = np.mod(tv[m], self.obj_floor_h[o])
-            ww = self.obj_win_w[o]
-            wh = 0.45 * self.obj_floor_h[o]
-            win = (fu < ww) & (fv > 0.9) & (fv < 0.9 + wh) & (tv[m] > 1.0)
-            frame = (fu < ww + 0.09) & (fv > 0.81) & (fv < 0.99 + wh) & (tv[m] > 1.0) & ~win
-            a = alb[m]
-            glass = 38.0 + 22.0 * coarse[m] + 30.0 * (fv - 0.9) / wh + 8.0 * noise[m]
-            a = np.where(win, glass, a)
-            a = np.where(frame, 225.0 + 5 * noise[m], a)
-            br = self.obj_brick[o] & ~win & ~frame
-            if br.any():
-                row = np.floor(tv[m] / 0.075)
-                bu = np.mod(tu[m] + 0.12 * np.mod(row, 2), 0.24)
-                bv = np.mod(tv[m], 0.075)
-                mortar = (bu < 0.012) | (bv < 0.012)
-                a = np.where(br & mortar, a + 35.0 * aa[m], a)
-            alb[m] = a
-        # car glass: dark with a vertical gradient
-        m = mat == M_CARGLASS
-        if m.any():
-            alb[m] = 30.0 + 25.0 * np.clip(tv[m] / 0.5, 0, 1) + 6.0 * noise[m]
-        # ambient occlusion near the ground on vertical surfaces
-        vert = np.abs(nrm[:, 1]) < 0.5
-        ao = np.where(vert & (mat != M_CROWN), 0.75 + 0.25 * np.clip(tv / 1.2, 0, 1), 1.0)
-        return np.clip(alb, 0, 255) * light * ao
+        aa = 1.0 - min(max(footprint / 0.06, 0.0), 1.0)  # fade of fine patterns where they alias
+        if mat == M_ROAD:
+            ad = abs(tv)
+            mark = (ad < 0.08 and (tu - math.floor(tu / 9.0) * 9.0) < 3.0) or abs(ad - (hwid - 0.25)) < 0.1
+            if abs(ad - 3.5) < 0.07 and ((tu + 1.5) - math.floor((tu + 1.5) / 6.0) * 6.0) < 1.0:
+                mark = True
+            if mark:
+                alb = 215.0 * (0.8 + 0.2 * fine)
+        elif mat == M_SIDEWALK:
+            fu = tu - math.floor(tu / 0.5) * 0.5
+            fv = tv - math.floor(tv / 0.5) * 0.5
+            if min(fu, 0.5 - fu) < 0.012 or min(fv, 0.5 - fv) < 0.012:
+                alb -= 45.0 * aa
+        elif mat == M_FACADE:
+            wdx = wdx_o[obj]
+            fh = fh_o[obj]
+            ww = ww_o[obj]
+            x = tu + off_o[obj]
+            fu = x - math.floor(x / wdx) * wdx
+            fv = tv - math.floor(tv / fh) * fh
+            wh = 0.45 * fh
+            win = fu < ww and fv > 0.9 and fv < 0.9 + wh and tv > 1.0
+            frame = (not win) and fu < ww + 0.09 and fv > 0.81 and fv < 0.99 + wh and tv > 1.0
+            if win:
+                alb = 38.0 + 22.0 * coarse + 30.0 * (fv - 0.9) / wh + 8.0 * noise
+            elif frame:
+                alb = 225.0 + 5.0 * noise
+            elif brick_o[obj]:
+                row = math.floor(tv / 0.075)
+                xb = tu + 0.12 * (row % 2)
+                bu = xb - math.floor(xb / 0.24) * 0.24
+                bv = tv - row * 0.075
+                if bu < 0.012 or bv < 0.012:
+                    alb += 35.0 * aa
+        elif mat == M_CARGLASS:
+            alb = 30.0 + 25.0 * min(max(tv / 0.5, 0.0), 1.0) + 6.0 * noise
+        ao = 1.0
+        if abs(ny) < 0.5 and mat != M_CROWN:
+            ao = 0.75 + 0.25 * min(max(tv / 1.2, 0.0), 1.0)
+        out[i] = min(max(alb, 0.0), 255.0) * light * ao
 
 
 # ------------------------------------------------------------------------------- photometry
