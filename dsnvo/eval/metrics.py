@@ -21,7 +21,6 @@ estimate at the right scale gives 1.0.
 from __future__ import annotations
 
 import copy
-import logging
 import warnings
 from typing import Literal
 
@@ -41,9 +40,6 @@ FAILED_BELOW = 0.95
 
 _ALIGNS = ("sim3", "se3", "none")
 
-# evo logs its association/alignment details at INFO/DEBUG; keep them quiet.
-logging.getLogger("evo").setLevel(logging.WARNING)
-
 
 # --------------------------------------------------------------------------- conversion
 def to_evo(traj: Trajectory, name: str = ""):
@@ -55,7 +51,7 @@ def to_evo(traj: Trajectory, name: str = ""):
     from evo.core.trajectory import PoseTrajectory3D
 
     if len(traj) == 0:
-        raise EvalError(f"trajectory {name or ''} is empty".replace("  ", " "))
+        raise EvalError(f"trajectory {name or '(unnamed)'} is empty")
     t = PoseTrajectory3D(poses_se3=[np.array(p) for p in traj.poses], timestamps=np.array(traj.timestamps))
     if name:
         t.name = name  # type: ignore[attr-defined]
