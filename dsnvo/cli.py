@@ -57,7 +57,7 @@ def _cmd_depth_eval(args) -> int:
 def _cmd_train(args) -> int:
     from dsnvo.depth.train import train_cli
 
-    train_cli(args)
+    print(train_cli(args))
     return 0
 
 
@@ -178,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--crop", choices=["garg", "eigen", "none"], default="garg")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--json", help="write metrics JSON")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.set_defaults(func=_cmd_depth_eval)
 
     p = sub.add_parser("train", help="train the DSN")
@@ -202,6 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", help="initialise weights from this checkpoint (fine-tuning)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (fixed for repeatable runs)")
+    p.add_argument("--target", choices=["gt", "stereo"], default="gt", help="training target: ground-truth depth or SGBM stereo depth")
+    p.add_argument("--max-frames", type=int, default=None, help="frames per sequence")
+    p.add_argument("--frame-step", type=int, default=1, help="use every N-th frame")
+    p.add_argument("--save-every", type=int, default=200, help="steps between resumable checkpoints")
+    p.add_argument("--half", action="store_true", help="store model.pt weights as float16")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 

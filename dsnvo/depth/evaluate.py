@@ -1,0 +1,119 @@
+"""``dsnvo depth-eval``: depth metrics of a provider against ground-truth depth.
+
+Datasets:
+
+* ``kitti-depth``: a KITTI-Depth style folder (``rgb/``, ``depth/`` uint16 m*256,
+  ``test_annotations.json``), e.g. ``../shared/data/kitti_depth_samples`` - real
+  annotated LiDAR depth; the camera is the annotation's intrinsics.
+* ``kitti-odometry`` / ``synthetic``: a KITTI Odometry root and ``--seq``; the
+  reference is ``frame.depth_gt`` when the dataset has it (synthetic), otherwise
+  the ``stereo`` provider's SGBM depth (real KITTI stereo clips), and the output
+  says which.
+
+Metrics (:mod:`dsnvo.depth.metrics`) are averaged over frames, with the Garg
+crop (or Eigen crop indoors, or none) and a 0-``cap`` m range.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dsnvo.core.errors import ConfigError, EvalError
+from dsnvo.core.types import Frame
+
+from .metrics import METRIC_NAMES, aggregate, compute_metrics
+
+
+def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None) -> dict:
+    """Mean metrics over ``items`` = iterable of ``(frame, camera, gt (H, W) m)``."""
+    per = []
+    for frame, cam, gt in items:
+        if max_frames is not None and len(per) >= max_frames:
+            break
+        dm = provider.predict(frame, cam)
+        if dm is None:
+            raise EvalError(f"depth provider {provider.name} gives no depth to evaluate")
+        per.append(compute_metrics(dm.depth, gt, cap, crop))
+    if not per:
+        raise EvalError("no frames to evaluate")
+    return aggregate(per)
+
+
+def _kitti_depth_items(root):
+    import cv2
+
+    from dsnvo.data.kitti_depth import KittiDepthSamples
+
+    ds = KittiDepthSamples(root)
+    for i, (name, rgb, depth, cam) in enumerate(ds):
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        yield Frame(i, 0.0, grey, None, rgb, depth), cam, depth.depth
+
+
+def _odometry_items(root, seq, reference):
+    from dsnvo.data.kitti import KittiOdometry
+
+    ds = KittiOdometry(root, seq)
+    cam = ds.camera
+    for fr in ds.iter_frames():
+        if not hasattr(fr, "image"):
+            continue  # DroppedFrame
+        if reference is None:
+            gt = fr.depth_gt.depth
+        else:
+            gt = reference.predict(fr, cam).depth
+        yield fr, cam, gt
+
+
+def _odometry_has_gt(root, seq) -> tuple[bool, object]:
+    from dsnvo.data.kitti import KittiOdometry
+
+    ds = KittiOdometry(root, seq)
+    for fr in ds.iter_frames():
+        if hasattr(fr, "image"):
+            return fr.depth_gt is not None, ds.camera
+    raise EvalError(f"{root}: sequence {seq} has no readable frame")
+
+
+def format_metrics(m: dict) -> str:
+    names = [k for k in METRIC_NAMES if k in m] + (["coverage"] if "coverage" in m else [])
+    head = " ".join(f"{k:>9}" for k in names)
+    vals = " ".join(f"{m[k]:9.4f}" for k in names)
+    return head + "\n" + vals
+
+
+def depth_eval_cli(args) -> str:
+    from .providers import StereoProvider, make_provider
+
+    if args.dataset == "kitti-depth":
+        if not Path(args.data).is_dir():
+            raise ConfigError(f"--data {args.data}: no such directory")
+        first = next(iter(_kitti_depth_items(args.data)))
+        provider = make_provider(args.depth, camera=first[1], threads=getattr(args, "threads", None))
+        items = _kitti_depth_items(args.data)
+        gt_source = "KITTI Depth annotated LiDAR depth"
+    else:
+        if not args.seq:
+            raise ConfigError(f"--seq is required for --dataset {args.dataset}")
+        has_gt, cam = _odometry_has_gt(args.data, args.seq)
+        provider = make_provider(args.depth, camera=cam, threads=getattr(args, "threads", None))
+        reference = None if has_gt else StereoProvider()
+        gt_source = "dataset ground-truth depth (depth_gt)" if has_gt else "SGBM stereo depth (stereo provider) as pseudo ground truth"
+        items = _odometry_items(args.data, args.seq, reference)
+    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames)
+    lines = [
+        f"depth-eval: provider {provider.name} on {args.dataset} {args.data}" + (f" seq {args.seq}" if args.seq else ""),
+        f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames, {m['n']} pixels",
+        f"provider: {provider.notes}",
+        format_metrics(m),
+    ]
+    if args.json:
+        out = {"provider": provider.name, "notes": provider.notes, "dataset": args.dataset, "data": str(args.data),
+               "seq": args.seq, "reference": gt_source, "crop": args.crop, "cap": args.cap, "metrics": m}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        lines.append(f"wrote {args.json}")
+    return "\n".join(lines)

@@ -1,0 +1,458 @@
+"""Training of the DSN (paper section "Implementation Details").
+
+Separate pieces, composed by :func:`train`:
+
+* :func:`load_samples` - the data: ``(rgb uint8 (H,W,3), depth float32 (H,W) m,
+  intrinsics (fx,fy,cx,cy) px)`` at the training size, from synthetic /
+  KITTI-odometry sequences (:class:`dsnvo.data.kitti.KittiOdometry`; target
+  ``frame.depth_gt`` or SGBM stereo pseudo ground truth) or a KITTI-Depth folder;
+* :func:`augment` - online augmentation: horizontal flip (p 0.5), rotation in
+  +-1 deg outdoors / +-2.5 deg indoors, brightness [0.75, 1.25], colour
+  [0.9, 1.1] and contrast [0.9, 1.1], each with p 0.5;
+* :func:`make_batch` - batch tensors (+ sparse input, + GT normals);
+* :func:`make_optimizer` - Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8) with
+  polynomial decay ``(1 - step/total)^0.9``;
+* :func:`train_step` - one optimisation step with the chosen loss (or 2.5D loss);
+* :mod:`dsnvo.depth.checkpoint` - resumable checkpoints.
+
+Determinism: the epoch permutation comes from ``default_rng([seed, epoch])`` and
+the augmentation / sparse sampling of step ``s`` from ``default_rng([seed, s])``,
+so a resumed run sees exactly the batches an uninterrupted one would;
+``torch.use_deterministic_algorithms(True, warn_only=True)`` and a fixed thread
+count (``--threads``) make CPU runs repeatable.
+
+Multi-GPU: under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in
+DistributedDataParallel and each rank takes every ``world``-th sample of the
+permutation; rank 0 alone writes checkpoints and logs.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dsnvo.core.errors import ConfigError, DataError
+
+from .checkpoint import model_meta, read_checkpoint, save_model, save_training
+from .dsn import DSN, build_dsn
+from .losses import get_loss
+from .metrics import depth_errors
+
+
+@dataclass
+class TrainConfig:
+    """Options of ``dsnvo train`` (defaults as in the paper where it gives them)."""
+
+    data: str
+    out: str
+    dataset: str = "synthetic"
+    seqs: list = field(default_factory=list)
+    encoder: str = "model1"
+    decoder_width: int | None = None
+    loss: str = "silog+"
+    attention: bool = False
+    normals: bool = False
+    psi: float = 1.0  #: weight of the normals term of the 2.5D loss
+    sparse_input: int = 0  #: average number of sparse samples d (0 = RGB only)
+    epochs: int = 50
+    batch_size: int = 16
+    lr: float = 1e-4
+    height: int = 128
+    width: int = 416
+    max_depth: float = 80.0
+    max_steps: int | None = None
+    resume: bool = False
+    init: str | None = None
+    seed: int = 0
+    threads: int | None = None
+    target: str = "gt"  #: "gt" (frame.depth_gt) or "stereo" (SGBM pseudo ground truth)
+    max_frames: int | None = None  #: per sequence
+    frame_step: int = 1
+    save_every: int = 200  #: steps between resumable checkpoints
+    half: bool = False  #: write model.pt weights as float16
+    quiet: bool = False
+    command: str = ""
+
+    @property
+    def indoor(self) -> bool:
+        return self.max_depth <= 10.0
+
+
+# --------------------------------------------------------------------------- data
+@dataclass
+class Sample:
+    rgb: np.ndarray  #: (H, W, 3) uint8
+    depth: np.ndarray  #: (H, W) float32 metres, 0 = invalid
+    K: tuple  #: (fx, fy, cx, cy) px at this size
+
+
+def _resize_pair(rgb, depth, cam, height, width):
+    import cv2
+
+    rgb_r = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    depth_r = cv2.resize(depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
+    c = cam.resized(width, height)
+    return Sample(rgb_r, depth_r, (c.fx, c.fy, c.cx, c.cy))
+
+
+def load_samples(cfg: TrainConfig) -> tuple[list[Sample], str]:
+    """Samples at ``cfg.height x cfg.width`` and a one-line description of the source."""
+    from .providers import StereoProvider, frame_rgb
+
+    if cfg.dataset == "kitti-depth":
+        from dsnvo.data.kitti_depth import KittiDepthSamples
+
+        ds = KittiDepthSamples(cfg.data)
+        out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
+        return out, f"kitti-depth {cfg.data} ({len(out)} frames)"
+    if cfg.dataset not in ("synthetic", "kitti-odometry"):
+        raise ConfigError(f"unknown dataset {cfg.dataset!r}")
+    if not cfg.seqs:
+        raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
+    from dsnvo.data.kitti import KittiOdometry
+
+    stereo = StereoProvider() if cfg.target == "stereo" else None
+    out: list[Sample] = []
+    for seq in cfg.seqs:
+        ds = KittiOdometry(cfg.data, seq)
+        cam = ds.camera
+        n = 0
+        for k, fr in enumerate(ds.iter_frames()):
+            if cfg.max_frames is not None and n >= cfg.max_frames:
+                break
+            if k % cfg.frame_step or not hasattr(fr, "image"):
+                continue  # skipped by stride, or a DroppedFrame
+            if stereo is not None:
+                target = stereo.predict(fr, cam).depth
+            elif fr.depth_gt is not None:
+                target = fr.depth_gt.depth
+            else:
+                raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
+            out.append(_resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width))
+            n += 1
+    if not out:
+        raise DataError(f"{cfg.data}: no frames in sequences {','.join(cfg.seqs)}")
+    tgt = "SGBM stereo depth" if stereo else "ground-truth depth"
+    return out, f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(out)} frames, target {tgt})"
+
+
+def augment(s: Sample, rng: np.random.Generator, indoor: bool = False) -> Sample:
+    """Online augmentation of the paper (flip, rotation, brightness, colour, contrast)."""
+    import cv2
+
+    rgb = s.rgb.astype(np.float32) / 255.0
+    depth = s.depth
+    fx, fy, cx, cy = s.K
+    h, w = depth.shape
+    if rng.random() < 0.5:
+        rgb = rgb[:, ::-1]
+        depth = depth[:, ::-1]
+        cx = w - 1 - cx
+    lim = 2.5 if indoor else 1.0
+    angle = rng.uniform(-lim, lim)
+    M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle, 1.0)
+    rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    depth = cv2.warpAffine(np.ascontiguousarray(depth), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+    if rng.random() < 0.5:
+        rgb = rgb * rng.uniform(0.75, 1.25)
+    if rng.random() < 0.5:
+        rgb = rgb * rng.uniform(0.9, 1.1, size=3)[None, None, :]
+    if rng.random() < 0.5:
+        mean = rgb.mean()
+        rgb = (rgb - mean) * rng.uniform(0.9, 1.1) + mean
+    return Sample(np.clip(rgb, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), (fx, fy, cx, cy))
+
+
+def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
+    """Tensors: image (B,3,H,W) [0,1], depth (B,1,H,W) m, mask, K (B,4), sparse, normals."""
+    from .normals import normals_from_depth
+    from .sparse import sample_sparse
+
+    items = [augment(s, rng, cfg.indoor) if train else s for s in samples]
+    img = np.stack([(it.rgb if it.rgb.dtype == np.float32 else it.rgb.astype(np.float32) / 255.0) for it in items])
+    dep = np.stack([it.depth for it in items])[:, None]
+    batch = {
+        "image": torch.from_numpy(np.ascontiguousarray(img)).permute(0, 3, 1, 2).contiguous(),
+        "depth": torch.from_numpy(np.ascontiguousarray(dep)),
+        "K": torch.tensor([it.K for it in items], dtype=torch.float32),
+    }
+    batch["mask"] = (batch["depth"] > 1e-3) & (batch["depth"] < cfg.max_depth)
+    if cfg.sparse_input:
+        sp = np.stack([sample_sparse(np.where(it.depth < cfg.max_depth, it.depth, 0), cfg.sparse_input, rng) for it in items])
+        batch["sparse"] = torch.from_numpy(sp[:, None])
+    if cfg.normals:
+        ns = np.stack([normals_from_depth(it.depth, *it.K) for it in items])  # (B,H,W,3)
+        nt = torch.from_numpy(np.nan_to_num(ns)).permute(0, 3, 1, 2).contiguous()
+        batch["normals"] = nt
+        batch["normals_mask"] = torch.from_numpy(np.all(np.isfinite(ns), -1))[:, None] & batch["mask"]
+    return batch
+
+
+# --------------------------------------------------------------------------- model / optimiser
+def make_model(cfg: TrainConfig) -> DSN:
+    model = build_dsn(cfg.encoder, cfg.decoder_width, cfg.max_depth, bool(cfg.sparse_input), cfg.normals)
+    if cfg.init:
+        obj = read_checkpoint(cfg.init)
+        own = model.state_dict()
+        sd = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
+        fit = {k: v for k, v in sd.items() if k in own and own[k].shape == v.shape}
+        if not fit:
+            from dsnvo.core.errors import CheckpointError
+
+            raise CheckpointError(f"{cfg.init}: no weight fits the {cfg.encoder} DSN being trained")
+        model.load_state_dict(fit, strict=False)
+    return model
+
+
+def make_optimizer(model, cfg: TrainConfig, total_steps: int):
+    """Adam (paper: beta1 0.9, beta2 0.999, eps 1e-8) + polynomial decay with power 0.9."""
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8)
+    total = max(1, int(total_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: max(0.0, 1.0 - min(s, total) / total) ** 0.9 if s < total else 0.0)
+    return opt, sched
+
+
+def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
+    from .normals import loss_25d
+
+    out = model(batch["image"], batch.get("sparse"), batch["K"])
+    if cfg.normals:
+        depth, normals = out
+        loss = loss_25d(loss_fn(depth, batch["depth"], batch["mask"]), normals, batch["normals"], batch["normals_mask"], cfg.psi)
+    else:
+        depth = out
+        loss = loss_fn(depth, batch["depth"], batch["mask"])
+    return loss, depth
+
+
+def train_step(model, optimizer, scheduler, batch: dict, cfg: TrainConfig, loss_fn) -> tuple[float, torch.Tensor]:
+    model.train()
+    optimizer.zero_grad(set_to_none=True)
+    loss, depth = compute_loss(model, batch, cfg, loss_fn)
+    if not torch.isfinite(loss):
+        raise DataError(f"non-finite training loss {float(loss)} (check the ground truth in {cfg.data})")
+    loss.backward()
+    optimizer.step()
+    scheduler.step()
+    return float(loss.detach()), depth.detach()
+
+
+def batch_metrics(depth: torch.Tensor, batch: dict) -> dict:
+    m = batch["mask"]
+    p = depth[m].float().cpu().numpy()
+    g = batch["depth"][m].float().cpu().numpy()
+    e = depth_errors(np.clip(p, 1e-3, None), g)
+    return {"silog": e["silog"], "abs_rel": e["abs_rel"], "rmse": e["rmse"], "d1": e["d1"]}
+
+
+# --------------------------------------------------------------------------- rng state
+def rng_state() -> dict:
+    import random
+
+    st = random.getstate()
+    return {"torch": torch.get_rng_state(), "python": [st[0], list(st[1]), st[2]]}
+
+
+def set_rng_state(state: dict) -> None:
+    import random
+
+    if "torch" in state:
+        torch.set_rng_state(state["torch"])
+    if "python" in state:
+        v, s, g = state["python"]
+        random.setstate((v, tuple(s), g))
+
+
+# --------------------------------------------------------------------------- progress
+class Progress:
+    """Minimal progress bar on stderr; silent when quiet or stderr is not a terminal."""
+
+    def __init__(self, total: int, quiet: bool):
+        self.total = total
+        self.on = not quiet and sys.stderr.isatty()
+        self.t0 = time.time()
+
+    def update(self, step: int, text: str) -> None:
+        if not self.on:
+            return
+        frac = step / max(1, self.total)
+        bar = "#" * int(30 * frac)
+        rate = step / max(1e-9, time.time() - self.t0)
+        sys.stderr.write(f"\r[{bar:<30}] {step}/{self.total} {rate:.2f} it/s {text}")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.on:
+            sys.stderr.write("\n")
+
+
+# --------------------------------------------------------------------------- main loop
+def _dist_env():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    return world, rank, local
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Train (or resume) a DSN; returns a summary dict. Writes into ``cfg.out``:
+    ``last.pt`` (resumable), ``model.pt`` (weights + metadata), ``log.csv``."""
+    world, rank, local = _dist_env()
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    if torch.cuda.is_available():
+        device = torch.device("cuda", local if world > 1 else 0)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    samples, source = load_samples(cfg)
+    per_rank = len(samples) // world
+    steps_per_epoch = max(1, per_rank // cfg.batch_size)
+    total = cfg.epochs * steps_per_epoch
+    if cfg.max_steps is not None:
+        total = min(total, int(cfg.max_steps)) if cfg.epochs else int(cfg.max_steps)
+
+    model = make_model(cfg).to(device)
+    opt, sched = make_optimizer(model, cfg, total)
+    loss_fn = get_loss(cfg.loss, cfg.attention, beta=10.0 if cfg.indoor else 1.0)
+    step = 0
+    last = out / "last.pt"
+    if cfg.resume:
+        if not last.exists():
+            raise ConfigError(f"{last}: nothing to resume (no checkpoint in --out)")
+        obj = read_checkpoint(last)
+        if obj["meta"].get("encoder") != cfg.encoder:
+            raise ConfigError(f"{last}: checkpoint encoder {obj['meta'].get('encoder')} != --encoder {cfg.encoder}")
+        model.load_state_dict(obj["state_dict"])
+        opt.load_state_dict(obj["optimizer"])
+        sched.load_state_dict(obj["scheduler"])
+        step = int(obj["step"])
+        set_rng_state(obj.get("rng", {}))
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    fx_mean = float(np.mean([np.sqrt(s.K[0] * s.K[1]) for s in samples]))
+    meta = model_meta(
+        model, (cfg.height, cfg.width), command=cfg.command, seed=cfg.seed, fx_px=fx_mean, loss=cfg.loss, data=source
+    )
+    log_path = out / "log.csv"
+    fields = ["step", "epoch", "loss", "lr", "silog", "abs_rel", "rmse", "d1", "seconds"]
+    if rank == 0:
+        new = not (cfg.resume and log_path.exists())
+        logf = open(log_path, "w" if new else "a", newline="")
+        writer = csv.DictWriter(logf, fieldnames=fields)
+        if new:
+            writer.writeheader()
+    bar = Progress(total, cfg.quiet or rank != 0)
+    t0 = time.time()
+    losses = []
+    try:
+        while step < total:
+            epoch = step // steps_per_epoch
+            perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(samples))[rank::world]
+            k = step % steps_per_epoch
+            idx = perm[k * cfg.batch_size : (k + 1) * cfg.batch_size]
+            rng = np.random.default_rng([cfg.seed, step, rank])
+            batch = {kk: v.to(device) for kk, v in make_batch([samples[i] for i in idx], cfg, rng).items()}
+            loss, depth = train_step(net, opt, sched, batch, cfg, loss_fn)
+            losses.append(loss)
+            step += 1
+            if rank == 0:
+                row = {"step": step, "epoch": epoch, "loss": loss, "lr": opt.param_groups[0]["lr"], "seconds": time.time() - t0}
+                row.update(batch_metrics(depth, batch))
+                writer.writerow({k2: (f"{v:.6g}" if isinstance(v, float) else v) for k2, v in row.items()})
+                logf.flush()
+                bar.update(step, f"loss {loss:.4f}")
+                if step % cfg.save_every == 0 or step == total:
+                    save_training(last, model, opt, sched, epoch, step, rng_state(), meta)
+    finally:
+        bar.close()
+        if rank == 0:
+            logf.close()
+    if rank == 0:
+        save_training(last, model, opt, sched, step // steps_per_epoch, step, rng_state(), meta)
+        save_model(out / "model.pt", model, meta | {"steps": step}, half=cfg.half)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
+    return {
+        "steps": step,
+        "first_loss": losses[0] if losses else float("nan"),
+        "last_loss": losses[-1] if losses else float("nan"),
+        "mean_last_10": float(np.mean(losses[-10:])) if losses else float("nan"),
+        "source": source,
+        "out": str(out),
+        "device": str(device),
+    }
+
+
+def config_from_args(args) -> TrainConfig:
+    seqs = [s.strip() for s in (args.seqs or "").split(",") if s.strip()]
+    return TrainConfig(
+        data=args.data,
+        out=args.out,
+        dataset=args.dataset,
+        seqs=seqs,
+        encoder=args.encoder,
+        decoder_width=args.decoder_width,
+        loss=args.loss,
+        attention=args.attention,
+        normals=args.normals,
+        sparse_input=args.sparse_input,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        height=args.height,
+        width=args.width,
+        max_depth=args.max_depth,
+        max_steps=args.max_steps,
+        resume=args.resume,
+        init=args.init,
+        seed=args.seed,
+        threads=getattr(args, "threads", None),
+        target=getattr(args, "target", "gt"),
+        max_frames=getattr(args, "max_frames", None),
+        frame_step=getattr(args, "frame_step", 1),
+        save_every=getattr(args, "save_every", 200),
+        half=getattr(args, "half", False),
+        quiet=args.quiet,
+        command="dsnvo " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else "",
+    )
+
+
+def train_cli(args) -> str:
+    """``dsnvo train``: validate options, train, return a summary."""
+    cfg = config_from_args(args)
+    if cfg.height % 32 or cfg.width % 32:
+        raise ConfigError(f"--height/--width must be multiples of 32, got {cfg.height}x{cfg.width}")
+    if cfg.batch_size < 1 or cfg.epochs < 0:
+        raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
+    if cfg.target not in ("gt", "stereo"):
+        raise ConfigError(f"--target must be gt or stereo, got {cfg.target!r}")
+    r = train(cfg)
+    return (
+        f"trained {r['steps']} steps on {r['device']} ({r['source']}); loss {r['first_loss']:.4f} -> "
+        f"{r['mean_last_10']:.4f} (mean of last 10); checkpoints in {r['out']}"
+    )
