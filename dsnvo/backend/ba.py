@@ -1,0 +1,543 @@
+"""Keyframe bundle adjustment on GTSAM (local window and full), with depth priors.
+
+The algorithm is the local BA of SVO / CNN-SVO (Forster et al., ICRA 2014;
+Loo et al., ICRA 2019, "CNN-SVO + BA"): minimise the robust reprojection error
+
+    sum_ij rho( || pi(T_w_ci^-1 p_j) - u_ij ||^2 / (sigma_px 2^L_ij)^2 )
+  + sum_q  rho( (z_q - d_q)^2 / sigma_q^2 )                         (depth priors)
+
+over the non-fixed keyframe poses ``T_w_c`` and points ``p_w`` with
+Levenberg-Marquardt, ``rho`` the Huber M-estimator, then reject observations
+whose reprojection error exceeds ``outlier_px * 2^L`` and drop points left
+with fewer than ``min_obs`` inlier observations (ORB-SLAM / SVO convention).
+
+Gauge. Monocular BA is invariant to a 7-dof similarity (6 dof pose + scale).
+``optimize`` fixes it explicitly (cf. GTSAM ``examples/SFMExample.py``):
+
+* the keyframes flagged ``kf_fixed`` and the ``n_gauge_kfs`` oldest keyframes
+  (smallest ``kf_ids``) are held constant with ``NonlinearEquality`` - they
+  come back bit-identical; this removes the 6 pose dof;
+* scale: two fixed keyframes with a baseline, any fixed point, or depth priors
+  fix it. If none of these is present (e.g. ``full_ba`` of a monocular run
+  without priors) a ``RangeFactorPose3`` holds the distance between the oldest
+  fixed keyframe and the next keyframe at its initial value (sigma
+  ``scale_gauge_sigma`` m), so the problem is well posed and the result keeps
+  the front end's scale, drift included.
+
+Incremental variant: not provided. The window changes every keyframe (oldest
+keyframe and its points leave, the gauge moves), which an iSAM2 /
+``IncrementalFixedLagSmoother`` would have to marginalise; the batch LM on a
+10-keyframe window already meets the 50 ms goal (``benchmarks/ba_speed.py``)
+and gives the exact batch optimum, so there is no speed gain to pay the
+marginalisation approximation for.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+
+from dsnvo.core.bundle import BAProblem, BAResult
+from dsnvo.core.errors import BackendError
+
+from .convert import pose_from_gtsam, pose_to_gtsam, points_from_values, poses_from_values
+from .depth_prior import depth_prior_factor, range_prior_factor
+
+
+@dataclass
+class BAOptions:
+    """Bundle-adjustment settings (pixels at pyramid level 0 unless stated).
+
+    sigma_px : float
+        One-sigma pixel noise of a level-0 measurement; level ``L`` uses
+        ``sigma_px * 2**L``.
+    huber_k : float
+        Huber threshold in sigmas of the whitened reprojection residual (1.345
+        = 95 % efficiency under Gaussian noise).
+    huber_px : float | None
+        If given, overrides ``huber_k`` with a threshold in level-0 pixels
+        (``huber_k = huber_px / sigma_px``).
+    outlier_px : float
+        After optimisation an observation at level ``L`` is an outlier when its
+        reprojection error norm exceeds ``outlier_px * 2**L`` pixels (or the
+        point is behind the camera).
+    min_obs : int
+        Non-fixed points with fewer inlier observations are dropped
+        (``point_valid = False``).
+    max_iterations : int
+        Levenberg-Marquardt iterations of the main pass.
+    reoptimize_iterations : int
+        If outliers were rejected, a second LM pass without them runs for this
+        many iterations (0 disables it).
+    n_gauge_kfs : int
+        The oldest ``n_gauge_kfs`` keyframes (smallest ``kf_ids``) are held
+        fixed in addition to ``kf_fixed``. 2 (default, SVO-style local BA)
+        fixes pose and scale; 1 fixes the pose only and leaves the scale to
+        depth priors or the range gauge (see module docstring). 0 is allowed
+        only when the problem itself fixes a keyframe.
+    scale_gauge_sigma : float
+        Metres; sigma of the range factor that fixes the scale when nothing
+        else does.
+    use_depth_priors : bool
+        Add the problem's depth priors as factors.
+    depth_prior_huber : float | None
+        Huber threshold of the depth priors in sigmas (None: Gaussian).
+    depth_prior_factor : str
+        ``"range"`` (C++ ``RangeFactor3D`` on the observed ray, fast) or
+        ``"custom"`` (Python ``CustomFactor`` with the exact z-residual); see
+        :mod:`dsnvo.backend.depth_prior`.
+    factor : str
+        ``"generic"``: one ``GenericProjectionFactorCal3_S2`` per observation,
+        points are variables. ``"smart"``: ``SmartProjectionPoseFactorCal3_S2``
+        per free point without depth prior (the point is eliminated and
+        re-triangulated; one isotropic noise per point, set by its finest
+        observation level, and no Huber: GTSAM's smart factors take a plain
+        Gaussian); fixed points and points with depth priors stay generic.
+    solver : str
+        Only ``"lm"`` (Levenberg-Marquardt, GTSAM defaults otherwise).
+    relative_error_tol : float
+        LM stops when the relative decrease of the error is below this.
+    """
+
+    sigma_px: float = 1.0
+    huber_k: float = 1.345
+    huber_px: float | None = None
+    outlier_px: float = 3.0
+    min_obs: int = 2
+    max_iterations: int = 15
+    reoptimize_iterations: int = 5
+    n_gauge_kfs: int = 2
+    scale_gauge_sigma: float = 1e-4
+    use_depth_priors: bool = True
+    depth_prior_huber: float | None = 1.345
+    depth_prior_factor: str = "range"
+    factor: str = "generic"
+    solver: str = "lm"
+    relative_error_tol: float = 1e-5
+
+    def validate(self) -> None:
+        if not (self.sigma_px > 0 and np.isfinite(self.sigma_px)):
+            raise BackendError(f"BAOptions.sigma_px must be > 0, got {self.sigma_px}")
+        k = self.huber_px / self.sigma_px if self.huber_px is not None else self.huber_k
+        if not (k > 0):
+            raise BackendError(f"BAOptions Huber threshold must be > 0, got {k}")
+        if not (self.outlier_px > 0):
+            raise BackendError(f"BAOptions.outlier_px must be > 0, got {self.outlier_px}")
+        if self.min_obs < 1 or self.max_iterations < 1 or self.n_gauge_kfs < 0 or self.reoptimize_iterations < 0:
+            raise BackendError("BAOptions: min_obs, max_iterations >= 1 and n_gauge_kfs, reoptimize_iterations >= 0")
+        if self.factor not in ("generic", "smart"):
+            raise BackendError(f"BAOptions.factor must be 'generic' or 'smart', got {self.factor!r}")
+        if self.depth_prior_factor not in ("range", "custom"):
+            raise BackendError(f"BAOptions.depth_prior_factor must be 'range' or 'custom', got {self.depth_prior_factor!r}")
+        if self.solver != "lm":
+            raise BackendError(f"BAOptions.solver must be 'lm', got {self.solver!r}")
+
+    @property
+    def huber_sigmas(self) -> float:
+        return self.huber_px / self.sigma_px if self.huber_px is not None else self.huber_k
+
+
+# --------------------------------------------------------------------------- validation
+def _check_index(name: str, idx: np.ndarray, n: int) -> None:
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise BackendError(f"BAProblem.{name}: index out of range [0, {n}) (min {idx.min()}, max {idx.max()})")
+
+
+def validate_problem(problem: BAProblem) -> None:
+    """Raise :class:`BackendError` naming the first malformed field."""
+    K, P, M = problem.num_keyframes, problem.num_points, problem.num_observations
+    cam = problem.camera
+    if not all(np.isfinite(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy)) or cam.fx <= 0 or cam.fy <= 0:
+        raise BackendError(f"BAProblem.camera: bad intrinsics {cam}")
+    if K == 0:
+        raise BackendError("BAProblem: no keyframes")
+    shapes = {
+        "kf_poses": (problem.kf_poses, (K, 4, 4)),
+        "kf_fixed": (problem.kf_fixed, (K,)),
+        "points": (problem.points, (P, 3)),
+        "point_fixed": (problem.point_fixed, (P,)),
+        "obs_point": (problem.obs_point, (M,)),
+        "obs_uv": (problem.obs_uv, (M, 2)),
+        "obs_level": (problem.obs_level, (M,)),
+    }
+    for name, (a, shape) in shapes.items():
+        if a.shape != shape:
+            raise BackendError(f"BAProblem.{name}: shape {a.shape}, expected {shape}")
+    Q = len(problem.prior_point)
+    for name in ("prior_kf", "prior_depth", "prior_sigma"):
+        if getattr(problem, name).shape != (Q,):
+            raise BackendError(f"BAProblem.{name}: shape {getattr(problem, name).shape}, expected ({Q},)")
+    for name in ("kf_poses", "points", "obs_uv", "prior_depth", "prior_sigma"):
+        a = getattr(problem, name)
+        if not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a.reshape(len(a), -1)))[0, 0]
+            raise BackendError(f"BAProblem.{name}: non-finite value at index {bad}")
+    R = problem.kf_poses[:, :3, :3]
+    err = np.abs(np.einsum("kij,kil->kjl", R, R) - np.eye(3)).max(axis=(1, 2)) if K else np.zeros(0)
+    if np.any(err > 1e-6) or np.any(np.abs(problem.kf_poses[:, 3] - [0, 0, 0, 1]) > 1e-9):
+        bad = int(np.argmax(err))
+        raise BackendError(f"BAProblem.kf_poses[{bad}]: not a rigid transform (|R^T R - I| = {err[bad]:.2g})")
+    if len(np.unique(problem.kf_ids)) != K:
+        raise BackendError("BAProblem.kf_ids: duplicate keyframe ids")
+    _check_index("obs_kf", problem.obs_kf, K)
+    _check_index("obs_point", problem.obs_point, P)
+    _check_index("prior_point", problem.prior_point, P)
+    _check_index("prior_kf", problem.prior_kf, K)
+    if M and (problem.obs_level.min() < 0 or problem.obs_level.max() > 16):
+        raise BackendError(f"BAProblem.obs_level: levels must be in [0, 16], got max {problem.obs_level.max()}")
+    if Q and (np.any(problem.prior_depth <= 0) or np.any(problem.prior_sigma <= 0)):
+        raise BackendError("BAProblem.prior_depth / prior_sigma must be > 0")
+
+
+# --------------------------------------------------------------------------- helpers
+def reprojection_errors(problem: BAProblem, kf_poses: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per observation: residual norm in level-0 pixels (M,) and in-front flag (M,) bool."""
+    T = kf_poses[problem.obs_kf]
+    p_w = points[problem.obs_point]
+    p_c = np.einsum("mji,mj->mi", T[:, :3, :3], p_w - T[:, :3, 3])
+    front = p_c[:, 2] > 1e-9
+    z = np.where(front, p_c[:, 2], 1.0)
+    cam = problem.camera
+    uv = np.stack([cam.fx * p_c[:, 0] / z + cam.cx, cam.fy * p_c[:, 1] / z + cam.cy], axis=1)
+    return np.linalg.norm(uv - problem.obs_uv, axis=1), front
+
+
+def _first_line(e: Exception) -> str:
+    lines = [ln for ln in str(e).splitlines() if ln.strip()]
+    return lines[0] if lines else type(e).__name__
+
+
+def _rms(e: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(e**2))) if e.size else 0.0
+
+
+def gauge_keyframes(problem: BAProblem, n_gauge_kfs: int) -> np.ndarray:
+    """(K,) bool: ``kf_fixed`` or among the ``n_gauge_kfs`` smallest ``kf_ids``."""
+    fixed = problem.kf_fixed.astype(bool).copy()
+    order = np.argsort(problem.kf_ids, kind="stable")
+    fixed[order[:n_gauge_kfs]] = True
+    return fixed
+
+
+def _lm(graph, values, iterations: int, rel_tol: float):
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(int(iterations))
+    params.setRelativeErrorTol(rel_tol)
+    params.setAbsoluteErrorTol(0.0)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    result = opt.optimize()
+    return result, int(opt.iterations())
+
+
+# --------------------------------------------------------------------------- main entry
+def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
+    """Robust LM bundle adjustment of ``problem``; see the module docstring.
+
+    Returns a :class:`BAResult` whose fixed keyframes / points are the input
+    arrays bit for bit; ``initial_error`` / ``final_error`` are RMS of the 2-D
+    reprojection residual norm (level-0 pixels) over the final inlier
+    observations at the initial / final estimate; ``obs_inlier`` marks
+    observations within ``outlier_px * 2**level`` and in front of the camera;
+    ``point_valid`` is False for free points left with < ``min_obs`` inliers
+    (their coordinates are still the optimised ones). ``time_s`` covers graph
+    construction and optimisation.
+
+    A free point with a single observation and no depth prior has an
+    unobservable depth; it is left out of the graph (unchanged) and, with the
+    default ``min_obs=2``, reported invalid.
+    """
+    options = options or BAOptions()
+    options.validate()
+    validate_problem(problem)
+    t0 = time.perf_counter()
+    graph, values, book = _build_graph(problem, options)
+    try:
+        result, iters = _lm(graph, values, options.max_iterations, options.relative_error_tol)
+    except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
+        raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
+    poses, pts = _extract(problem, result, book)
+    err, front = reprojection_errors(problem, poses, pts)
+    thresh = options.outlier_px * 2.0 ** problem.obs_level
+    inlier = front & (err <= thresh)
+    if options.reoptimize_iterations > 0 and not inlier[book.in_graph].all():
+        _remove_observations(graph, book, ~inlier, problem, options)
+        try:
+            result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol)
+            iters += it2
+            poses, pts = _extract(problem, result2, book)
+            err, front = reprojection_errors(problem, poses, pts)
+            inlier = inlier & front & (err <= thresh)
+        except RuntimeError:
+            pass  # e.g. a point lost all its inliers: keep the first pass
+    kf_fixed, pt_fixed = book.kf_fixed, book.pt_fixed
+    poses[kf_fixed] = problem.kf_poses[kf_fixed]
+    pts[pt_fixed] = problem.points[pt_fixed]
+    n_in = np.bincount(problem.obs_point[inlier], minlength=problem.num_points)
+    point_valid = pt_fixed | (n_in >= options.min_obs)
+    err0, _ = reprojection_errors(problem, problem.kf_poses, problem.points)
+    return BAResult(
+        kf_poses=poses,
+        points=pts,
+        obs_inlier=inlier,
+        point_valid=point_valid,
+        initial_error=_rms(err0[inlier]),
+        final_error=_rms(err[inlier]),
+        iterations=iters,
+        time_s=time.perf_counter() - t0,
+    )
+
+
+@dataclass
+class _Book:
+    """Bookkeeping between the problem arrays and the factor graph."""
+
+    kf_fixed: np.ndarray  # (K,) bool, gauge keyframes
+    kf_var: np.ndarray  # (K,) bool, keyframe is a Pose3 variable
+    pt_fixed: np.ndarray  # (P,) bool
+    pt_var: np.ndarray  # (P,) bool, point is a Point3 variable
+    smart: np.ndarray  # (P,) bool, point lives in a smart factor
+    in_graph: np.ndarray  # (M,) bool, observation has a factor
+    obs_factor: np.ndarray  # (M,) int64 factor index of a generic observation, -1 otherwise
+    smart_factors: dict  # point index -> (factor index, factor)
+    scale_gauge: bool = False
+
+
+#: sigma of the priors that pin "fixed" variables that must stay in the graph
+#: (fixed points; fixed keyframes in smart mode), metres / radians. The values
+#: returned are the inputs bit for bit anyway.
+_PIN_SIGMA = 1e-7
+
+
+def _linear_info(direction: np.ndarray, sigma: float, eps: float = 1e-12) -> np.ndarray:
+    """3x3 information ``n n^T / sigma^2 + eps I`` of a 1-D constraint along unit ``n``."""
+    n = direction / np.linalg.norm(direction)
+    return np.outer(n, n) / sigma**2 + eps * np.eye(3)
+
+
+def _build_graph(problem: BAProblem, options: BAOptions):
+    """Factor graph and initial values.
+
+    Fixed keyframes are constants, not variables: their observations become
+    ``TriangulationFactorCal3_S2`` on the point (camera given), and their depth
+    priors, linear in the point when the pose is known, become an exact
+    ``PriorFactorPoint3`` whose information is ``n n^T / sigma^2`` along the
+    optical axis ``n``. (``NonlinearEquality`` would do the same but makes
+    GTSAM's elimination ~5x slower.) In ``factor="smart"`` mode the smart
+    factors need every camera as a variable, so fixed keyframes are pinned
+    with a ``_PIN_SIGMA`` prior instead.
+    """
+    K, P, M = problem.num_keyframes, problem.num_points, problem.num_observations
+    kf_fixed = gauge_keyframes(problem, options.n_gauge_kfs)
+    if not kf_fixed.any():
+        raise BackendError("BA gauge undefined: no keyframe fixed (set n_gauge_kfs >= 1 or kf_fixed)")
+    pt_fixed = problem.point_fixed.astype(bool)
+    use_priors = options.use_depth_priors and len(problem.prior_point) > 0
+    has_prior = np.zeros(P, bool)
+    if use_priors:
+        has_prior[problem.prior_point] = True
+    free_kf_obs = ~kf_fixed[problem.obs_kf]
+    n_obs = np.bincount(problem.obs_point, minlength=P)
+    n_free = np.bincount(problem.obs_point, weights=free_kf_obs, minlength=P)
+    # free points need two views (or one view + a depth prior); fixed points
+    # matter only where a free keyframe sees them
+    pt_in = np.where(pt_fixed, n_free >= 1, (n_obs >= 2) | (has_prior & (n_obs >= 1)))
+    smart = np.zeros(P, bool)
+    if options.factor == "smart":
+        smart = pt_in & ~pt_fixed & ~has_prior
+    pt_var = pt_in & ~smart
+    kf_var = ~kf_fixed if not smart.any() else np.ones(K, bool)
+    in_graph = pt_in[problem.obs_point] & (kf_var[problem.obs_kf] | pt_var[problem.obs_point])
+    in_graph &= ~(kf_fixed[problem.obs_kf] & pt_fixed[problem.obs_point])
+
+    cam = problem.camera
+    calib = gtsam.Cal3_S2(cam.fx, cam.fy, 0.0, cam.cx, cam.cy)
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(options.huber_sigmas)
+    noise = {}
+    for lvl in np.unique(problem.obs_level).tolist():
+        base = gtsam.noiseModel.Isotropic.Sigma(2, options.sigma_px * 2.0**lvl)
+        noise[lvl] = gtsam.noiseModel.Robust.Create(huber, base)
+
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    poses = [pose_to_gtsam(T) for T in problem.kf_poses]
+    pin_pose = gtsam.noiseModel.Isotropic.Sigma(6, _PIN_SIGMA)
+    for k in np.flatnonzero(kf_var).tolist():
+        values.insert(X(k), poses[k])
+        if kf_fixed[k]:
+            graph.add(gtsam.PriorFactorPose3(X(k), poses[k], pin_pose))
+    pin_point = gtsam.noiseModel.Isotropic.Sigma(3, _PIN_SIGMA)
+    for j in np.flatnonzero(pt_var).tolist():
+        values.insert(L(j), problem.points[j])
+        if pt_fixed[j]:
+            graph.add(gtsam.PriorFactorPoint3(L(j), problem.points[j], pin_point))
+
+    obs_factor = np.full(M, -1, np.int64)
+    gen = np.flatnonzero(in_graph & pt_var[problem.obs_point])
+    kf_l, pt_l, lvl_l, uv_l = (
+        problem.obs_kf[gen].tolist(),
+        problem.obs_point[gen].tolist(),
+        problem.obs_level[gen].tolist(),
+        problem.obs_uv[gen],
+    )
+    cameras = {k: gtsam.PinholeCameraCal3_S2(poses[k], calib) for k in np.flatnonzero(~kf_var).tolist()}
+    kvar = kf_var.tolist()
+    start = graph.size()
+    proj, tri = gtsam.GenericProjectionFactorCal3_S2, gtsam.TriangulationFactorCal3_S2
+    for i in range(len(gen)):
+        k = kf_l[i]
+        if kvar[k]:
+            graph.add(proj(uv_l[i], noise[lvl_l[i]], X(k), L(pt_l[i]), calib))
+        else:
+            graph.add(tri(cameras[k], uv_l[i], noise[lvl_l[i]], L(pt_l[i])))
+    obs_factor[gen] = np.arange(start, start + len(gen))
+
+    book = _Book(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, obs_factor, {})
+    for j in np.flatnonzero(smart).tolist():
+        f = _smart_factor(problem, options, calib, j, in_graph)
+        book.smart_factors[j] = (graph.size(), f)
+        graph.add(f)
+
+    if use_priors:
+        ray_norms = _prior_ray_norms(problem)
+        for q in range(len(problem.prior_point)):
+            j, k = int(problem.prior_point[q]), int(problem.prior_kf[q])
+            if not pt_var[j] or (pt_fixed[j] and not kf_var[k]):
+                continue
+            d, s = float(problem.prior_depth[q]), float(problem.prior_sigma[q])
+            if not kf_var[k]:  # known pose: z = n . (p - t) is linear in p -> exact Gaussian prior
+                R, t = problem.kf_poses[k, :3, :3], problem.kf_poses[k, :3, 3]
+                p_c = R.T @ (problem.points[j] - t)
+                mean = t + R @ (p_c / p_c[2] * d if p_c[2] > 1e-9 else np.array([0.0, 0.0, d]))
+                model = gtsam.noiseModel.Gaussian.Information(_linear_info(R[:, 2], s))
+                if options.depth_prior_huber is not None:
+                    model = gtsam.noiseModel.Robust.Create(
+                        gtsam.noiseModel.mEstimator.Huber.Create(float(options.depth_prior_huber)), model
+                    )
+                graph.add(gtsam.PriorFactorPoint3(L(j), mean, model))
+            elif options.depth_prior_factor == "custom":
+                graph.add(depth_prior_factor(X(k), L(j), d, s, options.depth_prior_huber))
+            else:
+                graph.add(range_prior_factor(X(k), L(j), d, s, ray_norms[q], options.depth_prior_huber))
+    book.scale_gauge = _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed & pt_var, use_priors)
+    return graph, values, book
+
+
+def _smart_factor(problem, options, calib, j, keep):
+    """Smart factor of point ``j`` over its observations with ``keep`` (M,) True."""
+    sel = np.flatnonzero((problem.obs_point == j) & keep)
+    params = gtsam.SmartProjectionParams()
+    params.setDegeneracyMode(gtsam.DegeneracyMode.ZERO_ON_DEGENERACY)
+    lvl = int(problem.obs_level[sel].min()) if len(sel) else 0
+    f = gtsam.SmartProjectionPoseFactorCal3_S2(
+        gtsam.noiseModel.Isotropic.Sigma(2, options.sigma_px * 2.0**lvl), calib, params
+    )
+    for m in sel.tolist():
+        f.add(problem.obs_uv[m], X(int(problem.obs_kf[m])))
+    return f
+
+
+def _remove_observations(graph, book: _Book, drop: np.ndarray, problem: BAProblem, options: BAOptions) -> None:
+    """Take the observations with ``drop`` (M,) True out of ``graph`` in place."""
+    for m in np.flatnonzero(drop & (book.obs_factor >= 0)).tolist():
+        graph.remove(int(book.obs_factor[m]))
+        book.obs_factor[m] = -1
+    new_in = book.in_graph & ~drop
+    if book.smart_factors:
+        touched = set(problem.obs_point[drop & book.in_graph].tolist()) & set(book.smart_factors)
+        cam = problem.camera
+        calib = gtsam.Cal3_S2(cam.fx, cam.fy, 0.0, cam.cx, cam.cy)
+        for j in touched:
+            idx, _ = book.smart_factors[j]
+            f = _smart_factor(problem, options, calib, j, new_in)
+            graph.replace(idx, f)
+            book.smart_factors[j] = (idx, f)
+    book.in_graph = new_in
+
+
+def _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed_var, use_priors) -> bool:
+    """Hold the monocular scale when nothing else does; True if a gauge factor was added.
+
+    The factor is a ``PoseTranslationPrior3D`` on the next-oldest free
+    keyframe whose information acts only along the baseline direction ``u``
+    from the oldest fixed keyframe: it fixes ``u . (t_k - c_anchor)`` (the
+    baseline length, to first order) with sigma ``scale_gauge_sigma`` and
+    leaves the other directions free.
+    """
+    if use_priors or pt_fixed_var.any():
+        return False
+    fixed_idx = np.flatnonzero(kf_fixed)
+    c = problem.kf_poses[fixed_idx, :3, 3]
+    if len(fixed_idx) >= 2 and np.max(np.linalg.norm(c - c[0], axis=1)) > 1e-6:
+        return False
+    order = np.argsort(problem.kf_ids, kind="stable")
+    anchor = int(order[np.flatnonzero(kf_fixed[order])[0]])
+    for k in order.tolist():
+        if kf_fixed[k]:
+            continue
+        u = problem.kf_poses[k, :3, 3] - problem.kf_poses[anchor, :3, 3]
+        if np.linalg.norm(u) > 1e-6:
+            model = gtsam.noiseModel.Gaussian.Information(_linear_info(u, options.scale_gauge_sigma))
+            graph.add(gtsam.PoseTranslationPrior3D(X(k), problem.kf_poses[k, :3, 3].copy(), model))
+            return True
+    return False
+
+
+def _extract(problem: BAProblem, values: gtsam.Values, book: _Book):
+    """Poses (K, 4, 4) and points (P, 3) from ``values`` (constants unchanged)."""
+    poses = problem.kf_poses.copy()
+    var_k = np.flatnonzero(book.kf_var)
+    if len(var_k):
+        poses[var_k] = poses_from_values(values)
+    pts = problem.points.copy()
+    var = np.flatnonzero(book.pt_var)
+    if len(var):
+        pts[var] = points_from_values(values)
+    for j, (_, f) in book.smart_factors.items():
+        tri = f.point(values)
+        if tri.valid():
+            pts[j] = np.asarray(tri.get(), dtype=float)
+    return poses, pts
+
+
+def _prior_ray_norms(problem: BAProblem) -> np.ndarray:
+    """||K^-1 (u, v, 1)|| of each prior's point as seen in the prior's keyframe.
+
+    Uses that keyframe's observation of the point when there is one, else the
+    projection of the initial point (the ray through the current estimate).
+    """
+    cam = problem.camera
+    Q = len(problem.prior_point)
+    out = np.ones(Q)
+    key = problem.obs_kf.astype(np.int64) * max(problem.num_points, 1) + problem.obs_point
+    lookup = dict(zip(key.tolist(), range(len(key))))
+    for q in range(Q):
+        j, k = int(problem.prior_point[q]), int(problem.prior_kf[q])
+        m = lookup.get(k * max(problem.num_points, 1) + j)
+        if m is not None:
+            u, v = problem.obs_uv[m]
+            b = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+        else:
+            T = problem.kf_poses[k]
+            p_c = T[:3, :3].T @ (problem.points[j] - T[:3, 3])
+            b = p_c / p_c[2] if p_c[2] > 1e-9 else np.array([0.0, 0.0, 1.0])
+        out[q] = float(np.linalg.norm(b))
+    return out
+
+
+def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
+    """Full BA over all keyframes (``--final-ba``): only the oldest keyframe is the pose gauge.
+
+    Equivalent to :func:`optimize` with ``n_gauge_kfs=1`` and the problem's own
+    ``kf_fixed`` flags ignored; the scale is held by the depth priors when
+    present and enabled, else by the range gauge between the first two
+    keyframes (module docstring).
+    """
+    from dataclasses import replace
+
+    opts = replace(options or BAOptions(), n_gauge_kfs=1)
+    p = replace(problem, kf_fixed=np.zeros(problem.num_keyframes, bool))
+    return optimize(p, opts)
