@@ -951,7 +951,7 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
         write_depth_png(seq / "depth_0" / f"{i:06d}.png", depth)
         poses.append(T)
     P0, P1 = cam.P(), cam.P(right=True)
-    lines = [f"{k}: " + " ".join(f"{x:.12e}" for x in P.reshape(-1)) for k, P in (("P0", P0), ("P1", P1), ("P2", P0), ("P3", P1))]
+    lines = [f"{k}: " + " ".join("%.17g" % x for x in P.reshape(-1)) for k, P in (("P0", P0), ("P1", P1), ("P2", P0), ("P3", P1))]
     atomic_write_text(seq / "calib.txt", "\n".join(lines) + "\n")
     times = np.arange(cfg.n_frames) * 0.1
     atomic_write_text(seq / "times.txt", "".join(f"{t:.6e}\n" for t in times))

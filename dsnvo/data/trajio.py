@@ -105,13 +105,14 @@ def _rows(path: Path, n: int, what: str) -> list[np.ndarray]:
                 continue
             parts = s.replace(",", " ").split()
             if len(parts) != n:
-                raise file_error(path.name, f"must have {n} entries per row ({what}), got {len(parts)}", lineno)
+                hint = f" ({what})" if what else ""
+                raise file_error(path, f"must have {n} entries per row{hint}, got {len(parts)}", lineno)
             try:
                 vals = np.array([float(p) for p in parts])
             except ValueError:
-                raise file_error(path.name, f"not a number in {s[:60]!r}", lineno) from None
+                raise file_error(path, f"not a number in {s[:60]!r}", lineno) from None
             if not np.all(np.isfinite(vals)):
-                raise file_error(path.name, "non-finite value", lineno)
+                raise file_error(path, "non-finite value", lineno)
             rows.append(vals)
     return rows
 
@@ -123,7 +124,7 @@ def read_kitti_poses(path, timestamps=None) -> Trajectory:
     With ``timestamps`` of a different length the overlap is kept (with a warning).
     """
     path = Path(path)
-    rows = _rows(path, 12, "row-major 3x4")
+    rows = _rows(path, 12, "")
     poses = np.array(rows).reshape(-1, 3, 4) if rows else np.zeros((0, 3, 4))
     if timestamps is None:
         ts = np.arange(len(poses)) * 0.1
@@ -156,7 +157,7 @@ def read_tum(path) -> Trajectory:
     ts = np.zeros(len(rows))
     for k, r in enumerate(rows):
         if np.linalg.norm(r[4:]) < 1e-12:
-            raise file_error(path.name, "zero quaternion", k + 1)
+            raise file_error(path, "zero quaternion", k + 1)
         ts[k] = r[0]
         poses[k, :3, :3] = quaternion_to_rotation(r[4:])
         poses[k, :3, 3] = r[1:4]
