@@ -31,7 +31,6 @@ import json
 import math
 import os
 import shutil
-import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Iterator
@@ -723,13 +722,11 @@ class StreetWorld:
         nrm = ans["primitive_normals"].numpy().reshape(-1, 3)
         out = np.empty(H * W, np.float32)
         depth = np.empty(H * W, np.float32)
-        with warnings.catch_warnings():  # numba's notice about an old TBB (it falls back to OpenMP)
-            warnings.filterwarnings("ignore", message=".*TBB.*")
-            _shade_kernel(
-                t, prim, bary, nrm, dirs, self.triangles, self.vertex_uv, self.tri_material, self.tri_object,
-                self.obj_albedo, self.obj_win_dx, self.obj_floor_h, self.obj_win_w, self.obj_brick, self.obj_offset,
-                self._tile, self._tile_blur, self.sun, float(camera.fx), float(self.road_half_width), out, depth,
-            )
+        _shade_kernel(
+            t, prim, bary, nrm, dirs, self.triangles, self.vertex_uv, self.tri_material, self.tri_object,
+            self.obj_albedo, self.obj_win_dx, self.obj_floor_h, self.obj_win_w, self.obj_brick, self.obj_offset,
+            self._tile, self._tile_blur, self.sun, float(camera.fx), float(self.road_half_width), out, depth,
+        )
         return out.reshape(H, W), depth.reshape(H, W)
 
 
@@ -756,12 +753,12 @@ def _samp(tile, u, v):
     return a * (1 - fv) + b * fv
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
                   tile, tile_blur, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
     """Per-pixel procedural shading (see module docstring); writes ``out`` (grey) and ``depth`` (0 = sky)."""
     n = t.shape[0]
-    for i in numba.prange(n):
+    for i in range(n):
         dx, dy, dz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)
         th = t[i]
