@@ -52,8 +52,9 @@ def silog_plus(pred, target, mask, lam: float = 0.85, theta: float = 10.0):
 
 
 def _threshold(h, kappa):
-    # g = max_i |h_i| / kappa, treated as a constant (no gradient through the max)
-    return (h.detach().abs().max() / kappa).clamp_min(1e-12)
+    # g = max_i |h_i| / kappa; differentiated like the rest of the formula (the
+    # gradient reaches the arg-max pixel), so autograd gives the exact gradient of Eq. huber/berhu
+    return (h.abs().max() / kappa).clamp_min(1e-12)
 
 
 def huber_pixels(h, kappa: float = 5.0):
@@ -135,13 +136,13 @@ _PIXELWISE = {
 
 
 def attention_weights(pred, target, mask, beta: float = 1.0):
-    """``gamma_i + eps_i`` of paper Eq. ``eqatten`` over valid pixels (detached).
+    """``gamma_i + eps_i`` of paper Eq. ``eqatten`` over valid pixels.
 
     ``gamma = log y*_i / max_i log y*_i`` and
     ``eps = 1 - min(log beta y_i, log beta y*_i) / max(log beta y_i, log beta y*_i)``.
     """
     m = mask.bool()
-    y = pred[m].detach().clamp_min(EPS)
+    y = pred[m].clamp_min(EPS)
     t = target[m].clamp_min(EPS)
     lt = torch.log(t)
     gamma = lt / lt.max().clamp_min(EPS)
@@ -157,7 +158,8 @@ def attention_loss(pred, target, mask, base: str = "berhu", beta: float = 1.0):
 
     ``L_a = sum_i (gamma_i + eps_i) rho(h_i)`` with ``rho`` the per-pixel penalty of
     ``base`` (l1, l2, l1+, l2+, huber, berhu, charbonnier, logcosh); beta = 1
-    outdoors, 10 indoors.  The weights are treated as constants.
+    outdoors, 10 indoors.  The weights are differentiated too (``eps`` depends on
+    the prediction), so autograd gives the exact gradient of Eq. eqatten.
     """
     from dsnvo.core.errors import ConfigError
 

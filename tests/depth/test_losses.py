@@ -1,0 +1,100 @@
+"""Losses against direct numpy formulas of the paper's equations, and float64 gradchecks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dsnvo.core.errors import ConfigError
+from dsnvo.depth import losses as L
+
+
+def _data(seed=0, n=(2, 1, 6, 7)):
+    g = torch.Generator().manual_seed(seed)
+    pred = torch.rand(n, generator=g, dtype=torch.float64) * 30 + 0.5
+    target = torch.rand(n, generator=g, dtype=torch.float64) * 30 + 0.5
+    mask = torch.rand(n, generator=g) > 0.3
+    return pred, target, mask
+
+
+def _np(pred, target, mask):
+    m = mask.numpy()
+    y, t = pred.detach().numpy()[m], target.numpy()[m]
+    return y, t, np.log(y) - np.log(t)
+
+
+def ref_huber(h, kappa=5.0):
+    g = np.abs(h).max() / kappa
+    return np.mean([abs(x) if abs(x) >= g else (x * x + g * g) / (2 * g) for x in h])
+
+
+def ref_berhu(h, kappa=5.0):
+    g = np.abs(h).max() / kappa
+    return np.mean([abs(x) if abs(x) <= g else (x * x + g * g) / (2 * g) for x in h])
+
+
+REFS = {
+    "silog": lambda y, t, h: np.sum(h**2) / h.size - 0.85 * np.sum(h) ** 2 / h.size**2,
+    "silog+": lambda y, t, h: 10.0 * np.sqrt(np.mean(h**2) - np.mean(h) ** 2 + 0.15 * np.mean(h) ** 2),
+    "huber": lambda y, t, h: ref_huber(h),
+    "berhu": lambda y, t, h: ref_berhu(h),
+    "l1": lambda y, t, h: np.mean(np.abs(h)),
+    "l2": lambda y, t, h: np.mean(h**2),
+    "l1+": lambda y, t, h: np.sum(np.abs(h)),
+    "l2+": lambda y, t, h: np.sum(h**2),
+    "charbonnier": lambda y, t, h: np.mean((h**2 + 1e-6) ** 0.45),
+    "logcosh": lambda y, t, h: np.sum(np.log(np.cosh(y - t))),
+}
+
+
+@pytest.mark.parametrize("name", list(REFS))
+def test_loss_matches_numpy_formula(name):
+    pred, target, mask = _data()
+    got = float(L.get_loss(name)(pred, target, mask))
+    want = REFS[name](*_np(pred, target, mask))
+    assert got == pytest.approx(want, rel=1e-9)
+
+
+def test_masked_pixels_do_not_count():
+    pred, target, mask = _data(1)
+    pred2 = pred.clone()
+    pred2[~mask] = 1e4  # garbage outside the mask
+    for name in L.LOSSES:
+        assert float(L.get_loss(name)(pred, target, mask)) == pytest.approx(float(L.get_loss(name)(pred2, target, mask)))
+
+
+def test_losses_vanish_at_the_answer_and_silog_ignores_scale():
+    _, target, mask = _data(2)
+    for name in ("l1", "l2", "huber", "berhu", "logcosh"):
+        assert float(L.get_loss(name)(target.clone(), target, mask)) == pytest.approx(0.0, abs=1e-12)
+    # SILog with lambda = 1 is exactly scale invariant; with 0.85 it is not
+    assert float(L.silog(2.0 * target, target, mask, lam=1.0)) == pytest.approx(0.0, abs=1e-12)
+    assert float(L.silog(2.0 * target, target, mask)) > 0.01
+
+
+def test_attention_loss_matches_formula():
+    pred, target, mask = _data(3)
+    y, t, h = _np(pred, target, mask)
+    for beta in (1.0, 10.0):
+        gamma = np.log(t) / np.log(t).max()
+        a, b = np.log(beta * y), np.log(beta * t)
+        eps = 1.0 - np.minimum(a, b) / np.maximum(a, b)
+        want = np.sum((gamma + eps) * np.abs(h))
+        got = float(L.get_loss("l1", attention=True, beta=beta)(pred, target, mask))
+        assert got == pytest.approx(want, rel=1e-9)
+    with pytest.raises(ConfigError):
+        L.attention_loss(pred, target, mask, base="silog")
+
+
+@pytest.mark.parametrize("name", list(L.LOSSES) + ["attention-berhu"])
+def test_gradcheck_float64(name):
+    pred, target, mask = _data(4, (1, 1, 4, 5))
+    fn = L.get_loss("berhu", attention=True) if name == "attention-berhu" else L.get_loss(name)
+    p = pred.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: fn(x, target, mask), (p,), eps=1e-6, atol=1e-5)
+
+
+def test_unknown_loss():
+    with pytest.raises(ConfigError, match="valid"):
+        L.get_loss("mse")

@@ -1,0 +1,86 @@
+"""Depth metrics (paper Eqs. eei-rmselog), crops and caps, and depth-eval on real KITTI Depth samples."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from dsnvo.depth.metrics import compute_metrics, crop_mask, depth_errors
+
+
+def test_metrics_against_hand_computation():
+    gt = np.array([10.0, 20.0, 40.0, 5.0])
+    pred = np.array([11.0, 18.0, 40.0, 8.0])
+    m = depth_errors(pred, gt)
+    assert m["abs_rel"] == pytest.approx(np.mean([0.1, 0.1, 0.0, 0.6]))
+    assert m["sq_rel"] == pytest.approx(np.mean([0.1, 0.2, 0.0, 1.8]))
+    assert m["rmse"] == pytest.approx(np.sqrt(np.mean([1, 4, 0, 9])))
+    assert m["mae"] == pytest.approx(1.5)
+    h = np.log(pred / gt)
+    assert m["rmse_log"] == pytest.approx(np.sqrt(np.mean(h**2)))
+    assert m["silog"] == pytest.approx(100 * np.sqrt(np.mean(h**2) - np.mean(h) ** 2))
+    assert m["log10"] == pytest.approx(np.mean(np.abs(np.log10(pred / gt))))
+    assert (m["d1"], m["d2"], m["d3"]) == (0.75, 0.75, 1.0)
+
+
+def test_silog_is_scale_invariant_and_abs_rel_is_not():
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(2, 60, 500)
+    pred = gt * rng.lognormal(0, 0.1, 500)
+    a, b = depth_errors(pred, gt), depth_errors(2 * pred, gt)
+    assert a["silog"] == pytest.approx(b["silog"])
+    assert b["abs_rel"] > 0.8
+
+
+def test_garg_crop_and_cap():
+    m = crop_mask(375, 1242, "garg")
+    rows, cols = np.where(m)
+    assert rows.min() == 153 and rows.max() == 370 and cols.min() == 44 and cols.max() == 1196
+    gt = np.zeros((375, 1242))
+    gt[200, 600] = 70.0
+    gt[200, 601] = 10.0
+    gt[10, 600] = 10.0  # outside the crop
+    pred = np.full_like(gt, 10.0)
+    m80 = compute_metrics(pred, gt, cap=80)
+    m50 = compute_metrics(pred, gt, cap=50)
+    assert m80["n"] == 2 and m50["n"] == 1 and m50["abs_rel"] == 0.0
+    assert crop_mask(480, 640, "eigen").sum() == (471 - 45) * (601 - 41)
+
+
+def test_abstaining_pixels_are_penalised():
+    gt = np.full((40, 40), 10.0)
+    pred = gt.copy()
+    pred[:, :20] = np.nan
+    m = compute_metrics(pred, gt, crop="none")
+    assert m["coverage"] == pytest.approx(0.5) and m["d1"] == pytest.approx(0.5)
+
+
+def _eval_args(data, depth, **kw):
+    ns = dict(data=str(data), dataset="kitti-depth", seq=None, depth=depth, cap=80.0, crop="garg", max_frames=None, json=None, threads=1)
+    ns.update(kw)
+    return argparse.Namespace(**ns)
+
+
+def test_depth_eval_on_real_kitti_depth_samples(data_root, tmp_path):
+    import cv2
+
+    from dsnvo.depth.evaluate import depth_eval_cli
+
+    root = data_root / "kitti_depth_samples"
+    if not (root / "test_annotations.json").exists():
+        pytest.skip(f"KITTI depth samples not found under {root}")
+    out = depth_eval_cli(_eval_args(root, "gt", json=str(tmp_path / "m.json")))
+    assert "KITTI Depth annotated LiDAR" in out and "1.0000" in out
+    # a folder of maps 10 % too far: AbsRel exactly 0.1, delta1 = 1 (folder indices follow the sorted sample order)
+    names = sorted(p.name for p in (root / "depth").glob("*.png"))
+    fold = tmp_path / "maps"
+    fold.mkdir()
+    for i, n in enumerate(names):
+        d = cv2.imread(str(root / "depth" / n), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0
+        np.save(fold / f"{i:06d}.npy", d * 1.1)
+    out = depth_eval_cli(_eval_args(root, f"folder:{fold}", cap=50.0))
+    vals = dict(zip(out.splitlines()[-2].split(), map(float, out.splitlines()[-1].split())))
+    assert vals["abs_rel"] == pytest.approx(0.1, abs=2e-3)
+    assert vals["d1"] == 1.0
