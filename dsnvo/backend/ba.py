@@ -39,13 +39,12 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L, X
 
 from dsnvo.core.bundle import BAProblem, BAResult
 from dsnvo.core.errors import BackendError
 
 from .convert import pose_from_gtsam, pose_to_gtsam, points_from_values, poses_from_values
-from .depth_prior import depth_prior_factor, range_prior_factor
+from .depth_prior import depth_prior_factor
 
 
 @dataclass
@@ -108,8 +107,8 @@ class BAOptions:
     huber_px: float | None = None
     outlier_px: float = 3.0
     min_obs: int = 2
-    max_iterations: int = 15
-    reoptimize_iterations: int = 5
+    max_iterations: int = 10
+    reoptimize_iterations: int = 3
     n_gauge_kfs: int = 2
     scale_gauge_sigma: float = 1e-4
     use_depth_priors: bool = True
@@ -117,7 +116,7 @@ class BAOptions:
     depth_prior_factor: str = "range"
     factor: str = "generic"
     solver: str = "lm"
-    relative_error_tol: float = 1e-5
+    relative_error_tol: float = 1e-4
 
     def validate(self) -> None:
         if not (self.sigma_px > 0 and np.isfinite(self.sigma_px)):
@@ -206,6 +205,20 @@ def reprojection_errors(problem: BAProblem, kf_poses: np.ndarray, points: np.nda
     return np.linalg.norm(uv - problem.obs_uv, axis=1), front
 
 
+#: Variable keys: point ``j`` is key ``j``, keyframe ``k`` is ``_KF0 + k``. Plain
+#: integers below 2**53, so GTSAM's bulk ``insertProjectionFactors`` (which
+#: takes landmark keys as a float vector) can address them exactly.
+_KF0 = 1 << 40
+
+
+def X(k: int) -> int:
+    return _KF0 + int(k)
+
+
+def L(j: int) -> int:
+    return int(j)
+
+
 def _first_line(e: Exception) -> str:
     lines = [ln for ln in str(e).splitlines() if ln.strip()]
     return lines[0] if lines else type(e).__name__
@@ -223,8 +236,10 @@ def gauge_keyframes(problem: BAProblem, n_gauge_kfs: int) -> np.ndarray:
     return fixed
 
 
-def _lm(graph, values, iterations: int, rel_tol: float):
+def _lm(graph, values, iterations: int, rel_tol: float, ordering=None):
     params = gtsam.LevenbergMarquardtParams()
+    if ordering is not None:
+        params.setOrdering(ordering)
     params.setMaxIterations(int(iterations))
     params.setRelativeErrorTol(rel_tol)
     params.setAbsoluteErrorTol(0.0)
@@ -256,7 +271,7 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     t0 = time.perf_counter()
     graph, values, book = _build_graph(problem, options)
     try:
-        result, iters = _lm(graph, values, options.max_iterations, options.relative_error_tol)
+        result, iters = _lm(graph, values, options.max_iterations, options.relative_error_tol, book.ordering)
     except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
         raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
     poses, pts = _extract(problem, result, book)
@@ -266,7 +281,7 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     if options.reoptimize_iterations > 0 and not inlier[book.in_graph].all():
         _remove_observations(graph, book, ~inlier, problem, options)
         try:
-            result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol)
+            result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol, book.ordering)
             iters += it2
             poses, pts = _extract(problem, result2, book)
             err, front = reprojection_errors(problem, poses, pts)
@@ -304,6 +319,7 @@ class _Book:
     obs_factor: np.ndarray  # (M,) int64 factor index of a generic observation, -1 otherwise
     smart_factors: dict  # point index -> (factor index, factor)
     scale_gauge: bool = False
+    ordering: object = None  # gtsam.Ordering: points first, then keyframes (Schur-complement order)
 
 
 #: sigma of the priors that pin "fixed" variables that must stay in the graph
@@ -376,24 +392,32 @@ def _build_graph(problem: BAProblem, options: BAOptions):
             graph.add(gtsam.PriorFactorPoint3(L(j), problem.points[j], pin_point))
 
     obs_factor = np.full(M, -1, np.int64)
-    gen = np.flatnonzero(in_graph & pt_var[problem.obs_point])
-    kf_l, pt_l, lvl_l, uv_l = (
-        problem.obs_kf[gen].tolist(),
-        problem.obs_point[gen].tolist(),
-        problem.obs_level[gen].tolist(),
-        problem.obs_uv[gen],
-    )
-    cameras = {k: gtsam.PinholeCameraCal3_S2(poses[k], calib) for k in np.flatnonzero(~kf_var).tolist()}
-    kvar = kf_var.tolist()
-    start = graph.size()
-    proj, tri = gtsam.GenericProjectionFactorCal3_S2, gtsam.TriangulationFactorCal3_S2
-    for i in range(len(gen)):
-        k = kf_l[i]
-        if kvar[k]:
-            graph.add(proj(uv_l[i], noise[lvl_l[i]], X(k), L(pt_l[i]), calib))
-        else:
-            graph.add(tri(cameras[k], uv_l[i], noise[lvl_l[i]], L(pt_l[i])))
-    obs_factor[gen] = np.arange(start, start + len(gen))
+    gen = in_graph & pt_var[problem.obs_point]
+    # observations from variable keyframes: bulk-inserted in C++, one call per (keyframe, level)
+    for k in np.flatnonzero(kf_var).tolist():
+        sel_k = gen & (problem.obs_kf == k)
+        for lvl in np.unique(problem.obs_level[sel_k]).tolist():
+            sel = np.flatnonzero(sel_k & (problem.obs_level == lvl))
+            start = graph.size()
+            gtsam.utilities.insertProjectionFactors(
+                graph, X(k), problem.obs_point[sel].astype(np.float64), problem.obs_uv[sel].T.copy(), noise[lvl], calib
+            )
+            obs_factor[sel] = np.arange(start, start + len(sel))
+    # observations from constant keyframes: the camera is known, the factor is on the point only
+    con = np.flatnonzero(gen & ~kf_var[problem.obs_kf])
+    if len(con):
+        cameras = {k: gtsam.PinholeCameraCal3_S2(poses[k], calib) for k in np.flatnonzero(~kf_var).tolist()}
+        kf_l, pt_l, lvl_l, uv_l = (
+            problem.obs_kf[con].tolist(),
+            problem.obs_point[con].tolist(),
+            problem.obs_level[con].tolist(),
+            problem.obs_uv[con],
+        )
+        start = graph.size()
+        tri = gtsam.TriangulationFactorCal3_S2
+        for i in range(len(con)):
+            graph.add(tri(cameras[kf_l[i]], uv_l[i], noise[lvl_l[i]], L(pt_l[i])))
+        obs_factor[con] = np.arange(start, start + len(con))
 
     book = _Book(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, obs_factor, {})
     for j in np.flatnonzero(smart).tolist():
@@ -402,28 +426,55 @@ def _build_graph(problem: BAProblem, options: BAOptions):
         graph.add(f)
 
     if use_priors:
-        ray_norms = _prior_ray_norms(problem)
-        for q in range(len(problem.prior_point)):
-            j, k = int(problem.prior_point[q]), int(problem.prior_kf[q])
-            if not pt_var[j] or (pt_fixed[j] and not kf_var[k]):
-                continue
-            d, s = float(problem.prior_depth[q]), float(problem.prior_sigma[q])
-            if not kf_var[k]:  # known pose: z = n . (p - t) is linear in p -> exact Gaussian prior
-                R, t = problem.kf_poses[k, :3, :3], problem.kf_poses[k, :3, 3]
-                p_c = R.T @ (problem.points[j] - t)
-                mean = t + R @ (p_c / p_c[2] * d if p_c[2] > 1e-9 else np.array([0.0, 0.0, d]))
-                model = gtsam.noiseModel.Gaussian.Information(_linear_info(R[:, 2], s))
-                if options.depth_prior_huber is not None:
-                    model = gtsam.noiseModel.Robust.Create(
-                        gtsam.noiseModel.mEstimator.Huber.Create(float(options.depth_prior_huber)), model
-                    )
-                graph.add(gtsam.PriorFactorPoint3(L(j), mean, model))
-            elif options.depth_prior_factor == "custom":
-                graph.add(depth_prior_factor(X(k), L(j), d, s, options.depth_prior_huber))
-            else:
-                graph.add(range_prior_factor(X(k), L(j), d, s, ray_norms[q], options.depth_prior_huber))
+        _add_depth_priors(graph, problem, options, kf_var, pt_var, pt_fixed)
     book.scale_gauge = _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed & pt_var, use_priors)
+    # eliminate points before poses, as the Schur complement of classical BA
+    # (Triggs et al. 2000); ~10 % faster than COLAMD here
+    ordering = gtsam.Ordering()
+    for j in np.flatnonzero(pt_var).tolist():
+        ordering.push_back(L(j))
+    for k in np.flatnonzero(kf_var).tolist():
+        ordering.push_back(X(k))
+    book.ordering = ordering
     return graph, values, book
+
+
+def _add_depth_priors(graph, problem: BAProblem, options: BAOptions, kf_var, pt_var, pt_fixed) -> None:
+    """One factor per depth prior (see :mod:`dsnvo.backend.depth_prior`).
+
+    Variable keyframe: ``RangeFactor3D`` on the observed ray (``"range"``) or
+    the exact ``CustomFactor`` (``"custom"``). Constant keyframe: ``z = n . (p - t)``
+    is linear in ``p``, so an exact ``PriorFactorPoint3`` with information
+    ``n n^T / sigma^2`` (``n`` the optical axis in the world) expresses it in C++.
+    """
+    ray_norms = _prior_ray_norms(problem)
+    huber = None
+    if options.depth_prior_huber is not None:
+        huber = gtsam.noiseModel.mEstimator.Huber.Create(float(options.depth_prior_huber))
+    Robust, Iso, Info = gtsam.noiseModel.Robust.Create, gtsam.noiseModel.Isotropic.Sigma, gtsam.noiseModel.Gaussian.Information
+    rng = gtsam.RangeFactor3D
+    custom = options.depth_prior_factor == "custom"
+    kv, pv, pf = kf_var.tolist(), pt_var.tolist(), pt_fixed.tolist()
+    for j, k, d, s, b in zip(
+        problem.prior_point.tolist(),
+        problem.prior_kf.tolist(),
+        problem.prior_depth.tolist(),
+        problem.prior_sigma.tolist(),
+        ray_norms.tolist(),
+    ):
+        if not pv[j] or (pf[j] and not kv[k]):
+            continue
+        if not kv[k]:
+            R, t = problem.kf_poses[k, :3, :3], problem.kf_poses[k, :3, 3]
+            p_c = R.T @ (problem.points[j] - t)
+            mean = t + R @ (p_c / p_c[2] * d if p_c[2] > 1e-9 else np.array([0.0, 0.0, d]))
+            model = Info(_linear_info(R[:, 2], s))
+            graph.add(gtsam.PriorFactorPoint3(L(j), mean, model if huber is None else Robust(huber, model)))
+        elif custom:
+            graph.add(depth_prior_factor(X(k), L(j), d, s, options.depth_prior_huber))
+        else:
+            model = Iso(1, s * b)
+            graph.add(rng(X(k), L(j), d * b, model if huber is None else Robust(huber, model)))
 
 
 def _smart_factor(problem, options, calib, j, keep):

@@ -45,11 +45,14 @@ def make_scene(
     prior_rel_sigma: float = 1.0 / 6.0,
     camera: PinholeCamera = KITTI_CAMERA,
     levels: int = 1,
+    max_track: int | None = None,
 ) -> SyntheticScene:
     """Build a seeded scene; depth priors are ``d_true * (1 + N(0, prior_rel_noise))``
     with sigma ``prior_rel_sigma * d_prior`` (``mu / 6`` by default, as CNN-SVO seeds).
     ``levels > 1`` draws each observation's pyramid level uniformly in
-    ``[0, levels)`` and scales its noise by ``2**level``.
+    ``[0, levels)`` and scales its noise by ``2**level``. ``max_track`` limits
+    each point to the keyframes ``spawn - max_track + 1 .. spawn + max_track - 1``
+    (SVO-like short tracks; None: every keyframe that sees it).
     """
     rng = np.random.default_rng(seed)
     K = n_keyframes
@@ -70,6 +73,8 @@ def make_scene(
         ok = q[:, 2] > 1.0
         uv = camera.project(np.where(ok[:, None], q, 1.0))
         ok &= camera.in_image(uv)
+        if max_track is not None:
+            ok &= np.abs(spawn - k) < max_track
         idx = np.flatnonzero(ok)
         lvl = rng.integers(0, levels, len(idx))
         obs_kf.append(np.full(len(idx), k))

@@ -1,0 +1,79 @@
+"""Milliseconds per window bundle adjustment (dsnvo.backend.optimize).
+
+Window: 10 keyframes, ~1,000 points on the synthetic KITTI-like scene of
+``dsnvo.backend.synthetic`` (0.7 px noise). Two visibility models:
+
+* ``full``: every keyframe that sees a point observes it (~8.5 obs/point,
+  the worst case for a forward-moving car);
+* ``track4``: each point is tracked over at most 4 consecutive keyframes
+  either side of its spawn keyframe (SVO-like, ~4-5 obs/point).
+
+Two starts: ``cold`` (poses 0.3 m / 2 deg, points 0.5 m off, the test
+perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
+that was optimised at the previous keyframe, the per-keyframe case in a run).
+Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
+pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
+
+    python benchmarks/ba_speed.py [--reps 5] [--points 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from dsnvo.backend import BAOptions, optimize  # noqa: E402
+from dsnvo.backend.ba import _build_graph  # noqa: E402
+from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
+
+VARIANTS = {
+    "generic": BAOptions(use_depth_priors=False),
+    "generic+prior(range)": BAOptions(use_depth_priors=True, depth_prior_factor="range"),
+    "generic+prior(custom)": BAOptions(use_depth_priors=True, depth_prior_factor="custom"),
+    "smart": BAOptions(use_depth_priors=False, factor="smart"),
+    "smart+prior(range)": BAOptions(use_depth_priors=True, factor="smart"),
+}
+
+STARTS = {"cold": dict(pose_m=0.3, pose_deg=2.0, point_m=0.5), "warm": dict(pose_m=0.02, pose_deg=0.2, point_m=0.05)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--points", type=int, default=1000)
+    ap.add_argument("--keyframes", type=int, default=10)
+    ap.add_argument("--skip-custom", action="store_true", help="skip the slow Python CustomFactor variant")
+    args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
+    print(f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} {'min ms':>8s} {'iters':>6s} {'pose err m':>10s}")
+    for vis, max_track in (("full", None), ("track4", 4)):
+        scene = make_scene(seed=0, n_keyframes=args.keyframes, n_points=args.points, max_track=max_track)
+        keep = np.arange(args.keyframes) < 2
+        for start_name, pert in STARTS.items():
+            start = perturb(scene, seed=1, keep=keep, **pert)
+            for name, opts in VARIANTS.items():
+                if args.skip_custom and "custom" in name:
+                    continue
+                reps = 1 if "custom" in name else args.reps
+                times, builds = [], []
+                for _ in range(reps):
+                    t = time.perf_counter()
+                    _build_graph(start, opts)
+                    builds.append(time.perf_counter() - t)
+                    res = optimize(start, opts)
+                    times.append(res.time_s)
+                err = np.linalg.norm(res.kf_poses[:, :3, 3] - scene.poses_gt[:, :3, 3], axis=1).mean()
+                print(
+                    f"{vis:10s} {start_name:5s} {name:22s} {start.num_observations:6d} {1e3 * np.median(builds):9.1f} "
+                    f"{1e3 * np.median(times):10.1f} {1e3 * np.min(times):8.1f} {res.iterations:6d} {err:10.4f}",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()
