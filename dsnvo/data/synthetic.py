@@ -270,8 +270,13 @@ def camera_path(config: SynthConfig) -> list[SE3]:
     lo, hi = min(0.5, config.speed), max(1.5, config.speed)
     step = np.clip(config.speed * (1 + 0.25 * np.sin(2 * np.pi * i / 97.0 + ph[0])), lo, hi)
     s_cam = np.concatenate([[0.0], np.cumsum(step[:-1])])
-    s, x, z, th = _centreline(config.path, float(s_cam[-1]) + 1.0)
-    xc, zc, thc = np.interp(s_cam, s, x), np.interp(s_cam, s, z), np.interp(s_cam, s, th)
+    # the camera track is the centreline offset by lane_offset; frames are spaced by arc
+    # length along the track itself (on a curve it is longer/shorter than the centreline)
+    s, x, z, th = _centreline(config.path, 1.3 * float(s_cam[-1]) + 20.0)
+    tx = x + np.cos(th) * config.lane_offset
+    tz = z - np.sin(th) * config.lane_offset
+    s_track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tx), np.diff(tz)))])
+    xc, zc, thc = np.interp(s_cam, s_track, tx), np.interp(s_cam, s_track, tz), np.interp(s_cam, s_track, th)
 
     def wob(period, phase):
         return np.sin(2 * np.pi * i / period + phase) - np.sin(phase)
@@ -284,13 +289,7 @@ def camera_path(config: SynthConfig) -> list[SE3]:
     poses_map = []
     for k in range(n):
         R = _rot_y(thc[k] + yaw[k]) @ _rot_x(pitch[k]) @ _rot_z(roll[k])
-        t = np.array(
-            [
-                xc[k] + math.cos(thc[k]) * config.lane_offset,
-                -config.camera_height + bump[k],
-                zc[k] - math.sin(thc[k]) * config.lane_offset,
-            ]
-        )
+        t = np.array([xc[k], -config.camera_height + bump[k], zc[k]])
         poses_map.append(SE3(R, t))
     T_c0_map = poses_map[0].inverse()
     out = [T_c0_map @ T for T in poses_map]
