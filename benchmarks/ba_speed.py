@@ -14,7 +14,12 @@ that was optimised at the previous keyframe, the per-keyframe case in a run).
 Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 
-    python benchmarks/ba_speed.py [--reps 5] [--points 1000]
+``--isam2`` adds the incremental comparison quoted in ``dsnvo.backend.ba``: an
+``ISAM2`` holding the optimised 9-keyframe window is updated with the 10th
+keyframe (its factors and new points, then one extra ``update()``), against
+one batch ``optimize`` of the 10-keyframe window from the same warm start.
+
+    python benchmarks/ba_speed.py [--reps 5] [--points 1000] [--skip-custom] [--isam2]
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from dsnvo.backend import BAOptions, optimize  # noqa: E402
-from dsnvo.backend.ba import _build_graph  # noqa: E402
+from dsnvo.backend.ba import L, X, _build_graph  # noqa: E402
 from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
 
 VARIANTS = {
@@ -48,6 +53,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=1000)
     ap.add_argument("--keyframes", type=int, default=10)
     ap.add_argument("--skip-custom", action="store_true", help="skip the slow Python CustomFactor variant")
+    ap.add_argument("--isam2", action="store_true", help="also time the incremental (ISAM2) alternative")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} {'min ms':>8s} {'iters':>6s} {'pose err m':>10s}")
@@ -73,6 +79,45 @@ def main() -> None:
                     f"{1e3 * np.median(times):10.1f} {1e3 * np.min(times):8.1f} {res.iterations:6d} {err:10.4f}",
                     flush=True,
                 )
+    if args.isam2:
+        isam2_comparison(args.points)
+
+
+def isam2_comparison(n_points: int) -> None:
+    """Time of adding the newest keyframe to ISAM2 vs one batch window optimisation."""
+    import gtsam
+
+    scene = make_scene(seed=0, n_keyframes=10, n_points=n_points)
+    start = perturb(scene, seed=1, keep=np.arange(10) < 2, pose_m=0.02, pose_deg=0.2, point_m=0.05)
+    opts = BAOptions(use_depth_priors=False, reoptimize_iterations=0)
+    batch = optimize(start, opts)
+    graph, values, _ = _build_graph(start, opts)
+    n_before = np.bincount(start.obs_point[start.obs_kf < 9], minlength=start.num_points)
+    new_keys = {X(9)} | {L(j) for j in np.flatnonzero(n_before < 2)}
+    old_g, new_g = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if f is not None:
+            (new_g if any(k in new_keys for k in f.keys()) else old_g).add(f)
+    old_v, new_v = gtsam.Values(), gtsam.Values()
+    for k in values.keys():
+        v = values.atPose3(k) if k >= X(0) else values.atPoint3(k)
+        (new_v if k in new_keys else old_v).insert(k, v)
+    isam = gtsam.ISAM2(gtsam.ISAM2Params())
+    isam.update(old_g, old_v)
+    for _ in range(3):
+        isam.update()
+    t = time.perf_counter()
+    isam.update(new_g, new_v)
+    isam.update()
+    t_isam = time.perf_counter() - t
+    est = isam.calculateEstimate()
+    e_isam = np.mean([np.linalg.norm(est.atPose3(X(k)).translation() - scene.poses_gt[k, :3, 3]) for k in range(2, 10)])
+    e_batch = np.linalg.norm(batch.kf_poses[2:, :3, 3] - scene.poses_gt[2:, :3, 3], axis=1).mean()
+    print(
+        f"iSAM2 add-keyframe update: {1e3 * t_isam:.0f} ms, pose err {e_isam:.4f} m; "
+        f"batch window optimize: {1e3 * batch.time_s:.0f} ms, pose err {e_batch:.4f} m"
+    )
 
 
 if __name__ == "__main__":

@@ -15,21 +15,35 @@ Gauge. Monocular BA is invariant to a 7-dof similarity (6 dof pose + scale).
 ``optimize`` fixes it explicitly (cf. GTSAM ``examples/SFMExample.py``):
 
 * the keyframes flagged ``kf_fixed`` and the ``n_gauge_kfs`` oldest keyframes
-  (smallest ``kf_ids``) are held constant with ``NonlinearEquality`` - they
-  come back bit-identical; this removes the 6 pose dof;
+  (smallest ``kf_ids``) are constants of the graph (not variables; in smart
+  mode variables pinned by a 1e-7 prior) and come back bit-identical; this
+  removes the 6 pose dof;
 * scale: two fixed keyframes with a baseline, any fixed point, or depth priors
-  fix it. If none of these is present (e.g. ``full_ba`` of a monocular run
-  without priors) a ``RangeFactorPose3`` holds the distance between the oldest
-  fixed keyframe and the next keyframe at its initial value (sigma
-  ``scale_gauge_sigma`` m), so the problem is well posed and the result keeps
-  the front end's scale, drift included.
+  fix it. If none of these is present (``n_gauge_kfs=1`` without priors, e.g.
+  ``full_ba`` of a monocular run) a ``PoseTranslationPrior3D`` acting only
+  along the baseline from the oldest fixed keyframe to the next keyframe holds
+  that baseline length at its initial value (sigma ``scale_gauge_sigma`` m),
+  so the problem is well posed and the result keeps the front end's scale,
+  drift included. Points observed only by fixed keyframes are the caller's
+  business: flag them ``point_fixed`` (fixed points seen by no free keyframe
+  are left out of the graph).
 
-Incremental variant: not provided. The window changes every keyframe (oldest
-keyframe and its points leave, the gauge moves), which an iSAM2 /
-``IncrementalFixedLagSmoother`` would have to marginalise; the batch LM on a
-10-keyframe window already meets the 50 ms goal (``benchmarks/ba_speed.py``)
-and gives the exact batch optimum, so there is no speed gain to pay the
-marginalisation approximation for.
+Incremental variant: not provided, because it is slower here for a worse
+result. Measured (``benchmarks/ba_speed.py --isam2``, 1,000 points): adding
+the 10th keyframe to a ``gtsam.ISAM2`` that holds the optimised 9-keyframe
+window takes ~0.6-0.8 s and leaves 0.015 m mean pose error, whereas one batch
+LM of the whole 10-keyframe window takes ~0.3 s for 0.010 m. A forward-moving
+camera's new keyframe observes most of the window's points, so iSAM2
+re-eliminates almost the whole Bayes tree anyway, and its relinearisation
+thresholds stop short of the batch optimum; a sliding window would also need
+the marginalisation of ``IncrementalFixedLagSmoother``, and the stateless
+``BAProblem`` contract would have to become a stateful session.
+
+Speed notes: the projection factors of the variable keyframes are inserted
+in C++ (``gtsam.utilities.insertProjectionFactors``), points are eliminated
+before poses, and ``NonlinearEquality`` is avoided (it made elimination ~5x
+slower): fixed keyframes are constants whose observations are
+``TriangulationFactorCal3_S2`` on the point.
 """
 
 from __future__ import annotations
@@ -255,10 +269,12 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     Returns a :class:`BAResult` whose fixed keyframes / points are the input
     arrays bit for bit; ``initial_error`` / ``final_error`` are RMS of the 2-D
     reprojection residual norm (level-0 pixels) over the final inlier
-    observations at the initial / final estimate; ``obs_inlier`` marks
-    observations within ``outlier_px * 2**level`` and in front of the camera;
-    ``point_valid`` is False for free points left with < ``min_obs`` inliers
-    (their coordinates are still the optimised ones). ``time_s`` covers graph
+    observations at the initial / final estimate; ``obs_inlier`` is False for
+    observations that took part and ended beyond ``outlier_px * 2**level`` or
+    behind the camera (observations left out of the graph, see below, are not
+    judged and stay True); ``point_valid`` is False for free points with
+    < ``min_obs`` judged inlier observations (their coordinates are still the
+    optimised ones). ``time_s`` covers graph
     construction and optimisation.
 
     A free point with a single observation and no depth prior has an
@@ -277,21 +293,22 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     poses, pts = _extract(problem, result, book)
     err, front = reprojection_errors(problem, poses, pts)
     thresh = options.outlier_px * 2.0 ** problem.obs_level
-    inlier = front & (err <= thresh)
-    if options.reoptimize_iterations > 0 and not inlier[book.in_graph].all():
+    judged = book.in_graph.copy()  # observations that took part in the optimisation
+    inlier = ~judged | (front & (err <= thresh))
+    if options.reoptimize_iterations > 0 and not inlier.all():
         _remove_observations(graph, book, ~inlier, problem, options)
         try:
             result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol, book.ordering)
             iters += it2
             poses, pts = _extract(problem, result2, book)
             err, front = reprojection_errors(problem, poses, pts)
-            inlier = inlier & front & (err <= thresh)
+            inlier = inlier & (~judged | (front & (err <= thresh)))
         except RuntimeError:
             pass  # e.g. a point lost all its inliers: keep the first pass
     kf_fixed, pt_fixed = book.kf_fixed, book.pt_fixed
     poses[kf_fixed] = problem.kf_poses[kf_fixed]
     pts[pt_fixed] = problem.points[pt_fixed]
-    n_in = np.bincount(problem.obs_point[inlier], minlength=problem.num_points)
+    n_in = np.bincount(problem.obs_point[inlier & judged], minlength=problem.num_points)
     point_valid = pt_fixed | (n_in >= options.min_obs)
     err0, _ = reprojection_errors(problem, problem.kf_poses, problem.points)
     return BAResult(
@@ -299,8 +316,8 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
         points=pts,
         obs_inlier=inlier,
         point_valid=point_valid,
-        initial_error=_rms(err0[inlier]),
-        final_error=_rms(err[inlier]),
+        initial_error=_rms(err0[inlier & judged]),
+        final_error=_rms(err[inlier & judged]),
         iterations=iters,
         time_s=time.perf_counter() - t0,
     )
