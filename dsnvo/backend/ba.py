@@ -464,34 +464,37 @@ def _add_depth_priors(graph, problem: BAProblem, options: BAOptions, kf_var, pt_
     is linear in ``p``, so an exact ``PriorFactorPoint3`` with information
     ``n n^T / sigma^2`` (``n`` the optical axis in the world) expresses it in C++.
     """
-    ray_norms = _prior_ray_norms(problem)
     huber = None
     if options.depth_prior_huber is not None:
         huber = gtsam.noiseModel.mEstimator.Huber.Create(float(options.depth_prior_huber))
+    pj, pk = problem.prior_point, problem.prior_kf
+    use = pt_var[pj] & ~(pt_fixed[pj] & ~kf_var[pk])
+    const = use & ~kf_var[pk]
     Robust, Iso, Info = gtsam.noiseModel.Robust.Create, gtsam.noiseModel.Isotropic.Sigma, gtsam.noiseModel.Gaussian.Information
-    rng = gtsam.RangeFactor3D
-    custom = options.depth_prior_factor == "custom"
-    kv, pv, pf = kf_var.tolist(), pt_var.tolist(), pt_fixed.tolist()
-    for j, k, d, s, b in zip(
-        problem.prior_point.tolist(),
-        problem.prior_kf.tolist(),
-        problem.prior_depth.tolist(),
-        problem.prior_sigma.tolist(),
-        ray_norms.tolist(),
-    ):
-        if not pv[j] or (pf[j] and not kv[k]):
-            continue
-        if not kv[k]:
-            R, t = problem.kf_poses[k, :3, :3], problem.kf_poses[k, :3, 3]
-            p_c = R.T @ (problem.points[j] - t)
-            mean = t + R @ (p_c / p_c[2] * d if p_c[2] > 1e-9 else np.array([0.0, 0.0, d]))
-            model = Info(_linear_info(R[:, 2], s))
-            graph.add(gtsam.PriorFactorPoint3(L(j), mean, model if huber is None else Robust(huber, model)))
-        elif custom:
+    if const.any():  # known pose: exact linear prior, means and information vectorised
+        q = np.flatnonzero(const)
+        T = problem.kf_poses[pk[q]]
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        p_c = np.einsum("qji,qj->qi", R, problem.points[pj[q]] - t)
+        ray = np.where(p_c[:, 2:3] > 1e-9, p_c / np.maximum(p_c[:, 2:3], 1e-9), [0.0, 0.0, 1.0])
+        mean = t + np.einsum("qij,qj->qi", R, ray * problem.prior_depth[q, None])
+        n = R[:, :, 2]
+        info = n[:, :, None] * n[:, None, :] / problem.prior_sigma[q, None, None] ** 2 + 1e-12 * np.eye(3)
+        for j, m, I in zip(pj[q].tolist(), mean, info):
+            model = Info(I)
+            graph.add(gtsam.PriorFactorPoint3(L(j), m, model if huber is None else Robust(huber, model)))
+    q = np.flatnonzero(use & kf_var[pk])
+    if not len(q):
+        return
+    args = (pk[q].tolist(), pj[q].tolist(), problem.prior_depth[q].tolist(), problem.prior_sigma[q].tolist())
+    if options.depth_prior_factor == "custom":
+        for k, j, d, s in zip(*args):
             graph.add(depth_prior_factor(X(k), L(j), d, s, options.depth_prior_huber))
-        else:
-            model = Iso(1, s * b)
-            graph.add(rng(X(k), L(j), d * b, model if huber is None else Robust(huber, model)))
+        return
+    rng = gtsam.RangeFactor3D
+    for k, j, d, s, b in zip(*args, _prior_ray_norms(problem)[q].tolist()):
+        model = Iso(1, s * b)
+        graph.add(rng(X(k), L(j), d * b, model if huber is None else Robust(huber, model)))
 
 
 def _smart_factor(problem, options, calib, j, keep):
@@ -578,22 +581,25 @@ def _prior_ray_norms(problem: BAProblem) -> np.ndarray:
     projection of the initial point (the ray through the current estimate).
     """
     cam = problem.camera
-    Q = len(problem.prior_point)
-    out = np.ones(Q)
-    key = problem.obs_kf.astype(np.int64) * max(problem.num_points, 1) + problem.obs_point
-    lookup = dict(zip(key.tolist(), range(len(key))))
-    for q in range(Q):
-        j, k = int(problem.prior_point[q]), int(problem.prior_kf[q])
-        m = lookup.get(k * max(problem.num_points, 1) + j)
-        if m is not None:
-            u, v = problem.obs_uv[m]
-            b = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
-        else:
-            T = problem.kf_poses[k]
-            p_c = T[:3, :3].T @ (problem.points[j] - T[:3, 3])
-            b = p_c / p_c[2] if p_c[2] > 1e-9 else np.array([0.0, 0.0, 1.0])
-        out[q] = float(np.linalg.norm(b))
-    return out
+    P = max(problem.num_points, 1)
+    pj, pk = problem.prior_point, problem.prior_kf
+    # projection of the current estimate (fallback)
+    T = problem.kf_poses[pk]
+    p_c = np.einsum("qji,qj->qi", T[:, :3, :3], problem.points[pj] - T[:, :3, 3])
+    z = p_c[:, 2:3]
+    b = np.where(z > 1e-9, p_c / np.maximum(z, 1e-9), [0.0, 0.0, 1.0])
+    # the keyframe's own measurement where it has one
+    obs_key = problem.obs_kf * P + problem.obs_point
+    order = np.argsort(obs_key, kind="stable")
+    prior_key = pk * P + pj
+    pos = np.searchsorted(obs_key[order], prior_key)
+    pos = np.minimum(pos, max(len(order) - 1, 0))
+    if len(order):
+        m = order[pos]
+        hit = obs_key[m] == prior_key
+        uv = problem.obs_uv[m[hit]]
+        b[hit] = np.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))], 1)
+    return np.linalg.norm(b, axis=1)
 
 
 def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
