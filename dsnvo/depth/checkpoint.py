@@ -120,3 +120,31 @@ def save_training(path, model, optimizer, scheduler, epoch: int, step: int, rng:
     }
     _atomic_save(obj, Path(path))
     return Path(path)
+
+
+def export_torchscript(model, path, height: int, width: int) -> Path:
+    """Trace ``model`` (image (1,3,H,W) in [0,1] -> depth (1,1,H,W) m) to a TorchScript file.
+
+    The file is what ``--depth torchscript:FILE`` loads (``output=depth``).
+    """
+    model = model.eval()
+    example = torch.rand(1, 3, int(height), int(width))
+
+    class _DepthOnly(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+
+        def forward(self, x):
+            y = self.net(x)
+            return y[0] if isinstance(y, tuple) else y
+
+    import warnings
+
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        traced = torch.jit.trace(_DepthOnly(model), example, check_trace=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    traced.save(str(path))
+    return path

@@ -32,6 +32,7 @@ scale is unknown. The chosen treatment is always written to ``.notes``.
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -390,7 +391,9 @@ class TorchScriptProvider:
         if not self.path.is_file():
             raise CheckpointError(f"{self.path}: TorchScript file not found")
         try:
-            self.net = torch.jit.load(str(self.path), map_location=device).eval()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript is deprecated upstream, still supported
+                self.net = torch.jit.load(str(self.path), map_location=device).eval()
         except Exception as exc:
             first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
             raise CheckpointError(f"{self.path}: not a loadable TorchScript module ({first})") from None

@@ -1,0 +1,249 @@
+"""Checkpoints, TorchScript export and every depth provider (in memory and on the real KITTI 06 clip)."""
+
+from __future__ import annotations
+
+import pickle
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import CheckpointError, ConfigError, DepthError
+from dsnvo.core.types import DepthMap, Frame
+from dsnvo.depth.checkpoint import export_torchscript, load_checkpoint, model_meta, save_model
+from dsnvo.depth.dsn import build_dsn
+from dsnvo.depth.providers import (
+    DEFAULT_CHECKPOINT,
+    DepthProvider,
+    ScaleAdapter,
+    check_depth_units,
+    make_provider,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    torch.manual_seed(3)
+    model = build_dsn("grasp", 32, max_depth=80.0).eval()
+    path = tmp_path_factory.mktemp("ck") / "tiny.pt"
+    save_model(path, model, model_meta(model, (64, 192), command="test", seed=3, fx_px=100.0))
+    return path, model
+
+
+def _frame(h=96, w=256, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    return Frame(5, 0.5, rng.integers(0, 255, (h, w), dtype=np.uint8), **kw)
+
+
+CAM = PinholeCamera(200.0, 200.0, 127.5, 47.5, 256, 96, 0.5)
+
+
+# --------------------------------------------------------------------------- checkpoints
+def test_checkpoint_loads_with_weights_only_and_reproduces_the_model(tiny_ckpt):
+    path, model = tiny_ckpt
+    raw = torch.load(path, weights_only=True)
+    assert raw["meta"]["encoder"] == "grasp" and raw["meta"]["input_size"] == [64, 192]
+    loaded, meta = load_checkpoint(path)
+    x = torch.rand(1, 3, 64, 192)
+    with torch.no_grad():
+        assert torch.allclose(loaded(x), model(x), atol=1e-6)
+    assert meta["dsnvo_version"] and meta["command"] == "test"
+
+
+def test_corrupt_and_foreign_checkpoints_raise_checkpoint_error(tiny_ckpt, tmp_path):
+    path, _ = tiny_ckpt
+    bad = tmp_path / "trunc.pt"
+    bad.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="trunc.pt"):
+        load_checkpoint(bad)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(CheckpointError, match="foreign.pt: not a dsnvo"):
+        load_checkpoint(foreign)
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(pickle.dumps(ConfigError("x")))  # arbitrary pickle: refused by weights_only
+    with pytest.raises(CheckpointError, match="evil.pt"):
+        load_checkpoint(evil)
+    with pytest.raises(CheckpointError, match="missing.pt"):
+        load_checkpoint(tmp_path / "missing.pt")
+    obj = torch.load(path, weights_only=True)
+    obj["meta"]["encoder"] = "model1"  # weights of a different network
+    wrong = tmp_path / "wrong.pt"
+    torch.save(obj, wrong)
+    with pytest.raises(CheckpointError, match="wrong.pt: weights do not fit"):
+        load_checkpoint(wrong)
+
+
+def test_torchscript_export_then_provider_gives_same_depth(tiny_ckpt, tmp_path):
+    path, model = tiny_ckpt
+    ts = export_torchscript(model, tmp_path / "net.pt", 64, 192)
+    frame = _frame(64, 192)
+    dsn = make_provider(f"dsn:{path}", camera=None)
+    tsp = make_provider(f"torchscript:{ts},output=depth", camera=None)
+    a = dsn.predict(frame, None).depth
+    b = tsp.predict(frame, None).depth
+    assert a.shape == b.shape == (64, 192)
+    assert np.allclose(a, b, atol=1e-4)
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        make_provider(f"torchscript:{tmp_path / 'nope.pt'}")
+
+
+def test_torchscript_inverse_and_disparity_outputs(tmp_path):
+    class Disp(torch.nn.Module):
+        def forward(self, x):
+            return torch.full_like(x[:, :1], 10.0)  # 10 px disparity everywhere
+
+    f = tmp_path / "disp.pt"
+    torch.jit.script(Disp()).save(str(f))
+    frame = _frame(96, 256)
+    d = make_provider(f"torchscript:{f},output=disparity", camera=CAM).predict(frame, CAM).depth
+    assert np.allclose(d, 200.0 * 0.5 / 10.0)  # fx * b / disparity at the network input size
+    inv = make_provider(f"torchscript:{f},output=inverse,scale=50", camera=CAM).predict(frame, CAM).depth
+    assert np.allclose(inv, 5.0)
+    rel = make_provider(f"torchscript:{f},output=inverse", camera=CAM)
+    assert rel.metric is False and "scale unknown" in rel.notes
+    with pytest.raises(ConfigError, match="unknown option"):
+        make_provider(f"torchscript:{f},outptu=depth")
+
+    class Small(torch.nn.Module):
+        def forward(self, x):
+            return x[:, :1, ::2, ::2] + 1.0
+
+    g = tmp_path / "small.pt"
+    torch.jit.script(Small()).save(str(g))
+    with pytest.raises(DepthError, match="torchscript"):
+        make_provider(f"torchscript:{g}").predict(frame, CAM)
+
+
+# --------------------------------------------------------------------------- simple providers in memory
+def test_factory_names_and_protocol():
+    for spec in ("none", "gt", "stereo"):
+        p = make_provider(spec, camera=CAM)
+        assert isinstance(p, DepthProvider) and p.notes
+    with pytest.raises(ConfigError, match="dsn\\[:CHECKPOINT\\].*folder:DIR.*stereo.*gt.*none"):
+        make_provider("monodepth")
+    with pytest.raises(DepthError, match="baseline"):
+        make_provider("stereo", camera=PinholeCamera(200, 200, 100, 50, 256, 96))
+
+
+def test_gt_and_none_providers():
+    d = np.full((96, 256), 7.0, np.float32)
+    d[0, 0], d[0, 1], d[0, 2] = np.nan, -3.0, np.inf
+    frame = _frame(depth_gt=DepthMap(d))
+    out = make_provider("gt").predict(frame, CAM)
+    assert out.depth[0, 0] == out.depth[0, 1] == out.depth[0, 2] == 0.0 and out.depth[5, 5] == 7.0
+    assert make_provider("none").predict(frame, CAM) is None
+    with pytest.raises(DepthError, match="no ground-truth depth"):
+        make_provider("gt").predict(_frame(), CAM)
+
+
+def test_folder_provider_npy_png_and_errors(tmp_path):
+    rng = np.random.default_rng(0)
+    d = rng.uniform(2, 60, (96, 256)).astype(np.float32)
+    d = np.sort(d, axis=0)[::-1].copy()  # far at the top, near at the bottom, like a street
+    np.save(tmp_path / "000005.npy", d)
+    cv2.imwrite(str(tmp_path / "000006.png"), np.rint(d * 256).astype(np.uint16))
+    p = make_provider(f"folder:{tmp_path}")
+    assert np.allclose(p.predict(_frame(), CAM).depth, d)
+    f6 = Frame(6, 0.6, _frame().image)
+    assert np.allclose(p.predict(f6, CAM).depth, d, atol=1 / 256)
+    with pytest.raises(DepthError, match="000007.npy"):
+        p.predict(Frame(7, 0.7, _frame().image), CAM)
+    np.save(tmp_path / "000008.npy", d[:50])
+    with pytest.raises(DepthError, match="folder"):
+        p.predict(Frame(8, 0.8, _frame().image), CAM)
+    np.save(tmp_path / "000009.npy", d * 1000.0)  # millimetres
+    with pytest.raises(DepthError, match="millimetres"):
+        p.predict(Frame(9, 0.9, _frame().image), CAM)
+    with pytest.raises(DepthError, match="no such directory"):
+        make_provider(f"folder:{tmp_path / 'absent'}")
+
+
+def test_unit_sanity_check_catches_millimetres_and_inverse_depth():
+    rows = np.linspace(60.0, 4.0, 96)[:, None] * np.ones((1, 256))  # metric street depth: near at the bottom
+    check_depth_units(rows, "ok")  # passes
+    with pytest.raises(DepthError, match="millimetres"):
+        check_depth_units(rows * 1000.0, "p")
+    with pytest.raises(DepthError, match="inverse depth"):
+        check_depth_units(1.0 / rows, "p")
+    with pytest.raises(DepthError, match="grow towards the bottom"):
+        check_depth_units(200.0 * 0.5 / rows, "p")  # disparity in pixels: plausible values, wrong trend
+
+
+def test_scale_adapter_recovers_scale_against_metric_reference(tmp_path):
+    rng = np.random.default_rng(1)
+    truth = np.sort(rng.uniform(3, 50, (96, 256)), axis=0)[::-1].astype(np.float32)
+    np.save(tmp_path / "000005.npy", truth / 7.3)  # relative depth, unknown scale
+    frame = _frame(depth_gt=DepthMap(truth))
+    p = make_provider(f"folder:{tmp_path},ref=gt")
+    assert isinstance(p, ScaleAdapter) and "median ratio against gt" in p.notes
+    out = p.predict(frame, CAM)
+    assert p.last_scale == pytest.approx(7.3, rel=1e-5)
+    assert np.allclose(out.depth, truth, rtol=1e-5)
+
+
+def test_stereo_on_synthetic_pair_matches_ground_truth(synth_frames):
+    frames, cam = synth_frames
+    p = make_provider("stereo", camera=cam)
+    fr = frames[1]
+    out = p.predict(fr, cam)
+    gt = fr.depth_gt.depth
+    ok = out.valid() & (gt > 0) & (gt < 40)
+    assert ok.mean() > 0.3
+    rel = np.abs(out.depth[ok] - gt[ok]) / gt[ok]
+    assert np.median(rel) < 0.05
+    assert out.sigma is not None and np.all(out.sigma[ok] > 0)
+    small = Frame(1, 0.1, fr.image, fr.right[:, :-8])
+    with pytest.raises(DepthError, match="differ in size"):
+        p.predict(small, cam)
+    with pytest.raises(DepthError, match="no right image"):
+        p.predict(Frame(1, 0.1, fr.image), cam)
+
+
+def test_dsn_provider_resizes_and_handles_focal_length(tiny_ckpt):
+    path, _ = tiny_ckpt
+    p = make_provider(f"dsn:{path}")
+    frame = _frame(100, 300)
+    cam = PinholeCamera(312.5, 312.5, 150, 50, 300, 100)  # 312.5 px at 300 -> 200 px... at 192 wide: 200 px
+    d = p.predict(frame, cam).depth
+    assert d.shape == (100, 300) and np.all(d > 0)
+    assert p.focal_factor(cam) == pytest.approx(np.sqrt(200.0 * 312.5 * 64 / 100) / 100.0)
+    d2 = p.predict(frame, cam.resized(150, 50).resized(300, 100)).depth
+    assert np.allclose(d, d2, rtol=1e-5)
+
+
+def test_shipped_default_checkpoint_is_the_dsn_default(synth_frames):
+    if not DEFAULT_CHECKPOINT.exists():
+        pytest.fail(f"shipped checkpoint missing: {DEFAULT_CHECKPOINT}")
+    assert DEFAULT_CHECKPOINT.stat().st_size <= 20 * 1024 * 1024
+    p = make_provider("dsn")
+    frames, cam = synth_frames
+    d = p.predict(frames[0], cam).depth
+    assert d.shape == frames[0].shape and np.all(np.isfinite(d)) and np.all(d > 0)
+
+
+# --------------------------------------------------------------------------- real KITTI 06
+def test_every_provider_on_real_kitti06(kitti06, tiny_ckpt, tmp_path):
+    frames, cam = kitti06
+    fr = frames[0]
+    stereo = make_provider("stereo", camera=cam).predict(fr, cam)
+    v = stereo.valid()
+    assert v.mean() > 0.5
+    med = float(np.median(stereo.depth[v]))
+    assert 5.0 < med < 40.0  # a street seen from a car roof
+    check_depth_units(stereo.depth, "stereo")
+    # folder: the stereo map written as a 16-bit PNG and read back
+    cv2.imwrite(str(tmp_path / "000000.png"), np.rint(np.clip(stereo.depth, 0, 255) * 256).astype(np.uint16))
+    back = make_provider(f"folder:{tmp_path}").predict(fr, cam)
+    near = stereo.depth < 250.0  # the PNG stores at most 255.99 m
+    assert np.allclose(back.depth[near], stereo.depth[near], atol=1 / 512 + 1e-5)
+    dsn = make_provider(f"dsn:{tiny_ckpt[0]}", camera=cam).predict(fr, cam)
+    assert dsn.shape == fr.shape
+    if DEFAULT_CHECKPOINT.exists():
+        d = make_provider("dsn", camera=cam).predict(fr, cam)
+        assert d.shape == fr.shape and np.isfinite(d.depth).all()
+    assert make_provider("none").predict(fr, cam) is None
+    with pytest.raises(DepthError, match="no ground-truth depth"):
+        make_provider("gt").predict(fr, cam)

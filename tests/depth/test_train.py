@@ -1,0 +1,128 @@
+"""Training: a short run lowers the loss; interrupted runs resume exactly; the CLI writes checkpoints and logs."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dsnvo.depth import train as T
+from dsnvo.depth.checkpoint import load_checkpoint
+from dsnvo.depth.losses import get_loss
+
+
+def _samples(synth_frames, h=64, w=128):
+    frames, cam = synth_frames
+    c = cam.resized(w, h)
+    out = []
+    for fr in frames:
+        g = cv2.resize(fr.image, (w, h), interpolation=cv2.INTER_AREA)
+        d = cv2.resize(fr.depth_gt.depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        out.append(T.Sample(np.repeat(g[..., None], 3, 2), d, (c.fx, c.fy, c.cx, c.cy)))
+    return out
+
+
+def test_fifty_steps_lower_the_loss(synth_frames):
+    torch.manual_seed(0)
+    samples = _samples(synth_frames)
+    cfg = T.TrainConfig(data="mem", out="unused", encoder="grasp", decoder_width=32, loss="berhu", lr=2e-3, height=64, width=128, batch_size=2)
+    model = T.make_model(cfg)
+    opt, sched = T.make_optimizer(model, cfg, 50)
+    loss_fn = get_loss(cfg.loss)
+    fixed = T.make_batch(samples, cfg, np.random.default_rng(0), train=False)
+
+    def eval_loss():
+        model.eval()
+        with torch.no_grad():
+            return float(T.compute_loss(model, fixed, cfg, loss_fn)[0])
+
+    before = eval_loss()
+    for step in range(50):
+        rng = np.random.default_rng([1, step])
+        idx = rng.choice(len(samples), 2, replace=False)
+        T.train_step(model, opt, sched, T.make_batch([samples[i] for i in idx], cfg, rng), cfg, loss_fn)
+    after = eval_loss()
+    assert after < 0.75 * before, (before, after)
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.0)  # polynomial decay reached the end
+
+
+def test_augmentation_keeps_geometry_consistent():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    depth = np.tile(np.linspace(1, 50, 96, dtype=np.float32), (64, 1))
+    s = T.Sample(rgb, depth, (80.0, 80.0, 30.0, 31.5))
+    flips = 0
+    for k in range(40):
+        a = T.augment(s, np.random.default_rng(k))
+        assert a.rgb.shape == (64, 96, 3) and 0.0 <= a.rgb.min() and a.rgb.max() <= 1.0
+        if a.K[2] != 30.0:
+            flips += 1
+            assert a.K[2] == pytest.approx(95 - 30.0)
+            assert a.depth[32, 5] > a.depth[32, 90]  # the depth ramp was mirrored with the image
+    assert 10 < flips < 30
+
+
+def _args(root, out, **kw):
+    import argparse
+
+    ns = dict(
+        data=str(root), dataset="kitti-depth", seqs=None, encoder="grasp", decoder_width=32, loss="berhu", attention=False,
+        normals=False, sparse_input=0, epochs=10, batch_size=2, lr=1e-3, height=64, width=192, max_depth=80.0, max_steps=4,
+        out=str(out), resume=False, init=None, seed=5, workers=0, threads=1, target="gt", max_frames=None, frame_step=1,
+        save_every=2, half=False, quiet=True,
+    )
+    ns.update(kw)
+    return argparse.Namespace(**ns)
+
+
+def test_interrupted_training_resumes_exactly_and_cli_writes_outputs(data_root, tmp_path, monkeypatch):
+    root = data_root / "kitti_depth_samples"
+    if not (root / "test_annotations.json").exists():
+        pytest.skip(f"KITTI depth samples not found under {root}")
+    from dsnvo.cli import main
+
+    # reference: 4 uninterrupted steps through the CLI
+    rc = main(["train", "--data", str(root), "--dataset", "kitti-depth", "--encoder", "grasp", "--decoder-width", "32",
+               "--loss", "berhu", "--epochs", "10", "--batch-size", "2", "--lr", "1e-3", "--height", "64", "--width", "192",
+               "--max-steps", "4", "--seed", "5", "--threads", "1", "--save-every", "2", "--out", str(tmp_path / "a"), "--quiet"])
+    assert rc == 0
+    ref, meta = load_checkpoint(tmp_path / "a" / "model.pt")
+    assert meta["input_size"] == [64, 192] and meta["seed"] == 5 and "train" in meta["command"]
+    rows = list(csv.DictReader(open(tmp_path / "a" / "log.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4] and all(float(r["loss"]) > 0 for r in rows)
+
+    # interrupted after step 2 (checkpoint at step 2), then resumed
+    real_step = T.train_step
+    calls = {"n": 0}
+
+    def interrupting(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real_step(*a, **k)
+
+    monkeypatch.setattr(T, "train_step", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        T.train_cli(_args(root, tmp_path / "b"))
+    monkeypatch.setattr(T, "train_step", real_step)
+    assert torch.load(tmp_path / "b" / "last.pt", weights_only=True)["step"] == 2
+    T.train_cli(_args(root, tmp_path / "b", resume=True))
+    got, _ = load_checkpoint(tmp_path / "b" / "model.pt")
+    for (k, a), (_, b) in zip(ref.state_dict().items(), got.state_dict().items()):
+        assert torch.equal(a, b), k
+    rows = list(csv.DictReader(open(tmp_path / "b" / "log.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+
+
+def test_normals_and_sparse_training_step(synth_frames):
+    samples = _samples(synth_frames)
+    cfg = T.TrainConfig(data="mem", out="unused", encoder="grasp", decoder_width=32, normals=True, sparse_input=100, height=64, width=128)
+    model = T.make_model(cfg)
+    opt, sched = T.make_optimizer(model, cfg, 10)
+    batch = T.make_batch(samples[:2], cfg, np.random.default_rng(0))
+    assert 30 < int((batch["sparse"] > 0).sum()) < 400 and batch["normals_mask"].any()
+    loss, depth = T.train_step(model, opt, sched, batch, cfg, get_loss("silog+"))
+    assert np.isfinite(loss) and depth.shape == (2, 1, 64, 128)
