@@ -56,7 +56,10 @@ def main() -> None:
     ap.add_argument("--isam2", action="store_true", help="also time the incremental (ISAM2) alternative")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
-    print(f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} {'min ms':>8s} {'iters':>6s} {'pose err m':>10s}")
+    print(
+        f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} "
+        f"{'min ms':>8s} {'iters':>6s} {'pose err m':>10s}"
+    )
     for vis, max_track in (("full", None), ("track4", 4)):
         scene = make_scene(seed=0, n_keyframes=args.keyframes, n_points=args.points, max_track=max_track)
         keep = np.arange(args.keyframes) < 2

@@ -49,7 +49,7 @@ slower): fixed keyframes are constants whose observations are
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -57,7 +57,7 @@ import numpy as np
 from dsnvo.core.bundle import BAProblem, BAResult
 from dsnvo.core.errors import BackendError
 
-from .convert import pose_from_gtsam, pose_to_gtsam, points_from_values, poses_from_values
+from .convert import points_from_values, pose_to_gtsam, poses_from_values
 from .depth_prior import depth_prior_factor
 
 
@@ -145,7 +145,9 @@ class BAOptions:
         if self.factor not in ("generic", "smart"):
             raise BackendError(f"BAOptions.factor must be 'generic' or 'smart', got {self.factor!r}")
         if self.depth_prior_factor not in ("range", "custom"):
-            raise BackendError(f"BAOptions.depth_prior_factor must be 'range' or 'custom', got {self.depth_prior_factor!r}")
+            raise BackendError(
+                f"BAOptions.depth_prior_factor must be 'range' or 'custom', got {self.depth_prior_factor!r}"
+            )
         if self.solver != "lm":
             raise BackendError(f"BAOptions.solver must be 'lm', got {self.solver!r}")
 
@@ -470,7 +472,8 @@ def _add_depth_priors(graph, problem: BAProblem, options: BAOptions, kf_var, pt_
     pj, pk = problem.prior_point, problem.prior_kf
     use = pt_var[pj] & ~(pt_fixed[pj] & ~kf_var[pk])
     const = use & ~kf_var[pk]
-    Robust, Iso, Info = gtsam.noiseModel.Robust.Create, gtsam.noiseModel.Isotropic.Sigma, gtsam.noiseModel.Gaussian.Information
+    Robust, Iso = gtsam.noiseModel.Robust.Create, gtsam.noiseModel.Isotropic.Sigma
+    Info = gtsam.noiseModel.Gaussian.Information
     if const.any():  # known pose: exact linear prior, means and information vectorised
         q = np.flatnonzero(const)
         T = problem.kf_poses[pk[q]]
@@ -610,8 +613,6 @@ def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     present and enabled, else by the range gauge between the first two
     keyframes (module docstring).
     """
-    from dataclasses import replace
-
     opts = replace(options or BAOptions(), n_gauge_kfs=1)
     p = replace(problem, kf_fixed=np.zeros(problem.num_keyframes, bool))
     return optimize(p, opts)

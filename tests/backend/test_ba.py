@@ -157,3 +157,30 @@ def test_full_ba_holds_first_keyframe_and_scale():
     assert b1 == pytest.approx(b0, abs=1e-3)
     assert res.final_error < 1.1
     assert not np.allclose(res.kf_poses[2:], start.kf_poses[2:])
+
+
+def test_degenerate_inputs_do_not_break():
+    sc = make_scene(seed=8, n_keyframes=5, n_points=100)
+    start = perturb(sc, seed=16, keep=np.arange(5) < 2)
+    # a point moved behind keyframe 3: its observations end as outliers, the rest converges
+    j = int(start.obs_point[start.obs_kf == 3][0])
+    pts = start.points.copy()
+    T = start.kf_poses[3]
+    pts[j] = T[:3, 3] - 5.0 * T[:3, 2]
+    res = optimize(replace(start, points=pts), BAOptions(use_depth_priors=False))
+    assert not res.obs_inlier[start.obs_point == j].all()
+    assert res.final_error < 1.1
+    # a free keyframe without observations stays where it was
+    keep = start.obs_kf != 4
+    res = optimize(
+        replace(start, obs_kf=start.obs_kf[keep], obs_point=start.obs_point[keep], obs_uv=start.obs_uv[keep],
+                obs_level=start.obs_level[keep]),
+        BAOptions(use_depth_priors=False),
+    )
+    np.testing.assert_allclose(res.kf_poses[4], start.kf_poses[4], atol=1e-9)
+    # no points at all: poses unchanged, nothing to reject
+    empty = replace(start, point_ids=[], points=np.zeros((0, 3)), point_fixed=[], obs_kf=[], obs_point=[],
+                    obs_uv=np.zeros((0, 2)), obs_level=[], prior_point=[], prior_kf=[], prior_depth=[], prior_sigma=[])
+    res = optimize(empty)
+    np.testing.assert_allclose(res.kf_poses, empty.kf_poses, atol=1e-9)
+    assert res.final_error == 0.0 and res.obs_inlier.shape == (0,)

@@ -39,7 +39,8 @@ def test_jacobians_match_numerical_differentiation(seed):
     for i in range(3):
         e = np.zeros(3)
         e[i] = eps
-        num_point[0, i] = (depth_residual(pose, point + e, d, s)[0] - depth_residual(pose, point - e, d, s)[0])[0] / (2 * eps)
+        rp, rm = depth_residual(pose, point + e, d, s)[0], depth_residual(pose, point - e, d, s)[0]
+        num_point[0, i] = (rp - rm)[0] / (2 * eps)
     np.testing.assert_allclose(H_pose, num_pose, atol=1e-6)
     np.testing.assert_allclose(H_point, num_point, atol=1e-6)
     # the residual is the z-depth error: compare with an independent transform
