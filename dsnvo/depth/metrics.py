@@ -75,9 +75,10 @@ def depth_errors(pred: np.ndarray, gt: np.ndarray) -> dict:
 def compute_metrics(pred: np.ndarray, gt: np.ndarray, cap: float = 80.0, crop: str = "garg") -> dict:
     """Metrics of a predicted depth image against ground truth of the same (H, W) shape.
 
-    Predicted pixels that are invalid (<= 0 / NaN) inside the mask are counted at
-    ``MIN_DEPTH`` (so a provider cannot improve its score by abstaining), and
-    ``coverage`` reports the fraction of evaluated pixels it did predict.
+    Metrics use the evaluated ground-truth pixels where the prediction is valid
+    (> 0, finite); ``coverage`` is the fraction of evaluated pixels that have a
+    prediction, so semi-dense providers (``stereo``) are scored on what they
+    predict and their density is reported next to it.
     """
     pred = np.asarray(pred, np.float64)
     gt = np.asarray(gt, np.float64)
@@ -88,8 +89,7 @@ def compute_metrics(pred: np.ndarray, gt: np.ndarray, cap: float = 80.0, crop: s
     m = eval_mask(gt, cap, crop)
     p = pred[m]
     have = np.isfinite(p) & (p > 0)
-    p = np.clip(np.where(have, p, MIN_DEPTH), MIN_DEPTH, cap)
-    out = depth_errors(p, gt[m])
+    out = depth_errors(np.clip(p[have], MIN_DEPTH, cap), gt[m][have])
     out["coverage"] = float(have.mean()) if have.size else float("nan")
     return out
 

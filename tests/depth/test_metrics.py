@@ -49,12 +49,13 @@ def test_garg_crop_and_cap():
     assert crop_mask(480, 640, "eigen").sum() == (471 - 45) * (601 - 41)
 
 
-def test_abstaining_pixels_are_penalised():
+def test_metrics_use_predicted_pixels_and_report_coverage():
     gt = np.full((40, 40), 10.0)
-    pred = gt.copy()
+    pred = gt * 1.1
     pred[:, :20] = np.nan
     m = compute_metrics(pred, gt, crop="none")
-    assert m["coverage"] == pytest.approx(0.5) and m["d1"] == pytest.approx(0.5)
+    assert m["coverage"] == pytest.approx(0.5) and m["n"] == 800
+    assert m["abs_rel"] == pytest.approx(0.1)
 
 
 def _eval_args(data, depth, **kw):
