@@ -685,13 +685,10 @@ class StreetWorld:
 
     def _cast(self, T_w_c: SE3, camera: PinholeCamera):
         b = self._bearings(camera)
-        R = T_w_c.R.astype(np.float32)
-        dirs = b @ R.T
         rays = np.empty((len(b), 6), np.float32)
-        rays[:, :3] = T_w_c.t.astype(np.float32)
-        rays[:, 3:] = dirs
+        _fill_rays(b, T_w_c.R.astype(np.float32), T_w_c.t.astype(np.float32), rays)
         ans = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays), nthreads=0)
-        return dirs, ans
+        return rays[:, 3:], ans
 
     def render(self, T_w_c: SE3, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
         """Grey image (H, W) uint8 and z-depth (H, W) float32 metres (0 = sky) seen from ``T_w_c``.
@@ -733,7 +730,7 @@ class StreetWorld:
 _BASE_ALBEDO = np.array([85, 150, 170, 105, 0, 95, 120, 0, 40, 70, 80], np.float32)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _samp(tile, u, v):
     """Bilinear periodic lookup, texel coords (u = column, v = row)."""
     n = tile.shape[0]
@@ -753,6 +750,19 @@ def _samp(tile, u, v):
 
 
 @numba.njit(cache=True)
+def _fill_rays(b, R, t, rays):  # pragma: no cover - compiled
+    """rays[i] = (t, R @ b[i]): origins and world directions of the pixel rays (z-component 1 in camera)."""
+    for i in range(b.shape[0]):
+        x, y, z = b[i, 0], b[i, 1], b[i, 2]
+        rays[i, 0] = t[0]
+        rays[i, 1] = t[1]
+        rays[i, 2] = t[2]
+        rays[i, 3] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+        rays[i, 4] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+        rays[i, 5] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
                   tile, tile_blur, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
     """Per-pixel procedural shading (see module docstring); writes ``out`` (grey) and ``depth`` (0 = sky)."""
@@ -791,8 +801,8 @@ def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o,
         off = (obj % 97) * 37.0
         su = tu * scale + off
         sv = tv * scale
-        fine = _samp(tile, su, sv)
-        blur = _samp(tile_blur, su, sv)
+        fine = _samp(tile, su, sv) if mip < 1.0 else 0.0
+        blur = _samp(tile_blur, su, sv) if mip > 0.0 else 0.0
         coarse = _samp(tile_blur, tu * scale * 0.07 + 101.0, tv * scale * 0.07 + off)
         noise = fine * (1 - mip) + blur * mip * 0.6
         if mat == M_FACADE or mat == M_CAR:
@@ -920,8 +930,13 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
 
     Writes ``ROOT/sequences/<name>/{image_0,image_1,depth_0}/NNNNNN.png`` (grey
     left/right, KITTI-depth uint16 metres x 256), ``calib.txt`` (P0..P3),
-    ``times.txt`` (0.1 s steps), ``config.json`` and ``ROOT/poses/<name>.txt``;
-    the ``.complete`` marker is written last. Same config -> byte-identical files.
+    ``times.txt`` (0.1 s steps), ``config.json`` and ``ROOT/poses/<name>.txt``.
+    The sequence is rendered into a hidden ``.<name>.partial-PID`` folder whose
+    ``.complete`` marker is written last, then renamed into place (replacing an
+    older copy), so a crash never leaves a half sequence under the real name.
+    A preset name, or a :class:`SynthConfig` (named ``synth_<path>_<seed>``), is
+    accepted; ``n_frames``/``size`` ``(W, H)``/``seed`` override it. Depths beyond
+    255.99 m (KITTI-depth range) are stored as 0. Same config -> byte-identical files.
     """
     from .kitti_depth import write_depth_png
     from .trajio import atomic_write_text, write_kitti_poses
@@ -930,30 +945,42 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
     name, cfg = _resolve(name_or_config, n_frames, size, seed)
     root = Path(root)
     seq = root / "sequences" / name
-    marker = seq / _MARKER
-    if marker.exists():
-        marker.unlink()
+    # render into a private folder, then swap it in: a crash never leaves a
+    # half-written sequence under the real name
+    tmp = root / "sequences" / f".{name}.partial-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
     for sub in ("image_0", "image_1", "depth_0"):
-        if (seq / sub).exists():
-            shutil.rmtree(seq / sub)
-        (seq / sub).mkdir(parents=True, exist_ok=True)
+        (tmp / sub).mkdir(parents=True)
     (root / "poses").mkdir(parents=True, exist_ok=True)
     cam = synth_camera(cfg)
     poses = []
-    for i, T, left, right, depth in render_frames(cfg):
-        for sub, img in (("image_0", left), ("image_1", right)):
-            if not cv2.imwrite(str(seq / sub / f"{i:06d}.png"), img):
-                raise DataError(f"{seq / sub / f'{i:06d}.png'}: could not write image")
-        write_depth_png(seq / "depth_0" / f"{i:06d}.png", depth)
-        poses.append(T)
-    P0, P1 = cam.P(), cam.P(right=True)
-    lines = [f"{k}: " + " ".join("%.17g" % x for x in P.reshape(-1)) for k, P in (("P0", P0), ("P1", P1), ("P2", P0), ("P3", P1))]
-    atomic_write_text(seq / "calib.txt", "\n".join(lines) + "\n")
-    times = np.arange(cfg.n_frames) * 0.1
-    atomic_write_text(seq / "times.txt", "".join(f"{t:.6e}\n" for t in times))
-    write_kitti_poses(root / "poses" / f"{name}.txt", Trajectory.from_se3(times, poses))
-    atomic_write_text(seq / "config.json", _config_json(cfg) + "\n")
-    atomic_write_text(marker, _config_json(cfg) + "\n")
+    try:
+        for i, T, left, right, depth in render_frames(cfg):
+            for sub, img in (("image_0", left), ("image_1", right)):
+                if not cv2.imwrite(str(tmp / sub / f"{i:06d}.png"), img):
+                    raise DataError(f"{seq / sub / f'{i:06d}.png'}: could not write image")
+            write_depth_png(tmp / "depth_0" / f"{i:06d}.png", depth)
+            poses.append(T)
+        P0, P1 = cam.P(), cam.P(right=True)
+        calib = [("P0", P0), ("P1", P1), ("P2", P0), ("P3", P1)]
+        lines = [f"{k}: " + " ".join("%.17g" % x for x in P.reshape(-1)) for k, P in calib]
+        atomic_write_text(tmp / "calib.txt", "\n".join(lines) + "\n")
+        times = np.arange(cfg.n_frames) * 0.1
+        atomic_write_text(tmp / "times.txt", "".join(f"{t:.6e}\n" for t in times))
+        atomic_write_text(tmp / "config.json", _config_json(cfg) + "\n")
+        write_kitti_poses(root / "poses" / f"{name}.txt", Trajectory.from_se3(times, poses))
+        atomic_write_text(tmp / _MARKER, _config_json(cfg) + "\n")
+        old = None
+        if seq.exists():
+            old = root / "sequences" / f".{name}.old-{os.getpid()}"
+            os.replace(seq, old)
+        os.replace(tmp, seq)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
     return seq
 
 

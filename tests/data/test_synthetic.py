@@ -245,3 +245,25 @@ def test_cli_data_synth(tmp_path, capsys):
     assert KittiOdometry(tmp_path, "sim01").camera.size == (64, 32)
     assert main(["data", "synth", "--seq", "sim01", "--out", str(tmp_path), "--size", "64by32"]) == 2
     assert "--size" in capsys.readouterr().err
+
+
+def test_crash_mid_render_leaves_no_half_sequence(tmp_path, monkeypatch):
+    import dsnvo.data.kitti_depth as kd
+
+    cfg = SynthConfig(path="straight", n_frames=3, width=64, height=32, seed=2)
+    good = synthesize_sequence(cfg, tmp_path)
+    before = _tree_bytes(good)
+    calls = {"n": 0}
+    real = kd.write_depth_png
+
+    def flaky(path, depth):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError("disk full (simulated)")
+        real(path, depth)
+
+    monkeypatch.setattr(kd, "write_depth_png", flaky)
+    with pytest.raises(OSError, match="simulated"):
+        synthesize_sequence(SynthConfig(**{**cfg.__dict__, "seed": 3}), tmp_path)
+    assert _tree_bytes(good) == before  # the complete older copy is untouched
+    assert sorted(p.name for p in (tmp_path / "sequences").iterdir()) == [good.name]
