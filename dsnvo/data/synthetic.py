@@ -931,9 +931,10 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
     Writes ``ROOT/sequences/<name>/{image_0,image_1,depth_0}/NNNNNN.png`` (grey
     left/right, KITTI-depth uint16 metres x 256), ``calib.txt`` (P0..P3),
     ``times.txt`` (0.1 s steps), ``config.json`` and ``ROOT/poses/<name>.txt``.
-    The sequence is rendered into a hidden ``.<name>.partial-PID`` folder whose
-    ``.complete`` marker is written last, then renamed into place (replacing an
-    older copy), so a crash never leaves a half sequence under the real name.
+    The sequence is rendered into a hidden ``.<name>.partial-PID`` folder, renamed
+    into place (replacing an older copy), then the poses and last the
+    ``.complete`` marker are written, so a crash never leaves a half sequence
+    under the real name or one that looks complete.
     A preset name, or a :class:`SynthConfig` (named ``synth_<path>_<seed>``), is
     accepted; ``n_frames``/``size`` ``(W, H)``/``seed`` override it. Depths beyond
     255.99 m (KITTI-depth range) are stored as 0. Same config -> byte-identical files.
@@ -969,8 +970,6 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
         times = np.arange(cfg.n_frames) * 0.1
         atomic_write_text(tmp / "times.txt", "".join(f"{t:.6e}\n" for t in times))
         atomic_write_text(tmp / "config.json", _config_json(cfg) + "\n")
-        write_kitti_poses(root / "poses" / f"{name}.txt", Trajectory.from_se3(times, poses))
-        atomic_write_text(tmp / _MARKER, _config_json(cfg) + "\n")
         old = None
         if seq.exists():
             old = root / "sequences" / f".{name}.old-{os.getpid()}"
@@ -978,6 +977,8 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
         os.replace(tmp, seq)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+        write_kitti_poses(root / "poses" / f"{name}.txt", Trajectory.from_se3(times, poses))
+        atomic_write_text(seq / _MARKER, _config_json(cfg) + "\n")  # last: the sequence is complete
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
