@@ -438,8 +438,19 @@ def config_from_args(args) -> TrainConfig:
         save_every=getattr(args, "save_every", 200),
         half=getattr(args, "half", False),
         quiet=args.quiet,
-        command="dsnvo " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else "",
+        command=command_line(args),
     )
+
+
+def command_line(args) -> str:
+    """The ``dsnvo train`` command equivalent to the parsed ``args`` (recorded in checkpoints)."""
+    parts = ["dsnvo", "train"]
+    for k, v in sorted(vars(args).items()):
+        if k in ("func", "command") or v is None or v is False:
+            continue
+        flag = "--" + k.replace("_", "-")
+        parts += [flag] if v is True else [flag, shlex.quote(str(v))]
+    return " ".join(parts)
 
 
 def train_cli(args) -> str:

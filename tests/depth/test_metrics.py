@@ -85,3 +85,19 @@ def test_depth_eval_on_real_kitti_depth_samples(data_root, tmp_path):
     vals = dict(zip(out.splitlines()[-2].split(), map(float, out.splitlines()[-1].split())))
     assert vals["abs_rel"] == pytest.approx(0.1, abs=2e-3)
     assert vals["d1"] == 1.0
+
+
+def test_depth_eval_on_synthetic_and_real_odometry_names_its_reference(data_root, tmp_path):
+    from dsnvo.data.synthetic import synthesize_sequence
+    from dsnvo.depth.evaluate import depth_eval_cli
+
+    synthesize_sequence("sim00", tmp_path / "synth", n_frames=2, size=(256, 96), seed=3)
+    out = depth_eval_cli(_eval_args(tmp_path / "synth", "stereo", dataset="synthetic", seq="sim00"))
+    assert "dataset ground-truth depth" in out
+    vals = dict(zip(out.splitlines()[-2].split(), map(float, out.splitlines()[-1].split())))
+    assert vals["abs_rel"] < 0.15 and 0.3 < vals["coverage"] <= 1.0  # SGBM against rendered depth
+    kitti = data_root / "kitti"
+    if not (kitti / "sequences" / "06" / "image_1").exists():
+        pytest.skip(f"real KITTI 06 clip not found under {kitti}")
+    out = depth_eval_cli(_eval_args(kitti, "stereo", dataset="kitti-odometry", seq="06", max_frames=1))
+    assert "SGBM stereo depth (stereo provider) as pseudo ground truth" in out
