@@ -107,11 +107,11 @@ def depth_eval_cli(args) -> str:
     lines = [
         f"depth-eval: provider {provider.name} on {args.dataset} {args.data}" + (f" seq {args.seq}" if args.seq else ""),
         f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames, {m['n']} pixels",
-        f"provider: {provider.notes}",
+        f"provider: {'; '.join(provider.notes)}",
         format_metrics(m),
     ]
     if args.json:
-        out = {"provider": provider.name, "notes": provider.notes, "dataset": args.dataset, "data": str(args.data),
+        out = {"provider": provider.name, "notes": list(provider.notes), "dataset": args.dataset, "data": str(args.data),
                "seq": args.seq, "reference": gt_source, "crop": args.crop, "cap": args.cap, "metrics": m}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

@@ -44,6 +44,8 @@ from dsnvo.core.types import DepthMap, Frame
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dsn_default.pt"
 PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "folder:DIR", "stereo", "gt", "none")
+#: the ``KIND`` part of ``KIND[:ARG]`` specs
+PROVIDER_KINDS = ("dsn", "torchscript", "folder", "stereo", "gt", "none")
 
 
 @runtime_checkable
@@ -52,13 +54,14 @@ class DepthProvider(Protocol):
 
     Attributes: ``name`` (str, as on the command line), ``metric`` (output in
     metres with a known scale), ``has_sigma`` (DepthMap.sigma is filled),
-    ``notes`` (one line on scale / intrinsics treatment, shown in run logs).
+    ``notes`` (list of one-line strings on scale / intrinsics treatment, shown in
+    run logs and depth-eval output).
     """
 
     name: str
     metric: bool
     has_sigma: bool
-    notes: str
+    notes: list[str]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
         """Depth of ``frame`` (metres, the frame's resolution), or None for ``none``."""
@@ -73,8 +76,8 @@ def sanitize_depth(depth: np.ndarray) -> np.ndarray:
     return d
 
 
-def check_depth_units(depth: np.ndarray, provider_name: str, row_trend: bool = True) -> None:
-    """Raise DepthError when ``depth`` (H, W) does not look like metres.
+def check_depth_units(depth, provider_name: str, row_trend: bool = True) -> None:
+    """Raise DepthError when ``depth`` ((H, W) array or DepthMap) does not look like metres.
 
     * median of valid pixels > 500: probably millimetres (or m*256 PNG units read raw);
     * median < 0.2: probably inverse depth (1/m) or normalised disparity;
@@ -83,7 +86,7 @@ def check_depth_units(depth: np.ndarray, provider_name: str, row_trend: bool = T
       more than twice that of the band at 40-60 % height, the values *grow* with
       the row the way inverse depth / disparity do.
     """
-    d = np.asarray(depth)
+    d = np.asarray(depth.depth if isinstance(depth, DepthMap) else depth)
     v = d[np.isfinite(d) & (d > 0)]
     if v.size < 16:
         return
@@ -138,7 +141,7 @@ class NoneProvider:
     name = "none"
     metric = False
     has_sigma = False
-    notes = "no depth prior"
+    notes = ["no depth prior"]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> None:
         return None
@@ -150,7 +153,7 @@ class GTProvider:
     name = "gt"
     metric = True
     has_sigma = False
-    notes = "ground-truth depth of the dataset"
+    notes = ["ground-truth depth of the dataset"]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         if frame.depth_gt is None:
@@ -192,7 +195,7 @@ class StereoProvider:
             speckleRange=2,
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
         )
-        self.notes = f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}), depth = fx*b/disparity"
+        self.notes = [f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}), depth = fx*b/disparity"]
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """(H, W) float32 disparity in pixels (<= 0 where unmatched)."""
@@ -246,7 +249,7 @@ class FolderProvider:
             raise DepthError(f"depth provider folder: {self.dir}: no such directory")
         self.name = f"folder:{self.dir}"
         self.metric = metric
-        self.notes = f"precomputed depth maps from {self.dir} (.npy metres or 16-bit PNG m*256)"
+        self.notes = [f"precomputed depth maps from {self.dir} (.npy metres or 16-bit PNG m*256)"]
 
     def path_for(self, index: int) -> Path | None:
         for ext in (".npy", ".png"):
@@ -339,10 +342,10 @@ class DSNProvider:
             if self.f_train
             else "no focal-length correction (checkpoint has no fx_px)"
         )
-        self.notes = (
+        self.notes = [
             f"DSN {self.meta['encoder']} (decoder {self.meta['decoder_width']}) from {self.checkpoint.name}, "
             f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
-        )
+        ]
         self._torch = torch
 
     def focal_factor(self, camera: PinholeCamera | None) -> float:
@@ -407,7 +410,7 @@ class TorchScriptProvider:
         self.metric = output == "depth" or scale is not None or output == "disparity"
         how = {"depth": "z = scale*out", "inverse": "z = scale/out", "disparity": "z = scale/out"}[output]
         sc = f"scale={scale:g}" if scale is not None else ("scale=fx_in*baseline" if output == "disparity" else ("scale=1" if output == "depth" else "scale unknown"))
-        self.notes = f"TorchScript {self.path.name}, output={output} ({how}, {sc})"
+        self.notes = [f"TorchScript {self.path.name}, output={output} ({how}, {sc})"]
         self._torch = torch
 
     def _scale(self, camera, w_in) -> float | None:
@@ -465,7 +468,7 @@ class ScaleAdapter:
             raise ConfigError(f"scale reference {reference.name} is not metric")
         self.inner, self.reference, self.min_pixels = inner, reference, int(min_pixels)
         self.name = f"{inner.name}+scale({reference.name})"
-        self.notes = f"{inner.notes}; scale unknown -> per-frame median ratio against {reference.name}"
+        self.notes = list(inner.notes) + [f"scale unknown -> explicit per-frame median ratio against {reference.name}"]
         self.last_scale: float | None = None
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
@@ -536,7 +539,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         if ref is not None:
             return ScaleAdapter(p, ref)
         if not p.metric:
-            p.notes += "; scale unknown and no ref= given: depth is relative (metric=False)"
+            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
         return p
     if kind == "folder" and rest:
         path, o = _parse_options(rest, {"ref"}, spec)

@@ -103,7 +103,7 @@ def test_torchscript_inverse_and_disparity_outputs(tmp_path):
     inv = make_provider(f"torchscript:{f},output=inverse,scale=50", camera=CAM).predict(frame, CAM).depth
     assert np.allclose(inv, 5.0)
     rel = make_provider(f"torchscript:{f},output=inverse", camera=CAM)
-    assert rel.metric is False and "scale unknown" in rel.notes
+    assert rel.metric is False and "scale unknown" in " ".join(rel.notes)
     with pytest.raises(ConfigError, match="unknown option"):
         make_provider(f"torchscript:{f},outptu=depth")
 
@@ -164,6 +164,7 @@ def test_folder_provider_npy_png_and_errors(tmp_path):
 def test_unit_sanity_check_catches_millimetres_and_inverse_depth():
     rows = np.linspace(60.0, 4.0, 96)[:, None] * np.ones((1, 256))  # metric street depth: near at the bottom
     check_depth_units(rows, "ok")  # passes
+    check_depth_units(DepthMap(rows.astype(np.float32)), "ok")  # DepthMap accepted too
     with pytest.raises(DepthError, match="millimetres"):
         check_depth_units(rows * 1000.0, "p")
     with pytest.raises(DepthError, match="inverse depth"):
@@ -178,7 +179,7 @@ def test_scale_adapter_recovers_scale_against_metric_reference(tmp_path):
     np.save(tmp_path / "000005.npy", truth / 7.3)  # relative depth, unknown scale
     frame = _frame(depth_gt=DepthMap(truth))
     p = make_provider(f"folder:{tmp_path},ref=gt")
-    assert isinstance(p, ScaleAdapter) and "median ratio against gt" in p.notes
+    assert isinstance(p, ScaleAdapter) and "median ratio against gt" in " ".join(p.notes)
     out = p.predict(frame, CAM)
     assert p.last_scale == pytest.approx(7.3, rel=1e-5)
     assert np.allclose(out.depth, truth, rtol=1e-5)
