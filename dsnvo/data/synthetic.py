@@ -62,7 +62,6 @@ KITTI_W, KITTI_H = 1241, 376
 
 # material ids ------------------------------------------------------------------
 M_ROAD, M_SIDEWALK, M_KERB, M_GROUND, M_FACADE, M_ROOF, M_POLE, M_CAR, M_CARGLASS, M_TRUNK, M_CROWN = range(11)
-_N_MAT = 11
 #: texture-noise frequency (texels of the 512-texel tile per metre) per material
 _MAT_TEX_SCALE = np.array([60.0, 40.0, 50.0, 12.0, 25.0, 10.0, 40.0, 20.0, 10.0, 30.0, 18.0], np.float32)
 #: contrast of the fine noise (grey levels per unit noise) per material
@@ -515,7 +514,6 @@ class StreetWorld:
         c, s, d = c[keep], s[keep], d[keep]
         L = s[-1]
         sg = np.arange(-30.0, L + 150.0 + 1e-9, 1.0)
-        inside = (sg >= 0) & (sg <= L)
         cx = np.interp(sg, s, c[:, 0])
         cz = np.interp(sg, s, c[:, 1])
         before, after = sg < 0, sg > L
@@ -523,7 +521,6 @@ class StreetWorld:
         cz[before] = c[0, 1] + d[0, 1] * sg[before]
         cx[after] = c[-1, 0] + d[-1, 0] * (sg[after] - L)
         cz[after] = c[-1, 1] + d[-1, 1] * (sg[after] - L)
-        del inside
         pts = np.stack([cx, cz], axis=1)
         # drop samples revisiting an earlier part of the road (loop closure), so the
         # road surface is never doubled

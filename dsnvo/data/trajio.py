@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsnvo.core.errors import ConfigError, DataError, file_error
+from dsnvo.core.errors import ConfigError, file_error
 from dsnvo.core.lie import SE3
 from dsnvo.core.types import Trajectory
 
