@@ -1,0 +1,228 @@
+"""Numba kernels of the hot pixel loops (bilinear sampling, patch warping,
+2-D inverse-compositional alignment, epipolar ZMSSD search).
+
+Conventions: images are float32 (H, W) of one pyramid level; a patch of side
+``S`` centred at ``c`` samples the offsets ``k - (S - 1) / 2`` (k = 0..S-1)
+in x and y, so the centre is the patch's geometric centre. A *bordered* patch
+has side ``S + 2`` (one pixel of border for central-difference gradients).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _bil(img, x, y):
+    h, w = img.shape
+    x0 = int(np.floor(x))
+    y0 = int(np.floor(y))
+    if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
+        return np.nan
+    ax = x - x0
+    ay = y - y0
+    return (1.0 - ay) * ((1.0 - ax) * img[y0, x0] + ax * img[y0, x0 + 1]) + ay * (
+        (1.0 - ax) * img[y0 + 1, x0] + ax * img[y0 + 1, x0 + 1]
+    )
+
+
+@njit(cache=True)
+def sample_bilinear(img, xs, ys):
+    """Bilinear samples of ``img`` at float arrays ``xs``, ``ys`` (same shape, 1-D);
+    NaN outside the image."""
+    n = xs.shape[0]
+    out = np.empty(n, np.float64)
+    for i in range(n):
+        out[i] = _bil(img, xs[i], ys[i])
+    return out
+
+
+@njit(cache=True)
+def warp_patches(img_ref, ref_xy, A_ref_cur, size):
+    """Affine-warped bordered patches (Forster 2014, eq. 8: affine warp between views).
+
+    img_ref : (H, W) float32 reference image at the feature's level.
+    ref_xy : (N, 2) feature centre in that image.
+    A_ref_cur : (N, 2, 2) maps a pixel offset at the *search level* of the current
+        image to a pixel offset in ``img_ref``.
+    size : bordered side (patch side + 2).
+    Returns ((N, size, size) float32 patches, (N,) bool ok).
+    """
+    n = ref_xy.shape[0]
+    out = np.zeros((n, size, size), np.float32)
+    ok = np.ones(n, np.bool_)
+    half = (size - 1) * 0.5
+    for i in range(n):
+        a00 = A_ref_cur[i, 0, 0]
+        a01 = A_ref_cur[i, 0, 1]
+        a10 = A_ref_cur[i, 1, 0]
+        a11 = A_ref_cur[i, 1, 1]
+        for yy in range(size):
+            dy = yy - half
+            for xx in range(size):
+                dx = xx - half
+                x = ref_xy[i, 0] + a00 * dx + a01 * dy
+                y = ref_xy[i, 1] + a10 * dx + a11 * dy
+                v = _bil(img_ref, x, y)
+                if np.isnan(v):
+                    ok[i] = False
+                    v = 0.0
+                out[i, yy, xx] = v
+    return out, ok
+
+
+@njit(cache=True, inline="always")
+def _align2d_one(img, pb, cx, cy, max_iter, min_update2):
+    """2-D inverse-compositional alignment of one bordered patch with a bias term.
+
+    Minimises sum_o (I(c + o) - P(o) - m)^2 over the centre ``c`` and the
+    intensity offset ``m`` (SVO ``align2D``); returns (cx, cy, converged).
+    """
+    size = pb.shape[0]
+    S = size - 2
+    half = (S - 1) * 0.5
+    # Reference gradients and inverse Hessian (constant: inverse compositional).
+    gx = np.empty((S, S))
+    gy = np.empty((S, S))
+    H = np.zeros((3, 3))
+    for yy in range(S):
+        for xx in range(S):
+            a = 0.5 * (pb[yy + 1, xx + 2] - pb[yy + 1, xx])
+            b = 0.5 * (pb[yy + 2, xx + 1] - pb[yy, xx + 1])
+            gx[yy, xx] = a
+            gy[yy, xx] = b
+            H[0, 0] += a * a
+            H[0, 1] += a * b
+            H[0, 2] += a
+            H[1, 1] += b * b
+            H[1, 2] += b
+            H[2, 2] += 1.0
+    H[1, 0] = H[0, 1]
+    H[2, 0] = H[0, 2]
+    H[2, 1] = H[1, 2]
+    if abs(np.linalg.det(H)) < 1e-6:
+        return cx, cy, False
+    Hinv = np.linalg.inv(H)
+    m = 0.0
+    converged = False
+    for _ in range(max_iter):
+        j0 = 0.0
+        j1 = 0.0
+        j2 = 0.0
+        for yy in range(S):
+            for xx in range(S):
+                v = _bil(img, cx + xx - half, cy + yy - half)
+                if np.isnan(v):
+                    return cx, cy, False
+                e = v - pb[yy + 1, xx + 1] - m
+                j0 += gx[yy, xx] * e
+                j1 += gy[yy, xx] * e
+                j2 += e
+        du = Hinv[0, 0] * j0 + Hinv[0, 1] * j1 + Hinv[0, 2] * j2
+        dv = Hinv[1, 0] * j0 + Hinv[1, 1] * j1 + Hinv[1, 2] * j2
+        dm = Hinv[2, 0] * j0 + Hinv[2, 1] * j1 + Hinv[2, 2] * j2
+        cx -= du
+        cy -= dv
+        m += dm
+        if du * du + dv * dv < min_update2:
+            converged = True
+            break
+    return cx, cy, converged
+
+
+@njit(cache=True)
+def align2d_batch(img, patches, xy0, max_iter, min_update2):
+    """:func:`_align2d_one` for N bordered patches (N, S+2, S+2) from starts (N, 2).
+
+    Returns ((N, 2) refined centres at the image's level, (N,) bool converged).
+    """
+    n = patches.shape[0]
+    out = np.empty((n, 2))
+    ok = np.zeros(n, np.bool_)
+    for i in range(n):
+        x, y, c = _align2d_one(img, patches[i], xy0[i, 0], xy0[i, 1], max_iter, min_update2)
+        out[i, 0] = x
+        out[i, 1] = y
+        ok[i] = c
+    return out, ok
+
+
+@njit(cache=True)
+def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, min_update2):
+    """ZMSSD search along epipolar segments, then sub-pixel 2-D refinement (SVO ``findEpipolarMatchDirect``).
+
+    img : (H, W) float32 current image at the search level.
+    patches : (N, S+2, S+2) bordered reference patches warped to the search level.
+    seg_a, seg_b : (N, 2) segment end points at the search level.
+    step : sampling step along the segment (px).
+    zmssd_thresh : maximal zero-mean SSD per pixel of the best position.
+    Returns ((N, 2) match at the search level, (N,) bool found).
+    """
+    n = patches.shape[0]
+    size = patches.shape[1]
+    S = size - 2
+    half = (S - 1) * 0.5
+    npx = S * S
+    out = np.empty((n, 2))
+    found = np.zeros(n, np.bool_)
+    for i in range(n):
+        pb = patches[i]
+        rmean = 0.0
+        for yy in range(S):
+            for xx in range(S):
+                rmean += pb[yy + 1, xx + 1]
+        rmean /= npx
+        ax = seg_a[i, 0]
+        ay = seg_a[i, 1]
+        dx = seg_b[i, 0] - ax
+        dy = seg_b[i, 1] - ay
+        length = np.sqrt(dx * dx + dy * dy)
+        nstep = int(length / step) + 1
+        best = 1e30
+        bx = ax
+        by = ay
+        for k in range(nstep + 1):
+            t = k / nstep if nstep > 0 else 0.0
+            px = ax + t * dx
+            py = ay + t * dy
+            s = 0.0
+            s2 = 0.0
+            sc = 0.0
+            bad = False
+            for yy in range(S):
+                for xx in range(S):
+                    v = _bil(img, px + xx - half, py + yy - half)
+                    if np.isnan(v):
+                        bad = True
+                        break
+                    r = pb[yy + 1, xx + 1] - rmean
+                    s += v
+                    s2 += v * v
+                    sc += v * r
+                if bad:
+                    break
+            if bad:
+                continue
+            # sum((c - cm) - r)^2 = sum c^2 - npx cm^2 - 2 sum c r + sum r^2; r^2 constant: add later.
+            cm = s / npx
+            z = s2 - npx * cm * cm - 2.0 * sc
+            if z < best:
+                best = z
+                bx = px
+                by = py
+        if best > 1e29:
+            continue
+        r2 = 0.0
+        for yy in range(S):
+            for xx in range(S):
+                r = pb[yy + 1, xx + 1] - rmean
+                r2 += r * r
+        if (best + r2) / npx > zmssd_thresh:
+            continue
+        x, y, c = _align2d_one(img, pb, bx, by, max_iter, min_update2)
+        if c and (x - bx) ** 2 + (y - by) ** 2 < 4.0:
+            out[i, 0] = x
+            out[i, 1] = y
+            found[i] = True
+    return out, found

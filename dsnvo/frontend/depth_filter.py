@@ -1,0 +1,309 @@
+"""Depth filter: Gaussian x Beta in inverse depth (Vogiatzis & Hernandez, IVC 2011), as in SVO.
+
+Each seed is a feature of a keyframe whose inverse range ``rho`` (1 / distance
+along the unit bearing) is modelled by the parametric posterior
+
+    q(rho, pi | a, b, mu, sigma^2) = Beta(pi | a, b) N(rho | mu, sigma^2)
+
+(Vogiatzis & Hernandez eq. 19; Forster et al. 2014 eq. 14). A measurement
+``x`` with variance ``tau^2`` comes from the inlier Gaussian with probability
+``pi`` or from a uniform outlier density ``1 / z_range``; :func:`update_seeds`
+is the moment-matching update of the paper's supplementary material (SVO
+``DepthFilter::updateSeed``). The update is deterministic: CNN-SVO's random
+outlier draws are not used.
+
+Seed initialisation (:func:`init_seeds`), the point of dsnvo:
+
+* ``cnn`` — CNN-SVO (Loo et al., ICRA 2019, sec. III-B): ``mu = 1 / d_pred``,
+  ``sigma = mu / 6`` (in inverse depth);
+* ``provider`` — the provider's own one-sigma depth uncertainty, propagated
+  to inverse depth to first order: ``sigma_rho = sigma_d / d^2``;
+* ``none`` — SVO's default: ``mu = 1 / median scene depth``,
+  ``sigma = z_range / 6`` with ``z_range = 1 / minimum scene depth``.
+
+A seed *converges* when ``sigma < z_range / seed_convergence`` (SVO) or
+``sigma < seed_convergence_rel * mu``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+
+from .map import inv_T, transform
+from .matcher import epipolar_match
+from .options import FrontendOptions
+
+
+def init_seeds(
+    range_pred: np.ndarray | None,
+    sigma_pred: np.ndarray | None,
+    rule: str,
+    range_median: float,
+    range_min: float,
+    cnn_divisor: float = 6.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Initial ``(mu, sigma2, z_range)`` of N seeds (inverse metres / map units).
+
+    range_pred : (N,) predicted range along the bearing (NaN where the provider
+        has no depth; those seeds fall back to the ``none`` rule), or None.
+    sigma_pred : (N,) one-sigma of the predicted range (same units), NaN / None if unknown.
+    range_median, range_min : scene statistics of the keyframe (SVO's default seed).
+    """
+    z_range0 = 1.0 / max(range_min, 1e-6)
+    if range_pred is None:
+        n = 0 if sigma_pred is None else len(sigma_pred)
+        range_pred = np.full(n, np.nan)
+    d = np.asarray(range_pred, dtype=float)
+    n = len(d)
+    mu = np.full(n, 1.0 / max(range_median, 1e-6))
+    z_range = np.full(n, z_range0)
+    sigma2 = np.full(n, (z_range0 / 6.0) ** 2)
+    if rule == "none":
+        return mu, sigma2, z_range
+    have = np.isfinite(d) & (d > 0)
+    rho = np.where(have, 1.0 / np.where(have, d, 1.0), np.nan)
+    s_rho = rho / cnn_divisor
+    if rule == "provider" and sigma_pred is not None:
+        sd = np.asarray(sigma_pred, dtype=float)
+        ok = have & np.isfinite(sd) & (sd > 0)
+        s_rho = np.where(ok, sd / np.where(have, d, 1.0) ** 2, s_rho)
+    mu = np.where(have, rho, mu)
+    sigma2 = np.where(have, s_rho**2, sigma2)
+    z_range = np.where(have, np.maximum(z_range, 1.5 * np.nan_to_num(rho)), z_range)
+    return mu, sigma2, z_range
+
+
+def compute_tau(T_ref_cur: np.ndarray, f: np.ndarray, z: np.ndarray, px_error_angle: float) -> np.ndarray:
+    """(N,) range uncertainty ``tau`` of a triangulated range ``z`` for a one-pixel error
+    (SVO ``computeTau``; Forster et al. 2014, sec. V, the angle construction of fig. 5).
+
+    T_ref_cur : (4, 4) current-to-reference transform; f : (N, 3) unit bearings in the reference.
+    """
+    t = T_ref_cur[:3, 3]
+    t_norm = float(np.linalg.norm(t))
+    if t_norm < 1e-12:
+        return np.full(len(z), np.inf)
+    a = f * z[:, None] - t
+    a_norm = np.maximum(np.linalg.norm(a, axis=1), 1e-12)
+    alpha = np.arccos(np.clip(f @ t / t_norm, -1.0, 1.0))
+    beta = np.arccos(np.clip((a @ -t) / (t_norm * a_norm), -1.0, 1.0))
+    beta_plus = beta + px_error_angle
+    gamma_plus = np.pi - alpha - beta_plus
+    z_plus = t_norm * np.sin(beta_plus) / np.maximum(np.sin(gamma_plus), 1e-12)
+    return z_plus - z
+
+
+def depth_from_triangulation(T_cur_ref: np.ndarray, f_ref: np.ndarray, f_cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ranges (N,) along ``f_ref`` minimising ``|z_r R f_ref + t - z_c f_cur|`` (SVO), and (N,) ok."""
+    R, t = T_cur_ref[:3, :3], T_cur_ref[:3, 3]
+    Rf = f_ref @ R.T
+    a11 = np.sum(Rf * Rf, axis=1)
+    a12 = -np.sum(Rf * f_cur, axis=1)
+    a22 = np.sum(f_cur * f_cur, axis=1)
+    b1 = -Rf @ t
+    b2 = f_cur @ t
+    det = a11 * a22 - a12 * a12
+    ok = np.abs(det) > 1e-12
+    det = np.where(ok, det, 1.0)
+    z_r = (a22 * b1 - a12 * b2) / det
+    z_c = (a11 * b2 - a12 * b1) / det
+    return z_r, ok & (z_r > 0) & (z_c > 0)
+
+
+def update_seeds(mu, sigma2, a, b, z_range, x, tau2):
+    """One Gaussian x Beta update of seeds with measurements ``x`` (inverse range) of variance ``tau2``.
+
+    All arguments are (N,) arrays; returns the new ``(mu, sigma2, a, b)``.
+    Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``).
+    """
+    norm_scale = np.sqrt(sigma2 + tau2)
+    s2 = 1.0 / (1.0 / sigma2 + 1.0 / tau2)
+    m = s2 * (mu / sigma2 + x / tau2)
+    gauss = np.exp(-0.5 * ((x - mu) / norm_scale) ** 2) / (norm_scale * np.sqrt(2.0 * np.pi))
+    C1 = a / (a + b) * gauss
+    C2 = b / (a + b) / z_range
+    norm = C1 + C2
+    C1 = C1 / norm
+    C2 = C2 / norm
+    f = C1 * (a + 1.0) / (a + b + 1.0) + C2 * a / (a + b + 1.0)
+    e = C1 * (a + 1.0) * (a + 2.0) / ((a + b + 1.0) * (a + b + 2.0)) + C2 * a * (a + 1.0) / (
+        (a + b + 1.0) * (a + b + 2.0)
+    )
+    mu_new = C1 * m + C2 * mu
+    sigma2_new = C1 * (s2 + m * m) + C2 * (sigma2 + mu * mu) - mu_new * mu_new
+    a_new = (e - f) / (f - e / f)
+    b_new = a_new * (1.0 - f) / f
+    return mu_new, np.maximum(sigma2_new, 1e-30), a_new, b_new
+
+
+def converged(sigma2: np.ndarray, z_range: np.ndarray, threshold: float, mu: np.ndarray | None = None,
+              rel: float = 0.0) -> np.ndarray:
+    """(N,) bool: ``sqrt(sigma2) < z_range / threshold`` (SVO) or ``sqrt(sigma2) < rel * mu``."""
+    s = np.sqrt(sigma2)
+    out = s < z_range / threshold
+    if mu is not None and rel > 0:
+        out |= s < rel * mu
+    return out
+
+
+@dataclass
+class ConvergedSeeds:
+    """Seeds that became map points in one update."""
+
+    kf_id: np.ndarray  #: (M,) keyframe id of each seed
+    uv: np.ndarray  #: (M, 2) level-0 pixel in that keyframe
+    p_ref: np.ndarray  #: (M, 3) point in the keyframe's camera frame
+    prior_depth: np.ndarray  #: (M,) predicted z-depth (NaN when none)
+    prior_sigma: np.ndarray  #: (M,) its one-sigma (metres, NaN when none)
+
+
+class DepthFilter:
+    """Seeds of the recent keyframes (struct of arrays), updated by every frame."""
+
+    _FIELDS = ("kf_id", "kf_seq", "uv", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma")
+
+    def __init__(self, camera: PinholeCamera, options: FrontendOptions):
+        self.camera = camera
+        self.o = options
+        self.px_error_angle = 2.0 * np.arctan(options.seed_px_noise / (2.0 * camera.fx))
+        self.clear()
+
+    def clear(self) -> None:
+        self.kf_id = np.zeros(0, np.int64)
+        self.kf_seq = np.zeros(0, np.int64)
+        self.uv = np.zeros((0, 2))
+        self.f = np.zeros((0, 3))
+        self.mu = np.zeros(0)
+        self.sigma2 = np.zeros(0)
+        self.a = np.zeros(0)
+        self.b = np.zeros(0)
+        self.z_range = np.zeros(0)
+        self.n_upd = np.zeros(0, np.int64)
+        self.prior_depth = np.zeros(0)
+        self.prior_sigma = np.zeros(0)
+
+    def __len__(self) -> int:
+        return len(self.mu)
+
+    def _keep(self, m: np.ndarray) -> None:
+        for name in self._FIELDS:
+            setattr(self, name, getattr(self, name)[m])
+
+    def add_seeds(self, kf_id: int, kf_seq: int, uv: np.ndarray, depth_z, sigma_z, depth_median: float, depth_min: float, rule: str) -> None:
+        """New seeds at level-0 pixels ``uv`` (N, 2) of a keyframe.
+
+        depth_z / sigma_z : (N,) predicted z-depth and its sigma (NaN = none) or None.
+        depth_median / depth_min : the keyframe's scene depth statistics (z-depth).
+        """
+        n = len(uv)
+        if n == 0:
+            return
+        ray = self.camera.bearing(uv)
+        norm = np.linalg.norm(ray, axis=1)
+        f = ray / norm[:, None]
+        r_pred = None if depth_z is None else np.asarray(depth_z, float) * norm
+        s_pred = None if sigma_z is None else np.asarray(sigma_z, float) * norm
+        mu, s2, zr = init_seeds(r_pred, s_pred, rule, depth_median * float(np.median(norm)), depth_min, self.o.seed_cnn_divisor)
+        pd = np.full(n, np.nan) if depth_z is None else np.asarray(depth_z, float)
+        if depth_z is None:
+            ps = np.full(n, np.nan)
+        else:
+            ps = pd / self.o.seed_cnn_divisor  # sigma_rho = mu/6  ->  sigma_d ~ d/6 to first order
+            if rule == "provider" and sigma_z is not None:
+                sz = np.asarray(sigma_z, float)
+                ps = np.where(np.isfinite(sz) & (sz > 0), sz, ps)
+        add = dict(
+            kf_id=np.full(n, kf_id, np.int64),
+            kf_seq=np.full(n, kf_seq, np.int64),
+            uv=np.asarray(uv, float),
+            f=f,
+            mu=mu,
+            sigma2=s2,
+            a=np.full(n, self.o.seed_a0),
+            b=np.full(n, self.o.seed_b0),
+            z_range=zr,
+            n_upd=np.zeros(n, np.int64),
+            prior_depth=pd,
+            prior_sigma=ps,
+        )
+        for name in self._FIELDS:
+            setattr(self, name, np.concatenate([getattr(self, name), add[name]]))
+
+    def remove_old(self, current_kf_seq: int) -> None:
+        """Drop seeds whose keyframe is more than ``seed_max_kf_age`` keyframes old."""
+        self._keep(current_kf_seq - self.kf_seq <= self.o.seed_max_kf_age)
+
+    def remove_keyframe(self, kf_id: int) -> None:
+        self._keep(self.kf_id != kf_id)
+
+    def update(self, pyr: list[np.ndarray], T_w_c: np.ndarray, keyframes: dict, only_kf: int | None = None, skip_kf: int | None = None) -> ConvergedSeeds:
+        """Update the seeds with one frame (pyramid + pose) and pop the converged ones.
+
+        keyframes : id -> Keyframe (for the reference images and poses).
+        only_kf : update only the seeds of this keyframe (backward filtering).
+        skip_kf : do not update the seeds of this keyframe (the frame itself).
+        """
+        o = self.o
+        T_c_w = inv_T(T_w_c)
+        sel = np.ones(len(self), bool)
+        if only_kf is not None:
+            sel &= self.kf_id == only_kf
+        if skip_kf is not None:
+            sel &= self.kf_id != skip_kf
+        idx_all = np.flatnonzero(sel)
+        if len(idx_all) > o.seed_max_per_frame:
+            # prefer the least-updated seeds (deterministic)
+            order = np.lexsort((idx_all, self.n_upd[idx_all]))
+            idx_all = np.sort(idx_all[order[: o.seed_max_per_frame]])
+        for kid in np.unique(self.kf_id[idx_all]):
+            kf = keyframes.get(int(kid))
+            if kf is None or kf.pyr is None:
+                continue
+            idx = idx_all[self.kf_id[idx_all] == kid]
+            T_cur_ref = T_c_w @ kf.T_w_c
+            if np.linalg.norm(T_cur_ref[:3, 3]) < 1e-9:
+                continue
+            sig = np.sqrt(self.sigma2[idx])
+            mu = self.mu[idx]
+            r_near = 1.0 / (mu + 2.0 * sig)
+            r_far = 1.0 / np.maximum(mu - 2.0 * sig, 1e-8)
+            r_far = np.minimum(r_far, 1e4 / max(mu.mean(), 1e-9))
+            uv, found, searched = epipolar_match(
+                pyr, self.camera, T_cur_ref, kf.pyr[0], self.uv[idx], self.f[idx], 1.0 / mu, r_near, r_far,
+                o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh, o.seed_max_epi_length,
+            )
+            fail = searched & ~found
+            self.b[idx[fail]] += 1.0  # SVO: a failed match is evidence for the outlier model
+            if found.any():
+                m = np.flatnonzero(found)
+                fc = self.camera.bearing(uv[m])
+                fc /= np.linalg.norm(fc, axis=1, keepdims=True)
+                z, okz = depth_from_triangulation(T_cur_ref, self.f[idx[m]], fc)
+                m, z = m[okz], z[okz]
+                if len(m):
+                    gi = idx[m]
+                    tau = compute_tau(inv_T(T_cur_ref), self.f[gi], z, self.px_error_angle)
+                    tau_inv = 0.5 * (1.0 / np.maximum(z - tau, 1e-7) - 1.0 / (z + tau))
+                    good = np.isfinite(tau_inv) & (tau_inv > 0)
+                    gi, z, tau_inv = gi[good], z[good], tau_inv[good]
+                    mu2, s2, a2, b2 = update_seeds(
+                        self.mu[gi], self.sigma2[gi], self.a[gi], self.b[gi], self.z_range[gi], 1.0 / z, tau_inv**2
+                    )
+                    self.mu[gi], self.sigma2[gi], self.a[gi], self.b[gi] = mu2, s2, a2, b2
+                    self.n_upd[gi] += 1
+        # bad seeds: inlier ratio collapsed or invalid inverse depth
+        bad = ~np.isfinite(self.mu) | (self.mu <= 0) | (self.a / (self.a + self.b) < 0.15)
+        conv = ~bad & converged(self.sigma2, self.z_range, o.seed_convergence, self.mu, o.seed_convergence_rel) & (self.n_upd > 0)
+        out = ConvergedSeeds(
+            self.kf_id[conv],
+            self.uv[conv],
+            self.f[conv] / self.mu[conv, None],
+            self.prior_depth[conv],
+            self.prior_sigma[conv],
+        )
+        self._keep(~(conv | bad))
+        return out

@@ -1,0 +1,159 @@
+"""Map initialisation.
+
+* With depth (CNN-SVO, Loo et al. 2019): the first keyframe's FAST corners are
+  back-projected with the predicted depth, so the map is metric from frame 0
+  (:func:`init_from_depth`).
+* Without depth: SVO's two-view initialisation (Forster et al. 2014,
+  ``initialization.cpp``): corners of the first frame are tracked with pyramidal
+  KLT until their median disparity exceeds a threshold, then the relative pose
+  comes from the essential matrix (or a homography when the scene is planar or
+  the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
+  and the map is scaled to a median depth of 1 (arbitrary scale). RANSAC is
+  made reproducible with ``cv2.setRNGSeed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.types import DepthMap
+
+from .features import detect_features
+from .options import FrontendOptions
+
+
+def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Depth (N,) and sigma (N,) or None at level-0 pixels (N, 2): the minimum valid depth in a
+    ``(2 radius + 1)^2`` window (the nearer surface of an occluding contour), NaN where none."""
+    if radius <= 0 or len(uv) == 0:
+        return depth.sample(uv)
+    d = np.where(depth.valid(), depth.depth, np.inf).astype(np.float32)
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    dmin = cv2.erode(d, k, borderType=cv2.BORDER_REPLICATE)
+    h, w = d.shape
+    u = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+    z = dmin[v, u].astype(float)
+    z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
+    s = None
+    if depth.sigma is not None:
+        _, s = depth.sample(uv)
+        s = np.where(np.isfinite(z), s, np.nan)
+    return z, s
+
+
+def init_from_depth(image: np.ndarray, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
+    """Corners with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
+    uv, _ = detect_features(image, options.grid_size, options.fast_threshold, border=options.feature_patch_size)
+    if len(uv) == 0:
+        return uv, np.zeros(0), None
+    d, s = sample_depth(depth, uv, options.depth_sample_radius)
+    ok = np.isfinite(d) & (d > 0)
+    return uv[ok], d[ok], (None if s is None else s[ok])
+
+
+@dataclass
+class TwoViewResult:
+    """Outcome of a successful two-view initialisation.
+
+    T_1_0 : (4, 4) pose of the first frame in the second camera's frame (map units).
+    uv0, uv1 : (N, 2) level-0 pixels of the inlier corners in both frames.
+    points0 : (N, 3) triangulated points in the first camera frame, scaled to median depth 1.
+    """
+
+    T_1_0: np.ndarray
+    uv0: np.ndarray
+    uv1: np.ndarray
+    points0: np.ndarray
+
+
+class TwoViewInitializer:
+    """Tracks the first frame's corners until the baseline suffices, then triangulates."""
+
+    def __init__(self, camera: PinholeCamera, options: FrontendOptions):
+        self.camera = camera
+        self.o = options
+        self.reset()
+
+    def reset(self) -> None:
+        self.first_index: int | None = None
+        self.uv0 = np.zeros((0, 2))
+        self.uv_cur = np.zeros((0, 2))
+        self.prev_img: np.ndarray | None = None
+        self.n_frames = 0
+
+    @property
+    def started(self) -> bool:
+        return self.first_index is not None
+
+    def add_first(self, index: int, image: np.ndarray) -> bool:
+        """Start from this frame; False when it has too few corners."""
+        uv, _ = detect_features(image, max(self.o.grid_size // 2, 10), self.o.fast_threshold, border=self.o.feature_patch_size)
+        if len(uv) < self.o.init_min_inliers:
+            self.reset()
+            return False
+        self.first_index = index
+        self.uv0 = uv
+        self.uv_cur = uv.copy()
+        self.prev_img = np.ascontiguousarray(image, dtype=np.uint8)
+        self.n_frames = 0
+        return True
+
+    def add_frame(self, image: np.ndarray) -> TwoViewResult | None:
+        """Track into a new frame; the result once initialisation succeeds, else None."""
+        img = np.ascontiguousarray(image, dtype=np.uint8)
+        self.n_frames += 1
+        p0 = self.uv_cur.astype(np.float32).reshape(-1, 1, 2)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(
+            self.prev_img, img, p0, None, winSize=(21, 21), maxLevel=3,
+            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+        )
+        if p1 is None:
+            self.reset()
+            return None
+        p1 = p1.reshape(-1, 2).astype(float)
+        ok = (st.reshape(-1) == 1) & self.camera.in_image(p1, border=self.o.feature_patch_size)
+        self.uv0, self.uv_cur, self.prev_img = self.uv0[ok], p1[ok], img
+        if len(self.uv0) < self.o.init_min_inliers:
+            self.reset()
+            return None
+        disparity = float(np.median(np.linalg.norm(self.uv_cur - self.uv0, axis=1)))
+        if disparity < self.o.init_min_disparity:
+            return None
+        return self._solve()
+
+    def _solve(self) -> TwoViewResult | None:
+        cv2.setRNGSeed(int(self.o.rng_seed))
+        K = self.camera.K
+        E, mask = cv2.findEssentialMat(
+            self.uv0, self.uv_cur, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh
+        )
+        if E is None or E.shape != (3, 3):
+            return None
+        n_in, R, t, mask2 = cv2.recoverPose(E, self.uv0, self.uv_cur, K, mask=mask.copy())
+        inl = mask2.reshape(-1).astype(bool)
+        if inl.sum() < self.o.init_min_inliers:
+            return None
+        T_1_0 = np.eye(4)
+        T_1_0[:3, :3] = R
+        T_1_0[:3, 3] = t.reshape(3)
+        P0 = K @ np.eye(3, 4)
+        P1 = K @ T_1_0[:3]
+        X = cv2.triangulatePoints(P0, P1, self.uv0[inl].T, self.uv_cur[inl].T)
+        X = (X[:3] / X[3]).T
+        X1 = X @ R.T + t.reshape(3)
+        good = (X[:, 2] > 0) & (X1[:, 2] > 0)
+        # reprojection check and sufficient parallax
+        e0 = np.linalg.norm(self.camera.project(np.where(good[:, None], X, 1.0)) - self.uv0[inl], axis=1)
+        e1 = np.linalg.norm(self.camera.project(np.where(good[:, None], X1, 1.0)) - self.uv_cur[inl], axis=1)
+        good &= (e0 < 2.0) & (e1 < 2.0)
+        if good.sum() < self.o.init_min_inliers:
+            return None
+        X, uv0, uv1 = X[good], self.uv0[inl][good], self.uv_cur[inl][good]
+        scale = 1.0 / float(np.median(X[:, 2]))
+        T_1_0[:3, 3] *= scale
+        return TwoViewResult(T_1_0, uv0, uv1, X * scale)

@@ -1,0 +1,201 @@
+"""Options of the semi-direct front end (one dataclass, documented defaults).
+
+Defaults follow rpg_svo's ``config.cpp`` / ``DepthFilter::Options`` where SVO
+has the parameter, and CNN-SVO (Loo et al., ICRA 2019) for the depth-prior
+seed initialisation. Pixel quantities are at pyramid level 0 unless a field
+says otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from dsnvo.core.errors import ConfigError
+
+SEED_RULES = ("cnn", "provider", "none")
+ROBUST_KERNELS = ("tukey", "huber")
+
+
+@dataclass
+class FrontendOptions:
+    """Every front-end parameter.
+
+    Pyramid and sparse image alignment (Forster et al. 2014, sec. IV-A)
+    -------------------------------------------------------------------
+    n_pyr_levels : pyramid levels (level 0 = full image), each a 2x2 box
+        half-sampling of the previous one.
+    align_max_level, align_min_level : coarsest / finest level of sparse
+        image alignment (coarse to fine, both inclusive).
+    align_patch_size : side of the square patch (px at the level) whose
+        photometric error sparse alignment minimises (SVO: 4).
+    align_max_iter : Gauss-Newton iterations per level.
+    align_eps : stop a level when the update norm (xi, 6-vector) is below this.
+    align_max_points : at most this many reference features are used (evenly
+        subsampled), bounding the cost per frame.
+    align_affine_brightness : estimate gain and bias (I_cur = g I_ref + b) so
+        exposure changes do not break tracking.
+
+    Reprojection and feature alignment (sec. IV-B)
+    ----------------------------------------------
+    grid_size : cell side in px; one feature per cell is matched.
+    max_features : maximum number of matched features per frame.
+    reproject_n_keyframes : candidates come from the map points of this many
+        nearest active keyframes only.
+    feature_patch_size : side of the patch of 2-D feature alignment (SVO: 8).
+    feature_align_max_iter : iterations of the 2-D inverse-compositional alignment.
+    feature_align_max_shift : a match that moved farther than this from its
+        prediction (px at level 0) is rejected.
+    point_max_failures : a map point that failed to match this many times more
+        often than it succeeded is deleted.
+
+    Pose and structure optimisation (sec. IV-C)
+    --------------------------------------------
+    pose_max_iter : Gauss-Newton iterations of motion-only optimisation.
+    robust_kernel : "tukey" or "huber" weights on reprojection errors,
+        scale from the median absolute deviation (MAD).
+    pose_outlier_px : reprojection error (px at level 0, times 2**level of the
+        measurement) above which a match is an outlier after optimisation.
+    structure_n_points : points whose position is refined from all their
+        observations after each frame (SVO: 20).
+    structure_max_iter : Gauss-Newton iterations per refined point.
+
+    Keyframes and mapping (sec. V)
+    ------------------------------
+    kf_min_dist : a new keyframe is taken when the camera is farther than this
+        fraction of the mean scene depth from every nearby keyframe (SVO
+        ``kfselect_mindist``).
+    kf_min_tracked : ... or when fewer features than this are tracked.
+    kf_window : active keyframes kept in the map (older ones and their points
+        are retired), so the cost per frame stays flat on long runs.
+    fast_threshold : FAST-9 intensity threshold (grey levels).
+    detect_levels : FAST corners are detected on pyramid levels 0..detect_levels-1.
+    min_feature_score : corners weaker than this Shi-Tomasi score are ignored.
+
+    Depth filter (Vogiatzis & Hernandez 2011 as in SVO; CNN-SVO seeds)
+    ------------------------------------------------------------------
+    seed_rule : "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO), "provider"
+        (the provider's depth sigma propagated, sigma_rho = sigma_d / d**2;
+        falls back to "cnn" where the provider has no sigma) or "none" (SVO's
+        default: mu = 1 / median scene depth, sigma = z_range / 6, depth ignored).
+    seed_cnn_divisor : divisor of the CNN-SVO rule (6).
+    seed_a0, seed_b0 : initial Beta parameters (inlier / outlier evidence).
+    seed_convergence : a seed converges when sigma_rho < z_range / this (SVO: 200) ...
+    seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
+        uncertainty; SVO's absolute rule alone is too strict for the short
+        baselines of forward motion, where near points rarely reach it).
+    depth_sample_radius : the predicted depth of a corner is the minimum over a
+        (2r+1)^2 window (px): corners lie on occluding contours and belong to
+        the nearer surface.
+    seed_max_kf_age : seeds of keyframes older than this many keyframes are dropped.
+    seed_px_noise : measurement noise of the epipolar match (px, level 0).
+    seed_zmssd_thresh : best ZMSSD per pixel of the epipolar search above which
+        the search fails (grey levels squared).
+    seed_max_epi_length : longest epipolar segment searched (px at the search level).
+    seed_epi_step : step along the epipolar segment (px at the search level).
+    n_backward_keyframes : a new keyframe's seeds are also updated from this
+        many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
+    seed_max_per_frame : at most this many seeds are updated per frame.
+
+    Tracking quality and recovery
+    -----------------------------
+    quality_min_good : at least this many inliers for GOOD.
+    quality_min_tracked : fewer inliers than this is LOST.
+    quality_max_drop : relative drop of inliers from the previous frame above
+        which the frame is WEAK.
+    reloc_n_keyframes : relocalisation tries this many recent keyframes.
+    init_min_disparity : two-view initialisation (no depth) waits for this median
+        feature disparity (px, level 0).
+    init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
+    init_ransac_thresh : RANSAC threshold of the essential matrix (px).
+    init_max_frames : give up a two-view attempt after this many frames and
+        restart it from the current frame.
+    rng_seed : seed of OpenCV's RANSAC (cv2.setRNGSeed): runs are reproducible.
+    """
+
+    # pyramid / sparse alignment
+    n_pyr_levels: int = 5
+    align_max_level: int = 4
+    align_min_level: int = 2
+    align_patch_size: int = 4
+    align_max_iter: int = 30
+    align_eps: float = 1e-6
+    align_max_points: int = 300
+    align_affine_brightness: bool = True
+    # reprojection / feature alignment
+    grid_size: int = 30
+    max_features: int = 200
+    reproject_n_keyframes: int = 5
+    feature_patch_size: int = 8
+    feature_align_max_iter: int = 10
+    feature_align_max_shift: float = 6.0
+    point_max_failures: int = 12
+    # pose / structure
+    pose_max_iter: int = 10
+    robust_kernel: str = "tukey"
+    pose_outlier_px: float = 2.0
+    structure_n_points: int = 20
+    structure_max_iter: int = 5
+    # keyframes / features
+    kf_min_dist: float = 0.12
+    kf_min_tracked: int = 80
+    kf_window: int = 10
+    fast_threshold: int = 15
+    detect_levels: int = 1
+    min_feature_score: float = 5.0
+    # depth filter
+    seed_rule: str = "cnn"
+    seed_cnn_divisor: float = 6.0
+    seed_a0: float = 10.0
+    seed_b0: float = 10.0
+    seed_convergence: float = 200.0
+    seed_convergence_rel: float = 0.03
+    depth_sample_radius: int = 0
+    seed_max_kf_age: int = 3
+    seed_px_noise: float = 1.0
+    seed_zmssd_thresh: float = 2000.0
+    seed_max_epi_length: float = 60.0
+    seed_epi_step: float = 0.7
+    n_backward_keyframes: int = 2
+    seed_max_per_frame: int = 600
+    # quality / recovery
+    quality_min_good: int = 50
+    quality_min_tracked: int = 20
+    quality_max_drop: float = 0.6
+    reloc_n_keyframes: int = 3
+    init_min_disparity: float = 20.0
+    init_min_inliers: int = 50
+    init_ransac_thresh: float = 1.0
+    init_max_frames: int = 30
+    rng_seed: int = 0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` on an inconsistent value."""
+        if self.n_pyr_levels < 1:
+            raise ConfigError("frontend.n_pyr_levels must be >= 1")
+        if not (0 <= self.align_min_level <= self.align_max_level < self.n_pyr_levels):
+            raise ConfigError(
+                "frontend: need 0 <= align_min_level <= align_max_level < n_pyr_levels, got "
+                f"{self.align_min_level}, {self.align_max_level}, {self.n_pyr_levels}"
+            )
+        if self.align_patch_size < 2 or self.align_patch_size % 2:
+            raise ConfigError("frontend.align_patch_size must be even and >= 2")
+        if self.feature_patch_size < 4 or self.feature_patch_size % 2:
+            raise ConfigError("frontend.feature_patch_size must be even and >= 4")
+        if self.seed_rule not in SEED_RULES:
+            raise ConfigError(f"frontend.seed_rule must be one of {SEED_RULES}, got {self.seed_rule!r}")
+        if self.robust_kernel not in ROBUST_KERNELS:
+            raise ConfigError(f"frontend.robust_kernel must be one of {ROBUST_KERNELS}, got {self.robust_kernel!r}")
+        for name in ("grid_size", "max_features", "kf_window", "align_max_iter", "pose_max_iter"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"frontend.{name} must be >= 1")
+        if self.kf_window < 3:
+            raise ConfigError("frontend.kf_window must be >= 3")
+        if self.quality_min_tracked > self.quality_min_good:
+            raise ConfigError("frontend.quality_min_tracked must be <= quality_min_good")
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]

@@ -1,0 +1,117 @@
+"""Motion-only and structure-only optimisation (Forster et al. 2014, sec. IV-C).
+
+Pose: Gauss-Newton on the reprojection errors of the matched features,
+
+    T_c_w* = argmin sum_i w_i || (u_i - pi(T_c_w p_i)) / 2**l_i ||^2,
+
+with Tukey or Huber IRLS weights ``w_i`` at a scale from the median absolute
+deviation of the errors (SVO ``pose_optimizer``), left update
+``T_c_w <- exp(delta) T_c_w``, tangent order (rho, phi).
+Structure: the same Gauss-Newton on a point's position from all its observations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.lie import SE3
+
+from .sparse_align import _proj_jacobian, mad_scale, robust_weights
+
+
+@dataclass
+class PoseResult:
+    T_c_w: np.ndarray  #: (4, 4) world-to-camera
+    inliers: np.ndarray  #: (N,) bool
+    rms_px: float  #: RMS level-normalised error of the inliers (px)
+    iterations: int
+
+
+def optimize_pose(
+    T_c_w: np.ndarray,
+    points_w: np.ndarray,
+    uv: np.ndarray,
+    level: np.ndarray,
+    camera: PinholeCamera,
+    kernel: str = "tukey",
+    max_iter: int = 10,
+    outlier_px: float = 2.0,
+) -> PoseResult:
+    """Refine ``T_c_w`` (4, 4) from world points (N, 3) and their level-0 pixels (N, 2)."""
+    T = np.array(T_c_w, dtype=float)
+    n = len(points_w)
+    if n < 6:
+        return PoseResult(T, np.zeros(n, bool), np.inf, 0)
+    s = 1.0 / (2.0 ** np.asarray(level, float))
+    it = 0
+    for it in range(1, max_iter + 1):
+        pc = points_w @ T[:3, :3].T + T[:3, 3]
+        front = pc[:, 2] > 1e-6
+        pcs = np.where(front[:, None], pc, np.array([0.0, 0.0, 1.0]))
+        e = (uv - camera.project(pcs)) * s[:, None]
+        enorm = np.linalg.norm(e, axis=1)
+        scale = mad_scale(enorm[front], 0.5)
+        w = robust_weights(enorm, kernel, scale) * front
+        J = -_proj_jacobian(pcs, camera.fx, camera.fy) * s[:, None, None]  # d e / d delta
+        Jw = J * w[:, None, None]
+        H = np.einsum("nij,nik->jk", Jw, J)
+        g = np.einsum("nij,ni->j", Jw, e)
+        try:
+            delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            break
+        T = SE3.exp(delta).matrix() @ T
+        if float(np.linalg.norm(delta)) < 1e-9:
+            break
+    pc = points_w @ T[:3, :3].T + T[:3, 3]
+    front = pc[:, 2] > 1e-6
+    pcs = np.where(front[:, None], pc, np.array([0.0, 0.0, 1.0]))
+    err = np.linalg.norm((uv - camera.project(pcs)) * s[:, None], axis=1)
+    inl = front & (err < outlier_px)
+    rms = float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else np.inf
+    return PoseResult(T, inl, rms, it)
+
+
+def optimize_point(
+    p_w: np.ndarray,
+    T_c_w: np.ndarray,
+    uv: np.ndarray,
+    level: np.ndarray,
+    camera: PinholeCamera,
+    max_iter: int = 5,
+) -> np.ndarray:
+    """Refine one world point (3,) from K observations: camera poses (K, 4, 4) ``T_c_w``, pixels (K, 2)."""
+    p = np.array(p_w, dtype=float)
+    s = 1.0 / (2.0 ** np.asarray(level, float))
+    R = T_c_w[:, :3, :3]
+    t = T_c_w[:, :3, 3]
+    last = np.inf
+    for _ in range(max_iter):
+        pc = np.einsum("kij,j->ki", R, p) + t
+        if np.any(pc[:, 2] <= 1e-6):
+            return np.array(p_w, dtype=float)
+        e = (uv - camera.project(pc)) * s[:, None]
+        chi2 = float(np.sum(e * e))
+        if chi2 > last:
+            break
+        last = chi2
+        x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
+        Jpi = np.zeros((len(pc), 2, 3))
+        Jpi[:, 0, 0] = camera.fx / z
+        Jpi[:, 0, 2] = -camera.fx * x / z**2
+        Jpi[:, 1, 1] = camera.fy / z
+        Jpi[:, 1, 2] = -camera.fy * y / z**2
+        J = -np.einsum("kij,kjl->kil", Jpi, R) * s[:, None, None]
+        H = np.einsum("kij,kil->jl", J, J)
+        g = np.einsum("kij,ki->j", J, e)
+        try:
+            d = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            break
+        p = p + d
+        if float(np.linalg.norm(d)) < 1e-9:
+            break
+    return p

@@ -1,0 +1,123 @@
+"""Map reprojection and feature alignment (Forster et al. 2014, sec. IV-B; SVO ``reprojector``).
+
+The map points seen by the nearest active keyframes are projected into the
+current frame with the pose of sparse image alignment, bucketed into a grid
+of ``grid_size`` px cells, and in every cell the best candidate (most
+observations) is refined by 2-D feature alignment against its closest-view
+keyframe; a cell whose candidate fails tries the next one (at most 3 per
+cell), so at most one feature per cell and ``max_features`` in total are matched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+
+from .features import cell_index
+from .map import Map, inv_T, transform
+from .matcher import align_features
+from .options import FrontendOptions
+
+
+@dataclass
+class Matches:
+    pid: np.ndarray  #: (K,) point ids
+    uv: np.ndarray  #: (K, 2) level-0 pixels in the current frame
+    level: np.ndarray  #: (K,) pyramid level the match was made at
+    n_candidates: int
+
+
+def _empty(n: int = 0) -> Matches:
+    return Matches(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), n)
+
+
+def reproject_and_match(
+    cur_pyr: list[np.ndarray], camera: PinholeCamera, T_w_cur: np.ndarray, map_: Map, options: FrontendOptions
+) -> Matches:
+    """Match map points in the current frame (pose ``T_w_cur`` (4, 4) from sparse alignment)."""
+    o = options
+    kfs = [k for k in map_.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes) if k.pyr is not None]
+    if not kfs:
+        return _empty()
+    pids = sorted(set().union(*[k.point_ids for k in kfs]))
+    pids = np.array([p for p in pids if p in map_.points], np.int64)
+    if len(pids) == 0:
+        return _empty()
+    pos = map_.positions(pids)
+    T_cur_w = inv_T(T_w_cur)
+    pc = transform(T_cur_w, pos)
+    front = pc[:, 2] > 1e-6
+    uv = camera.project(np.where(front[:, None], pc, 1.0))
+    vis = front & camera.in_image(uv, border=o.feature_patch_size)
+    pids, pos, uv = pids[vis], pos[vis], uv[vis]
+    n_cand = len(pids)
+    if n_cand == 0:
+        return _empty()
+    # reference observation: the active keyframe with the closest viewing direction
+    active = [k for k in map_.keyframes.values() if k.pyr is not None]
+    ref_ids = {k.id: i for i, k in enumerate(active)}
+    centres = np.array([k.centre for k in active])
+    cur_c = T_w_cur[:3, 3]
+    ref_index = np.full(n_cand, -1, np.int64)
+    ref_uv = np.zeros((n_cand, 2))
+    n_obs = np.zeros(n_cand, np.int64)
+    for i, pid in enumerate(pids):
+        p = map_.points[int(pid)]
+        ks = [k for k in p.obs if k in ref_ids]
+        if not ks:
+            continue
+        n_obs[i] = len(p.obs)
+        if len(ks) == 1:
+            best = ks[0]
+        else:
+            d_cur = cur_c - p.pos
+            d_cur /= np.linalg.norm(d_cur) + 1e-12
+            d_k = centres[[ref_ids[k] for k in ks]] - p.pos
+            d_k /= np.linalg.norm(d_k, axis=1, keepdims=True) + 1e-12
+            best = ks[int(np.argmax(d_k @ d_cur))]
+        ref_index[i] = ref_ids[best]
+        ref_uv[i] = p.obs[best][0]
+    has = ref_index >= 0
+    pids, pos, uv, ref_index, ref_uv, n_obs = pids[has], pos[has], uv[has], ref_index[has], ref_uv[has], n_obs[has]
+    cells = cell_index(uv, camera.width, camera.height, o.grid_size)
+    order = np.lexsort((pids, -n_obs, cells))  # per cell: most observations first, then oldest
+    cells_o = cells[order]
+    rank = np.zeros(len(order), np.int64)
+    if len(order) > 1:
+        start = np.r_[0, np.flatnonzero(cells_o[1:] != cells_o[:-1]) + 1]
+        run = np.diff(np.r_[start, len(order)])
+        rank = np.arange(len(order)) - np.repeat(start, run)
+    imgs = [k.pyr[0] for k in active]
+    poses = [k.T_w_c for k in active]
+    done = set()
+    out_pid, out_uv, out_lev = [], [], []
+    failed = []
+    for r in range(3):
+        sel = order[(rank == r) & ~np.isin(cells_o, list(done))] if done else order[rank == r]
+        if len(sel) == 0:
+            break
+        m_uv, m_lev, ok = align_features(
+            cur_pyr, camera, T_cur_w, imgs, poses, ref_index[sel], ref_uv[sel], pos[sel],
+            o.feature_patch_size, o.feature_align_max_iter, o.n_pyr_levels - 1, o.feature_align_max_shift,
+        )
+        out_pid.append(pids[sel][ok])
+        out_uv.append(m_uv[ok])
+        out_lev.append(m_lev[ok])
+        failed.append(pids[sel][~ok])
+        done.update(cells[sel][ok].tolist())
+    pid_m = np.concatenate(out_pid) if out_pid else np.zeros(0, np.int64)
+    uv_m = np.concatenate(out_uv) if out_uv else np.zeros((0, 2))
+    lev_m = np.concatenate(out_lev) if out_lev else np.zeros(0, np.int64)
+    for pid in np.concatenate(failed) if failed else []:
+        p = map_.points.get(int(pid))
+        if p is not None:
+            p.n_failed += 1
+            if p.n_failed > o.point_max_failures and p.n_failed > 2 * p.n_found:
+                map_.remove_point(int(pid))
+    if len(pid_m) > o.max_features:
+        keep = np.linspace(0, len(pid_m) - 1, o.max_features).round().astype(int)
+        pid_m, uv_m, lev_m = pid_m[keep], uv_m[keep], lev_m[keep]
+    return Matches(pid_m, uv_m, lev_m, n_cand)

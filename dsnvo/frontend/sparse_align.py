@@ -1,0 +1,176 @@
+"""Sparse model-based image alignment (Forster et al., ICRA 2014, sec. IV-A, eqs. 4-7).
+
+Finds ``T_cur_ref`` minimising the photometric error of small patches around
+reference features of known depth,
+
+    sum_i sum_{o in patch} rho( I_cur(pi(T_cur_ref p_i) + o) - (g I_ref(u_i + o) + b) ),
+
+by inverse-compositional Gauss-Newton (the Jacobian is evaluated once at the
+reference, eq. 7), coarse to fine over pyramid levels. The affine brightness
+parameters (gain ``g``, bias ``b``) are estimated jointly, so an exposure
+change between the frames does not bias the motion. Update rule:
+``T_cur_ref <- T_cur_ref * exp(-delta_xi)``, ``g += delta_g``, ``b += delta_b``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.lie import SE3
+
+from ._kernels import sample_bilinear
+from .options import FrontendOptions
+from .pyramid import to_level
+
+
+@dataclass
+class AlignResult:
+    T_cur_ref: np.ndarray  #: (4, 4)
+    gain: float
+    bias: float
+    n_used: int  #: reference features used at the finest level
+    chi2: float  #: mean weighted squared residual (grey levels^2) at the finest level
+    iterations: int
+
+
+def robust_weights(r: np.ndarray, kernel: str, scale: float) -> np.ndarray:
+    """IRLS weights of residuals ``r`` for a Tukey (c = 4.685) or Huber (k = 1.345) kernel at ``scale``."""
+    x = np.abs(r) / max(scale, 1e-9)
+    if kernel == "tukey":
+        c = 4.685
+        w = (1.0 - (x / c) ** 2) ** 2
+        w[x > c] = 0.0
+        return w
+    k = 1.345
+    return np.where(x <= k, 1.0, k / np.maximum(x, 1e-12))
+
+
+def mad_scale(r: np.ndarray, floor: float) -> float:
+    """Robust standard deviation 1.4826 * median(|r|), at least ``floor``."""
+    if len(r) == 0:
+        return floor
+    return max(1.4826 * float(np.median(np.abs(r))), floor)
+
+
+def _proj_jacobian(p: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """(N, 2, 6) d pi(exp(xi) p) / d xi at xi = 0, tangent order (rho, phi)."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    zi = 1.0 / z
+    zi2 = zi * zi
+    J = np.zeros((len(p), 2, 6))
+    J[:, 0, 0] = fx * zi
+    J[:, 0, 2] = -fx * x * zi2
+    J[:, 0, 3] = -fx * x * y * zi2
+    J[:, 0, 4] = fx * (1.0 + x * x * zi2)
+    J[:, 0, 5] = -fx * y * zi
+    J[:, 1, 1] = fy * zi
+    J[:, 1, 2] = -fy * y * zi2
+    J[:, 1, 3] = -fy * (1.0 + y * y * zi2)
+    J[:, 1, 4] = fy * x * y * zi2
+    J[:, 1, 5] = fy * x * zi
+    return J
+
+
+def sparse_align(
+    ref_pyr: list[np.ndarray],
+    cur_pyr: list[np.ndarray],
+    camera: PinholeCamera,
+    ref_uv: np.ndarray,
+    ref_points: np.ndarray,
+    T_cur_ref: np.ndarray,
+    options: FrontendOptions,
+) -> AlignResult:
+    """Align the current image to the reference features.
+
+    ref_pyr, cur_pyr : pyramids (float32, level 0 first) of the two images.
+    ref_uv : (N, 2) level-0 pixels of the reference features.
+    ref_points : (N, 3) the features' 3-D points in the reference camera frame (metres or map units).
+    T_cur_ref : (4, 4) initial guess (e.g. constant velocity).
+    Returns the refined transform and brightness parameters.
+    """
+    o = options
+    T = np.array(T_cur_ref, dtype=float)
+    gain, bias = 1.0, 0.0
+    if len(ref_uv) > o.align_max_points:
+        sel = np.linspace(0, len(ref_uv) - 1, o.align_max_points).round().astype(int)
+        ref_uv, ref_points = ref_uv[sel], ref_points[sel]
+    ok = ref_points[:, 2] > 1e-6
+    ref_uv, ref_points = ref_uv[ok], ref_points[ok]
+    P = o.align_patch_size
+    offs = np.arange(P) - (P - 1) * 0.5
+    ox, oy = np.meshgrid(offs, offs)
+    ox, oy = ox.ravel(), oy.ravel()
+    npx = len(ox)
+    n_used, chi2, total_iter = 0, np.inf, 0
+    for level in range(o.align_max_level, o.align_min_level - 1, -1):
+        cam = camera.pyramid_level(level)
+        img_r, img_c = ref_pyr[level], cur_pyr[level]
+        c = to_level(ref_uv, level)
+        xs = (c[:, :1] + ox[None]).ravel()
+        ys = (c[:, 1:] + oy[None]).ravel()
+        R = sample_bilinear(img_r, xs, ys)
+        gx = 0.5 * (sample_bilinear(img_r, xs + 1.0, ys) - sample_bilinear(img_r, xs - 1.0, ys))
+        gy = 0.5 * (sample_bilinear(img_r, xs, ys + 1.0) - sample_bilinear(img_r, xs, ys - 1.0))
+        good = np.isfinite(R) & np.isfinite(gx) & np.isfinite(gy)
+        good_pt = good.reshape(-1, npx).all(axis=1)
+        if good_pt.sum() < 6:
+            continue
+        pts = ref_points[good_pt]
+        sel = np.repeat(good_pt, npx)
+        R, gx, gy = R[sel], gx[sel], gy[sel]
+        Jp = _proj_jacobian(pts, cam.fx, cam.fy)  # (n, 2, 6)
+        JI = (gx.reshape(-1, npx, 1) * Jp[:, None, 0, :] + gy.reshape(-1, npx, 1) * Jp[:, None, 1, :]).reshape(-1, 6)
+        oxr = np.tile(ox, len(pts))
+        oyr = np.tile(oy, len(pts))
+        prev_cost = np.inf
+        prev_state = (T.copy(), gain, bias)
+        for it in range(o.align_max_iter):
+            total_iter += 1
+            pc = pts @ T[:3, :3].T + T[:3, 3]
+            zpos = pc[:, 2] > 1e-6
+            zs = np.where(zpos, pc[:, 2], 1.0)
+            u = cam.fx * pc[:, 0] / zs + cam.cx
+            v = cam.fy * pc[:, 1] / zs + cam.cy
+            C = sample_bilinear(img_c, np.repeat(u, npx) + oxr, np.repeat(v, npx) + oyr)
+            valid = np.isfinite(C) & np.repeat(zpos, npx)
+            if valid.sum() < 6 * npx:
+                T, gain, bias = prev_state
+                break
+            e = C[valid] - (gain * R[valid] + bias)
+            scale = mad_scale(e, 1.0)
+            w = robust_weights(e, "huber", scale)
+            cost = float(np.sum(w * e * e) / max(valid.sum(), 1))
+            if cost > prev_cost:
+                T, gain, bias = prev_state
+                break
+            prev_cost = cost
+            prev_state = (T.copy(), gain, bias)
+            chi2 = cost
+            n_used = int(valid.reshape(-1, npx).all(axis=1).sum())
+            if o.align_affine_brightness:
+                A = np.empty((int(valid.sum()), 8))
+                A[:, :6] = gain * JI[valid]
+                A[:, 6] = R[valid]
+                A[:, 7] = 1.0
+            else:
+                A = gain * JI[valid]
+            Aw = A * w[:, None]
+            H = A.T @ Aw
+            g = Aw.T @ e
+            try:
+                delta = np.linalg.solve(H + 1e-9 * np.eye(len(H)), g)
+            except np.linalg.LinAlgError:
+                break
+            T = T @ SE3.exp(-delta[:6]).matrix()
+            if o.align_affine_brightness:
+                gain += delta[6]
+                bias += delta[7]
+            if float(np.linalg.norm(delta[:6])) < o.align_eps:
+                break
+    return AlignResult(T, float(gain), float(bias), n_used, float(chi2), total_iter)
+
+
+__all__ = ["AlignResult", "sparse_align", "robust_weights", "mad_scale"]

@@ -1,0 +1,524 @@
+"""Semi-direct monocular visual odometry with depth-prior seeds (SVO + CNN-SVO).
+
+:meth:`SemiDirectVO.process` follows SVO's ``FrameHandlerMono::processFrame``
+(Forster et al., ICRA 2014): sparse image alignment against the last frame
+(sec. IV-A), map reprojection and feature alignment (IV-B), motion-only pose
+optimisation and structure refinement (IV-C), then mapping: keyframe
+selection, new seeds, depth-filter updates, converged seeds become map points
+(sec. V). Seeds start from the predicted depth (CNN-SVO, Loo et al. 2019).
+On loss it relocalises against recent keyframes from a constant-velocity
+prior; when that fails it starts a new map (at once from the depth, or by a
+new two-view initialisation without depth) while the trajectory continues
+from the predicted pose. It never raises on bad tracking.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dsnvo.core.bundle import BAProblem, BAResult
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import DataError
+from dsnvo.core.types import DepthMap, Frame, TrackStatus
+
+from .depth_filter import DepthFilter
+from .features import detect_features
+from .initializer import TwoViewInitializer, init_from_depth, sample_depth
+from .map import DepthPrior, Keyframe, Map, inv_T, transform
+from .options import FrontendOptions
+from .pose_optimizer import optimize_point, optimize_pose
+from .pyramid import build_pyramid
+from .reprojector import reproject_and_match
+from .sparse_align import sparse_align
+
+
+@dataclass
+class FrameResult:
+    """Output of one frame.
+
+    T_w_c : (4, 4) camera-to-world pose (metres with depth, map units without).
+    n_tracked : inlier features after pose optimisation.
+    timings : seconds per stage (``pyramid``, ``align``, ``reproject``, ``pose``,
+        ``structure``, ``mapping``, ``init``).
+    """
+
+    index: int
+    timestamp: float
+    T_w_c: np.ndarray
+    status: TrackStatus
+    n_tracked: int
+    is_keyframe: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _LastFrame:
+    """The last tracked frame: reference of sparse image alignment."""
+
+    index: int
+    T_w_c: np.ndarray
+    pyr: list
+    uv: np.ndarray  #: (N, 2) level-0 pixels of its matched features
+    pid: np.ndarray  #: (N,) their point ids
+
+
+class SemiDirectVO:
+    """The front end. ``process`` one frame at a time, in order."""
+
+    def __init__(self, camera: PinholeCamera, options: FrontendOptions | None = None):
+        self.camera = camera
+        self.o = options if options is not None else FrontendOptions()
+        self.o.validate()
+        self.map = Map(self.o.kf_window)
+        self.df = DepthFilter(camera, self.o)
+        self.init = TwoViewInitializer(camera, self.o)
+        self._init_pyr: list | None = None
+        self._init_anchor = np.eye(4)
+        self._init_status = TrackStatus.INIT
+        self._init_step = 0.0  # metres per frame to give a re-initialised mono map
+        self.tracking = False
+        self.last: _LastFrame | None = None
+        self.T_w_last: np.ndarray | None = None  # last output pose (also dropped / lost frames)
+        self.velocity = np.eye(4)  # T_prev_last of the last two tracked output poses
+        self._last_tracked = False
+        self.n_last_inliers = 0
+        self.n_maps = 0
+        self._old_points: list[np.ndarray] = []
+        self._old_kf_poses: dict[int, np.ndarray] = {}
+
+    # ---------------------------------------------------------------- public API
+    def process(self, frame: Frame, depth: DepthMap | None) -> FrameResult:
+        """Track one frame (SVO processFrame) and update the map; never raises on tracking failure."""
+        img = np.asarray(frame.image)
+        if img.ndim != 2 or img.shape != (self.camera.height, self.camera.width):
+            raise DataError(
+                f"frame {frame.index}: image shape {img.shape} does not match the camera "
+                f"({self.camera.height}, {self.camera.width})"
+            )
+        if depth is not None and depth.shape != img.shape:
+            raise DataError(f"frame {frame.index}: depth shape {depth.shape} does not match the image {img.shape}")
+        tm: dict[str, float] = {}
+        t = time.perf_counter()
+        pyr = build_pyramid(img, self.o.n_pyr_levels)
+        tm["pyramid"] = time.perf_counter() - t
+        if self.tracking:
+            res = self._track(frame, pyr, depth, tm)
+        else:
+            res = self._initialise(frame, pyr, depth, tm)
+        if not np.all(np.isfinite(res.T_w_c)):  # never hand out a broken pose
+            res.T_w_c, res.status = self._predict(), TrackStatus.LOST
+        if self.T_w_last is not None and res.status.tracked and self._last_tracked:
+            self.velocity = inv_T(self.T_w_last) @ res.T_w_c
+        self._last_tracked = res.status.tracked
+        self.T_w_last = res.T_w_c.copy()
+        return res
+
+    def process_dropped(self, index: int, timestamp: float) -> FrameResult:
+        """A frame that could not be read: pose from constant velocity, status DROPPED."""
+        T = np.eye(4) if self.T_w_last is None else self.T_w_last @ self.velocity
+        self.T_w_last = T.copy()
+        return FrameResult(int(index), float(timestamp), T, TrackStatus.DROPPED, 0, False, {})
+
+    def map_points(self) -> np.ndarray:
+        """(N, 3) converged map points (world), of every map of the run."""
+        return np.concatenate(self._old_points + [self.map.all_points()], axis=0)
+
+    def keyframe_poses(self) -> dict[int, np.ndarray]:
+        """Frame index -> (4, 4) ``T_w_c`` of every keyframe of the run."""
+        out = dict(self._old_kf_poses)
+        out.update(self.map.all_keyframe_poses())
+        return out
+
+    # ---------------------------------------------------------------- tracking
+    def _predict(self) -> np.ndarray:
+        return np.eye(4) if self.T_w_last is None else self.T_w_last @ self.velocity
+
+    def _align_to(self, ref_T_w_c, ref_pyr, ref_uv, ref_pid, pyr, T_w_init):
+        """Sparse alignment of the current image against one reference; returns T_w_cur or None."""
+        keep = np.array([int(p) in self.map.points for p in ref_pid], bool) if len(ref_pid) else np.zeros(0, bool)
+        if keep.sum() < 6:
+            return None
+        pts = self.map.positions(ref_pid[keep])
+        p_ref = transform(inv_T(ref_T_w_c), pts)
+        T_cur_ref0 = inv_T(T_w_init) @ ref_T_w_c
+        al = sparse_align(ref_pyr, pyr, self.camera, ref_uv[keep], p_ref, T_cur_ref0, self.o)
+        if al.n_used < 6 or not np.all(np.isfinite(al.T_cur_ref)):
+            return None
+        return ref_T_w_c @ inv_T(al.T_cur_ref)
+
+    def _match_and_optimise(self, pyr, T_w_cur):
+        m = reproject_and_match(pyr, self.camera, T_w_cur, self.map, self.o)
+        if len(m.pid) < 6:
+            return None, m, None
+        pos = self.map.positions(m.pid)
+        pr = optimize_pose(inv_T(T_w_cur), pos, m.uv, m.level, self.camera, self.o.robust_kernel,
+                           self.o.pose_max_iter, self.o.pose_outlier_px)
+        if not np.all(np.isfinite(pr.T_c_w)):
+            return None, m, None
+        return inv_T(pr.T_c_w), m, pr
+
+    def _track(self, frame: Frame, pyr, depth, tm) -> FrameResult:
+        o = self.o
+        T_pred = self._predict()
+        t = time.perf_counter()
+        last = self.last
+        T_w_cur = self._align_to(last.T_w_c, last.pyr, last.uv, last.pid, pyr, T_pred)
+        if T_w_cur is None:
+            T_w_cur = T_pred
+        tm["align"] = time.perf_counter() - t
+        t = time.perf_counter()
+        T_opt, m, pr = self._match_and_optimise(pyr, T_w_cur)
+        tm["reproject+pose"] = time.perf_counter() - t
+        n_inl = 0 if pr is None else int(pr.inliers.sum())
+        status = TrackStatus.GOOD
+        if n_inl < o.quality_min_tracked:
+            t = time.perf_counter()
+            T_rel, m, pr = self._relocalise(pyr, T_pred)
+            tm["reloc"] = time.perf_counter() - t
+            if T_rel is None:
+                return self._start_new_map(frame, pyr, depth, T_pred, tm)
+            T_opt, n_inl, status = T_rel, int(pr.inliers.sum()), TrackStatus.RELOCALIZED
+        else:
+            if n_inl < o.quality_min_good or n_inl < (1.0 - o.quality_max_drop) * self.n_last_inliers:
+                status = TrackStatus.WEAK
+        T_w_cur = T_opt
+        inl = pr.inliers
+        pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
+        for p in pid:
+            self.map.points[int(p)].n_found += 1
+        t = time.perf_counter()
+        self._optimise_structure(frame.index, T_w_cur, pid, uv, lev)
+        tm["structure"] = time.perf_counter() - t
+        t = time.perf_counter()
+        is_kf = self._need_keyframe(T_w_cur, pid, n_inl)
+        if is_kf:
+            self._add_keyframe(frame.index, T_w_cur, pyr, depth, pid, uv, lev)
+        else:
+            self._absorb(self.df.update(pyr, T_w_cur, self.map.keyframes))
+        tm["mapping"] = time.perf_counter() - t
+        self.last = _LastFrame(frame.index, T_w_cur, pyr, uv, pid)
+        self.n_last_inliers = n_inl
+        return FrameResult(frame.index, frame.timestamp, T_w_cur, status, n_inl, is_kf, tm)
+
+    def _relocalise(self, pyr, T_pred):
+        """Try the recent keyframes with the constant-velocity prior (and zero motion)."""
+        o = self.o
+        kfs = list(self.map.keyframes.values())[-o.reloc_n_keyframes:][::-1]
+        priors = [T_pred] if self.T_w_last is None else [T_pred, self.T_w_last]
+        for kf in kfs:
+            if kf.pyr is None:
+                continue
+            pids = np.array(sorted(p for p in kf.point_ids if p in self.map.points), np.int64)
+            if len(pids) < 6:
+                continue
+            uv = np.array([self.map.points[int(p)].obs[kf.id][0] for p in pids])
+            for T0 in priors:
+                T_w = self._align_to(kf.T_w_c, kf.pyr, uv, pids, pyr, T0)
+                if T_w is None:
+                    continue
+                T_opt, m, pr = self._match_and_optimise(pyr, T_w)
+                if pr is not None and pr.inliers.sum() >= o.quality_min_good:
+                    return T_opt, m, pr
+        return None, None, None
+
+    def _optimise_structure(self, index: int, T_w_cur, pid, uv, lev) -> None:
+        """Refine the least recently refined points from all their keyframe observations and this frame."""
+        o = self.o
+        if o.structure_n_points <= 0 or len(pid) == 0:
+            return
+        last = np.array([self.map.points[int(p)].last_structure_frame for p in pid])
+        sel = np.lexsort((pid, last))[: o.structure_n_points]
+        T_cur_w = inv_T(T_w_cur)
+        for i in sel:
+            p = self.map.points[int(pid[i])]
+            p.last_structure_frame = index
+            obs = [(k, u, l) for k, (u, l) in p.obs.items() if k in self.map.keyframes]
+            if not obs:
+                continue
+            Ts = np.stack([inv_T(self.map.keyframes[k].T_w_c) for k, _, _ in obs] + [T_cur_w])
+            uvs = np.stack([u for _, u, _ in obs] + [uv[i]])
+            ls = np.array([l for _, _, l in obs] + [lev[i]])
+            p.pos = optimize_point(p.pos, Ts, uvs, ls, self.camera, o.structure_max_iter)
+
+    # ---------------------------------------------------------------- mapping
+    def _scene_depth(self, T_w_c, pid) -> tuple[float, float]:
+        if len(pid) == 0:
+            kf = self.map.last_keyframe
+            return (kf.depth_median, kf.depth_min) if kf else (1.0, 0.5)
+        z = transform(inv_T(T_w_c), self.map.positions(pid))[:, 2]
+        z = z[z > 0]
+        if len(z) == 0:
+            return 1.0, 0.5
+        return float(np.median(z)), float(np.min(z))
+
+    def _need_keyframe(self, T_w_cur, pid, n_inl) -> bool:
+        """SVO ``needNewKf``: far (relative to the scene depth) from every nearby keyframe, or few features."""
+        o = self.o
+        kf_last = self.map.last_keyframe
+        if kf_last is None:
+            return True
+        if n_inl < o.kf_min_tracked and self.last is not None and self.last.index != kf_last.id:
+            return True
+        d_med, _ = self._scene_depth(T_w_cur, pid)
+        T_cur_w = inv_T(T_w_cur)
+        for kf in self.map.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes):
+            rel = np.abs(transform(T_cur_w, kf.centre[None])[0]) / max(d_med, 1e-6)
+            if rel[0] < o.kf_min_dist and rel[1] < o.kf_min_dist * 0.8 and rel[2] < o.kf_min_dist * 1.3:
+                return False
+        return True
+
+    def _add_keyframe(self, index, T_w_c, pyr, depth, pid, uv, lev) -> Keyframe:
+        """New keyframe: observations of the tracked points, seeds at new corners, backward filtering."""
+        o = self.o
+        d_med, d_min = self._scene_depth(T_w_c, pid)
+        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        # the previous frames' seeds see this frame too
+        self._absorb(self.df.update(pyr, T_w_c, self.map.keyframes))
+        self.map.add_keyframe(kf)
+        self.df.remove_old(kf.seq)
+        for p, u, l in zip(pid, uv, lev):
+            self.map.add_observation(int(p), kf.id, u, int(l))
+        self._add_seeds(kf, pyr, depth, uv)
+        # backward filtering: update the new seeds from the previous keyframes
+        prev = [k for k in self.map.keyframes.values() if k.id != kf.id and k.pyr is not None]
+        for k in prev[-o.n_backward_keyframes:][::-1] if o.n_backward_keyframes > 0 else []:
+            self._absorb(self.df.update(k.pyr, k.T_w_c, self.map.keyframes, only_kf=kf.id))
+        return kf
+
+    def _add_seeds(self, kf: Keyframe, pyr, depth, occupied_uv) -> None:
+        o = self.o
+        uv_new, _ = detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied_uv, border=o.feature_patch_size)
+        if len(uv_new) == 0:
+            return
+        if depth is not None:
+            d, s = sample_depth(depth, uv_new, o.depth_sample_radius)
+            rule = o.seed_rule
+        else:
+            d, s, rule = None, None, "none"
+        self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, rule)
+
+    def _absorb(self, conv) -> None:
+        """Converged seeds become map points observed by their keyframe."""
+        for kid, u, p_ref, pd, ps in zip(conv.kf_id, conv.uv, conv.p_ref, conv.prior_depth, conv.prior_sigma):
+            kf = self.map.keyframes.get(int(kid))
+            if kf is None:
+                continue
+            prior = DepthPrior(kf.id, float(pd), float(ps)) if np.isfinite(pd) and np.isfinite(ps) else None
+            pt = self.map.new_point(transform(kf.T_w_c, p_ref[None])[0], prior)
+            self.map.add_observation(pt.id, kf.id, u, 0)
+
+    # ---------------------------------------------------------------- (re)initialisation
+    def _retire_map(self) -> None:
+        self._old_points.append(self.map.all_points())
+        self._old_kf_poses.update(self.map.all_keyframe_poses())
+        self.map = Map(self.o.kf_window)
+        self.df.clear()
+        self.tracking = False
+        self.last = None
+
+    def _map_from_depth(self, index, T_w_c, pyr, depth) -> int:
+        """Metric map at this frame from the depth; returns the number of points (0 = failed)."""
+        o = self.o
+        uv, d, s = init_from_depth(pyr[0], depth, self.camera, o)
+        if len(uv) < o.quality_min_good:
+            return 0
+        d_med, d_min = float(np.median(d)), float(np.min(d))
+        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        self.map.add_keyframe(kf)
+        pts_w = transform(T_w_c, self.camera.backproject(uv, d))
+        if s is not None and o.seed_rule == "provider":
+            sig = np.where(np.isfinite(s) & (s > 0), s, d / o.seed_cnn_divisor)
+        else:
+            sig = d / o.seed_cnn_divisor
+        pids = []
+        for pw, u, dd, ss in zip(pts_w, uv, d, sig):
+            pt = self.map.new_point(pw, DepthPrior(kf.id, float(dd), float(ss)))
+            self.map.add_observation(pt.id, kf.id, u, 0)
+            pids.append(pt.id)
+        self._add_seeds(kf, pyr, depth, uv)
+        self.last = _LastFrame(index, T_w_c.copy(), pyr, uv, np.array(pids, np.int64))
+        self.tracking = True
+        self.n_maps += 1
+        self.n_last_inliers = len(uv)
+        return len(uv)
+
+    def _start_new_map(self, frame, pyr, depth, T_pred, tm) -> FrameResult:
+        t = time.perf_counter()
+        self._retire_map()
+        if depth is not None and self._map_from_depth(frame.index, T_pred, pyr, depth):
+            tm["init"] = time.perf_counter() - t
+            return FrameResult(frame.index, frame.timestamp, T_pred, TrackStatus.NEW_MAP, self.n_last_inliers, True, tm)
+        # monocular: a new two-view initialisation starts here, the trajectory coasts meanwhile
+        self._init_anchor = T_pred.copy()
+        self._init_status = TrackStatus.NEW_MAP
+        self._init_step = float(np.linalg.norm(self.velocity[:3, 3]))
+        self.init.reset()
+        if self.init.add_first(frame.index, pyr[0]):
+            self._init_pyr = pyr
+        tm["init"] = time.perf_counter() - t
+        return FrameResult(frame.index, frame.timestamp, T_pred, TrackStatus.LOST, 0, False, tm)
+
+    def _initialise(self, frame: Frame, pyr, depth, tm) -> FrameResult:
+        t = time.perf_counter()
+        first = self.n_maps == 0 and self.T_w_last is None
+        T_here = np.eye(4) if first else self._predict()
+        if depth is not None:
+            if not first:
+                self._retire_map()
+            if self._map_from_depth(frame.index, T_here, pyr, depth):
+                tm["init"] = time.perf_counter() - t
+                st = TrackStatus.INIT if first else TrackStatus.NEW_MAP
+                return FrameResult(frame.index, frame.timestamp, T_here, st, self.n_last_inliers, True, tm)
+            tm["init"] = time.perf_counter() - t
+            return FrameResult(frame.index, frame.timestamp, T_here, TrackStatus.INIT if first else TrackStatus.LOST, 0, False, tm)
+        # two-view initialisation (no depth)
+        if not self.init.started:
+            if first:
+                self._init_anchor = np.eye(4)
+                self._init_status = TrackStatus.INIT
+                self._init_step = 0.0
+            else:
+                self._init_anchor = T_here.copy()
+            if self.init.add_first(frame.index, pyr[0]):
+                self._init_pyr = pyr
+            tm["init"] = time.perf_counter() - t
+            return FrameResult(frame.index, frame.timestamp, T_here, self._init_status if first else TrackStatus.LOST, 0, False, tm)
+        res = self.init.add_frame(pyr[0])
+        if res is None:
+            if self.init.n_frames > self.o.init_max_frames or not self.init.started:
+                self.init.reset()
+                self._init_anchor = T_here.copy() if not first else self._init_anchor
+                if self.init.add_first(frame.index, pyr[0]):
+                    self._init_pyr = pyr
+            tm["init"] = time.perf_counter() - t
+            st = TrackStatus.INIT if self.n_maps == 0 else TrackStatus.LOST
+            return FrameResult(frame.index, frame.timestamp, T_here, st, 0, False, tm)
+        T_1_0 = res.T_1_0.copy()
+        pts0 = res.points0.copy()
+        if self._init_step > 0:
+            # keep the scale of the previous map: the baseline is the distance coasted meanwhile
+            n = max(frame.index - self.init.first_index, 1)
+            s = self._init_step * n / max(float(np.linalg.norm(T_1_0[:3, 3])), 1e-9)
+            T_1_0[:3, 3] *= s
+            pts0 *= s
+        T_w0 = self._init_anchor
+        T_w1 = T_w0 @ inv_T(T_1_0)
+        kf0 = Keyframe(self.init.first_index, T_w0.copy(), self._init_pyr, None, set(), float(np.median(pts0[:, 2])), float(np.min(pts0[:, 2])))
+        self.map.add_keyframe(kf0)
+        pids = []
+        for pw, u0 in zip(transform(T_w0, pts0), res.uv0):
+            pt = self.map.new_point(pw)
+            self.map.add_observation(pt.id, kf0.id, u0, 0)
+            pids.append(pt.id)
+        pids = np.array(pids, np.int64)
+        pr = optimize_pose(inv_T(T_w1), self.map.positions(pids), res.uv1, np.zeros(len(pids), np.int64), self.camera,
+                           self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px)
+        d_med, d_min = self._scene_depth(T_w1, pids)
+        kf1 = Keyframe(frame.index, T_w1.copy(), pyr, None, set(), d_med, d_min)
+        self.map.add_keyframe(kf1)
+        for p, u1 in zip(pids, res.uv1):
+            self.map.add_observation(int(p), kf1.id, u1, 0)
+        self._add_seeds(kf0, self._init_pyr, None, res.uv0)
+        self._add_seeds(kf1, pyr, None, res.uv1)
+        self._init_pyr = None
+        self.init.reset()
+        self.last = _LastFrame(frame.index, T_w1.copy(), pyr, res.uv1, pids)
+        self.tracking = True
+        self.n_maps += 1
+        self.n_last_inliers = int(pr.inliers.sum())
+        tm["init"] = time.perf_counter() - t
+        st = TrackStatus.INIT if self._init_status == TrackStatus.INIT and self.n_maps == 1 else TrackStatus.NEW_MAP
+        return FrameResult(frame.index, frame.timestamp, T_w1, st, len(pids), True, tm)
+
+    # ---------------------------------------------------------------- back-end interface
+    def ba_problem(self, window: int = 10, depth_priors: bool = True) -> BAProblem | None:
+        """The last ``window`` keyframes, their points (>= 2 observations or fixed) and observations.
+
+        The 2 oldest keyframes of the window are fixed (gauge); points also seen
+        by keyframes outside the window are fixed. Depth priors: each point's
+        predicted z-depth in its first keyframe with its sigma (provider sigma or
+        d / 6, the CNN-SVO rule propagated to depth).
+        """
+        kfs = list(self.map.keyframes.values())[-max(int(window), 2):]
+        if len(kfs) < 2:
+            return None
+        kidx = {k.id: i for i, k in enumerate(kfs)}
+        pids = sorted(set().union(*[k.point_ids for k in kfs]))
+        point_ids, points, fixed = [], [], []
+        obs_kf, obs_pt, obs_uv, obs_lev = [], [], [], []
+        pri_pt, pri_kf, pri_d, pri_s = [], [], [], []
+        for pid in pids:
+            p = self.map.points.get(pid)
+            if p is None:
+                continue
+            inside = [k for k in p.obs if k in kidx]
+            outside = len(p.obs) > len(inside)
+            if not inside or (len(inside) < 2 and not outside):
+                continue
+            j = len(point_ids)
+            point_ids.append(pid)
+            points.append(p.pos)
+            fixed.append(outside)
+            for k in inside:
+                u, l = p.obs[k]
+                obs_kf.append(kidx[k])
+                obs_pt.append(j)
+                obs_uv.append(u)
+                obs_lev.append(l)
+            if depth_priors and p.prior is not None and p.prior.kf_id in kidx:
+                pri_pt.append(j)
+                pri_kf.append(kidx[p.prior.kf_id])
+                pri_d.append(p.prior.depth)
+                pri_s.append(p.prior.sigma)
+        if not point_ids:
+            return None
+        kf_fixed = np.zeros(len(kfs), bool)
+        kf_fixed[: min(2, len(kfs) - 1)] = True
+        return BAProblem(
+            camera=self.camera,
+            kf_ids=np.array([k.id for k in kfs]),
+            kf_poses=np.stack([k.T_w_c for k in kfs]),
+            kf_fixed=kf_fixed,
+            point_ids=np.array(point_ids),
+            points=np.array(points),
+            point_fixed=np.array(fixed),
+            obs_kf=np.array(obs_kf),
+            obs_point=np.array(obs_pt),
+            obs_uv=np.array(obs_uv).reshape(-1, 2),
+            obs_level=np.array(obs_lev),
+            prior_point=np.array(pri_pt),
+            prior_kf=np.array(pri_kf),
+            prior_depth=np.array(pri_d),
+            prior_sigma=np.array(pri_s),
+        )
+
+    def apply_ba(self, problem: BAProblem, result: BAResult) -> None:
+        """Write refined keyframe poses and points back; drop rejected observations / points;
+        re-anchor the last frame so its pose relative to the newest keyframe is kept."""
+        ref = self.map.last_keyframe
+        T_ref_old = None if ref is None else ref.T_w_c.copy()
+        for i, kid in enumerate(problem.kf_ids):
+            kf = self.map.keyframes.get(int(kid))
+            if kf is not None and not problem.kf_fixed[i]:
+                kf.T_w_c = np.array(result.kf_poses[i], dtype=float)
+        for j, pid in enumerate(problem.point_ids):
+            p = self.map.points.get(int(pid))
+            if p is None:
+                continue
+            if not result.point_valid[j]:
+                self.map.remove_point(int(pid))
+            elif not problem.point_fixed[j]:
+                p.pos = np.array(result.points[j], dtype=float)
+        for m in np.flatnonzero(~np.asarray(result.obs_inlier, bool)):
+            pid = int(problem.point_ids[problem.obs_point[m]])
+            kid = int(problem.kf_ids[problem.obs_kf[m]])
+            self.map.remove_observation(pid, kid)
+        if ref is not None and T_ref_old is not None:
+            D = ref.T_w_c @ inv_T(T_ref_old)
+            if self.T_w_last is not None:
+                self.T_w_last = D @ self.T_w_last
+            if self.last is not None:
+                self.last.T_w_c = D @ self.last.T_w_c
