@@ -45,8 +45,13 @@ def main() -> None:
         for i in idx:
             world.render_stereo(poses[i], cam)
         stereo = len(idx) / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for i in idx:
+            world._cast(poses[i], cam)
+        cast_ms = 1000 * (time.perf_counter() - t0) / len(idx)
         print(f"{w}x{h}: mono {mono:.2f} frames/s, stereo {stereo:.2f} frames/s ({len(idx)} frames, "
-              f"{os.cpu_count()} CPUs)")
+              f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}); Embree ray cast {cast_ms:.0f} ms, "
+              f"shading {1000 / mono - cast_ms:.0f} ms per image")
 
 
 if __name__ == "__main__":

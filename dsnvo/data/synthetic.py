@@ -6,9 +6,10 @@ poles, parked cars (boxes), trees (prism trunk + jittered sphere crown) and a
 sky. Each frame is rendered by casting one ray per pixel with
 ``open3d.t.geometry.RaycastingScene``; the hit's texture coordinates (metres,
 interpolated from per-vertex attributes with Embree's barycentric ``(u, v)``)
-drive procedural numpy shading: a 1/f ("pink", natural-image spectrum) noise
-tile sampled with bilinear ``cv2.remap`` plus brick, window, paving-slab and
-lane-marking patterns, lit by a Lambert sun + ambient term. Rays that hit
+drive procedural shading in one compiled (numba) per-pixel kernel: a 1/f
+("pink", natural-image spectrum) periodic noise tile sampled bilinearly (a
+blurred copy for distant, aliasing-prone hits) plus brick, window, paving-slab
+and lane-marking patterns, lit by a Lambert sun + ambient term. Rays that hit
 nothing are sky and get depth 0 (invalid, as in KITTI depth).
 
 Frames
@@ -415,24 +416,6 @@ def _periodic_blur(tile: np.ndarray, sigma: float) -> np.ndarray:
     return (out / max(float(out.std()), 1e-6)).astype(np.float32)
 
 
-def _sample_tile(tile: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Bilinear periodic lookup of ``tile`` at texel coords (u, v) (1-D arrays, any range)."""
-    n = tile.shape[0]
-    m = u.size
-    if m == 0:
-        return np.zeros(0, np.float32)
-    cols = 1024
-    rows = -(-m // cols)
-    pad = rows * cols - m
-    mu = np.mod(u.astype(np.float32), n)
-    mv = np.mod(v.astype(np.float32), n)
-    if pad:
-        mu = np.concatenate([mu, np.zeros(pad, np.float32)])
-        mv = np.concatenate([mv, np.zeros(pad, np.float32)])
-    out = cv2.remap(tile, mu.reshape(rows, cols), mv.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    return out.reshape(-1)[:m]
-
-
 # ------------------------------------------------------------------------------- world
 class StreetWorld:
     """Procedural street around a camera path, renderable by ray casting.
@@ -484,6 +467,7 @@ class StreetWorld:
         trng = np.random.default_rng([config.seed, 13])
         self._tile = _pink_tile(trng)
         self._tile_blur = _periodic_blur(self._tile, 3.0)
+        self._tile2 = np.ascontiguousarray(np.stack([self._tile, self._tile_blur], axis=-1))  # (n, n, 2)
         sun = np.array([0.4, -0.8, 0.35])
         self.sun = sun / np.linalg.norm(sun)  #: unit vector towards the sun, world frame
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=1)
@@ -718,7 +702,7 @@ class StreetWorld:
         _shade_kernel(
             t, prim, bary, nrm, dirs, self.triangles, self.vertex_uv, self.tri_material, self.tri_object,
             self.obj_albedo, self.obj_win_dx, self.obj_floor_h, self.obj_win_w, self.obj_brick, self.obj_offset,
-            self._tile, self._tile_blur, self.sun, float(camera.fx), float(self.road_half_width), out, depth,
+            self._tile2, self.sun, float(camera.fx), float(self.road_half_width), out, depth,
         )
         return out.reshape(H, W), depth.reshape(H, W)
 
@@ -728,9 +712,9 @@ _BASE_ALBEDO = np.array([85, 150, 170, 105, 0, 95, 120, 0, 40, 70, 80], np.float
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _samp(tile, u, v):
-    """Bilinear periodic lookup, texel coords (u = column, v = row)."""
-    n = tile.shape[0]
+def _samp2(tile2, u, v):
+    """Bilinear periodic lookup of both channels (fine, blurred) at texel coords (u = column, v = row)."""
+    n = tile2.shape[0]
     u = u - math.floor(u / n) * n
     v = v - math.floor(v / n) * n
     i0 = int(math.floor(u))
@@ -741,9 +725,13 @@ def _samp(tile, u, v):
     j0 %= n
     i1 = (i0 + 1) % n
     j1 = (j0 + 1) % n
-    a = tile[j0, i0] * (1 - fu) + tile[j0, i1] * fu
-    b = tile[j1, i0] * (1 - fu) + tile[j1, i1] * fu
-    return a * (1 - fv) + b * fv
+    w00 = (1 - fu) * (1 - fv)
+    w10 = fu * (1 - fv)
+    w01 = (1 - fu) * fv
+    w11 = fu * fv
+    a = w00 * tile2[j0, i0, 0] + w10 * tile2[j0, i1, 0] + w01 * tile2[j1, i0, 0] + w11 * tile2[j1, i1, 0]
+    b = w00 * tile2[j0, i0, 1] + w10 * tile2[j0, i1, 1] + w01 * tile2[j1, i0, 1] + w11 * tile2[j1, i1, 1]
+    return a, b
 
 
 @numba.njit(cache=True)
@@ -761,7 +749,7 @@ def _fill_rays(b, R, t, rays):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, error_model="numpy")
 def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
-                  tile, tile_blur, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
+                  tile2, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
     """Per-pixel procedural shading (see module docstring); writes ``out`` (grey) and ``depth`` (0 = sky)."""
     n = t.shape[0]
     for i in range(n):
@@ -773,7 +761,7 @@ def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o,
             up = -dy / dn
             e = min(max(up, 0.02), 1.0)
             den = dy - 1e-3
-            cl = _samp(tile_blur, dx / den * 40.0, dz / den * 40.0)
+            cl = _samp2(tile2, dx / den * 40.0, dz / den * 40.0)[1]
             cl = min(max(cl, -1.5), 2.5)
             out[i] = 215.0 - 55.0 * e + 10.0 * cl * min(e * 4.0, 1.0)
             continue
@@ -798,9 +786,8 @@ def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o,
         off = (obj % 97) * 37.0
         su = tu * scale + off
         sv = tv * scale
-        fine = _samp(tile, su, sv) if mip < 1.0 else 0.0
-        blur = _samp(tile_blur, su, sv) if mip > 0.0 else 0.0
-        coarse = _samp(tile_blur, tu * scale * 0.07 + 101.0, tv * scale * 0.07 + off)
+        fine, blur = _samp2(tile2, su, sv)
+        coarse = _samp2(tile2, tu * scale * 0.07 + 101.0, tv * scale * 0.07 + off)[1]
         noise = fine * (1 - mip) + blur * mip * 0.6
         if mat == M_FACADE or mat == M_CAR:
             alb = alb_o[obj]
