@@ -40,6 +40,10 @@ class ClassicalOptions:
         when fewer tracked features than this have a 3-D point.
     keyframe_every : ... or every this many frames.
     min_parallax_deg : triangulated points need at least this ray angle.
+    max_speed_ratio : a PnP pose that moved more than this many times the
+        previous frame's displacement is rejected (frame marked lost).
+    reinit_after_lost : after this many lost frames in a row a new map is
+        started by two-view initialisation (scale carried over from the last speed).
     """
 
     max_corners: int = 800
@@ -53,6 +57,8 @@ class ClassicalOptions:
     keyframe_min_tracked: int = 150
     keyframe_every: int = 5
     min_parallax_deg: float = 0.5
+    max_speed_ratio: float = 3.0
+    reinit_after_lost: int = 3
 
 
 class ClassicalVO:
@@ -73,7 +79,12 @@ class ClassicalVO:
         self.initialized = False
         self.T_w_c = np.eye(4)
         self.velocity = np.eye(4)  # T_prev_cur of the last frame
+        self.velocity_hold = np.eye(4)  # velocity frozen while re-initialising
         self.frames_since_kf = 0
+        self.lost_count = 0
+        self.good_speed = 0.0  # displacement of the last well-tracked frame
+        self.reinit_speed = 0.0  # metres/frame carried over a re-initialisation (0: first map)
+        self.init_anchor_frame = 0
 
     # ----------------------------------------------------------------- helpers
     def _detect(self, img: np.ndarray, mask_pts: np.ndarray) -> np.ndarray:
@@ -138,7 +149,8 @@ class ClassicalVO:
             T_a_w = np.linalg.inv(self.kf_pose[kf])
             P1 = self.K @ T_a_w[:3]
             X = cv2.triangulatePoints(P1, P2, self.anchor_uv[sel].T, self.pts[sel].astype(float).T)
-            X = (X[:3] / X[3]).T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                X = (X[:3] / X[3]).T
             za = (X @ T_a_w[:3, :3].T + T_a_w[:3, 3])[:, 2]
             zc = (X @ T_c_w[:3, :3].T + T_c_w[:3, 3])[:, 2]
             ca, cc = self.kf_pose[kf][:3, 3], T_w_c[:3, 3]
@@ -146,7 +158,7 @@ class ClassicalVO:
             cosang = np.sum(ra * rc, 1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rc, axis=1) + 1e-12)
             proj = self.camera.project(X @ T_c_w[:3, :3].T + T_c_w[:3, 3])
             err = np.linalg.norm(proj - self.pts[sel], axis=1)
-            good = (za > 0) & (zc > 0) & (cosang < np.cos(np.radians(self.opt.min_parallax_deg))) & (err < 2.0)
+            good = np.isfinite(X).all(1) & (za > 0) & (zc > 0) & (cosang < np.cos(np.radians(self.opt.min_parallax_deg))) & (err < 2.0)
             for i, X_i in zip(sel[good], X[good]):
                 self.pid[i] = len(self.points)
                 self.points.append(X_i)
@@ -176,6 +188,16 @@ class ClassicalVO:
             is_kf = status == TrackStatus.INIT
         else:
             status = self._track_pnp()
+            self.lost_count = self.lost_count + 1 if status == TrackStatus.LOST else 0
+            if self.lost_count >= self.opt.reinit_after_lost:
+                # Start a new map here; the next two-view initialisation keeps the last speed as scale.
+                self.reinit_speed = self.good_speed
+                self._reset_map(frame.index, img)
+                status = TrackStatus.NEW_MAP
+                self.velocity_hold = self.velocity.copy()
+                self.prev_img = img
+                return self._result(frame.index, frame.timestamp, status, 0, True,
+                                    {"classical": time.perf_counter() - t0})
             self.frames_since_kf += 1
             n3d = int((self.pid >= 0).sum())
             if n3d < self.opt.keyframe_min_tracked or self.frames_since_kf >= self.opt.keyframe_every:
@@ -186,18 +208,32 @@ class ClassicalVO:
                 self.frames_since_kf = 0
                 is_kf = True
         self.velocity = np.linalg.inv(T_prev) @ self.T_w_c
+        if status in (TrackStatus.GOOD, TrackStatus.WEAK) and self.initialized:
+            self.good_speed = float(np.linalg.norm(self.velocity[:3, 3]))
         self.prev_img = img
         return self._result(frame.index, frame.timestamp, status, int((self.pid >= 0).sum()), is_kf,
                             {"classical": time.perf_counter() - t0})
 
+    def _reset_map(self, frame_index: int, img: np.ndarray) -> None:
+        """Forget the map; the two-view initialisation restarts from this frame's pose."""
+        self.initialized = False
+        self.points = []
+        self._keep(np.zeros(len(self.pts), bool))
+        self.init_anchor_frame = frame_index
+        self.init_anchor_pose = self.T_w_c.copy()
+        self._new_keyframe(frame_index)
+        self.init_kf = len(self.kf_pose) - 1
+        self._add_tracks(img)
+
     def _try_initialize(self, frame_index: int, img: np.ndarray) -> TrackStatus:
-        sel = self.anchor_kf == 0
+        init_kf = getattr(self, "init_kf", 0)
+        if self.reinit_speed > 0:
+            # While re-initialising, the pose follows the last velocity.
+            self.T_w_c = self.T_w_c @ self.velocity_hold
+        sel = self.anchor_kf == init_kf
         if sel.sum() < 50:
             # Too few tracks survive: restart the initialisation from this frame.
-            self.kf_pose, self.kf_index = [], []
-            self._keep(np.zeros(len(self.pts), bool))
-            self._new_keyframe(frame_index)
-            self._add_tracks(img)
+            self._reset_map(frame_index, img)
             return TrackStatus.LOST
         a, b = self.anchor_uv[sel], self.pts[sel].astype(float)
         if np.median(np.linalg.norm(a - b, axis=1)) < self.opt.init_min_disparity:
@@ -209,8 +245,11 @@ class ClassicalVO:
         if int((inl2 > 0).sum()) < 30:
             return TrackStatus.WEAK
         T_c_w = np.eye(4)
-        T_c_w[:3, :3], T_c_w[:3, 3] = R, t.ravel()
-        self.T_w_c = self.kf_pose[0] @ np.linalg.inv(T_c_w)
+        scale = 1.0
+        if self.reinit_speed > 0:  # keep the previous map's scale: last speed x frames elapsed
+            scale = self.reinit_speed * max(frame_index - self.init_anchor_frame, 1)
+        T_c_w[:3, :3], T_c_w[:3, 3] = R, scale * t.ravel()
+        self.T_w_c = self.kf_pose[init_kf] @ np.linalg.inv(T_c_w)
         self._triangulate(self.T_w_c)
         if (self.pid >= 0).sum() < 30:
             return TrackStatus.WEAK
@@ -238,7 +277,14 @@ class ClassicalVO:
         T_c_w = np.eye(4)
         T_c_w[:3, :3] = cv2.Rodrigues(rvec)[0]
         T_c_w[:3, 3] = tvec.ravel()
-        self.T_w_c = np.linalg.inv(T_c_w)
+        T_new = np.linalg.inv(T_c_w)
+        # Motion sanity check: a jump far beyond the recent speed is a bad PnP solution.
+        step = np.linalg.norm((np.linalg.inv(self.T_w_c) @ T_new)[:3, 3])
+        speed = np.linalg.norm(self.velocity[:3, 3])
+        if not np.isfinite(T_new).all() or (speed > 0 and step > self.opt.max_speed_ratio * speed):
+            self.T_w_c = self.T_w_c @ self.velocity
+            return TrackStatus.LOST
+        self.T_w_c = T_new
         # Drop the 3-D association of PnP outliers (the track itself continues).
         idx = np.flatnonzero(has)
         outl = np.ones(len(idx), bool)
