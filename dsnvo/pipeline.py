@@ -42,7 +42,7 @@ import numpy as np
 from dsnvo import __version__
 from dsnvo.backend.ba import BAOptions
 from dsnvo.core import config as cfgmod
-from dsnvo.core.errors import ConfigError, DataError, DsnvoError
+from dsnvo.core.errors import ConfigError, DataError, DepthError, DsnvoError
 from dsnvo.core.snapshot import load_snapshot, save_snapshot
 from dsnvo.core.types import TrackStatus, Trajectory
 from dsnvo.frontend.options import FrontendOptions
@@ -93,6 +93,8 @@ class RunConfig:
     """Output root; a run writes OUT/<seq>/<run-name>/."""
     threads: int = 1
     """Threads for numpy/OpenCV/torch; fixed so results are reproducible."""
+    frontend: str = "semidirect"
+    """Front end: "semidirect" (dsnvo's CNN-SVO) or "classical" (OpenCV FAST+KLT+PnP baseline, no depth prior)."""
     snapshot_every: int = 5
     """Keyframes between resume snapshots (0: never)."""
     progress: bool = True
@@ -327,7 +329,12 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     cv2.setRNGSeed(int(cfg.run.seed))
     np.random.seed(cfg.run.seed % 2**32)
 
-    ds = open_sequence(cfg, seq)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ds = open_sequence(cfg, seq)
+    data_notes = [str(w.message) for w in caught]
+    for msg in data_notes:
+        print(f"dsnvo: warning: {msg}", file=sys.stderr)
     camera = ds.camera
     start, stop = parse_frames(frames, ds.num_frames)
     run_dir = Path(cfg.run.out) / seq / (name or run_name(cfg))
@@ -354,12 +361,19 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     _atomic_write(run_dir / "meta.json", json.dumps(meta, indent=2))
 
     if state is None:
-        vo = SemiDirectVO(camera, cfg.frontend)
+        if cfg.run.frontend == "classical":
+            from dsnvo.frontend.classical import ClassicalVO
+
+            vo = ClassicalVO(camera)
+        elif cfg.run.frontend == "semidirect":
+            vo = SemiDirectVO(camera, cfg.frontend)
+        else:
+            raise ConfigError(f"config key 'run.frontend': {cfg.run.frontend!r} is not one of semidirect, classical")
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
     writers = _Writers(run_dir, truncate_to=state.rows_written)
-    notes: list[str] = list(getattr(provider, "notes", []) or [])
+    notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
     t_wall = time.perf_counter()
@@ -379,8 +393,12 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             else:
                 t1 = time.perf_counter()
                 depth = provider.predict(item, camera)
-                if depth is not None and cfg.depth.check_units:
-                    check_depth_units(depth, provider.name)
+                if depth is not None:
+                    if depth.shape != item.image.shape[:2]:
+                        raise DepthError(f"depth provider {provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
+                                         f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
+                    if cfg.depth.check_units:
+                        check_depth_units(depth, provider.name)
                 t_depth = time.perf_counter() - t1
                 res = vo.process(item, depth)
                 if res.is_keyframe:
@@ -565,11 +583,16 @@ class Cell:
         return f"{provider_label(self.depth)}-{'ba' if self.ba else 'noba'}-r{self.run}"
 
 
+CLASSICAL = "classical"
+"""Pseudo depth source of ``compare``: the OpenCV baseline VO (no depth prior, no BA)."""
+
+
 def _cell_config(base: dict, cell: Cell, out: Path) -> PipelineConfig:
+    extra = {"run": {"frontend": "classical"}, "depth": {"provider": "none"}} if cell.depth == CLASSICAL else {}
     d = cfgmod.merge(base, {"depth": {"provider": cell.depth}, "backend": {"enabled": cell.ba},
                             "run": {"seed": int(base.get("run", {}).get("seed", 0)) + cell.run, "out": str(out),
                                     "progress": False}})
-    return cfgmod.build(PipelineConfig, d)
+    return cfgmod.build(PipelineConfig, cfgmod.merge(d, extra))
 
 
 def run_cell(base: dict, cell: Cell, out: str, frames: str | None) -> dict:
@@ -632,15 +655,19 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
     if runs < 1:
         raise ConfigError("--runs must be >= 1")
     for d in depths:
-        _validate_provider_spec(d)
-    cells = [Cell(s, d, b, r) for s in seqs for d in depths for b in ba_modes for r in range(runs)]
+        if d != CLASSICAL:
+            _validate_provider_spec(d)
+    # The classical baseline has no bundle adjustment: one BA-off cell per run.
+    cells = [Cell(s, d, b, r) for s in seqs for d in depths for b in (ba_modes if d != CLASSICAL else [False])
+             for r in range(runs)]
     base = cfgmod.to_dict(base_cfg)
     jobs = jobs or max(1, min(len(cells), os.cpu_count() or 1))
     out_p = Path(out)
     out_p.mkdir(parents=True, exist_ok=True)
     results = _execute(cells, base, str(out_p), frames, executor, jobs, address)
 
-    methods = list(dict.fromkeys(Cell("", d, b, 0).method for d in depths for b in ba_modes))
+    methods = list(dict.fromkeys(Cell("", d, b, 0).method for d in depths
+                                 for b in (ba_modes if d != CLASSICAL else [False])))
     ate_rows: dict = {s: {} for s in seqs}
     scale_rows: dict = {s: {} for s in seqs}
     trel_rows: dict = {s: {} for s in seqs}
