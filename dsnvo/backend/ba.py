@@ -193,7 +193,9 @@ def validate_problem(problem: BAProblem) -> None:
             raise BackendError(f"BAProblem.{name}: non-finite value at index {bad}")
     R = problem.kf_poses[:, :3, :3]
     err = np.abs(np.einsum("kij,kil->kjl", R, R) - np.eye(3)).max(axis=(1, 2)) if K else np.zeros(0)
-    if np.any(err > 1e-6) or np.any(np.abs(problem.kf_poses[:, 3] - [0, 0, 0, 1]) > 1e-9):
+    # Round-off drift (a front end composing many increments) is projected back onto SO(3)
+    # by convert.pose_to_gtsam; only a clearly non-rigid matrix is an input error.
+    if np.any(err > 1e-3) or np.any(np.abs(problem.kf_poses[:, 3] - [0, 0, 0, 1]) > 1e-9):
         bad = int(np.argmax(err))
         raise BackendError(f"BAProblem.kf_poses[{bad}]: not a rigid transform (|R^T R - I| = {err[bad]:.2g})")
     if len(np.unique(problem.kf_ids)) != K:
