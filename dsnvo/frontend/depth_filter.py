@@ -39,7 +39,7 @@ from .options import FrontendOptions
 
 
 def init_seeds(
-    range_pred: np.ndarray | None,
+    range_pred: np.ndarray,
     sigma_pred: np.ndarray | None,
     rule: str,
     range_median: float,
@@ -49,14 +49,11 @@ def init_seeds(
     """Initial ``(mu, sigma2, z_range)`` of N seeds (inverse metres / map units).
 
     range_pred : (N,) predicted range along the bearing (NaN where the provider
-        has no depth; those seeds fall back to the ``none`` rule), or None.
+        has no depth; those seeds fall back to the ``none`` rule).
     sigma_pred : (N,) one-sigma of the predicted range (same units), NaN / None if unknown.
     range_median, range_min : scene statistics of the keyframe (SVO's default seed).
     """
     z_range0 = 1.0 / max(range_min, 1e-6)
-    if range_pred is None:
-        n = 0 if sigma_pred is None else len(sigma_pred)
-        range_pred = np.full(n, np.nan)
     d = np.asarray(range_pred, dtype=float)
     n = len(d)
     mu = np.full(n, 1.0 / max(range_median, 1e-6))
@@ -205,7 +202,7 @@ class DepthFilter:
         ray = self.camera.bearing(uv)
         norm = np.linalg.norm(ray, axis=1)
         f = ray / norm[:, None]
-        r_pred = None if depth_z is None else np.asarray(depth_z, float) * norm
+        r_pred = np.full(n, np.nan) if depth_z is None else np.asarray(depth_z, float) * norm
         s_pred = None if sigma_z is None else np.asarray(sigma_z, float) * norm
         mu, s2, zr = init_seeds(r_pred, s_pred, rule, depth_median * float(np.median(norm)), depth_min, self.o.seed_cnn_divisor)
         pd = np.full(n, np.nan) if depth_z is None else np.asarray(depth_z, float)
@@ -269,8 +266,9 @@ class DepthFilter:
                 continue
             sig = np.sqrt(self.sigma2[idx])
             mu = self.mu[idx]
-            r_near = 1.0 / (mu + 2.0 * sig)
-            r_far = 1.0 / np.maximum(mu - 2.0 * sig, 1e-8)
+            k = o.seed_search_sigmas
+            r_near = 1.0 / (mu + k * sig)
+            r_far = 1.0 / np.maximum(mu - k * sig, 1e-8)
             r_far = np.minimum(r_far, 1e4 / max(mu.mean(), 1e-9))
             uv, found, searched = epipolar_match(
                 pyr, self.camera, T_cur_ref, kf.pyr[0], self.uv[idx], self.f[idx], 1.0 / mu, r_near, r_far,

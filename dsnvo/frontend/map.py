@@ -27,6 +27,24 @@ def inv_T(T: np.ndarray) -> np.ndarray:
     return Ti
 
 
+def rigid(T: np.ndarray) -> np.ndarray:
+    """Nearest rigid transform (rotation block re-orthonormalised by SVD).
+
+    Poses are composed frame after frame (constant-velocity prediction,
+    alignment increments); without this, round-off in the rotation block is
+    amplified by every composition with an inverse that assumes R^T R = I.
+    """
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = T[:3, 3]
+    return out
+
+
 def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Apply a 4x4 transform to points (N, 3)."""
     return p @ T[:3, :3].T + T[:3, 3]

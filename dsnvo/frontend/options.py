@@ -90,8 +90,12 @@ class FrontendOptions:
     seed_px_noise : measurement noise of the epipolar match (px, level 0).
     seed_zmssd_thresh : best ZMSSD per pixel of the epipolar search above which
         the search fails (grey levels squared).
+    seed_search_sigmas : the epipolar segment covers mu +- this many sigma (inverse depth).
     seed_max_epi_length : longest epipolar segment searched (px at the search level).
     seed_epi_step : step along the epipolar segment (px at the search level).
+    weak_depth_points : on a keyframe taken while tracking is WEAK and depth is
+        given, new corners with valid depth become map points at once (as at
+        initialisation) instead of seeds, so the map recovers before it is lost.
     n_backward_keyframes : a new keyframe's seeds are also updated from this
         many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
     seed_max_per_frame : at most this many seeds are updated per frame.
@@ -137,7 +141,7 @@ class FrontendOptions:
     structure_max_iter: int = 5
     # keyframes / features
     kf_min_dist: float = 0.12
-    kf_min_tracked: int = 80
+    kf_min_tracked: int = 50
     kf_window: int = 10
     fast_threshold: int = 15
     detect_levels: int = 1
@@ -150,12 +154,14 @@ class FrontendOptions:
     seed_convergence: float = 200.0
     seed_convergence_rel: float = 0.03
     depth_sample_radius: int = 0
-    seed_max_kf_age: int = 3
+    seed_max_kf_age: int = 5
     seed_px_noise: float = 1.0
     seed_zmssd_thresh: float = 2000.0
+    seed_search_sigmas: float = 2.0
     seed_max_epi_length: float = 60.0
     seed_epi_step: float = 0.7
     n_backward_keyframes: int = 2
+    weak_depth_points: bool = True
     seed_max_per_frame: int = 600
     # quality / recovery
     quality_min_good: int = 50

@@ -27,7 +27,7 @@ from dsnvo.core.types import DepthMap, Frame, TrackStatus
 from .depth_filter import DepthFilter
 from .features import detect_features
 from .initializer import TwoViewInitializer, init_from_depth, sample_depth
-from .map import DepthPrior, Keyframe, Map, inv_T, transform
+from .map import DepthPrior, Keyframe, Map, inv_T, rigid, transform
 from .options import FrontendOptions
 from .pose_optimizer import optimize_point, optimize_pose
 from .pyramid import build_pyramid
@@ -110,8 +110,9 @@ class SemiDirectVO:
             res = self._initialise(frame, pyr, depth, tm)
         if not np.all(np.isfinite(res.T_w_c)):  # never hand out a broken pose
             res.T_w_c, res.status = self._predict(), TrackStatus.LOST
+        res.T_w_c = rigid(res.T_w_c)
         if self.T_w_last is not None and res.status.tracked and self._last_tracked:
-            self.velocity = inv_T(self.T_w_last) @ res.T_w_c
+            self.velocity = rigid(inv_T(self.T_w_last) @ res.T_w_c)
         self._last_tracked = res.status.tracked
         self.T_w_last = res.T_w_c.copy()
         return res
@@ -147,7 +148,7 @@ class SemiDirectVO:
         al = sparse_align(ref_pyr, pyr, self.camera, ref_uv[keep], p_ref, T_cur_ref0, self.o)
         if al.n_used < 6 or not np.all(np.isfinite(al.T_cur_ref)):
             return None
-        return ref_T_w_c @ inv_T(al.T_cur_ref)
+        return rigid(ref_T_w_c @ inv_T(rigid(al.T_cur_ref)))
 
     def _match_and_optimise(self, pyr, T_w_cur):
         m = reproject_and_match(pyr, self.camera, T_w_cur, self.map, self.o)
@@ -158,7 +159,7 @@ class SemiDirectVO:
                            self.o.pose_max_iter, self.o.pose_outlier_px)
         if not np.all(np.isfinite(pr.T_c_w)):
             return None, m, None
-        return inv_T(pr.T_c_w), m, pr
+        return inv_T(rigid(pr.T_c_w)), m, pr
 
     def _track(self, frame: Frame, pyr, depth, tm) -> FrameResult:
         o = self.o
@@ -195,7 +196,8 @@ class SemiDirectVO:
         t = time.perf_counter()
         is_kf = self._need_keyframe(T_w_cur, pid, n_inl)
         if is_kf:
-            self._add_keyframe(frame.index, T_w_cur, pyr, depth, pid, uv, lev)
+            direct = o.weak_depth_points and depth is not None and status != TrackStatus.GOOD
+            self._add_keyframe(frame.index, T_w_cur, pyr, depth, pid, uv, lev, direct)
         else:
             self._absorb(self.df.update(pyr, T_w_cur, self.map.keyframes))
         tm["mapping"] = time.perf_counter() - t
@@ -270,7 +272,7 @@ class SemiDirectVO:
                 return False
         return True
 
-    def _add_keyframe(self, index, T_w_c, pyr, depth, pid, uv, lev) -> Keyframe:
+    def _add_keyframe(self, index, T_w_c, pyr, depth, pid, uv, lev, direct: bool = False) -> Keyframe:
         """New keyframe: observations of the tracked points, seeds at new corners, backward filtering."""
         o = self.o
         d_med, d_min = self._scene_depth(T_w_c, pid)
@@ -281,12 +283,39 @@ class SemiDirectVO:
         self.df.remove_old(kf.seq)
         for p, u, l in zip(pid, uv, lev):
             self.map.add_observation(int(p), kf.id, u, int(l))
-        self._add_seeds(kf, pyr, depth, uv)
+        if direct:
+            self._add_depth_points(kf, pyr, depth, uv)
+        else:
+            self._add_seeds(kf, pyr, depth, uv)
         # backward filtering: update the new seeds from the previous keyframes
         prev = [k for k in self.map.keyframes.values() if k.id != kf.id and k.pyr is not None]
         for k in prev[-o.n_backward_keyframes:][::-1] if o.n_backward_keyframes > 0 else []:
             self._absorb(self.df.update(k.pyr, k.T_w_c, self.map.keyframes, only_kf=kf.id))
         return kf
+
+    def _depth_sigma(self, d, s):
+        o = self.o
+        if s is not None and o.seed_rule == "provider":
+            return np.where(np.isfinite(s) & (s > 0), s, d / o.seed_cnn_divisor)
+        return d / o.seed_cnn_divisor
+
+    def _add_depth_points(self, kf: Keyframe, pyr, depth, occupied_uv) -> list[int]:
+        """Corners of free cells with valid depth become map points of ``kf`` at once."""
+        o = self.o
+        uv, _ = detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied_uv, border=o.feature_patch_size)
+        if len(uv) == 0:
+            return []
+        d, s = sample_depth(depth, uv, o.depth_sample_radius)
+        ok = np.isfinite(d) & (d > 0)
+        uv, d = uv[ok], d[ok]
+        s = None if s is None else s[ok]
+        pts_w = transform(kf.T_w_c, self.camera.backproject(uv, d))
+        pids = []
+        for pw, u, dd, ss in zip(pts_w, uv, d, self._depth_sigma(d, s)):
+            pt = self.map.new_point(pw, DepthPrior(kf.id, float(dd), float(ss)))
+            self.map.add_observation(pt.id, kf.id, u, 0)
+            pids.append(pt.id)
+        return pids
 
     def _add_seeds(self, kf: Keyframe, pyr, depth, occupied_uv) -> None:
         o = self.o
@@ -328,16 +357,8 @@ class SemiDirectVO:
         d_med, d_min = float(np.median(d)), float(np.min(d))
         kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
         self.map.add_keyframe(kf)
-        pts_w = transform(T_w_c, self.camera.backproject(uv, d))
-        if s is not None and o.seed_rule == "provider":
-            sig = np.where(np.isfinite(s) & (s > 0), s, d / o.seed_cnn_divisor)
-        else:
-            sig = d / o.seed_cnn_divisor
-        pids = []
-        for pw, u, dd, ss in zip(pts_w, uv, d, sig):
-            pt = self.map.new_point(pw, DepthPrior(kf.id, float(dd), float(ss)))
-            self.map.add_observation(pt.id, kf.id, u, 0)
-            pids.append(pt.id)
+        pids = self._add_depth_points(kf, pyr, depth, None)
+        uv = np.array([self.map.points[p].obs[kf.id][0] for p in pids]).reshape(-1, 2)
         self._add_seeds(kf, pyr, depth, uv)
         self.last = _LastFrame(index, T_w_c.copy(), pyr, uv, np.array(pids, np.int64))
         self.tracking = True
