@@ -487,7 +487,7 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
     metrics["ba_enabled"] = cfg.backend.enabled
     gt = ds.gt_trajectory()
     if gt is not None and len(gt):
-        from dsnvo.eval.metrics import ate, evaluate
+        from dsnvo.eval.metrics import evaluate
         from dsnvo.eval.plots import plot_trajectories
 
         with warnings.catch_warnings():
@@ -495,9 +495,9 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             try:
                 ev = evaluate(gt, est, align="sim3", expected_frames=n)
                 metrics["eval"] = ev
-                metrics["ate_se3"] = ate(gt, est, align="se3")
+                metrics["ate_se3"] = _associated_ate(gt, est, "se3")
                 if len(kf_traj) >= 3:
-                    metrics["ate_keyframes"] = ate(gt, kf_traj, align="sim3")
+                    metrics["ate_keyframes"] = _associated_ate(gt, kf_traj, "sim3")
             except DsnvoError as e:
                 metrics["eval"] = {"failed": True, "error": str(e)}
             try:
@@ -506,6 +506,15 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             except Exception as e:  # plotting never kills a finished run
                 metrics["notes"].append(f"plot failed: {e}")
     return metrics
+
+
+def _associated_ate(gt: Trajectory, est: Trajectory, align: str) -> dict:
+    """ATE of the tracked poses of ``est`` matched to ``gt`` by timestamp."""
+    from dsnvo.eval.metrics import associate, ate
+
+    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
+    g, e = associate(gt, est.subset(ok))
+    return ate(g, e, align=align)
 
 
 def _write_map(path: Path, points: np.ndarray) -> None:
@@ -529,17 +538,20 @@ def ate_rmse(metrics: dict) -> float | None:
 
 def format_run_summary(run_dir: Path, m: dict) -> str:
     lines = [f"{m['sequence']}: {m['frames']} frames, {m['keyframes']} keyframes, "
-             f"tracked {100 * m['tracked_fraction']:.1f}%, front end {m['fps']['frontend'] or 0:.1f} fps"]
+             f"tracked {100 * m['tracked_fraction']:.1f}% (lost {m['lost_frames']}, dropped {m['dropped_frames']}, "
+             f"new maps {m['new_maps']}), front end {m['fps']['frontend'] or 0:.1f} fps"]
     ev = m.get("eval") or {}
-    if ev and not ev.get("failed"):
+    if ev.get("ate"):
         a = ev["ate"]
+        flag = "  [FAILED: tracking lost, figures cover the tracked frames only]" if ev.get("failed") else ""
+        se3 = m.get("ate_se3", {}).get("rmse", float("nan"))
         lines.append(f"ATE (Sim3) rmse {a['rmse']:.4f} m, scale {a.get('scale', float('nan')):.4f}; "
-                     f"ATE (SE3) rmse {m['ate_se3']['rmse']:.4f} m")
+                     f"ATE (SE3) rmse {se3:.4f} m{flag}")
         k = ev.get("kitti") or {}
         if k.get("t_rel") is not None:
             lines.append(f"t_rel {k['t_rel']:.3f} %  r_rel {k['r_rel']:.3f} deg/100m")
-    elif ev.get("failed"):
-        lines.append(f"evaluation: failed ({ev.get('error', 'tracking lost')})")
+    elif ev.get("error"):
+        lines.append(f"evaluation impossible: {ev['error']}")
     lines.append(f"outputs: {run_dir}")
     return "\n".join(lines)
 
@@ -611,6 +623,11 @@ def run_cell(base: dict, cell: Cell, out: str, frames: str | None) -> dict:
                 m = run_sequence(cfg, cell.seq, frames=frames, name=cell.name(), resume=True)
         except DsnvoError as e:
             return {"cell": dataclasses.asdict(cell), "failed": True, "error": str(e), "reused": False}
+        except Exception as e:  # a crashed cell is a failed cell ("-"), the sweep goes on
+            import traceback
+
+            return {"cell": dataclasses.asdict(cell), "failed": True, "reused": False,
+                    "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-2000:]}
     ev = m.get("eval") or {}
     return {"cell": dataclasses.asdict(cell), "failed": bool(ev.get("failed", not ev)), "reused": reused,
             "ate": ate_rmse(m), "scale": (ev.get("ate") or {}).get("scale"), "tracked": m.get("tracked_fraction"),

@@ -1,0 +1,117 @@
+"""End to end: `dsnvo run` writes every output, agrees with `dsnvo eval`, reproduces and resumes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dsnvo.cli import main
+
+OUTPUTS = ["trajectory.kitti.txt", "trajectory.tum.txt", "frames.csv", "keyframes.kitti.txt", "keyframes.tum.txt",
+           "metrics.json", "trajectory.png", "map.ply", "config.toml", "meta.json"]
+
+
+def _run_dir(out: Path, seq: str, name: str) -> Path:
+    return out / seq / name
+
+
+@pytest.fixture(scope="module")
+def gt_run(synth_root, tmp_path_factory):
+    root, names = synth_root
+    out = tmp_path_factory.mktemp("runs")
+    code = main(["run", "--seq", names[0], "--data", str(root), "--depth", "gt", "--out", str(out), "--quiet"])
+    assert code == 0
+    return root, names[0], out, _run_dir(out, names[0], "gt-ba-s0")
+
+
+def test_run_writes_every_output(gt_run):
+    root, seq, out, rd = gt_run
+    for f in OUTPUTS:
+        assert (rd / f).is_file() and (rd / f).stat().st_size > 0, f
+    m = json.loads((rd / "metrics.json").read_text())
+    assert m["frames"] == 40 and m["tracked_fraction"] == 1.0
+    assert m["keyframes"] >= 2 and m["map_points"] > 0
+    for k in ("ate", "rpe", "kitti", "scale"):
+        assert k in m["eval"]
+    assert set(m["timing_ms_per_frame"]) == {"read", "depth", "frontend", "ba"}
+    assert m["fps"]["frontend"] > 0
+    assert json.loads((rd / "meta.json").read_text())["dsnvo_version"]
+    lines = (rd / "trajectory.kitti.txt").read_text().splitlines()
+    assert len(lines) == 40 and all(len(l.split()) == 12 for l in lines)
+
+
+def test_metrics_agree_with_dsnvo_eval_on_the_written_trajectory(gt_run, capsys):
+    root, seq, out, rd = gt_run
+    m = json.loads((rd / "metrics.json").read_text())
+    js = rd / "eval.json"
+    assert main(["eval", "--gt", str(root / "poses" / f"{seq}.txt"), "--est", str(rd / "trajectory.kitti.txt"),
+                 "--json", str(js)]) == 0
+    ev = json.loads(js.read_text())
+    rmse = ev["ate"]["rmse"] if "ate" in ev else ev["eval"]["ate"]["rmse"]
+    assert rmse == pytest.approx(m["eval"]["ate"]["rmse"], rel=1e-6, abs=1e-9)
+
+
+def test_gt_depth_run_has_metric_scale(gt_run):
+    root, seq, out, rd = gt_run
+    m = json.loads((rd / "metrics.json").read_text())
+    path_len = 40 * 1.0
+    assert m["ate_se3"]["rmse"] < 0.05 * path_len
+    assert abs(m["eval"]["ate"]["scale"] - 1.0) < 0.1
+
+
+def test_same_config_and_seed_give_byte_identical_trajectory(gt_run, tmp_path):
+    root, seq, out, rd = gt_run
+    assert main(["run", "--seq", seq, "--config", str(rd / "config.toml"), "--out", str(tmp_path), "--quiet"]) == 0
+    again = _run_dir(tmp_path, seq, "gt-ba-s0")
+    for f in ("trajectory.kitti.txt", "trajectory.tum.txt", "keyframes.kitti.txt"):
+        assert (again / f).read_bytes() == (rd / f).read_bytes(), f
+
+
+def test_resume_after_sigkill_equals_uninterrupted_run(gt_run, tmp_path):
+    root, seq, out, rd = gt_run
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, "-m", "dsnvo", "run", "--seq", seq, "--data", str(root), "--depth", "gt", "--out",
+           str(tmp_path), "--quiet", "--set", "run.snapshot_every=1"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    run = _run_dir(tmp_path, seq, "gt-ba-s0")
+    snap = run / "state" / "snapshot.pkl"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        rows = (run / "frames.csv").read_text().count("\n") - 1 if (run / "frames.csv").exists() else 0
+        if snap.exists() and rows >= 15:
+            break
+        time.sleep(0.05)
+    if proc.poll() is not None:
+        pytest.fail(f"run finished before it could be killed: {proc.stderr.read().decode()[-500:]}")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (run / "metrics.json").exists()
+    partial = (run / "trajectory.kitti.txt").read_text().splitlines()
+    assert 0 < len(partial) < 40
+    r = subprocess.run(cmd + ["--resume"], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((run / "meta.json").read_text())["resumed"] is True
+    for f in ("trajectory.kitti.txt", "trajectory.tum.txt", "keyframes.kitti.txt"):
+        assert (run / f).read_bytes() == (rd / f).read_bytes(), f
+
+
+def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
+    code = main(["run", "--seq", "06", "--data", str(kitti_root), "--depth", "stereo", "--out", str(tmp_path),
+                 "--quiet"])
+    assert code == 0
+    rd = _run_dir(tmp_path, "06", "stereo-ba-s0")
+    for f in OUTPUTS:
+        assert (rd / f).is_file(), f
+    m = json.loads((rd / "metrics.json").read_text())
+    assert m["frames"] == 51
+    assert "ate" in m["eval"]
+    est = np.loadtxt(rd / "trajectory.kitti.txt")
+    assert est.shape == (51, 12) and np.isfinite(est).all()
