@@ -211,7 +211,8 @@ def open_sequence(cfg: PipelineConfig, seq: str):
     from dsnvo.data.kitti import KittiOdometry
 
     root = dataset_root(cfg, seq)
-    stereo = True if cfg.depth.provider.split(":")[0] == "stereo" else None
+    # Mono providers never read the right images (faster, and unaffected by a broken right camera).
+    stereo = "stereo" in cfg.depth.provider
     return KittiOdometry(root, seq, color=cfg.data.color, stereo=stereo)
 
 
@@ -485,7 +486,12 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
         "dsnvo_version": __version__,
     }
     metrics["ba_enabled"] = cfg.backend.enabled
-    gt = ds.gt_trajectory()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gt = ds.gt_trajectory()
+    for w in caught:
+        print(f"dsnvo: warning: {w.message}", file=sys.stderr)
+        metrics["notes"].append(str(w.message))
     if gt is not None and len(gt):
         from dsnvo.eval.metrics import evaluate
         from dsnvo.eval.plots import plot_trajectories

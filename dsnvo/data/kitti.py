@@ -235,9 +235,11 @@ class KittiOdometry:
             rb = self._read_image(rp, self.color)
             right = cv2.cvtColor(rb, cv2.COLOR_BGR2GRAY) if self.color else rb
             if right.shape != grey.shape:
-                raise FrameReadError(
+                # Not a dropped frame: a stereo pair that does not match is a broken
+                # dataset for every stereo consumer, so this stops the run.
+                raise file_error(
                     rp, f"right image size {right.shape[1]}x{right.shape[0]} differs from left image {lp} "
-                    f"size {grey.shape[1]}x{grey.shape[0]}"
+                    f"size {grey.shape[1]}x{grey.shape[0]} (stereo needs equal sizes)"
                 )
         depth = None
         if self.has_depth:
