@@ -1,0 +1,123 @@
+"""Accuracy benchmark: paper-style ATE tables over real KITTI clips and synthetic presets.
+
+    python benchmarks/accuracy.py [--out runs/bench] [--runs-real 5] [--runs-synth 1] [--jobs 2]
+        [--kitti ../shared/data/kitti] [--synth sim00,sim01,sim02,sim03,sim04] [--quick]
+
+Runs ``dsnvo.pipeline.compare`` (median of seeded runs per cell) for
+- the real KITTI clips (06 stereo, 07 mono) with depth sources dsn, stereo
+  (06 only), none, and the OpenCV classical baseline;
+- synthetic presets (straight, S-curve, 90-degree turns, the >= 1 km loop, and
+  photometric faults) with dsn, gt, none, and the classical baseline;
+each with the back end on and off. Writes, under ``--out``, the compare
+folders (tables, overlay plots, scale bars) and ``accuracy.md`` (the tables
+quoted in BENCHMARKS.md), and prints them.
+
+Runs of the deterministic providers (dsn, gt, stereo) with different seeds are
+identical by design (dsnvo has no random draws; only OpenCV's RANSAC in the
+two-view initialisation and the classical baseline uses the seed), so the
+synthetic sequences default to one run per cell; the real clips take 5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from dsnvo.eval import tables  # noqa: E402
+from dsnvo.pipeline import PipelineConfig, compare  # noqa: E402
+
+
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs: int, frames=None) -> list[str]:
+    t0 = time.perf_counter()
+    res = compare(cfg, seqs, depths, [False, True], runs, str(out), frames=frames, jobs=jobs)
+    dt = time.perf_counter() - t0
+    md = [f"### {title}", "",
+          f"ATE RMSE in metres after Sim(3) alignment, median of {runs} run(s) per cell, '-' = failed "
+          f"(tracked < 95% of the frames). {len(res['results'])} cells, {res['reused']} reused, {dt:.0f} s.", "",
+          res["tables"]["ate"], "", "Sim(3) scale factor (1.0 = metric):", "", res["tables"]["scale"], ""]
+    trel = res["t_rel"]
+    if any(v is not None for row in trel.values() for v in row.values()):
+        md += ["KITTI t_rel (%), segment lengths that fit the sequence (see metrics.json notes):", "",
+               tables.to_markdown(trel, best="min", fmt="{:.2f}"), ""]
+    tracked = {}
+    for r in res["results"]:
+        c = r["cell"]
+        key = f"{c['depth']}{' + BA' if c['ba'] else ''}"
+        if r.get("tracked") is not None:
+            tracked.setdefault(c["seq"], {}).setdefault(key, []).append(r["tracked"])
+    if tracked:
+        import numpy as np
+
+        rows = {s: {m: float(np.median(v)) * 100 for m, v in row.items()} for s, row in tracked.items()}
+        md += ["Tracked fraction (%):", "", tables.to_markdown(rows, best=None, fmt="{:.1f}"), ""]
+    md += [f"Plots: `{out}/trajectories_<seq>.png`, `{out}/scale_drift.png`.", ""]
+    return md
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench"))
+    ap.add_argument("--kitti", default=str(REPO.parent / "shared" / "data" / "kitti"))
+    ap.add_argument("--synth", default="sim00,sim01,sim02,sim03,sim04")
+    ap.add_argument("--runs-real", type=int, default=5)
+    ap.add_argument("--runs-synth", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="first 60 frames of each synthetic preset, 1 run (smoke test)")
+    args = ap.parse_args(argv)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"## Accuracy ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores, {_cpu_model()})", "",
+             f"Command: `python benchmarks/accuracy.py {' '.join(argv if argv is not None else sys.argv[1:])}`", ""]
+    t0 = time.perf_counter()
+    kitti = Path(args.kitti)
+    if (kitti / "sequences").is_dir():
+        cfg = PipelineConfig()
+        cfg.data.root = str(kitti)
+        cfg.run.progress = False
+        seqs = sorted(p.name for p in (kitti / "sequences").iterdir() if p.is_dir())
+        stereo = [s for s in seqs if (kitti / "sequences" / s / "image_1").is_dir()]
+        mono = [s for s in seqs if s not in stereo]
+        runs = 1 if args.quick else args.runs_real
+        if stereo:
+            lines += _group(f"Real KITTI, stereo clips ({', '.join(stereo)})", cfg, stereo,
+                            ["dsn", "stereo", "none", "classical"], runs, out / "real_stereo", args.jobs)
+        if mono:
+            lines += _group(f"Real KITTI, mono clips ({', '.join(mono)})", cfg, mono, ["dsn", "none", "classical"],
+                            runs, out / "real_mono", args.jobs)
+    else:
+        lines += [f"Real KITTI clips not found at {kitti}: skipped.", ""]
+    cfg = PipelineConfig()
+    cfg.run.progress = False
+    synth = [s.strip() for s in args.synth.split(",") if s.strip()]
+    lines += _group(f"Synthetic presets ({', '.join(synth)})", cfg, synth, ["dsn", "gt", "none", "classical"],
+                    1 if args.quick else args.runs_synth, out / "synthetic", args.jobs,
+                    frames="0:60" if args.quick else None)
+    lines += [f"Total accuracy benchmark time: {time.perf_counter() - t0:.0f} s.", ""]
+    text = "\n".join(lines)
+    (out / "accuracy.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
