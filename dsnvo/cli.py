@@ -179,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--json", help="write metrics JSON")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--frames", help="frame index range A:B (B exclusive)")
     p.set_defaults(func=_cmd_depth_eval)
 
     p = sub.add_parser("train", help="train the DSN")

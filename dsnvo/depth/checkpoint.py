@@ -8,6 +8,8 @@ Layout of a model checkpoint (``save_model``)::
               "sparse_input": bool, "normals": bool,
               "input_size": [H, W] (px, the training resolution),
               "normalisation": "rgb01-imagenet" (RGB in [0,1], ImageNet mean/std inside the net),
+              "input_mode": "grey" | "rgb" (trained on grey replicated to 3 channels, or colour),
+              "fx_px": float (mean focal length of the training images at input_size, px),
               "dsnvo_version": str, "command": str, "seed": int, ...}}
 
 A training checkpoint (``save_training``) adds ``optimizer``, ``scheduler``,

@@ -27,10 +27,16 @@ from dsnvo.core.types import Frame
 from .metrics import METRIC_NAMES, aggregate, compute_metrics
 
 
-def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None) -> dict:
-    """Mean metrics over ``items`` = iterable of ``(frame, camera, gt (H, W) m)``."""
+def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None,
+                      frames: tuple[int, int] | None = None) -> dict:
+    """Mean metrics over ``items`` = iterable of ``(frame, camera, gt (H, W) m)``.
+
+    ``frames = (a, b)`` keeps frame indices ``a <= index < b``; ``max_frames`` caps the count.
+    """
     per = []
     for frame, cam, gt in items:
+        if frames is not None and not (frames[0] <= frame.index < frames[1]):
+            continue
         if max_frames is not None and len(per) >= max_frames:
             break
         dm = provider.predict(frame, cam)
@@ -103,10 +109,18 @@ def depth_eval_cli(args) -> str:
         reference = None if has_gt else StereoProvider()
         gt_source = "dataset ground-truth depth (depth_gt)" if has_gt else "SGBM stereo depth (stereo provider) as pseudo ground truth"
         items = _odometry_items(args.data, args.seq, reference)
-    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames)
+    rng = None
+    if getattr(args, "frames", None):
+        try:
+            a, b = args.frames.split(":")
+            rng = (int(a or 0), int(b) if b else 10**9)
+        except ValueError:
+            raise ConfigError(f"--frames must look like A:B, got {args.frames!r}") from None
+    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames, rng)
     lines = [
         f"depth-eval: provider {provider.name} on {args.dataset} {args.data}" + (f" seq {args.seq}" if args.seq else ""),
-        f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames, {m['n']} pixels",
+        f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames"
+        + (f" (indices {args.frames})" if rng else "") + f", {m['n']} pixels",
         f"provider: {'; '.join(provider.notes)}",
         format_metrics(m),
     ]

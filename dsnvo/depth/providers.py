@@ -310,8 +310,9 @@ def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
 class DSNProvider:
     """The DSN from a dsnvo checkpoint.
 
-    Input: the frame's RGB (or grey replicated) resized to the checkpoint's
-    ``input_size`` (INTER_AREA); output resized back to the frame (bilinear).
+    Input: the frame's RGB (or grey replicated; always grey when the checkpoint's
+    ``input_mode`` is ``grey``) resized to the checkpoint's ``input_size``
+    (INTER_AREA); output resized back to the frame (bilinear).
 
     Intrinsics: a monocular network infers depth from apparent size, so for a
     camera whose focal length (in pixels of the *network input*) ``f_in`` differs
@@ -336,6 +337,7 @@ class DSNProvider:
         self.device = device
         self.input_size = tuple(int(x) for x in self.meta["input_size"])
         self.f_train = self.meta.get("fx_px")
+        self.grey_input = self.meta.get("input_mode") == "grey"
         self.name = "dsn" if checkpoint is None else f"dsn:{self.checkpoint}"
         fl = (
             f"depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length"
@@ -355,7 +357,10 @@ class DSNProvider:
         return float(np.sqrt(c.fx * c.fy) / self.f_train)
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
-        x = _to_tensor(frame_rgb(frame), self.input_size).to(self.device)
+        rgb = frame_rgb(frame)
+        if self.grey_input and frame.color is not None:
+            rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
+        x = _to_tensor(rgb, self.input_size).to(self.device)
         with self._torch.no_grad():
             out = self.model(x)
         if isinstance(out, tuple):

@@ -353,8 +353,10 @@ def train(cfg: TrainConfig) -> dict:
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
 
     fx_mean = float(np.mean([np.sqrt(s.K[0] * s.K[1]) for s in samples]))
+    grey = all(np.array_equal(s.rgb[..., 0], s.rgb[..., 1]) and np.array_equal(s.rgb[..., 0], s.rgb[..., 2]) for s in samples)
     meta = model_meta(
-        model, (cfg.height, cfg.width), command=cfg.command, seed=cfg.seed, fx_px=fx_mean, loss=cfg.loss, data=source
+        model, (cfg.height, cfg.width), command=cfg.command, seed=cfg.seed, fx_px=fx_mean, loss=cfg.loss, data=source,
+        input_mode="grey" if grey else "rgb", init=cfg.init,
     )
     log_path = out / "log.csv"
     fields = ["step", "epoch", "loss", "lr", "silog", "abs_rel", "rmse", "d1", "seconds"]
