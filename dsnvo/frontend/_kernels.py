@@ -149,7 +149,7 @@ def align2d_batch(img, patches, xy0, max_iter, min_update2):
 
 
 @njit(cache=True)
-def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, min_update2):
+def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, min_update2, ratio):
     """ZMSSD search along epipolar segments, then sub-pixel 2-D refinement (SVO ``findEpipolarMatchDirect``).
 
     img : (H, W) float32 current image at the search level.
@@ -157,6 +157,8 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
     seg_a, seg_b : (N, 2) segment end points at the search level.
     step : sampling step along the segment (px).
     zmssd_thresh : maximal zero-mean SSD per pixel of the best position.
+    ratio : the best score must be below ``ratio`` times the best score farther
+        than 2 px from it (distinctiveness; 1 disables the test).
     Returns ((N, 2) match at the search level, (N,) bool found).
     """
     n = patches.shape[0]
@@ -173,15 +175,18 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
             for xx in range(S):
                 rmean += pb[yy + 1, xx + 1]
         rmean /= npx
+        r2 = 0.0
+        for yy in range(S):
+            for xx in range(S):
+                r = pb[yy + 1, xx + 1] - rmean
+                r2 += r * r
         ax = seg_a[i, 0]
         ay = seg_a[i, 1]
         dx = seg_b[i, 0] - ax
         dy = seg_b[i, 1] - ay
         length = np.sqrt(dx * dx + dy * dy)
         nstep = int(length / step) + 1
-        best = 1e30
-        bx = ax
-        by = ay
+        scores = np.full(nstep + 1, 1e30)
         for k in range(nstep + 1):
             t = k / nstep if nstep > 0 else 0.0
             px = ax + t * dx
@@ -204,22 +209,26 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
                     break
             if bad:
                 continue
-            # sum((c - cm) - r)^2 = sum c^2 - npx cm^2 - 2 sum c r + sum r^2; r^2 constant: add later.
+            # sum((c - cm) - r)^2 = sum c^2 - npx cm^2 - 2 sum c r + sum r^2
             cm = s / npx
-            z = s2 - npx * cm * cm - 2.0 * sc
-            if z < best:
-                best = z
-                bx = px
-                by = py
-        if best > 1e29:
+            scores[k] = s2 - npx * cm * cm - 2.0 * sc + r2
+        kb = 0
+        for k in range(nstep + 1):
+            if scores[k] < scores[kb]:
+                kb = k
+        best = scores[kb]
+        if best > 1e29 or best / npx > zmssd_thresh:
             continue
-        r2 = 0.0
-        for yy in range(S):
-            for xx in range(S):
-                r = pb[yy + 1, xx + 1] - rmean
-                r2 += r * r
-        if (best + r2) / npx > zmssd_thresh:
+        second = 1e30
+        min_dk = 2.0 / max(length / max(nstep, 1), 1e-9)
+        for k in range(nstep + 1):
+            if abs(k - kb) > min_dk and scores[k] < second:
+                second = scores[k]
+        if second < 1e29 and best > ratio * second:
             continue
+        t = kb / nstep if nstep > 0 else 0.0
+        bx = ax + t * dx
+        by = ay + t * dy
         x, y, c = _align2d_one(img, pb, bx, by, max_iter, min_update2)
         if c and (x - bx) ** 2 + (y - by) ** 2 < 4.0:
             out[i, 0] = x

@@ -182,6 +182,7 @@ class DepthFilter:
         self.n_upd = np.zeros(0, np.int64)
         self.prior_depth = np.zeros(0)
         self.prior_sigma = np.zeros(0)
+        self.stats = {"selected": 0, "searched": 0, "found": 0, "updated": 0, "converged": 0, "removed": 0}
 
     def __len__(self) -> int:
         return len(self.mu)
@@ -190,12 +191,17 @@ class DepthFilter:
         for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[m])
 
-    def add_seeds(self, kf_id: int, kf_seq: int, uv: np.ndarray, depth_z, sigma_z, depth_median: float, depth_min: float, rule: str) -> None:
+    def add_seeds(self, kf_id: int, kf_seq: int, uv: np.ndarray, depth_z, sigma_z, depth_median: float,
+                  depth_min: float, rule: str, divisor: float | None = None, is_prediction: bool = True) -> None:
         """New seeds at level-0 pixels ``uv`` (N, 2) of a keyframe.
 
         depth_z / sigma_z : (N,) predicted z-depth and its sigma (NaN = none) or None.
         depth_median / depth_min : the keyframe's scene depth statistics (z-depth).
+        divisor : the "cnn" rule's divisor (default ``seed_cnn_divisor``).
+        is_prediction : False when ``depth_z`` is only a map-based guess: it is then
+            not kept as a depth prior for bundle adjustment.
         """
+        divisor = self.o.seed_cnn_divisor if divisor is None else divisor
         n = len(uv)
         if n == 0:
             return
@@ -204,9 +210,9 @@ class DepthFilter:
         f = ray / norm[:, None]
         r_pred = np.full(n, np.nan) if depth_z is None else np.asarray(depth_z, float) * norm
         s_pred = None if sigma_z is None else np.asarray(sigma_z, float) * norm
-        mu, s2, zr = init_seeds(r_pred, s_pred, rule, depth_median * float(np.median(norm)), depth_min, self.o.seed_cnn_divisor)
-        pd = np.full(n, np.nan) if depth_z is None else np.asarray(depth_z, float)
-        if depth_z is None:
+        mu, s2, zr = init_seeds(r_pred, s_pred, rule, depth_median * float(np.median(norm)), depth_min, divisor)
+        pd = np.full(n, np.nan) if depth_z is None or not is_prediction else np.asarray(depth_z, float)
+        if depth_z is None or not is_prediction:
             ps = np.full(n, np.nan)
         else:
             ps = pd / self.o.seed_cnn_divisor  # sigma_rho = mu/6  ->  sigma_d ~ d/6 to first order
@@ -237,12 +243,14 @@ class DepthFilter:
     def remove_keyframe(self, kf_id: int) -> None:
         self._keep(self.kf_id != kf_id)
 
-    def update(self, pyr: list[np.ndarray], T_w_c: np.ndarray, keyframes: dict, only_kf: int | None = None, skip_kf: int | None = None) -> ConvergedSeeds:
+    def update(self, pyr: list[np.ndarray], T_w_c: np.ndarray, keyframes: dict, only_kf: int | None = None,
+               skip_kf: int | None = None, rel: float | None = None) -> ConvergedSeeds:
         """Update the seeds with one frame (pyramid + pose) and pop the converged ones.
 
         keyframes : id -> Keyframe (for the reference images and poses).
         only_kf : update only the seeds of this keyframe (backward filtering).
         skip_kf : do not update the seeds of this keyframe (the frame itself).
+        rel : relative convergence threshold to use instead of ``seed_convergence_rel``.
         """
         o = self.o
         T_c_w = inv_T(T_w_c)
@@ -273,7 +281,11 @@ class DepthFilter:
             uv, found, searched = epipolar_match(
                 pyr, self.camera, T_cur_ref, kf.pyr[0], self.uv[idx], self.f[idx], 1.0 / mu, r_near, r_far,
                 o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh, o.seed_max_epi_length,
+                o.seed_match_ratio,
             )
+            self.stats["selected"] += len(idx)
+            self.stats["searched"] += int(searched.sum())
+            self.stats["found"] += int(found.sum())
             fail = searched & ~found
             self.b[idx[fail]] += 1.0  # SVO: a failed match is evidence for the outlier model
             if found.any():
@@ -293,9 +305,11 @@ class DepthFilter:
                     )
                     self.mu[gi], self.sigma2[gi], self.a[gi], self.b[gi] = mu2, s2, a2, b2
                     self.n_upd[gi] += 1
+                    self.stats["updated"] += len(gi)
         # bad seeds: inlier ratio collapsed or invalid inverse depth
         bad = ~np.isfinite(self.mu) | (self.mu <= 0) | (self.a / (self.a + self.b) < 0.15)
-        conv = ~bad & converged(self.sigma2, self.z_range, o.seed_convergence, self.mu, o.seed_convergence_rel) & (self.n_upd > 0)
+        rel = o.seed_convergence_rel if rel is None else rel
+        conv = ~bad & converged(self.sigma2, self.z_range, o.seed_convergence, self.mu, rel) & (self.n_upd > 0)
         out = ConvergedSeeds(
             self.kf_id[conv],
             self.uv[conv],
@@ -303,5 +317,7 @@ class DepthFilter:
             self.prior_depth[conv],
             self.prior_sigma[conv],
         )
+        self.stats["converged"] += int(conv.sum())
+        self.stats["removed"] += int(bad.sum())
         self._keep(~(conv | bad))
         return out

@@ -117,6 +117,27 @@ def align_features(
     return uv, lev, ok
 
 
+def clip_segments(a: np.ndarray, b: np.ndarray, x0: float, y0: float, x1: float, y1: float):
+    """Clip segments a->b (N, 2) to the box [x0, x1] x [y0, y1] (Liang-Barsky).
+
+    Returns (a', b', ok (N,) bool: some part of the segment is inside)."""
+    d = b - a
+    t0 = np.zeros(len(a))
+    t1 = np.ones(len(a))
+    ok = np.ones(len(a), bool)
+    for p, q in ((-d[:, 0], a[:, 0] - x0), (d[:, 0], x1 - a[:, 0]), (-d[:, 1], a[:, 1] - y0), (d[:, 1], y1 - a[:, 1])):
+        par = np.abs(p) < 1e-12
+        ok &= ~(par & (q < 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(par, 0.0, q / np.where(par, 1.0, p))
+        neg = (p < 0) & ~par
+        pos = (p > 0) & ~par
+        t0 = np.where(neg, np.maximum(t0, r), t0)
+        t1 = np.where(pos, np.minimum(t1, r), t1)
+    ok &= t0 <= t1
+    return a + t0[:, None] * d, a + t1[:, None] * d, ok
+
+
 def epipolar_match(
     cur_pyr: list[np.ndarray],
     camera: PinholeCamera,
@@ -132,6 +153,7 @@ def epipolar_match(
     step: float,
     zmssd_thresh: float,
     max_epi_length: float,
+    ratio: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match seeds of one reference keyframe along their epipolar segments.
 
@@ -157,17 +179,19 @@ def epipolar_match(
     if len(idx) == 0:
         return uv, found, searched
     c_mu = camera.project(pc_mu[idx])
-    inside = camera.in_image(c_mu, border=patch_size)
-    idx, c_mu = idx[inside], c_mu[inside]
+    # clip the epipolar segment to the image (the mean may project outside)
+    ca, cb, inside = clip_segments(
+        camera.project(pc_a[idx]), camera.project(pc_b[idx]), patch_size, patch_size,
+        camera.width - 1 - patch_size, camera.height - 1 - patch_size,
+    )
+    idx, c_mu, ca, cb = idx[inside], c_mu[inside], ca[inside], cb[inside]
     if len(idx) == 0:
         return uv, found, searched
     A = affine_warp(camera, T_cur_ref, ref_uv[idx], p_mu[idx])
     det_ok = np.abs(np.linalg.det(A)) > 1e-3
-    idx, A, c_mu = idx[det_ok], A[det_ok], c_mu[det_ok]
+    idx, A, c_mu, a0, b0 = idx[det_ok], A[det_ok], c_mu[det_ok], ca[det_ok], cb[det_ok]
     lev = search_level(A, max_level)
     patches, pok = warp_patches(ref_image, ref_uv[idx].astype(np.float64), _kernel_A(A, lev), patch_size + 2)
-    a0 = camera.project(pc_a[idx])
-    b0 = camera.project(pc_b[idx])
     for L in np.unique(lev):
         m = np.flatnonzero((lev == L) & pok)
         if len(m) == 0:
@@ -176,14 +200,14 @@ def epipolar_match(
         b = to_level(b0[m], int(L))
         length = np.linalg.norm(b - a, axis=1)
         short = length < 2.0
-        # short segments: align directly at the mean (SVO), no line search
-        mid = to_level(c_mu[m], int(L))
+        # short segments: align directly at the middle (SVO), no line search
+        mid = 0.5 * (a + b)
         a = np.where(short[:, None], mid, a)
         b = np.where(short[:, None], mid, b)
         ok_len = length <= max_epi_length
         mm = m[ok_len]
         res, fnd = epipolar_search(
-            cur_pyr[int(L)], patches[mm], a[ok_len], b[ok_len], step, zmssd_thresh, 10, 0.03**2
+            cur_pyr[int(L)], patches[mm], a[ok_len], b[ok_len], step, zmssd_thresh, 10, 0.03**2, ratio
         )
         gi = idx[mm]
         searched[gi] = True

@@ -78,6 +78,11 @@ class FrontendOptions:
         falls back to "cnn" where the provider has no sigma) or "none" (SVO's
         default: mu = 1 / median scene depth, sigma = z_range / 6, depth ignored).
     seed_cnn_divisor : divisor of the CNN-SVO rule (6).
+    none_seed_neighbours : without depth, a new seed's mean is the median depth
+        of this many nearest tracked features of the keyframe (within 3 grid
+        cells) with sigma_rho = mu / none_seed_divisor; 0 = SVO's default seed
+        (median scene depth) everywhere. Not a depth prior for BA.
+    none_seed_divisor : see ``none_seed_neighbours``.
     seed_a0, seed_b0 : initial Beta parameters (inlier / outlier evidence).
     seed_convergence : a seed converges when sigma_rho < z_range / this (SVO: 200) ...
     seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
@@ -91,11 +96,16 @@ class FrontendOptions:
     seed_zmssd_thresh : best ZMSSD per pixel of the epipolar search above which
         the search fails (grey levels squared).
     seed_search_sigmas : the epipolar segment covers mu +- this many sigma (inverse depth).
+    seed_match_ratio : the best ZMSSD along the segment must be below this
+        fraction of the best score more than 2 px away (a distinctiveness test
+        against repeated texture; 1 disables it).
     seed_max_epi_length : longest epipolar segment searched (px at the search level).
     seed_epi_step : step along the epipolar segment (px at the search level).
     weak_depth_points : on a keyframe taken while tracking is WEAK and depth is
         given, new corners with valid depth become map points at once (as at
         initialisation) instead of seeds, so the map recovers before it is lost.
+    weak_seed_convergence_rel : relative convergence threshold used instead
+        of ``seed_convergence_rel`` while tracking is WEAK.
     n_backward_keyframes : a new keyframe's seeds are also updated from this
         many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
     seed_max_per_frame : at most this many seeds are updated per frame.
@@ -149,6 +159,8 @@ class FrontendOptions:
     # depth filter
     seed_rule: str = "cnn"
     seed_cnn_divisor: float = 6.0
+    none_seed_neighbours: int = 3
+    none_seed_divisor: float = 2.0
     seed_a0: float = 10.0
     seed_b0: float = 10.0
     seed_convergence: float = 200.0
@@ -158,10 +170,12 @@ class FrontendOptions:
     seed_px_noise: float = 1.0
     seed_zmssd_thresh: float = 2000.0
     seed_search_sigmas: float = 2.0
-    seed_max_epi_length: float = 60.0
+    seed_match_ratio: float = 0.8
+    seed_max_epi_length: float = 200.0
     seed_epi_step: float = 0.7
     n_backward_keyframes: int = 2
     weak_depth_points: bool = True
+    weak_seed_convergence_rel: float = 0.08
     seed_max_per_frame: int = 600
     # quality / recovery
     quality_min_good: int = 50

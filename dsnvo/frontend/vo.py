@@ -197,9 +197,9 @@ class SemiDirectVO:
         is_kf = self._need_keyframe(T_w_cur, pid, n_inl)
         if is_kf:
             direct = o.weak_depth_points and depth is not None and status != TrackStatus.GOOD
-            self._add_keyframe(frame.index, T_w_cur, pyr, depth, pid, uv, lev, direct)
+            self._add_keyframe(frame.index, T_w_cur, pyr, depth, pid, uv, lev, direct, status)
         else:
-            self._absorb(self.df.update(pyr, T_w_cur, self.map.keyframes))
+            self._absorb(self.df.update(pyr, T_w_cur, self.map.keyframes, rel=self._seed_rel(status)))
         tm["mapping"] = time.perf_counter() - t
         self.last = _LastFrame(frame.index, T_w_cur, pyr, uv, pid)
         self.n_last_inliers = n_inl
@@ -272,13 +272,14 @@ class SemiDirectVO:
                 return False
         return True
 
-    def _add_keyframe(self, index, T_w_c, pyr, depth, pid, uv, lev, direct: bool = False) -> Keyframe:
+    def _add_keyframe(self, index, T_w_c, pyr, depth, pid, uv, lev, direct: bool = False,
+                      status: TrackStatus = TrackStatus.GOOD) -> Keyframe:
         """New keyframe: observations of the tracked points, seeds at new corners, backward filtering."""
         o = self.o
         d_med, d_min = self._scene_depth(T_w_c, pid)
         kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
         # the previous frames' seeds see this frame too
-        self._absorb(self.df.update(pyr, T_w_c, self.map.keyframes))
+        self._absorb(self.df.update(pyr, T_w_c, self.map.keyframes, rel=self._seed_rel(status)))
         self.map.add_keyframe(kf)
         self.df.remove_old(kf.seq)
         for p, u, l in zip(pid, uv, lev):
@@ -286,12 +287,18 @@ class SemiDirectVO:
         if direct:
             self._add_depth_points(kf, pyr, depth, uv)
         else:
-            self._add_seeds(kf, pyr, depth, uv)
+            self._add_seeds(kf, pyr, depth, uv, pid)
         # backward filtering: update the new seeds from the previous keyframes
         prev = [k for k in self.map.keyframes.values() if k.id != kf.id and k.pyr is not None]
         for k in prev[-o.n_backward_keyframes:][::-1] if o.n_backward_keyframes > 0 else []:
             self._absorb(self.df.update(k.pyr, k.T_w_c, self.map.keyframes, only_kf=kf.id))
         return kf
+
+    def _seed_rel(self, status) -> float:
+        """Relative convergence threshold: relaxed while tracking is weak (the map must grow)."""
+        if status is not None and status != TrackStatus.GOOD:
+            return max(self.o.seed_convergence_rel, self.o.weak_seed_convergence_rel)
+        return self.o.seed_convergence_rel
 
     def _depth_sigma(self, d, s):
         o = self.o
@@ -317,17 +324,34 @@ class SemiDirectVO:
             pids.append(pt.id)
         return pids
 
-    def _add_seeds(self, kf: Keyframe, pyr, depth, occupied_uv) -> None:
+    def _add_seeds(self, kf: Keyframe, pyr, depth, occupied_uv, occupied_pid=None) -> None:
+        """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,
+        optionally narrowed to the depth of the nearest tracked features (``none_seed_neighbours``)."""
         o = self.o
         uv_new, _ = detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied_uv, border=o.feature_patch_size)
         if len(uv_new) == 0:
             return
         if depth is not None:
             d, s = sample_depth(depth, uv_new, o.depth_sample_radius)
-            rule = o.seed_rule
+            self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, o.seed_rule)
+            return
+        d = None
+        k = o.none_seed_neighbours
+        if k > 0 and occupied_pid is not None and len(occupied_pid) >= k:
+            keep = np.array([int(p) in self.map.points for p in occupied_pid], bool)
+            if keep.sum() >= k:
+                z_occ = transform(inv_T(kf.T_w_c), self.map.positions(np.asarray(occupied_pid)[keep]))[:, 2]
+                uv_occ = np.asarray(occupied_uv)[keep]
+                dist = np.linalg.norm(uv_new[:, None, :] - uv_occ[None], axis=2)
+                nn = np.argsort(dist, axis=1)[:, :k]
+                d = np.median(z_occ[nn], axis=1)
+                near = np.take_along_axis(dist, nn, axis=1).max(axis=1) < 3 * o.grid_size
+                d = np.where(near & (d > 0), d, np.nan)
+        if d is None:
+            self.df.add_seeds(kf.id, kf.seq, uv_new, None, None, kf.depth_median, kf.depth_min, "none")
         else:
-            d, s, rule = None, None, "none"
-        self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, rule)
+            self.df.add_seeds(kf.id, kf.seq, uv_new, d, None, kf.depth_median, kf.depth_min, "cnn",
+                              divisor=o.none_seed_divisor, is_prediction=False)
 
     def _absorb(self, conv) -> None:
         """Converged seeds become map points observed by their keyframe."""
@@ -442,8 +466,8 @@ class SemiDirectVO:
         self.map.add_keyframe(kf1)
         for p, u1 in zip(pids, res.uv1):
             self.map.add_observation(int(p), kf1.id, u1, 0)
-        self._add_seeds(kf0, self._init_pyr, None, res.uv0)
-        self._add_seeds(kf1, pyr, None, res.uv1)
+        self._add_seeds(kf0, self._init_pyr, None, res.uv0, pids)
+        self._add_seeds(kf1, pyr, None, res.uv1, pids)
         self._init_pyr = None
         self.init.reset()
         self.last = _LastFrame(frame.index, T_w1.copy(), pyr, res.uv1, pids)

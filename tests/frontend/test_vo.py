@@ -1,0 +1,201 @@
+"""Whole front end on a 200-frame synthetic street (ground-truth poses and depth) and on real KITTI clips."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from dsnvo.core.bundle import BAResult
+from dsnvo.core.errors import DataError
+from dsnvo.core.types import DepthMap, Frame, Trajectory, TrackStatus
+from dsnvo.eval.metrics import ate
+from dsnvo.frontend.options import FrontendOptions
+from dsnvo.frontend.vo import SemiDirectVO
+
+from .conftest import shared_data
+
+# 640x192 test frames: a finer grid than the 30 px default gives SVO's feature density.
+TEST_OPTIONS = dict(grid_size=20)
+
+
+def run(street, with_depth: bool, n: int | None = None, **kw):
+    vo = SemiDirectVO(street.camera, FrontendOptions(**{**TEST_OPTIONS, **kw}))
+    n = len(street.images) if n is None else n
+    results = []
+    for i in range(n):
+        depth = DepthMap(street.depths[i]) if with_depth else None
+        results.append(vo.process(Frame(i, float(street.timestamps[i]), street.images[i]), depth))
+    return vo, results
+
+
+def trajectory(results) -> Trajectory:
+    return Trajectory(
+        np.array([r.timestamp for r in results]),
+        np.stack([r.T_w_c for r in results]),
+        np.array([r.is_keyframe for r in results]),
+        np.array([int(r.status) for r in results]),
+    )
+
+
+@pytest.fixture(scope="module")
+def gt_run(street):
+    return run(street, True)
+
+
+def test_gt_depth_tracks_every_frame_metric(street, gt_run):
+    vo, results = gt_run
+    statuses = [r.status for r in results]
+    assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
+    est = trajectory(results)
+    gt = Trajectory(street.timestamps, street.poses)
+    err = ate(gt, est, align="se3")
+    length = gt.path_length()
+    print(f"gt depth: ATE(SE3) {err['rmse']:.3f} m = {100 * err['rmse'] / length:.2f} % of {length:.1f} m, "
+          f"{int(est.keyframe.sum())} keyframes, {len(vo.map_points())} points")
+    assert err["rmse"] <= 0.01 * length
+    # metric scale from the depth: Sim(3) alignment finds a scale near 1
+    assert abs(ate(gt, est, align="sim3")["scale"] - 1.0) < 0.02
+    # outputs for the back end and the pipeline
+    kfs = vo.keyframe_poses()
+    assert len(kfs) == int(est.keyframe.sum()) and 0 in kfs
+    pts = vo.map_points()
+    assert pts.ndim == 2 and pts.shape[1] == 3 and len(pts) > 500
+    for r in results[1:]:
+        assert r.timings and all(v >= 0 for v in r.timings.values())
+
+
+def test_none_tracks_every_frame_up_to_scale(street):
+    vo, results = run(street, False)
+    statuses = [r.status for r in results]
+    assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
+    est = trajectory(results)
+    gt = Trajectory(street.timestamps, street.poses)
+    err = ate(gt, est, align="sim3")
+    length = gt.path_length()
+    print(f"none: ATE(Sim3) {err['rmse']:.3f} m = {100 * err['rmse'] / length:.2f} % of {length:.1f} m, "
+          f"scale {err['scale']:.3f}, {int(est.keyframe.sum())} keyframes")
+    assert err["rmse"] <= 0.03 * length
+
+
+def test_deterministic(street, gt_run):
+    _, first = gt_run
+    _, second = run(street, True, n=60)
+    a = np.stack([r.T_w_c for r in first[:60]])
+    b = np.stack([r.T_w_c for r in second])
+    assert np.array_equal(a, b)
+    assert [r.status for r in first[:60]] == [r.status for r in second]
+
+
+def test_dropped_frames_and_bad_input(street):
+    vo, results = run(street, True, n=5)
+    v = results[-1].T_w_c @ np.linalg.inv(results[-2].T_w_c) @ results[-1].T_w_c  # not used: CV in T_w_c terms
+    d = vo.process_dropped(5, 0.5)
+    assert d.status == TrackStatus.DROPPED and d.n_tracked == 0
+    rel_prev = np.linalg.inv(results[-2].T_w_c) @ results[-1].T_w_c
+    assert np.allclose(np.linalg.inv(results[-1].T_w_c) @ d.T_w_c, rel_prev, atol=1e-9)
+    # tracking resumes after the dropped frame
+    r = vo.process(Frame(6, 0.6, street.images[6]), DepthMap(street.depths[6]))
+    assert r.status.tracked
+    assert np.linalg.norm(r.T_w_c[:3, 3] - street.poses[6][:3, 3]) < 0.1
+    with pytest.raises(DataError):
+        vo.process(Frame(7, 0.7, street.images[7][:100]), None)
+    # the state pickles (pipeline snapshots)
+    vo2 = pickle.loads(pickle.dumps(vo))
+    r2 = vo2.process(Frame(7, 0.7, street.images[7]), DepthMap(street.depths[7]))
+    r1 = vo.process(Frame(7, 0.7, street.images[7]), DepthMap(street.depths[7]))
+    assert np.array_equal(r1.T_w_c, r2.T_w_c)
+
+
+def test_ba_problem_roundtrip(street):
+    vo, results = run(street, True, n=40)
+    prob = vo.ba_problem(window=6, depth_priors=True)
+    assert prob is not None
+    assert prob.num_keyframes == 6 and prob.kf_fixed[:2].all() and not prob.kf_fixed[2:].any()
+    assert prob.num_points > 50 and prob.num_observations >= 2 * prob.num_points - prob.point_fixed.sum()
+    assert len(prob.prior_point) > 0 and np.all(prob.prior_sigma > 0)
+    # observations reproject close to their pixels (the map is consistent)
+    cam = prob.camera
+    T_c_w = np.linalg.inv(prob.kf_poses[prob.obs_kf])
+    pc = np.einsum("nij,nj->ni", T_c_w[:, :3, :3], prob.points[prob.obs_point]) + T_c_w[:, :3, 3]
+    err = np.linalg.norm(cam.project(pc) - prob.obs_uv, axis=1)
+    assert np.median(err) < 1.5
+    # priors: predicted depth matches the point's depth in its keyframe
+    pk = np.linalg.inv(prob.kf_poses[prob.prior_kf])
+    z = np.einsum("nj,nj->n", pk[:, 2, :3], prob.points[prob.prior_point]) + pk[:, 2, 3]
+    assert np.median(np.abs(z / prob.prior_depth - 1)) < 0.05
+    # apply a result that moves the free keyframes by a known offset: the current pose follows
+    shift = np.eye(4)
+    shift[:3, 3] = [0.1, 0.0, 0.0]
+    new_poses = prob.kf_poses.copy()
+    new_poses[~prob.kf_fixed] = shift @ new_poses[~prob.kf_fixed]
+    inl = np.ones(prob.num_observations, bool)
+    inl[0] = False
+    valid = np.ones(prob.num_points, bool)
+    res = BAResult(new_poses, prob.points.copy(), inl, valid, 1.0, 0.5)
+    T_last = vo.T_w_last.copy()
+    vo.apply_ba(prob, res)
+    assert np.allclose(vo.T_w_last, shift @ T_last)
+    last_kf = vo.map.last_keyframe
+    assert np.allclose(last_kf.T_w_c, new_poses[list(prob.kf_ids).index(last_kf.id)])
+    pid, kid = int(prob.point_ids[prob.obs_point[0]]), int(prob.kf_ids[prob.obs_kf[0]])
+    p = vo.map.points.get(pid)
+    assert p is None or kid not in p.obs
+    r = vo.process(Frame(40, 4.0, street.images[40]), DepthMap(street.depths[40]))
+    assert r.status.tracked
+
+
+# ----------------------------------------------------------------------------- real KITTI clips
+KITTI = shared_data() / "kitti"
+
+
+def _kitti(seq):
+    if not (KITTI / "sequences" / seq).is_dir():
+        pytest.skip(f"KITTI clip {seq} not found under {KITTI} (set DSNVO_SHARED_DATA)")
+    from dsnvo.data.kitti import KittiOdometry
+
+    return KittiOdometry(KITTI, seq)
+
+
+def _run_kitti(ds, provider, n=None):
+    vo = SemiDirectVO(ds.camera, FrontendOptions())
+    results = []
+    for k, fr in enumerate(ds.iter_frames()):
+        if n is not None and k >= n:
+            break
+        depth = provider.predict(fr, ds.camera) if provider is not None else None
+        results.append(vo.process(fr, depth))
+    return vo, results
+
+
+def test_kitti06_stereo_depth():
+    ds = _kitti("06")
+    from dsnvo.depth.providers import make_provider
+
+    vo, results = _run_kitti(ds, make_provider("stereo", camera=ds.camera))
+    statuses = [r.status for r in results]
+    assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
+    gt = ds.gt_trajectory()
+    est = trajectory(results)
+    e3, s3 = ate(gt, est, align="se3"), ate(gt, est, align="sim3")
+    length = gt.path_length()
+    print(f"KITTI 06 stereo: ATE SE3 {e3['rmse']:.3f} m ({100 * e3['rmse'] / length:.2f} %), Sim3 {s3['rmse']:.3f} m, "
+          f"scale {s3['scale']:.3f}, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
+    assert e3["rmse"] < 0.05 * length
+    assert abs(s3["scale"] - 1.0) < 0.1
+
+
+def test_kitti07_monocular_none():
+    ds = _kitti("07")
+    vo, results = _run_kitti(ds, None, n=100)
+    statuses = [r.status for r in results]
+    n_tracked = sum(s.tracked for s in statuses)
+    gt = ds.gt_trajectory().subset(np.arange(len(results)))
+    est = trajectory(results)
+    s3 = ate(gt, est, align="sim3")
+    length = gt.path_length()
+    print(f"KITTI 07 none: ATE Sim3 {s3['rmse']:.3f} m ({100 * s3['rmse'] / length:.2f} %), "
+          f"{n_tracked}/{len(results)} tracked, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
+    assert n_tracked == len(results), {s.name: statuses.count(s) for s in set(statuses)}
+    assert s3["rmse"] < 0.05 * length
