@@ -262,8 +262,8 @@ class _Writers:
         for key, p in self.paths.items():
             keep = truncate_to if truncate_to is not None else 0
             _truncate_lines(p, keep + (1 if key == "csv" else 0))
-        self.kitti = TrajectoryAppender(self.paths["kitti"], "kitti")
-        self.tum = TrajectoryAppender(self.paths["tum"], "tum")
+        self.kitti = TrajectoryAppender(self.paths["kitti"], "kitti", append=True)
+        self.tum = TrajectoryAppender(self.paths["tum"], "tum", append=True)
         new_csv = not self.paths["csv"].exists() or self.paths["csv"].stat().st_size == 0
         self.csv_f = open(self.paths["csv"], "a", newline="")
         self.csv = csv.writer(self.csv_f)

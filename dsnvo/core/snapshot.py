@@ -24,6 +24,7 @@ _ALLOWED = {
     ("collections", "OrderedDict"), ("collections", "deque"), ("collections", "defaultdict"),
     ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy", "bool_"),
     ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
     ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
     ("numpy.random._pickle", "__randomstate_ctor"), ("numpy.random._pickle", "__generator_ctor"),
     ("numpy.random._pickle", "__bit_generator_ctor"),

@@ -190,16 +190,17 @@ class TrajectoryAppender:
     """Append poses one line at a time (flush + fsync each), e.g. while tracking.
 
     ``append(timestamp, T_w_c)`` with ``T_w_c`` an :class:`SE3` or 4x4/3x4
-    matrix. The file is truncated on open. Use as a context manager.
+    matrix. The file is truncated on open, unless ``append=True`` (continuing
+    a resumed run). Use as a context manager.
     """
 
-    def __init__(self, path, fmt: str = "kitti"):
+    def __init__(self, path, fmt: str = "kitti", append: bool = False):
         if fmt not in ("kitti", "tum"):
             raise ConfigError(f"trajectory format must be kitti or tum, got {fmt!r}")
         self.path = Path(path)
         self.fmt = fmt
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", encoding="utf-8")
+        self._f = open(self.path, "a" if append else "w", encoding="utf-8")
         self.count = 0
 
     def append(self, timestamp: float, T_w_c) -> None:
