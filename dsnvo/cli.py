@@ -205,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (fixed for repeatable runs)")
-    p.add_argument("--target", choices=["gt", "stereo"], default="gt", help="training target: ground-truth depth or SGBM stereo depth")
+    p.add_argument("--target", choices=["gt", "stereo", "auto"], default="gt",
+                   help="training target: ground-truth depth, SGBM stereo depth, or auto (ground truth where the dataset has it, else SGBM)")
     p.add_argument("--max-frames", type=int, default=None, help="frames per sequence")
     p.add_argument("--frame-step", type=int, default=1, help="use every N-th frame")
     p.add_argument("--save-every", type=int, default=200, help="steps between resumable checkpoints")

@@ -74,7 +74,7 @@ class TrainConfig:
     init: str | None = None
     seed: int = 0
     threads: int | None = None
-    target: str = "gt"  #: "gt" (frame.depth_gt) or "stereo" (SGBM pseudo ground truth)
+    target: str = "gt"  #: "gt" (frame.depth_gt), "stereo" (SGBM pseudo ground truth), "auto" (gt where present, else SGBM)
     max_frames: int | None = None  #: per sequence
     frame_step: int = 1
     save_every: int = 200  #: steps between resumable checkpoints
@@ -120,8 +120,9 @@ def load_samples(cfg: TrainConfig) -> tuple[list[Sample], str]:
         raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
     from dsnvo.data.kitti import KittiOdometry
 
-    stereo = StereoProvider() if cfg.target == "stereo" else None
+    stereo = StereoProvider() if cfg.target in ("stereo", "auto") else None
     out: list[Sample] = []
+    kinds: set[str] = set()
     for seq in cfg.seqs:
         ds = KittiOdometry(cfg.data, seq)
         cam = ds.camera
@@ -131,17 +132,22 @@ def load_samples(cfg: TrainConfig) -> tuple[list[Sample], str]:
                 break
             if k % cfg.frame_step or not hasattr(fr, "image"):
                 continue  # skipped by stride, or a DroppedFrame
-            if stereo is not None:
+            if cfg.target == "auto" and fr.depth_gt is not None:
+                target = fr.depth_gt.depth
+                kinds.add("ground-truth depth")
+            elif stereo is not None:
                 target = stereo.predict(fr, cam).depth
+                kinds.add("SGBM stereo depth")
             elif fr.depth_gt is not None:
                 target = fr.depth_gt.depth
+                kinds.add("ground-truth depth")
             else:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
             out.append(_resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width))
             n += 1
     if not out:
         raise DataError(f"{cfg.data}: no frames in sequences {','.join(cfg.seqs)}")
-    tgt = "SGBM stereo depth" if stereo else "ground-truth depth"
+    tgt = " + ".join(sorted(kinds))
     return out, f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(out)} frames, target {tgt})"
 
 
@@ -462,8 +468,8 @@ def train_cli(args) -> str:
         raise ConfigError(f"--height/--width must be multiples of 32, got {cfg.height}x{cfg.width}")
     if cfg.batch_size < 1 or cfg.epochs < 0:
         raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
-    if cfg.target not in ("gt", "stereo"):
-        raise ConfigError(f"--target must be gt or stereo, got {cfg.target!r}")
+    if cfg.target not in ("gt", "stereo", "auto"):
+        raise ConfigError(f"--target must be gt, stereo or auto, got {cfg.target!r}")
     r = train(cfg)
     return (
         f"trained {r['steps']} steps on {r['device']} ({r['source']}); loss {r['first_loss']:.4f} -> "
