@@ -117,6 +117,11 @@ class FrontendOptions:
     quality_max_drop : relative drop of inliers from the previous frame above
         which the frame is WEAK.
     reloc_n_keyframes : relocalisation tries this many recent keyframes.
+    mono_standby_init : without depth, start a two-view initialisation as soon
+        as fewer than ``mono_standby_below`` features are tracked and switch to
+        its map (scaled to the old map's measured motion) when it succeeds
+        while tracking is still that weak, before the map is lost.
+    mono_standby_below : see ``mono_standby_init``.
     init_min_disparity : two-view initialisation (no depth) waits for this median
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
@@ -182,6 +187,8 @@ class FrontendOptions:
     quality_min_tracked: int = 20
     quality_max_drop: float = 0.6
     reloc_n_keyframes: int = 3
+    mono_standby_init: bool = True
+    mono_standby_below: int = 60
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0

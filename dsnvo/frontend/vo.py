@@ -86,6 +86,7 @@ class SemiDirectVO:
         self._last_tracked = False
         self.n_last_inliers = 0
         self.n_maps = 0
+        self._standby = False  # a two-view initialisation runs alongside weak tracking
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
 
@@ -186,6 +187,10 @@ class SemiDirectVO:
             if n_inl < o.quality_min_good or n_inl < (1.0 - o.quality_max_drop) * self.n_last_inliers:
                 status = TrackStatus.WEAK
         T_w_cur = T_opt
+        if depth is None and o.mono_standby_init:
+            swapped = self._standby_init(frame, pyr, T_w_cur, n_inl, tm, status)
+            if swapped is not None:
+                return swapped
         inl = pr.inliers
         pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
         for p in pid:
@@ -204,6 +209,38 @@ class SemiDirectVO:
         self.last = _LastFrame(frame.index, T_w_cur, pyr, uv, pid)
         self.n_last_inliers = n_inl
         return FrameResult(frame.index, frame.timestamp, T_w_cur, status, n_inl, is_kf, tm)
+
+    def _standby_init(self, frame, pyr, T_w_cur, n_inl, tm, status):
+        """Without depth: once fewer than ``mono_standby_below`` features are tracked, a two-view
+        initialisation runs alongside; when it succeeds while tracking is still weak, the map is
+        replaced by the new one, scaled so that its baseline equals the motion the old map measured
+        over the same frames (no frame is lost). A success while tracking is good is discarded."""
+        t = time.perf_counter()
+        out = None
+        if not self.init.started:
+            if n_inl < self.o.mono_standby_below and self.init.add_first(frame.index, pyr[0]):
+                self._init_pyr = pyr
+                self._init_anchor = T_w_cur.copy()
+                self._standby = True
+        elif self._standby:
+            res = self.init.add_frame(pyr[0])
+            if res is None:
+                if not self.init.started or self.init.n_frames > self.o.init_max_frames:
+                    self.init.reset()
+                    self._standby = False
+            elif n_inl >= self.o.mono_standby_below:
+                self.init.reset()
+                self._standby = False
+            else:
+                baseline = float(np.linalg.norm((inv_T(self._init_anchor) @ T_w_cur)[:3, 3]))
+                anchor = self._init_anchor
+                self._retire_map()
+                T_w1, n = self._two_view_map(res, frame.index, pyr, anchor, baseline)
+                self._standby = False
+                tm["init"] = time.perf_counter() - t
+                out = FrameResult(frame.index, frame.timestamp, T_w1, status, n, True, tm)
+        tm["standby"] = time.perf_counter() - t
+        return out
 
     def _relocalise(self, pyr, T_pred):
         """Try the recent keyframes with the constant-velocity prior (and zero motion)."""
@@ -397,6 +434,7 @@ class SemiDirectVO:
             tm["init"] = time.perf_counter() - t
             return FrameResult(frame.index, frame.timestamp, T_pred, TrackStatus.NEW_MAP, self.n_last_inliers, True, tm)
         # monocular: a new two-view initialisation starts here, the trajectory coasts meanwhile
+        self._standby = False
         self._init_anchor = T_pred.copy()
         self._init_status = TrackStatus.NEW_MAP
         self._init_step = float(np.linalg.norm(self.velocity[:3, 3]))
@@ -441,17 +479,27 @@ class SemiDirectVO:
             tm["init"] = time.perf_counter() - t
             st = TrackStatus.INIT if self.n_maps == 0 else TrackStatus.LOST
             return FrameResult(frame.index, frame.timestamp, T_here, st, 0, False, tm)
-        T_1_0 = res.T_1_0.copy()
-        pts0 = res.points0.copy()
+        baseline = None
         if self._init_step > 0:
             # keep the scale of the previous map: the baseline is the distance coasted meanwhile
-            n = max(frame.index - self.init.first_index, 1)
-            s = self._init_step * n / max(float(np.linalg.norm(T_1_0[:3, 3])), 1e-9)
+            baseline = self._init_step * max(frame.index - self.init.first_index, 1)
+        T_w1, n_inl = self._two_view_map(res, frame.index, pyr, self._init_anchor, baseline)
+        tm["init"] = time.perf_counter() - t
+        st = TrackStatus.INIT if self._init_status == TrackStatus.INIT and self.n_maps == 1 else TrackStatus.NEW_MAP
+        return FrameResult(frame.index, frame.timestamp, T_w1, st, n_inl, True, tm)
+
+    def _two_view_map(self, res, index, pyr, T_w0, baseline):
+        """Build a map from a two-view initialisation anchored at ``T_w0``; ``baseline`` (or None)
+        rescales it so the distance between its two keyframes is that many map units."""
+        T_1_0 = res.T_1_0.copy()
+        pts0 = res.points0.copy()
+        if baseline is not None and baseline > 0:
+            s = baseline / max(float(np.linalg.norm(T_1_0[:3, 3])), 1e-9)
             T_1_0[:3, 3] *= s
             pts0 *= s
-        T_w0 = self._init_anchor
         T_w1 = T_w0 @ inv_T(T_1_0)
-        kf0 = Keyframe(self.init.first_index, T_w0.copy(), self._init_pyr, None, set(), float(np.median(pts0[:, 2])), float(np.min(pts0[:, 2])))
+        kf0 = Keyframe(self.init.first_index, T_w0.copy(), self._init_pyr, None, set(),
+                       float(np.median(pts0[:, 2])), float(np.min(pts0[:, 2])))
         self.map.add_keyframe(kf0)
         pids = []
         for pw, u0 in zip(transform(T_w0, pts0), res.uv0):
@@ -462,7 +510,7 @@ class SemiDirectVO:
         pr = optimize_pose(inv_T(T_w1), self.map.positions(pids), res.uv1, np.zeros(len(pids), np.int64), self.camera,
                            self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px)
         d_med, d_min = self._scene_depth(T_w1, pids)
-        kf1 = Keyframe(frame.index, T_w1.copy(), pyr, None, set(), d_med, d_min)
+        kf1 = Keyframe(index, T_w1.copy(), pyr, None, set(), d_med, d_min)
         self.map.add_keyframe(kf1)
         for p, u1 in zip(pids, res.uv1):
             self.map.add_observation(int(p), kf1.id, u1, 0)
@@ -470,13 +518,11 @@ class SemiDirectVO:
         self._add_seeds(kf1, pyr, None, res.uv1, pids)
         self._init_pyr = None
         self.init.reset()
-        self.last = _LastFrame(frame.index, T_w1.copy(), pyr, res.uv1, pids)
+        self.last = _LastFrame(index, T_w1.copy(), pyr, res.uv1, pids)
         self.tracking = True
         self.n_maps += 1
         self.n_last_inliers = int(pr.inliers.sum())
-        tm["init"] = time.perf_counter() - t
-        st = TrackStatus.INIT if self._init_status == TrackStatus.INIT and self.n_maps == 1 else TrackStatus.NEW_MAP
-        return FrameResult(frame.index, frame.timestamp, T_w1, st, len(pids), True, tm)
+        return T_w1, len(pids)
 
     # ---------------------------------------------------------------- back-end interface
     def ba_problem(self, window: int = 10, depth_priors: bool = True) -> BAProblem | None:
