@@ -187,28 +187,33 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
         length = np.sqrt(dx * dx + dy * dy)
         nstep = int(length / step) + 1
         scores = np.full(nstep + 1, 1e30)
+        h, w = img.shape
+        ox = -(S // 2 - 1)  # even S: a centre at floor(x) + 0.5 has integer patch pixels
+        lastx = -1 << 30
+        lasty = -1 << 30
         for k in range(nstep + 1):
             t = k / nstep if nstep > 0 else 0.0
-            px = ax + t * dx
-            py = ay + t * dy
+            # coarse scan at integer pixels (as SVO): no interpolation, duplicates skipped
+            ix = int(np.floor(ax + t * dx))
+            iy = int(np.floor(ay + t * dy))
+            if ix == lastx and iy == lasty:
+                continue
+            lastx = ix
+            lasty = iy
+            x0 = ix + ox
+            y0 = iy + ox
+            if x0 < 0 or y0 < 0 or x0 + S > w or y0 + S > h:
+                continue
             s = 0.0
             s2 = 0.0
             sc = 0.0
-            bad = False
             for yy in range(S):
                 for xx in range(S):
-                    v = _bil(img, px + xx - half, py + yy - half)
-                    if np.isnan(v):
-                        bad = True
-                        break
+                    v = img[y0 + yy, x0 + xx]
                     r = pb[yy + 1, xx + 1] - rmean
                     s += v
                     s2 += v * v
                     sc += v * r
-                if bad:
-                    break
-            if bad:
-                continue
             # sum((c - cm) - r)^2 = sum c^2 - npx cm^2 - 2 sum c r + sum r^2
             cm = s / npx
             scores[k] = s2 - npx * cm * cm - 2.0 * sc + r2
@@ -227,11 +232,86 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
         if second < 1e29 and best > ratio * second:
             continue
         t = kb / nstep if nstep > 0 else 0.0
-        bx = ax + t * dx
-        by = ay + t * dy
+        bx = np.floor(ax + t * dx) + 0.5
+        by = np.floor(ay + t * dy) + 0.5
         x, y, c = _align2d_one(img, pb, bx, by, max_iter, min_update2)
         if c and (x - bx) ** 2 + (y - by) ** 2 < 4.0:
             out[i, 0] = x
             out[i, 1] = y
             found[i] = True
     return out, found
+
+
+@njit(cache=True)
+def align_normal_equations(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain, bias, affine):
+    """One Gauss-Newton step of sparse image alignment (see :mod:`dsnvo.frontend.sparse_align`).
+
+    img : current image at the level; pts : (n, 3) reference points; T : (4, 4) T_cur_ref;
+    offx, offy : (P,) patch offsets; R : (n*P,) reference intensities; JI : (n*P, 6)
+    photometric Jacobians at the reference. Huber weights (k = 1.345) at the MAD scale
+    (at least 1 grey level). Returns (H (8, 8), g (8,), cost = mean weighted squared
+    residual, number of valid residuals, number of fully visible patches).
+    """
+    n = pts.shape[0]
+    npx = offx.shape[0]
+    m = n * npx
+    e = np.empty(m)
+    valid = np.zeros(m, np.bool_)
+    nvis = 0
+    for i in range(n):
+        X = T[0, 0] * pts[i, 0] + T[0, 1] * pts[i, 1] + T[0, 2] * pts[i, 2] + T[0, 3]
+        Y = T[1, 0] * pts[i, 0] + T[1, 1] * pts[i, 1] + T[1, 2] * pts[i, 2] + T[1, 3]
+        Z = T[2, 0] * pts[i, 0] + T[2, 1] * pts[i, 1] + T[2, 2] * pts[i, 2] + T[2, 3]
+        if Z <= 1e-6:
+            continue
+        u = fx * X / Z + cx
+        v = fy * Y / Z + cy
+        allv = True
+        for k in range(npx):
+            c = _bil(img, u + offx[k], v + offy[k])
+            j = i * npx + k
+            if np.isnan(c):
+                allv = False
+                continue
+            e[j] = c - (gain * R[j] + bias)
+            valid[j] = True
+        if allv:
+            nvis += 1
+    nv = 0
+    for j in range(m):
+        if valid[j]:
+            nv += 1
+    H = np.zeros((8, 8))
+    g = np.zeros(8)
+    if nv == 0:
+        return H, g, np.inf, 0, 0
+    absr = np.empty(nv)
+    q = 0
+    for j in range(m):
+        if valid[j]:
+            absr[q] = abs(e[j])
+            q += 1
+    scale = max(1.4826 * np.median(absr), 1.0)
+    kh = 1.345 * scale
+    cost = 0.0
+    a = np.empty(8)
+    for j in range(m):
+        if not valid[j]:
+            continue
+        r = e[j]
+        w = 1.0 if abs(r) <= kh else kh / abs(r)
+        cost += w * r * r
+        for c in range(6):
+            a[c] = gain * JI[j, c]
+        a[6] = R[j]
+        a[7] = 1.0
+        nc = 8 if affine else 6
+        for c1 in range(nc):
+            wa = w * a[c1]
+            g[c1] += wa * r
+            for c2 in range(c1, nc):
+                H[c1, c2] += wa * a[c2]
+    for c1 in range(8):
+        for c2 in range(c1):
+            H[c1, c2] = H[c2, c1]
+    return H, g, cost / nv, nv, nvis

@@ -83,6 +83,9 @@ class FrontendOptions:
         cells) with sigma_rho = mu / none_seed_divisor; 0 = SVO's default seed
         (median scene depth) everywhere. Not a depth prior for BA.
     none_seed_divisor : see ``none_seed_neighbours``.
+    seeds_without_depth : when depth is given, also start seeds (with SVO's
+        default prior) at corners where it is invalid (sky, no stereo match);
+        off by default: their long epipolar searches cost time and rarely converge.
     seed_a0, seed_b0 : initial Beta parameters (inlier / outlier evidence).
     seed_convergence : a seed converges when sigma_rho < z_range / this (SVO: 200) ...
     seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
@@ -166,6 +169,7 @@ class FrontendOptions:
     seed_cnn_divisor: float = 6.0
     none_seed_neighbours: int = 3
     none_seed_divisor: float = 2.0
+    seeds_without_depth: bool = False
     seed_a0: float = 10.0
     seed_b0: float = 10.0
     seed_convergence: float = 200.0
@@ -181,7 +185,7 @@ class FrontendOptions:
     n_backward_keyframes: int = 2
     weak_depth_points: bool = True
     weak_seed_convergence_rel: float = 0.08
-    seed_max_per_frame: int = 600
+    seed_max_per_frame: int = 400
     # quality / recovery
     quality_min_good: int = 50
     quality_min_tracked: int = 20

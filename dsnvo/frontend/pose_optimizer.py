@@ -115,3 +115,62 @@ def optimize_point(
         if float(np.linalg.norm(d)) < 1e-9:
             break
     return p
+
+
+def optimize_points(
+    points: np.ndarray,
+    obs_point: np.ndarray,
+    T_c_w: np.ndarray,
+    uv: np.ndarray,
+    level: np.ndarray,
+    camera: PinholeCamera,
+    max_iter: int = 5,
+) -> np.ndarray:
+    """Batched :func:`optimize_point`: P points (P, 3), M observations with point index (M,),
+    camera poses (M, 4, 4) ``T_c_w``, pixels (M, 2) and levels (M,). Gauss-Newton per point
+    (3x3 normal equations solved together); a point whose error grows keeps its previous estimate."""
+    p = np.array(points, dtype=float)
+    P = len(p)
+    if P == 0:
+        return p
+    s = 1.0 / (2.0 ** np.asarray(level, float))
+    R = T_c_w[:, :3, :3]
+    t = T_c_w[:, :3, 3]
+    active = np.ones(P, bool)
+    last = np.full(P, np.inf)
+    for _ in range(max_iter):
+        pc = np.einsum("mij,mj->mi", R, p[obs_point]) + t
+        z = pc[:, 2]
+        bad_z = z <= 1e-6
+        zs = np.where(bad_z, 1.0, z)
+        proj = np.stack([camera.fx * pc[:, 0] / zs + camera.cx, camera.fy * pc[:, 1] / zs + camera.cy], axis=1)
+        e = (uv - proj) * s[:, None]
+        chi2 = np.bincount(obs_point, weights=np.sum(e * e, axis=1), minlength=P)
+        frozen = np.bincount(obs_point, weights=bad_z.astype(float), minlength=P) > 0
+        worse = chi2 > last
+        active &= ~worse & ~frozen
+        if worse.any():
+            p[worse] = prev[worse]  # noqa: F821 - set on the first iteration (last = inf before)
+        if not active.any():
+            break
+        last = np.where(active, chi2, last)
+        prev = p.copy()
+        Jpi = np.zeros((len(pc), 2, 3))
+        Jpi[:, 0, 0] = camera.fx / zs
+        Jpi[:, 0, 2] = -camera.fx * pc[:, 0] / zs**2
+        Jpi[:, 1, 1] = camera.fy / zs
+        Jpi[:, 1, 2] = -camera.fy * pc[:, 1] / zs**2
+        J = -np.einsum("mij,mjk->mik", Jpi, R) * s[:, None, None]
+        Hm = np.einsum("mij,mik->mjk", J, J)
+        gm = np.einsum("mij,mi->mj", J, e)
+        H = np.zeros((P, 3, 3))
+        g = np.zeros((P, 3))
+        np.add.at(H, obs_point, Hm)
+        np.add.at(g, obs_point, gm)
+        H += 1e-9 * np.eye(3)
+        ok = active & (np.abs(np.linalg.det(H)) > 1e-12)
+        d = np.zeros((P, 3))
+        if ok.any():
+            d[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+        p = p + d
+    return p

@@ -61,27 +61,8 @@ def reproject_and_match(
     ref_ids = {k.id: i for i, k in enumerate(active)}
     centres = np.array([k.centre for k in active])
     cur_c = T_w_cur[:3, 3]
-    ref_index = np.full(n_cand, -1, np.int64)
-    ref_uv = np.zeros((n_cand, 2))
-    n_obs = np.zeros(n_cand, np.int64)
-    for i, pid in enumerate(pids):
-        p = map_.points[int(pid)]
-        ks = [k for k in p.obs if k in ref_ids]
-        if not ks:
-            continue
-        n_obs[i] = len(p.obs)
-        if len(ks) == 1:
-            best = ks[0]
-        else:
-            d_cur = cur_c - p.pos
-            d_cur /= np.linalg.norm(d_cur) + 1e-12
-            d_k = centres[[ref_ids[k] for k in ks]] - p.pos
-            d_k /= np.linalg.norm(d_k, axis=1, keepdims=True) + 1e-12
-            best = ks[int(np.argmax(d_k @ d_cur))]
-        ref_index[i] = ref_ids[best]
-        ref_uv[i] = p.obs[best][0]
-    has = ref_index >= 0
-    pids, pos, uv, ref_index, ref_uv, n_obs = pids[has], pos[has], uv[has], ref_index[has], ref_uv[has], n_obs[has]
+    points = [map_.points[int(p)] for p in pids]
+    n_obs = np.array([len(p.obs) for p in points], np.int64)
     cells = cell_index(uv, camera.width, camera.height, o.grid_size)
     order = np.lexsort((pids, -n_obs, cells))  # per cell: most observations first, then oldest
     cells_o = cells[order]
@@ -90,6 +71,29 @@ def reproject_and_match(
         start = np.r_[0, np.flatnonzero(cells_o[1:] != cells_o[:-1]) + 1]
         run = np.diff(np.r_[start, len(order)])
         rank = np.arange(len(order)) - np.repeat(start, run)
+    ref_index = np.full(n_cand, -1, np.int64)
+    ref_uv = np.zeros((n_cand, 2))
+
+    act_ids = [k.id for k in active]
+
+    def choose_refs(sel):
+        """Closest-view active keyframe of the candidates ``sel`` (only those about to be matched)."""
+        if len(sel) == 0:
+            return
+        member = np.array([[k in points[i].obs for k in act_ids] for i in sel], bool).reshape(len(sel), -1)
+        P = pos[sel]
+        d_cur = cur_c - P
+        d_cur /= np.linalg.norm(d_cur, axis=1, keepdims=True) + 1e-12
+        d_k = centres[None, :, :] - P[:, None, :]  # (n, K, 3)
+        d_k /= np.linalg.norm(d_k, axis=2, keepdims=True) + 1e-12
+        cosang = np.where(member, np.einsum("nkj,nj->nk", d_k, d_cur), -np.inf)
+        best = np.argmax(cosang, axis=1)
+        has = member.any(axis=1)
+        for j in np.flatnonzero(has):
+            i = sel[j]
+            ref_index[i] = best[j]
+            ref_uv[i] = points[i].obs[act_ids[best[j]]][0]
+
     imgs = [k.pyr[0] for k in active]
     poses = [k.T_w_c for k in active]
     done = set()
@@ -97,6 +101,8 @@ def reproject_and_match(
     failed = []
     for r in range(3):
         sel = order[(rank == r) & ~np.isin(cells_o, list(done))] if done else order[rank == r]
+        choose_refs(sel)
+        sel = sel[ref_index[sel] >= 0]
         if len(sel) == 0:
             break
         m_uv, m_lev, ok = align_features(

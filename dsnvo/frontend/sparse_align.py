@@ -21,7 +21,7 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import SE3
 
-from ._kernels import sample_bilinear
+from ._kernels import align_normal_equations, sample_bilinear
 from .options import FrontendOptions
 from .pyramid import to_level
 
@@ -123,45 +123,25 @@ def sparse_align(
         R, gx, gy = R[sel], gx[sel], gy[sel]
         Jp = _proj_jacobian(pts, cam.fx, cam.fy)  # (n, 2, 6)
         JI = (gx.reshape(-1, npx, 1) * Jp[:, None, 0, :] + gy.reshape(-1, npx, 1) * Jp[:, None, 1, :]).reshape(-1, 6)
-        oxr = np.tile(ox, len(pts))
-        oyr = np.tile(oy, len(pts))
+        JI = np.ascontiguousarray(JI)
+        R = np.ascontiguousarray(R, dtype=np.float64)
+        nd = 8 if o.align_affine_brightness else 6
         prev_cost = np.inf
         prev_state = (T.copy(), gain, bias)
         for it in range(o.align_max_iter):
             total_iter += 1
-            pc = pts @ T[:3, :3].T + T[:3, 3]
-            zpos = pc[:, 2] > 1e-6
-            zs = np.where(zpos, pc[:, 2], 1.0)
-            u = cam.fx * pc[:, 0] / zs + cam.cx
-            v = cam.fy * pc[:, 1] / zs + cam.cy
-            C = sample_bilinear(img_c, np.repeat(u, npx) + oxr, np.repeat(v, npx) + oyr)
-            valid = np.isfinite(C) & np.repeat(zpos, npx)
-            if valid.sum() < 6 * npx:
-                T, gain, bias = prev_state
-                break
-            e = C[valid] - (gain * R[valid] + bias)
-            scale = mad_scale(e, 1.0)
-            w = robust_weights(e, "huber", scale)
-            cost = float(np.sum(w * e * e) / max(valid.sum(), 1))
-            if cost > prev_cost:
+            H, g, cost, nv, nvis = align_normal_equations(
+                img_c, pts, T, cam.fx, cam.fy, cam.cx, cam.cy, ox, oy, R, JI, gain, bias, o.align_affine_brightness
+            )
+            if nv < 6 * npx or cost > prev_cost:
                 T, gain, bias = prev_state
                 break
             prev_cost = cost
             prev_state = (T.copy(), gain, bias)
             chi2 = cost
-            n_used = int(valid.reshape(-1, npx).all(axis=1).sum())
-            if o.align_affine_brightness:
-                A = np.empty((int(valid.sum()), 8))
-                A[:, :6] = gain * JI[valid]
-                A[:, 6] = R[valid]
-                A[:, 7] = 1.0
-            else:
-                A = gain * JI[valid]
-            Aw = A * w[:, None]
-            H = A.T @ Aw
-            g = Aw.T @ e
+            n_used = int(nvis)
             try:
-                delta = np.linalg.solve(H + 1e-9 * np.eye(len(H)), g)
+                delta = np.linalg.solve(H[:nd, :nd] + 1e-9 * np.eye(nd), g[:nd])
             except np.linalg.LinAlgError:
                 break
             T = T @ SE3.exp(-delta[:6]).matrix()

@@ -29,7 +29,7 @@ from .features import detect_features
 from .initializer import TwoViewInitializer, init_from_depth, sample_depth
 from .map import DepthPrior, Keyframe, Map, inv_T, rigid, transform
 from .options import FrontendOptions
-from .pose_optimizer import optimize_point, optimize_pose
+from .pose_optimizer import optimize_points, optimize_pose
 from .pyramid import build_pyramid
 from .reprojector import reproject_and_match
 from .sparse_align import sparse_align
@@ -271,16 +271,32 @@ class SemiDirectVO:
         last = np.array([self.map.points[int(p)].last_structure_frame for p in pid])
         sel = np.lexsort((pid, last))[: o.structure_n_points]
         T_cur_w = inv_T(T_w_cur)
+        kf_T = {k: inv_T(kf.T_w_c) for k, kf in self.map.keyframes.items()}
+        pts, rows_p, rows_T, rows_uv, rows_l, owners = [], [], [], [], [], []
         for i in sel:
             p = self.map.points[int(pid[i])]
             p.last_structure_frame = index
-            obs = [(k, u, l) for k, (u, l) in p.obs.items() if k in self.map.keyframes]
+            obs = [(k, u, l) for k, (u, l) in p.obs.items() if k in kf_T]
             if not obs:
                 continue
-            Ts = np.stack([inv_T(self.map.keyframes[k].T_w_c) for k, _, _ in obs] + [T_cur_w])
-            uvs = np.stack([u for _, u, _ in obs] + [uv[i]])
-            ls = np.array([l for _, _, l in obs] + [lev[i]])
-            p.pos = optimize_point(p.pos, Ts, uvs, ls, self.camera, o.structure_max_iter)
+            j = len(pts)
+            pts.append(p.pos)
+            owners.append(p)
+            for k, u, l in obs:
+                rows_p.append(j)
+                rows_T.append(kf_T[k])
+                rows_uv.append(u)
+                rows_l.append(l)
+            rows_p.append(j)
+            rows_T.append(T_cur_w)
+            rows_uv.append(uv[i])
+            rows_l.append(lev[i])
+        if not pts:
+            return
+        new = optimize_points(np.array(pts), np.array(rows_p), np.stack(rows_T), np.array(rows_uv),
+                              np.array(rows_l), self.camera, o.structure_max_iter)
+        for p, q in zip(owners, new):
+            p.pos = q
 
     # ---------------------------------------------------------------- mapping
     def _scene_depth(self, T_w_c, pid) -> tuple[float, float]:
@@ -370,6 +386,9 @@ class SemiDirectVO:
             return
         if depth is not None:
             d, s = sample_depth(depth, uv_new, o.depth_sample_radius)
+            if not o.seeds_without_depth:
+                ok = np.isfinite(d)
+                uv_new, d, s = uv_new[ok], d[ok], (None if s is None else s[ok])
             self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, o.seed_rule)
             return
         d = None
