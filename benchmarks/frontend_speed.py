@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     vo = SemiDirectVO(cam, FrontendOptions())
     # warm-up of the numba kernels (compiled or loaded from cache) on a throw-away instance
     warm = SemiDirectVO(cam, FrontendOptions())
-    for i in range(3):
+    for i in range(min(10, n)):
         warm.process(Frame(i, 0.1 * i, imgs[i]), DepthMap(deps[i]) if args.depth == "gt" else None)
 
     per_frame = np.zeros(n)

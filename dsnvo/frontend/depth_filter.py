@@ -33,7 +33,7 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 
-from .map import inv_T, transform
+from .map import inv_T
 from .matcher import epipolar_match
 from .options import FrontendOptions
 

@@ -120,6 +120,10 @@ class FrontendOptions:
     quality_max_drop : relative drop of inliers from the previous frame above
         which the frame is WEAK.
     reloc_n_keyframes : relocalisation tries this many recent keyframes.
+    reloc_max_frames : the map is kept (the frames are LOST, the pose coasts at
+        constant velocity) for at most this many consecutive failed frames
+        when the frame is unusable (too few corners) or there is no depth;
+        then a new map is started.
     mono_standby_init : without depth, start a two-view initialisation as soon
         as fewer than ``mono_standby_below`` features are tracked and switch to
         its map (scaled to the old map's measured motion) when it succeeds
@@ -191,6 +195,7 @@ class FrontendOptions:
     quality_min_tracked: int = 20
     quality_max_drop: float = 0.6
     reloc_n_keyframes: int = 3
+    reloc_max_frames: int = 3
     mono_standby_init: bool = True
     mono_standby_below: int = 60
     init_min_disparity: float = 20.0

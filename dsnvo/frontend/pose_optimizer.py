@@ -19,7 +19,7 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import SE3
 
-from .sparse_align import _proj_jacobian, mad_scale, robust_weights
+from ._kernels import pose_normal_equations
 
 
 @dataclass
@@ -47,18 +47,10 @@ def optimize_pose(
         return PoseResult(T, np.zeros(n, bool), np.inf, 0)
     s = 1.0 / (2.0 ** np.asarray(level, float))
     it = 0
+    P = np.ascontiguousarray(points_w, dtype=np.float64)
+    U = np.ascontiguousarray(uv, dtype=np.float64)
     for it in range(1, max_iter + 1):
-        pc = points_w @ T[:3, :3].T + T[:3, 3]
-        front = pc[:, 2] > 1e-6
-        pcs = np.where(front[:, None], pc, np.array([0.0, 0.0, 1.0]))
-        e = (uv - camera.project(pcs)) * s[:, None]
-        enorm = np.linalg.norm(e, axis=1)
-        scale = mad_scale(enorm[front], 0.5)
-        w = robust_weights(enorm, kernel, scale) * front
-        J = -_proj_jacobian(pcs, camera.fx, camera.fy) * s[:, None, None]  # d e / d delta
-        Jw = J * w[:, None, None]
-        H = np.einsum("nij,nik->jk", Jw, J)
-        g = np.einsum("nij,ni->j", Jw, e)
+        H, g = pose_normal_equations(T, P, U, s, camera.fx, camera.fy, camera.cx, camera.cy, kernel == "tukey")
         try:
             delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:
@@ -138,6 +130,7 @@ def optimize_points(
     t = T_c_w[:, :3, 3]
     active = np.ones(P, bool)
     last = np.full(P, np.inf)
+    prev = p.copy()
     for _ in range(max_iter):
         pc = np.einsum("mij,mj->mi", R, p[obs_point]) + t
         z = pc[:, 2]
@@ -150,7 +143,7 @@ def optimize_points(
         worse = chi2 > last
         active &= ~worse & ~frozen
         if worse.any():
-            p[worse] = prev[worse]  # noqa: F821 - set on the first iteration (last = inf before)
+            p[worse] = prev[worse]
         if not active.any():
             break
         last = np.where(active, chi2, last)

@@ -9,7 +9,11 @@ selection, new seeds, depth-filter updates, converged seeds become map points
 On loss it relocalises against recent keyframes from a constant-velocity
 prior; when that fails it starts a new map (at once from the depth, or by a
 new two-view initialisation without depth) while the trajectory continues
-from the predicted pose. It never raises on bad tracking.
+from the predicted pose; an unusable frame (black, saturated) is LOST without
+dropping the map. Without depth, a two-view initialisation runs in standby
+while tracking is weak, and its map replaces the weak one (scaled to the
+motion measured meanwhile) before the old one is lost. It never raises on bad
+tracking; only malformed input raises :class:`DataError`.
 """
 
 from __future__ import annotations
@@ -41,8 +45,10 @@ class FrameResult:
 
     T_w_c : (4, 4) camera-to-world pose (metres with depth, map units without).
     n_tracked : inlier features after pose optimisation.
-    timings : seconds per stage (``pyramid``, ``align``, ``reproject``, ``pose``,
-        ``structure``, ``mapping``, ``init``).
+    timings : seconds per stage that ran: ``pyramid``, ``align`` (sparse image
+        alignment), ``reproject+pose`` (reprojection, feature alignment, pose
+        optimisation), ``reloc``, ``standby`` (monocular standby initialisation),
+        ``structure``, ``mapping`` (keyframe, seeds, depth filter), ``init``.
     """
 
     index: int
@@ -87,6 +93,7 @@ class SemiDirectVO:
         self.n_last_inliers = 0
         self.n_maps = 0
         self._standby = False  # a two-view initialisation runs alongside weak tracking
+        self._n_failed = 0  # consecutive frames that neither tracked nor relocalised
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
 
@@ -187,6 +194,7 @@ class SemiDirectVO:
             if n_inl < o.quality_min_good or n_inl < (1.0 - o.quality_max_drop) * self.n_last_inliers:
                 status = TrackStatus.WEAK
         T_w_cur = T_opt
+        self._n_failed = 0
         if depth is None and o.mono_standby_init:
             swapped = self._standby_init(frame, pyr, T_w_cur, n_inl, tm, status)
             if swapped is not None:
@@ -447,7 +455,17 @@ class SemiDirectVO:
         return len(uv)
 
     def _start_new_map(self, frame, pyr, depth, T_pred, tm) -> FrameResult:
+        """Tracking and relocalisation failed. An unusable frame (too few corners: black,
+        saturated) or, without depth, the first ``reloc_max_frames`` failures keep the map
+        (the next frames relocalise against it); otherwise a new map starts here."""
         t = time.perf_counter()
+        o = self.o
+        usable = len(detect_features(pyr[0], o.grid_size, o.fast_threshold, border=o.feature_patch_size)[0]) >= o.quality_min_good
+        if self._n_failed < o.reloc_max_frames and (not usable or depth is None):
+            self._n_failed += 1
+            tm["init"] = time.perf_counter() - t
+            return FrameResult(frame.index, frame.timestamp, T_pred, TrackStatus.LOST, 0, False, tm)
+        self._n_failed = 0
         self._retire_map()
         if depth is not None and self._map_from_depth(frame.index, T_pred, pyr, depth):
             tm["init"] = time.perf_counter() - t

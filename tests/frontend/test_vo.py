@@ -90,7 +90,6 @@ def test_deterministic(street, gt_run):
 
 def test_dropped_frames_and_bad_input(street):
     vo, results = run(street, True, n=5)
-    v = results[-1].T_w_c @ np.linalg.inv(results[-2].T_w_c) @ results[-1].T_w_c  # not used: CV in T_w_c terms
     d = vo.process_dropped(5, 0.5)
     assert d.status == TrackStatus.DROPPED and d.n_tracked == 0
     rel_prev = np.linalg.inv(results[-2].T_w_c) @ results[-1].T_w_c
@@ -199,3 +198,24 @@ def test_kitti07_monocular_none():
           f"{n_tracked}/{len(results)} tracked, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
     assert n_tracked == len(results), {s.name: statuses.count(s) for s in set(statuses)}
     assert s3["rmse"] < 0.05 * length
+
+
+def test_black_frame_and_exposure_change(street):
+    """A black frame (sensor drop-out) is LOST without losing the map; a 30 % exposure drop later is tracked."""
+    vo = SemiDirectVO(street.camera, FrontendOptions(**TEST_OPTIONS))
+    results = []
+    for i in range(80):
+        img = street.images[i]
+        if i == 40:
+            img = np.zeros_like(img)
+        elif i >= 60:
+            img = np.clip(img.astype(np.float32) * 0.7, 0, 255).astype(np.uint8)
+        results.append(vo.process(Frame(i, float(street.timestamps[i]), img), DepthMap(street.depths[i])))
+    statuses = [r.status for r in results]
+    assert statuses[40] == TrackStatus.LOST
+    assert vo.n_maps == 1  # the map survived the black frame
+    others = [s for i, s in enumerate(statuses) if i != 40]
+    assert all(s.tracked for s in others), {s.name: others.count(s) for s in set(others)}
+    est = np.stack([r.T_w_c[:3, 3] for r in results])
+    err = np.linalg.norm(est - street.poses[:80, :3, 3], axis=1)
+    assert err.max() < 0.01 * Trajectory(street.timestamps[:80], street.poses[:80]).path_length() + 0.2
