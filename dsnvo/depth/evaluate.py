@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 
 from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.core.types import Frame

@@ -29,7 +29,6 @@ permutation; rank 0 alone writes checkpoints and logs.
 from __future__ import annotations
 
 import csv
-import math
 import os
 import shlex
 import sys
