@@ -68,6 +68,7 @@ def main(argv=None) -> int:
     for i in range(min(10, n)):
         warm.process(Frame(i, 0.1 * i, imgs[i]), DepthMap(deps[i]) if args.depth == "gt" else None)
 
+    est = np.zeros((n, 4, 4))
     per_frame = np.zeros(n)
     stages: dict[str, float] = defaultdict(float)
     status = defaultdict(int)
@@ -77,11 +78,20 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         r = vo.process(Frame(i, 0.1 * i, imgs[i]), depth)
         per_frame[i] = time.perf_counter() - t
+        est[i] = r.T_w_c
         for k, v in r.timings.items():
             stages[k] += v
         status[r.status.name] += 1
         n_kf += int(r.is_keyframe)
     w = min(args.window, n // 2)
+    from dsnvo.core.types import Trajectory
+    from dsnvo.eval.metrics import ate
+
+    ts = np.arange(n) * 0.1
+    gt_traj, est_traj = Trajectory(ts, poses[:n]), Trajectory(ts, est)
+    align = "se3" if args.depth == "gt" else "sim3"
+    err = ate(gt_traj, est_traj, align=align)
+    length = gt_traj.path_length()
     out = {
         "frames": n,
         "size": [int(cam.width), int(cam.height)],
@@ -94,6 +104,9 @@ def main(argv=None) -> int:
         "stages_ms_per_frame": {k: 1000 * v / n for k, v in sorted(stages.items(), key=lambda kv: -kv[1])},
         "first_window_ms": 1000 * float(per_frame[:w].mean()),
         "last_window_ms": 1000 * float(per_frame[-w:].mean()),
+        f"ate_{align}_m": err["rmse"],
+        "ate_percent_of_path": 100 * err["rmse"] / length,
+        "path_m": length,
         "keyframes": n_kf,
         "active_keyframes": len(vo.map.keyframes),
         "active_points": len(vo.map.points),
