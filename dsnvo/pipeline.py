@@ -443,14 +443,22 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     return metrics
 
 
-def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log, start, stop, cfg, wall) -> dict:
-    from dsnvo.data.trajio import read_kitti_poses, write_kitti_poses, write_tum
+def read_run_trajectory(run_dir: Path) -> tuple[Trajectory, list[dict]]:
+    """All-frame trajectory of a run directory with its timestamps, statuses and keyframe flags."""
+    from dsnvo.data.trajio import read_kitti_poses
 
-    rows = list(csv.DictReader(open(run_dir / "frames.csv")))
-    timestamps = np.array([float(r["timestamp"]) for r in rows])
-    est = read_kitti_poses(run_dir / "trajectory.kitti.txt", timestamps=timestamps)
+    with open(run_dir / "frames.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    est = read_kitti_poses(run_dir / "trajectory.kitti.txt", timestamps=np.array([float(r["timestamp"]) for r in rows]))
     est.status = np.array([int(TrackStatus[r["status"]]) for r in rows], np.int8)
     est.keyframe = np.array([r["keyframe"] == "1" for r in rows])
+    return est, rows
+
+
+def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log, start, stop, cfg, wall) -> dict:
+    from dsnvo.data.trajio import write_kitti_poses, write_tum
+
+    est, rows = read_run_trajectory(run_dir)
     kf_poses = vo.keyframe_poses()
     kf_idx = sorted(kf_poses)
     ts_by_index = {int(r["index"]): float(r["timestamp"]) for r in rows}
@@ -507,11 +515,25 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             except DsnvoError as e:
                 metrics["eval"] = {"failed": True, "error": str(e)}
             try:
-                plot_trajectories(gt, {provider_label(cfg.depth.provider): est}, run_dir / "trajectory.png",
-                                  title=f"{seq} {run_dir.name}")
+                plot_trajectories(gt, {provider_label(cfg.depth.provider): _aligned_for_plot(gt, est)},
+                                  run_dir / "trajectory.png", title=f"{seq} {run_dir.name} (Sim(3) aligned)")
             except Exception as e:  # plotting never kills a finished run
                 metrics["notes"].append(f"plot failed: {e}")
     return metrics
+
+
+def _aligned_for_plot(gt: Trajectory, est: Trajectory) -> Trajectory:
+    """Tracked poses of ``est`` Sim(3)-aligned onto ``gt`` (raw poses if alignment is impossible)."""
+    from dsnvo.eval.metrics import align_trajectory, associate
+
+    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            g, e = associate(gt, est.subset(ok))
+            return align_trajectory(g, e, "sim3")[0]
+    except DsnvoError:
+        return est
 
 
 def _associated_ate(gt: Trajectory, est: Trajectory, align: str) -> dict:
@@ -725,16 +747,12 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
 
 
 def _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_trajectories, plot_scale_bars):
-    from dsnvo.data.trajio import read_kitti_poses
-
     for s in seqs:
         ests = {}
         for meth in methods:
             rd = best_run.get((s, meth))
             if rd:
-                p = Path(rd) / "trajectory.kitti.txt"
-                ts = [float(r["timestamp"]) for r in csv.DictReader(open(Path(rd) / "frames.csv"))]
-                ests[meth] = read_kitti_poses(p, timestamps=np.array(ts))
+                ests[meth] = read_run_trajectory(Path(rd))[0]
         if not ests:
             continue
         try:
@@ -742,7 +760,8 @@ def _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_tr
         except DsnvoError:
             gt = None
         if gt is not None:
-            plot_trajectories(gt, ests, out_p / f"trajectories_{s}.png", title=s)
+            ests = {k: _aligned_for_plot(gt, v) for k, v in ests.items()}
+            plot_trajectories(gt, ests, out_p / f"trajectories_{s}.png", title=f"{s} (Sim(3) aligned)")
     scales = {s: {m: v for m, v in row.items() if v is not None and np.isfinite(v)} for s, row in scale_rows.items()}
     if any(scales.values()):
         plot_scale_bars(scales, out_p / "scale_drift.png")
