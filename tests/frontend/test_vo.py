@@ -157,8 +157,8 @@ def _kitti(seq):
     return KittiOdometry(KITTI, seq)
 
 
-def _run_kitti(ds, provider, n=None):
-    vo = SemiDirectVO(ds.camera, FrontendOptions())
+def _run_kitti(ds, provider, n=None, **kw):
+    vo = SemiDirectVO(ds.camera, FrontendOptions(**kw))
     results = []
     for k, fr in enumerate(ds.iter_frames()):
         if n is not None and k >= n:
@@ -168,18 +168,20 @@ def _run_kitti(ds, provider, n=None):
     return vo, results
 
 
-def test_kitti06_stereo_depth():
+@pytest.mark.parametrize("rule", ["cnn", "provider"])
+def test_kitti06_stereo_depth(rule):
+    """Stereo SGBM depth; seeds with the CNN-SVO rule or the provider's own (disparity-propagated) sigma."""
     ds = _kitti("06")
     from dsnvo.depth.providers import make_provider
 
-    vo, results = _run_kitti(ds, make_provider("stereo", camera=ds.camera))
+    vo, results = _run_kitti(ds, make_provider("stereo", camera=ds.camera), seed_rule=rule)
     statuses = [r.status for r in results]
     assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
     gt = ds.gt_trajectory()
     est = trajectory(results)
     e3, s3 = ate(gt, est, align="se3"), ate(gt, est, align="sim3")
     length = gt.path_length()
-    print(f"KITTI 06 stereo: ATE SE3 {e3['rmse']:.3f} m ({100 * e3['rmse'] / length:.2f} %), Sim3 {s3['rmse']:.3f} m, "
+    print(f"KITTI 06 stereo ({rule}): ATE SE3 {e3['rmse']:.3f} m ({100 * e3['rmse'] / length:.2f} %), Sim3 {s3['rmse']:.3f} m, "
           f"scale {s3['scale']:.3f}, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
     assert e3["rmse"] < 0.05 * length
     assert abs(s3["scale"] - 1.0) < 0.1
@@ -187,7 +189,7 @@ def test_kitti06_stereo_depth():
 
 def test_kitti07_monocular_none():
     ds = _kitti("07")
-    vo, results = _run_kitti(ds, None, n=100)
+    vo, results = _run_kitti(ds, None)
     statuses = [r.status for r in results]
     n_tracked = sum(s.tracked for s in statuses)
     gt = ds.gt_trajectory().subset(np.arange(len(results)))
