@@ -46,9 +46,10 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs: int, frames=None) -> list[str]:
+def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs: int, frames=None,
+           ba_modes=(False, True)) -> list[str]:
     t0 = time.perf_counter()
-    res = compare(cfg, seqs, depths, [False, True], runs, str(out), frames=frames, jobs=jobs)
+    res = compare(cfg, seqs, depths, list(ba_modes), runs, str(out), frames=frames, jobs=jobs)
     dt = time.perf_counter() - t0
     md = [f"### {title}", "",
           f"ATE RMSE in metres after Sim(3) alignment, median of {runs} run(s) per cell, '-' = failed "
@@ -71,6 +72,30 @@ def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs:
         md += ["Tracked fraction (%):", "", tables.to_markdown(rows, best=None, fmt="{:.1f}"), ""]
     md += [f"Plots: `{out}/trajectories_<seq>.png`, `{out}/scale_drift.png`.", ""]
     return md
+
+
+def _robustness_root(out: Path) -> tuple[Path, list[str]]:
+    """sim04 (photometric faults), its fault-free twin, and sim04 with 5 frames dropped in a row."""
+    import shutil
+    from dataclasses import replace
+
+    from dsnvo.data import synthetic
+
+    root = out / "robust_data"
+    faulty = synthetic.PRESETS["sim04"]
+    clean_seq = synthetic.synthesize_sequence(replace(faulty, photometric=None), root) \
+        if not (root / "sequences" / "synth_scurve_4" / ".complete").exists() else root / "sequences" / "synth_scurve_4"
+    src = Path(synthetic.ensure_preset("sim04"))
+    names = [clean_seq.name, "sim04", "sim04_drop5"]
+    for name in names[1:]:
+        dst = root / "sequences" / name
+        if not dst.exists():
+            shutil.copytree(src / "sequences" / "sim04", dst)
+            shutil.copy(src / "poses" / "sim04.txt", root / "poses" / f"{name}.txt")
+            if name.endswith("drop5"):
+                for i in range(130, 135):
+                    (dst / "image_0" / f"{i:06d}.png").unlink()
+    return root, names
 
 
 def main(argv=None) -> int:
@@ -112,6 +137,23 @@ def main(argv=None) -> int:
     lines += _group(f"Synthetic presets ({', '.join(synth)})", cfg, synth, ["dsn", "gt", "none", "classical"],
                     1 if args.quick else args.runs_synth, out / "synthetic", args.jobs,
                     frames="0:60" if args.quick else None)
+    if not args.quick:
+        # Depth-prior ablation: BA with and without the network's depth as factors (scale drift).
+        cfg = PipelineConfig()
+        cfg.run.progress = False
+        cfg.backend.depth_priors = False
+        lines += ["#### Depth-prior ablation: the same BA without depth-prior factors", ""]
+        lines += _group("Synthetic presets, BA without depth priors", cfg, synth, ["dsn", "gt"],
+                        args.runs_synth, out / "synthetic_nopriors", args.jobs, ba_modes=(True,))
+        # Robustness: photometric faults and dropped frames against the clean twin.
+        root, names = _robustness_root(out)
+        cfg = PipelineConfig()
+        cfg.data.root = str(root)
+        cfg.run.progress = False
+        lines += _group(f"Robustness: {names[0]} = sim04 without faults, sim04 = exposure jumps +-2 stops, "
+                        "gain steps, black frames 100/101/210, noise, vignetting; sim04_drop5 = sim04 with frames "
+                        "130-134 missing", cfg, names, ["dsn", "gt", "none"], args.runs_synth, out / "robustness",
+                        args.jobs, ba_modes=(True,))
     lines += [f"Total accuracy benchmark time: {time.perf_counter() - t0:.0f} s.", ""]
     text = "\n".join(lines)
     (out / "accuracy.md").write_text(text)
