@@ -221,3 +221,17 @@ def test_black_frame_and_exposure_change(street):
     est = np.stack([r.T_w_c[:3, 3] for r in results])
     err = np.linalg.norm(est - street.poses[:80, :3, 3], axis=1)
     assert err.max() < 0.01 * Trajectory(street.timestamps[:80], street.poses[:80]).path_length() + 0.2
+
+
+def test_depth_prior_seeds_converge_more(street):
+    """CNN-SVO's point: seeds started from the predicted depth converge far more often than SVO's
+    default seeds on the same frames (both maps start metric from the same depth)."""
+    counts, good = {}, {}
+    for rule in ("cnn", "none"):
+        vo, results = run(street, True, n=80, seed_rule=rule, weak_depth_points=False)
+        counts[rule] = vo.df.stats["converged"]
+        good[rule] = sum(r.status == TrackStatus.GOOD for r in results)
+    print(f"80 frames: converged seeds cnn {counts['cnn']} / none {counts['none']}, "
+          f"GOOD frames cnn {good['cnn']} / none {good['none']}")
+    assert counts["cnn"] > 1.4 * max(counts["none"], 1)
+    assert good["cnn"] >= good["none"]
