@@ -179,10 +179,12 @@ def epipolar_match(
     if len(idx) == 0:
         return uv, found, searched
     c_mu = camera.project(pc_mu[idx])
+    pa, pb = camera.project(pc_a[idx]), camera.project(pc_b[idx])
+    fin = np.isfinite(pa).all(axis=1) & np.isfinite(pb).all(axis=1) & (np.abs(pa).max(axis=1) < 1e6) & (np.abs(pb).max(axis=1) < 1e6)
+    idx, c_mu, pa, pb = idx[fin], c_mu[fin], pa[fin], pb[fin]
     # clip the epipolar segment to the image (the mean may project outside)
     ca, cb, inside = clip_segments(
-        camera.project(pc_a[idx]), camera.project(pc_b[idx]), patch_size, patch_size,
-        camera.width - 1 - patch_size, camera.height - 1 - patch_size,
+        pa, pb, patch_size, patch_size, camera.width - 1 - patch_size, camera.height - 1 - patch_size,
     )
     idx, c_mu, ca, cb = idx[inside], c_mu[inside], ca[inside], cb[inside]
     if len(idx) == 0:
