@@ -788,7 +788,7 @@ def compare_cli(args) -> str:
 
 
 # ============================================================================ demo
-DEMO_SEQ = "sim00"
+DEMO_SEQ = "sim01"  # S-curve: rotation and translation both excited
 
 
 def demo(out: str = "runs/demo", frames: int | None = None, progress: bool = True) -> dict:
