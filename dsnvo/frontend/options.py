@@ -67,9 +67,8 @@ class FrontendOptions:
     kf_min_tracked : ... or when fewer features than this are tracked.
     kf_window : active keyframes kept in the map (older ones and their points
         are retired), so the cost per frame stays flat on long runs.
-    fast_threshold : FAST-9 intensity threshold (grey levels).
-    detect_levels : FAST corners are detected on pyramid levels 0..detect_levels-1.
-    min_feature_score : corners weaker than this Shi-Tomasi score are ignored.
+    fast_threshold : FAST-9 intensity threshold (grey levels); corners are
+        detected on level 0 and the strongest response per grid cell is kept.
 
     Depth filter (Vogiatzis & Hernandez 2011 as in SVO; CNN-SVO seeds)
     ------------------------------------------------------------------
@@ -166,8 +165,6 @@ class FrontendOptions:
     kf_min_tracked: int = 50
     kf_window: int = 10
     fast_threshold: int = 15
-    detect_levels: int = 1
-    min_feature_score: float = 5.0
     # depth filter
     seed_rule: str = "cnn"
     seed_cnn_divisor: float = 6.0
