@@ -43,6 +43,7 @@ from dsnvo import __version__
 from dsnvo.backend.ba import BAOptions
 from dsnvo.core import config as cfgmod
 from dsnvo.core.errors import ConfigError, DataError, DepthError, DsnvoError
+from dsnvo.core.fileio import atomic_write_text
 from dsnvo.core.snapshot import load_snapshot, save_snapshot
 from dsnvo.core.types import TrackStatus, Trajectory
 from dsnvo.frontend.options import FrontendOptions
@@ -150,12 +151,6 @@ def _set_threads(n: int) -> None:
         threadpool_limits(int(n))
     except Exception:  # pragma: no cover - threadpoolctl missing
         pass
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    from dsnvo.data.trajio import atomic_write_text
-
-    atomic_write_text(path, text)
 
 
 def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
@@ -356,10 +351,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         state_path.unlink()
     metrics_path.unlink(missing_ok=True)
 
-    _atomic_write(run_dir / "config.toml", cfgmod.dump_toml(cfg))
+    atomic_write_text(run_dir / "config.toml", cfgmod.dump_toml(cfg))
     meta = {"dsnvo_version": __version__, "sequence": seq, "frames": [start, stop], "command": command,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state)}
-    _atomic_write(run_dir / "meta.json", json.dumps(meta, indent=2))
+    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
 
     if state is None:
         if cfg.run.frontend == "classical":
@@ -436,10 +431,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             ba_log.append(info)
     wall = time.perf_counter() - t_wall
     metrics = _finish_run(ds, vo, run_dir, seq, state, notes, ba_log, start, stop, cfg, wall)
-    _atomic_write(metrics_path, json.dumps(metrics, indent=2, default=float))
+    atomic_write_text(metrics_path, json.dumps(metrics, indent=2, default=float))
     state_path.unlink(missing_ok=True)
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    _atomic_write(run_dir / "meta.json", json.dumps(meta, indent=2))
+    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
     return metrics
 
 
@@ -736,11 +731,11 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
     for kind, rows, fmt in (("ate", ate_rows, "{:.4f}"), ("scale", scale_rows, "{:.3f}"), ("t_rel", trel_rows, "{:.2f}")):
         best = None if kind == "scale" else "min"
         md = tables.to_markdown(rows, best=best, fmt=fmt)
-        _atomic_write(out_p / f"table_{kind}.md", md)
-        _atomic_write(out_p / f"table_{kind}.csv", tables.to_csv(rows, fmt=fmt))
-        _atomic_write(out_p / f"table_{kind}.tex", tables.to_latex(rows, best=best, fmt=fmt))
+        atomic_write_text(out_p / f"table_{kind}.md", md)
+        atomic_write_text(out_p / f"table_{kind}.csv", tables.to_csv(rows, fmt=fmt))
+        atomic_write_text(out_p / f"table_{kind}.tex", tables.to_latex(rows, best=best, fmt=fmt))
         files[kind] = md
-    _atomic_write(out_p / "cells.json", json.dumps(results, indent=2, default=float))
+    atomic_write_text(out_p / "cells.json", json.dumps(results, indent=2, default=float))
     _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_trajectories, plot_scale_bars)
     return {"ate": ate_rows, "scale": scale_rows, "t_rel": trel_rows, "tables": files, "results": results,
             "reused": sum(r.get("reused", False) for r in results), "out": str(out_p)}

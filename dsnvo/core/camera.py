@@ -98,34 +98,18 @@ class PinholeCamera:
         return np.stack([u, v], axis=-1)
 
     # derived cameras ---------------------------------------------------------
+    def _rescaled(self, sx: float, sy: float, width: int, height: int) -> "PinholeCamera":
+        """Intrinsics of the image resampled by ``(sx, sy)`` (pixel-centre convention)."""
+        return replace(self, fx=self.fx * sx, fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
+                       cy=(self.cy + 0.5) * sy - 0.5, width=int(width), height=int(height))
+
     def resized(self, width: int, height: int) -> "PinholeCamera":
         """Camera of the image resized (not cropped) to ``width x height``."""
-        sx = width / self.width
-        sy = height / self.height
-        return replace(
-            self,
-            fx=self.fx * sx,
-            fy=self.fy * sy,
-            cx=(self.cx + 0.5) * sx - 0.5,
-            cy=(self.cy + 0.5) * sy - 0.5,
-            width=int(width),
-            height=int(height),
-        )
+        return self._rescaled(width / self.width, height / self.height, width, height)
 
     def scaled(self, factor: float) -> "PinholeCamera":
-        """Camera of the image scaled by ``factor`` (sizes rounded as cv2.pyrDown)."""
-        w = int(round(self.width * factor))
-        h = int(round(self.height * factor))
-        sx, sy = factor, factor
-        return replace(
-            self,
-            fx=self.fx * sx,
-            fy=self.fy * sy,
-            cx=(self.cx + 0.5) * sx - 0.5,
-            cy=(self.cy + 0.5) * sy - 0.5,
-            width=w,
-            height=h,
-        )
+        """Camera of the image scaled by ``factor`` (size rounded to whole pixels)."""
+        return self._rescaled(factor, factor, round(self.width * factor), round(self.height * factor))
 
     def pyramid_level(self, level: int, method: str = "box") -> "PinholeCamera":
         """Camera of pyramid level ``level`` (image halved ``level`` times).

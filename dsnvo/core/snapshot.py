@@ -10,12 +10,11 @@ may be instantiated; anything else raises :class:`DataError`.
 from __future__ import annotations
 
 import io
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
 from .errors import DataError
+from .fileio import atomic_write_bytes
 
 _ALLOWED_MODULE_PREFIXES = ("dsnvo.",)
 _ALLOWED = {
@@ -42,19 +41,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
 
 def save_snapshot(path: str | Path, obj) -> None:
     """Pickle ``obj`` to ``path`` atomically (temp file + fsync + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def load_snapshot(path: str | Path):

@@ -10,12 +10,12 @@ crash leaves a valid, shorter file.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from dsnvo.core.fileio import atomic_write_bytes, atomic_write_text  # noqa: F401 (re-exported)
 from dsnvo.core.errors import ConfigError, file_error
 from dsnvo.core.lie import SE3
 from dsnvo.core.types import Trajectory
@@ -35,28 +35,6 @@ __all__ = [
 ]
 
 _FMT = "%.17g"
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path, text: str) -> None:
-    """Atomic text write (UTF-8), see :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 # ----------------------------------------------------------------------------- quaternions

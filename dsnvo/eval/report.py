@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from dsnvo.core.errors import EvalError
+from dsnvo.core.fileio import atomic_write_text
 from dsnvo.core.types import Trajectory
 
 #: KITTI odometry frame period in seconds (10 Hz), used when a KITTI pose
@@ -70,17 +69,7 @@ def _jsonable(o):
 def write_json_atomic(obj, path) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (temporary file in the same folder + ``os.replace``)."""
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_jsonable(obj), fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(out, json.dumps(_jsonable(obj), indent=2) + "\n")
     return out
 
 
