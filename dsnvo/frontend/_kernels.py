@@ -166,7 +166,7 @@ def epipolar_search(img, patches, seg_a, seg_b, step, zmssd_thresh, max_iter, mi
     S = size - 2
     half = (S - 1) * 0.5
     npx = S * S
-    out = np.empty((n, 2))
+    out = np.full((n, 2), np.nan)
     found = np.zeros(n, np.bool_)
     for i in range(n):
         pb = patches[i]

@@ -167,6 +167,8 @@ class DepthFilter:
         self.camera = camera
         self.o = options
         self.px_error_angle = 2.0 * np.arctan(options.seed_px_noise / (2.0 * camera.fx))
+        #: cumulative counters of the run (seed updates selected / searched / matched / applied, ...)
+        self.stats = {"selected": 0, "searched": 0, "found": 0, "updated": 0, "converged": 0, "removed": 0}
         self.clear()
 
     def clear(self) -> None:
@@ -182,7 +184,6 @@ class DepthFilter:
         self.n_upd = np.zeros(0, np.int64)
         self.prior_depth = np.zeros(0)
         self.prior_sigma = np.zeros(0)
-        self.stats = {"selected": 0, "searched": 0, "found": 0, "updated": 0, "converged": 0, "removed": 0}
 
     def __len__(self) -> int:
         return len(self.mu)

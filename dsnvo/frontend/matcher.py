@@ -86,7 +86,7 @@ def align_features(
     if n == 0:
         return uv, lev, ok
     pc = transform(T_cur_w, points_w)
-    front = pc[:, 2] > 1e-6
+    front = pc[:, 2] > 1e-3
     pred = np.where(front[:, None], camera.project(np.where(front[:, None], pc, 1.0)), np.nan)
     patches = np.zeros((n, patch_size + 2, patch_size + 2), np.float32)
     pok = np.zeros(n, bool)
@@ -106,6 +106,7 @@ def align_features(
         pt, okk = warp_patches(ref_images[r], ref_uv[m].astype(np.float64), _kernel_A(A, lev[m]), patch_size + 2)
         patches[m] = pt
         pok[m] = okk
+    pok &= np.isfinite(pred).all(axis=1)
     for L in np.unique(lev[pok]):
         m = np.flatnonzero(pok & (lev == L))
         xy0 = to_level(pred[m], int(L))

@@ -233,5 +233,5 @@ def test_depth_prior_seeds_converge_more(street):
         good[rule] = sum(r.status == TrackStatus.GOOD for r in results)
     print(f"80 frames: converged seeds cnn {counts['cnn']} / none {counts['none']}, "
           f"GOOD frames cnn {good['cnn']} / none {good['none']}")
-    assert counts["cnn"] > 1.4 * max(counts["none"], 1)
+    assert counts["cnn"] > 3 * max(counts["none"], 1)
     assert good["cnn"] >= good["none"]
