@@ -467,12 +467,14 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
     statuses = [r["status"] for r in rows]
     n = len(rows)
     tracked = sum(TrackStatus[s].tracked for s in statuses)
+    initializing = sum(s == "INITIALIZING" for s in statuses)
     tm = state.timing
     frames_timed = max(tm["frames"], 1)
     metrics: dict = {
         "sequence": seq, "frames": n, "frame_range": [start, stop], "keyframes": len(kf_idx),
         "depth": cfg.depth.provider, "ba": cfg.backend.enabled, "seed": cfg.run.seed,
-        "tracked_fraction": tracked / max(n, 1),
+        "tracked_fraction": tracked / max(n - initializing, 1),
+        "initializing_frames": int(initializing),
         "lost_frames": int(sum(s in ("LOST",) for s in statuses)),
         "dropped_frames": int(sum(s == "DROPPED" for s in statuses)),
         "new_maps": int(sum(s == "NEW_MAP" for s in statuses)),
@@ -783,7 +785,7 @@ def compare_cli(args) -> str:
 
 
 # ============================================================================ demo
-DEMO_SEQ = "sim01"  # S-curve: rotation and translation both excited
+DEMO_SEQ = "sim05"  # turns, held out from the shipped DSN's training sequences (sim00-sim02)
 
 
 def demo(out: str = "runs/demo", frames: int | None = None, progress: bool = True) -> dict:

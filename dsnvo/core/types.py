@@ -20,6 +20,7 @@ class TrackStatus(enum.IntEnum):
     NEW_MAP = 4  #: lost, relocalisation failed, a new map was started here
     LOST = 5  #: no pose could be estimated; pose is a constant-velocity guess
     DROPPED = 6  #: frame could not be read (corrupt/missing file); pose predicted
+    INITIALIZING = 7  #: monocular map not initialised yet (waiting for parallax); pose unknown
 
     @property
     def tracked(self) -> bool:

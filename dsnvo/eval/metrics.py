@@ -392,11 +392,15 @@ def tracked_fraction(gt: Trajectory, est: Trajectory, expected_frames: int | Non
     (:attr:`TrackStatus.tracked`) and whose timestamp matches a ground-truth
     timestamp within ``max_dt``. A keyframe-only estimate (every pose flagged
     keyframe, fewer poses than ground truth) counts the ground-truth frames
-    between its first and last tracked keyframe.
+    between its first and last tracked keyframe. Frames flagged
+    ``INITIALIZING`` (a monocular map waiting for parallax before its first
+    initialisation) are not expected: start-up is not a tracking failure, as in
+    the evaluations of SVO and DSO, which start at initialisation.
     """
     n_exp = int(expected_frames) if expected_frames else len(gt)
+    n_exp -= int(np.count_nonzero(est.status == int(TrackStatus.INITIALIZING)))
     if n_exp <= 0:
-        raise EvalError("expected_frames must be positive")
+        raise EvalError("expected_frames must be positive (every frame was still initialising)")
     ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
     ts = est.timestamps[ok]
     if len(ts) == 0:

@@ -234,16 +234,17 @@ class ClassicalVO:
         if sel.sum() < 50:
             # Too few tracks survive: restart the initialisation from this frame.
             self._reset_map(frame_index, img)
-            return TrackStatus.LOST
+            return TrackStatus.LOST if self.reinit_speed > 0 else TrackStatus.INITIALIZING
         a, b = self.anchor_uv[sel], self.pts[sel].astype(float)
+        waiting = TrackStatus.LOST if self.reinit_speed > 0 else TrackStatus.INITIALIZING
         if np.median(np.linalg.norm(a - b, axis=1)) < self.opt.init_min_disparity:
-            return TrackStatus.WEAK
+            return waiting
         E, inl = cv2.findEssentialMat(a, b, self.K, cv2.RANSAC, 0.999, self.opt.ransac_px)
         if E is None or E.shape != (3, 3):
-            return TrackStatus.WEAK
+            return waiting
         _, R, t, inl2 = cv2.recoverPose(E, a, b, self.K, mask=inl.copy())
         if int((inl2 > 0).sum()) < 30:
-            return TrackStatus.WEAK
+            return waiting
         T_c_w = np.eye(4)
         scale = 1.0
         if self.reinit_speed > 0:  # keep the previous map's scale: last speed x frames elapsed
@@ -252,7 +253,7 @@ class ClassicalVO:
         self.T_w_c = self.kf_pose[init_kf] @ np.linalg.inv(T_c_w)
         self._triangulate(self.T_w_c)
         if (self.pid >= 0).sum() < 30:
-            return TrackStatus.WEAK
+            return waiting
         self.initialized = True
         self._new_keyframe(frame_index)
         self._add_tracks(img)

@@ -493,7 +493,8 @@ class SemiDirectVO:
                 st = TrackStatus.INIT if first else TrackStatus.NEW_MAP
                 return FrameResult(frame.index, frame.timestamp, T_here, st, self.n_last_inliers, True, tm)
             tm["init"] = time.perf_counter() - t
-            return FrameResult(frame.index, frame.timestamp, T_here, TrackStatus.INIT if first else TrackStatus.LOST, 0, False, tm)
+            return FrameResult(frame.index, frame.timestamp, T_here,
+                               TrackStatus.INITIALIZING if first else TrackStatus.LOST, 0, False, tm)
         # two-view initialisation (no depth)
         if not self.init.started:
             if first:
@@ -514,7 +515,8 @@ class SemiDirectVO:
                 if self.init.add_first(frame.index, pyr[0]):
                     self._init_pyr = pyr
             tm["init"] = time.perf_counter() - t
-            st = TrackStatus.INIT if self.n_maps == 0 else TrackStatus.LOST
+            # Before the first map the pose of this frame is unknown (the anchor is the origin).
+            st = TrackStatus.INITIALIZING if self.n_maps == 0 else TrackStatus.LOST
             return FrameResult(frame.index, frame.timestamp, T_here, st, 0, False, tm)
         baseline = None
         if self._init_step > 0:

@@ -282,3 +282,17 @@ def test_to_evo_round_trip():
     t = random_walk(20)
     back = M.from_evo(M.to_evo(t))
     assert np.allclose(back.poses, t.poses) and np.allclose(back.timestamps, t.timestamps)
+
+
+def test_initialising_frames_are_not_counted_as_tracking_failures():
+    from dsnvo.core.types import TrackStatus, Trajectory
+    from dsnvo.eval.metrics import tracked_fraction
+
+    ts = np.arange(20) * 0.1
+    poses = np.tile(np.eye(4), (20, 1, 1))
+    gt = Trajectory(ts, poses)
+    status = np.full(20, int(TrackStatus.GOOD), np.int8)
+    status[1:5] = int(TrackStatus.INITIALIZING)
+    status[10] = int(TrackStatus.LOST)
+    est = Trajectory(ts, poses, status=status)
+    assert tracked_fraction(gt, est) == pytest.approx(15 / 16)

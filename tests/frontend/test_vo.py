@@ -66,12 +66,21 @@ def test_gt_depth_tracks_every_frame_metric(street, gt_run):
         assert r.timings and all(v >= 0 for v in r.timings.values())
 
 
+def _assert_tracked_after_startup(statuses, max_startup=15):
+    """Every frame tracked, except a short run of INITIALIZING frames right after frame 0."""
+    n_init = sum(s == TrackStatus.INITIALIZING for s in statuses)
+    assert n_init <= max_startup
+    assert all(s == TrackStatus.INITIALIZING for s in statuses[1 : 1 + n_init])
+    assert all(s.tracked for s in [statuses[0]] + statuses[1 + n_init :]), {s.name: statuses.count(s) for s in set(statuses)}
+    return np.array([s.tracked for s in statuses])
+
+
 def test_none_tracks_every_frame_up_to_scale(street):
     vo, results = run(street, False)
     statuses = [r.status for r in results]
-    assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
-    est = trajectory(results)
-    gt = Trajectory(street.timestamps, street.poses)
+    ok = _assert_tracked_after_startup(statuses)
+    est = trajectory(results).subset(ok)
+    gt = Trajectory(street.timestamps, street.poses).subset(ok)
     err = ate(gt, est, align="sim3")
     length = gt.path_length()
     print(f"none: ATE(Sim3) {err['rmse']:.3f} m = {100 * err['rmse'] / length:.2f} % of {length:.1f} m, "
@@ -192,13 +201,13 @@ def test_kitti07_monocular_none():
     vo, results = _run_kitti(ds, None)
     statuses = [r.status for r in results]
     n_tracked = sum(s.tracked for s in statuses)
-    gt = ds.gt_trajectory().subset(np.arange(len(results)))
-    est = trajectory(results)
+    ok = _assert_tracked_after_startup(statuses)
+    gt = ds.gt_trajectory().subset(np.arange(len(results))).subset(ok)
+    est = trajectory(results).subset(ok)
     s3 = ate(gt, est, align="sim3")
     length = gt.path_length()
     print(f"KITTI 07 none: ATE Sim3 {s3['rmse']:.3f} m ({100 * s3['rmse'] / length:.2f} %), "
           f"{n_tracked}/{len(results)} tracked, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
-    assert n_tracked == len(results), {s.name: statuses.count(s) for s in set(statuses)}
     assert s3["rmse"] < 0.05 * length
 
 
