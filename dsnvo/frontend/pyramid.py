@@ -32,12 +32,18 @@ def build_pyramid(image: np.ndarray, n_levels: int) -> list[np.ndarray]:
 
 
 def to_level(uv: np.ndarray, level: int) -> np.ndarray:
-    """Level-0 pixels (..., 2) -> pixels of pyramid level ``level``."""
+    """Level-0 pixels (..., 2) -> pixels of pyramid level ``level``.
+
+    Non-finite inputs (projections of points at or behind the camera) stay
+    non-finite without a floating-point warning; callers mask them.
+    """
     s = 2.0**-level
-    return (np.asarray(uv, dtype=float) + 0.5) * s - 0.5
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (np.asarray(uv, dtype=float) + 0.5) * s - 0.5
 
 
 def from_level(uv: np.ndarray, level: int) -> np.ndarray:
-    """Pixels of pyramid level ``level`` (..., 2) -> level-0 pixels."""
+    """Pixels of pyramid level ``level`` (..., 2) -> level-0 pixels (non-finite stays non-finite)."""
     s = 2.0**level
-    return (np.asarray(uv, dtype=float) + 0.5) * s - 0.5
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (np.asarray(uv, dtype=float) + 0.5) * s - 0.5
