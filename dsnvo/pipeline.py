@@ -546,9 +546,14 @@ def _write_map(path: Path, points: np.ndarray) -> None:
     import open3d as o3d
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:  # Open3D refuses to write an empty cloud; an empty map is still a valid PLY
+        atomic_write_text(path, "ply\nformat ascii 1.0\nelement vertex 0\nproperty double x\n"
+                                "property double y\nproperty double z\nend_header\n")
+        return
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     tmp = path.with_name(path.stem + ".tmp.ply")
-    o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False)
+    if not o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False):
+        raise DataError(f"{path}: Open3D could not write the map")
     os.replace(tmp, path)
 
 

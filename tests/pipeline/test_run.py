@@ -115,3 +115,16 @@ def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
     assert "ate" in m["eval"]
     est = np.loadtxt(rd / "trajectory.kitti.txt")
     assert est.shape == (51, 12) and np.isfinite(est).all()
+
+
+def test_map_ply_round_trips_through_open3d_also_when_empty(tmp_path):
+    import open3d as o3d
+
+    from dsnvo.pipeline import _write_map
+
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    _write_map(tmp_path / "m.ply", pts)
+    back = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "m.ply")).points)
+    np.testing.assert_allclose(back, pts)
+    _write_map(tmp_path / "e.ply", np.zeros((0, 3)))
+    assert len(o3d.io.read_point_cloud(str(tmp_path / "e.ply")).points) == 0
