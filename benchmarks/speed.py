@@ -118,9 +118,27 @@ def main(argv=None) -> int:
 
     fe = REPO / "benchmarks" / "frontend_speed.py"
     if fe.exists():
-        cmd = [PY, str(fe)] + (["--quick"] if args.quick else ["--repeats", str(args.repeats)])
-        body, dt = _run(cmd, env=env1)
-        lines += _section("Front end (tracking + mapping, depth precomputed) and classical baseline", body, dt)
+        # Repeated runs on the same cached renders: median and spread of frames/s.
+        cache = out / "frontend_frames.npz"
+        bodies, fps_runs, t_total = [], [], 0.0
+        for rep in range(args.repeats):
+            js = out / f"frontend_speed_{rep}.json"
+            cmd = [PY, str(fe), "--frames", "60" if args.quick else "300", "--cache", str(cache), "--json", str(js)]
+            body, dt = _run(cmd, env=env1)
+            t_total += dt
+            bodies.append(body)
+            try:
+                import json
+
+                fps_runs.append(float(json.loads(js.read_text())["fps"]))
+            except Exception:
+                pass
+        summary = ""
+        if fps_runs:
+            summary = (f"\nfront-end frames/s over {len(fps_runs)} runs: median {statistics.median(fps_runs):.1f}, "
+                       f"min {min(fps_runs):.1f}, max {max(fps_runs):.1f}")
+        lines += _section("Front end (tracking + mapping at 1241x376, gt depth precomputed, not timed)",
+                          bodies[-1] + summary, t_total)
     else:
         lines += ["Front-end speed benchmark missing (benchmarks/frontend_speed.py).", ""]
 
