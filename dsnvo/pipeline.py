@@ -764,7 +764,12 @@ def _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_tr
         if gt is not None:
             ests = {k: _aligned_for_plot(gt, v) for k, v in ests.items()}
             plot_trajectories(gt, ests, out_p / f"trajectories_{s}.png", title=f"{s} (Sim(3) aligned)")
-    scales = {s: {m: v for m, v in row.items() if v is not None and np.isfinite(v)} for s, row in scale_rows.items()}
+    # Scale drift is a property of metric runs; `none` and the classical baseline have an arbitrary scale.
+    def metric(method: str) -> bool:
+        return method.split(" ")[0] not in ("none", CLASSICAL)
+
+    scales = {s: {m: v for m, v in row.items() if metric(m) and v is not None and np.isfinite(v)}
+              for s, row in scale_rows.items()}
     if any(scales.values()):
         plot_scale_bars(scales, out_p / "scale_drift.png")
 
