@@ -30,7 +30,8 @@ test: setup
 	OMP_NUM_THREADS=2 $(PY) -m pytest -q tests
 
 bench: setup
-	$(PY) benchmarks/run_all.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/accuracy.py
+	$(PY) benchmarks/speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache
