@@ -472,7 +472,7 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
     frames_timed = max(tm["frames"], 1)
     metrics: dict = {
         "sequence": seq, "frames": n, "frame_range": [start, stop], "keyframes": len(kf_idx),
-        "depth": cfg.depth.provider, "ba": cfg.backend.enabled, "seed": cfg.run.seed,
+        "depth": cfg.depth.provider, "ba_enabled": cfg.backend.enabled, "seed": cfg.run.seed,
         "tracked_fraction": tracked / max(n - initializing, 1),
         "initializing_frames": int(initializing),
         "lost_frames": int(sum(s in ("LOST",) for s in statuses)),
@@ -490,7 +490,6 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
         "notes": notes[:50],
         "dsnvo_version": __version__,
     }
-    metrics["ba_enabled"] = cfg.backend.enabled
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         gt = ds.gt_trajectory()
