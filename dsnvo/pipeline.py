@@ -518,27 +518,30 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
     return metrics
 
 
+def _tracked_pairs(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
+    """Tracked poses of ``est`` and their ground truth, matched by timestamp."""
+    from dsnvo.eval.metrics import associate
+
+    return associate(gt, est.subset(est.tracked()))
+
+
 def _aligned_for_plot(gt: Trajectory, est: Trajectory) -> Trajectory:
     """Tracked poses of ``est`` Sim(3)-aligned onto ``gt`` (raw poses if alignment is impossible)."""
-    from dsnvo.eval.metrics import align_trajectory, associate
+    from dsnvo.eval.metrics import align_trajectory
 
-    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            g, e = associate(gt, est.subset(ok))
-            return align_trajectory(g, e, "sim3")[0]
+            return align_trajectory(*_tracked_pairs(gt, est), "sim3")[0]
     except DsnvoError:
         return est
 
 
 def _associated_ate(gt: Trajectory, est: Trajectory, align: str) -> dict:
     """ATE of the tracked poses of ``est`` matched to ``gt`` by timestamp."""
-    from dsnvo.eval.metrics import associate, ate
+    from dsnvo.eval.metrics import ate
 
-    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
-    g, e = associate(gt, est.subset(ok))
-    return ate(g, e, align=align)
+    return ate(*_tracked_pairs(gt, est), align=align)
 
 
 def _write_map(path: Path, points: np.ndarray) -> None:

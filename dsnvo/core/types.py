@@ -152,6 +152,10 @@ class Trajectory:
         idx = np.asarray(mask_or_idx)
         return Trajectory(self.timestamps[idx], self.poses[idx], self.keyframe[idx], self.status[idx])
 
+    def tracked(self) -> np.ndarray:
+        """(N,) bool mask of poses whose status is tracked (:attr:`TrackStatus.tracked`)."""
+        return np.isin(self.status, [int(s) for s in TrackStatus if s.tracked])
+
     def keyframes(self) -> "Trajectory":
         return self.subset(self.keyframe)
 

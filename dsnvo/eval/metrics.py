@@ -401,7 +401,7 @@ def tracked_fraction(gt: Trajectory, est: Trajectory, expected_frames: int | Non
     n_exp -= int(np.count_nonzero(est.status == int(TrackStatus.INITIALIZING)))
     if n_exp <= 0:
         raise EvalError("expected_frames must be positive (every frame was still initialising)")
-    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
+    ok = est.tracked()
     ts = est.timestamps[ok]
     if len(ts) == 0:
         return 0.0
@@ -444,7 +444,7 @@ def evaluate(
     failed = frac < FAILED_BELOW
     if failed:
         notes.append(f"FAILED: tracked {100 * frac:.1f}% of the expected frames (< {100 * FAILED_BELOW:.0f}%)")
-    ok = np.array([TrackStatus(int(s)).tracked for s in est.status], bool)
+    ok = est.tracked()
     if not ok.any():
         raise EvalError(f"estimate has no tracked pose ({len(est)} poses, all lost)")
     if not ok.all():

@@ -45,3 +45,10 @@ def test_file_error_names_file_and_line():
     assert isinstance(e, DsnvoError) and isinstance(e, DataError)
     assert str(e) == "calib.txt:3: must have 12 numbers"
     assert e.exit_code == 3
+
+
+def test_tracked_mask_follows_the_status_flag():
+    st = [TrackStatus.INIT, TrackStatus.LOST, TrackStatus.GOOD, TrackStatus.INITIALIZING, TrackStatus.DROPPED,
+          TrackStatus.RELOCALIZED]
+    t = Trajectory(np.arange(6) * 0.1, np.tile(np.eye(4), (6, 1, 1)), status=[int(s) for s in st])
+    assert t.tracked().tolist() == [s.tracked for s in st] == [True, False, True, False, False, True]
