@@ -211,6 +211,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame-step", type=int, default=1, help="use every N-th frame")
     p.add_argument("--save-every", type=int, default=200, help="steps between resumable checkpoints")
     p.add_argument("--half", action="store_true", help="store model.pt weights as float16")
+    p.add_argument("--output", choices=["log", "sigmoid"], default="log",
+                   help="depth output: log-spaced between --min-depth and --max-depth, or the paper's sigmoid x max depth")
+    p.add_argument("--min-depth", type=float, default=0.5, help="lower end of the log output (m)")
+    p.add_argument("--uncertainty", action="store_true", help="train a per-pixel uncertainty head (Laplacian NLL)")
+    p.add_argument("--nll-weight", type=float, default=1.0, help="weight of the uncertainty NLL term")
+    p.add_argument("--zoom", type=float, default=1.0, help="max zoom of the focal-consistent scale augmentation (1 = off)")
+    p.add_argument("--val-frac", type=float, default=0.0, help="hold out the last fraction of each stereo-target sequence")
+    p.add_argument("--val-every", type=int, default=250, help="steps between validations (val.csv, best.pt)")
+    p.add_argument("--val-lidar", help="KITTI-Depth folder of real LiDAR to report at every validation (never trained on)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 

@@ -6,6 +6,9 @@ Layout of a model checkpoint (``save_model``)::
      "state_dict": {name: tensor},
      "meta": {"encoder": str, "decoder_width": int, "max_depth": float (m),
               "sparse_input": bool, "normals": bool,
+              "output": "sigmoid" | "log", "min_depth": float (m), "uncertainty": bool
+              (absent in old checkpoints: sigmoid, 0.5, False),
+              "trained_on": [{"root", "seq", "frames": [a, b]}] (frames the net saw),
               "input_size": [H, W] (px, the training resolution),
               "normalisation": "rgb01-imagenet" (RGB in [0,1], ImageNet mean/std inside the net),
               "input_mode": "grey" | "rgb" (trained on grey replicated to 3 channels, or colour),
@@ -97,6 +100,9 @@ def load_checkpoint(path, device: str = "cpu"):
             float(meta["max_depth"]),
             bool(meta.get("sparse_input", False)),
             bool(meta.get("normals", False)),
+            str(meta.get("output", "sigmoid")),
+            float(meta.get("min_depth", 0.5)),
+            bool(meta.get("uncertainty", False)),
         )
         sd = {k: v.float() if v.is_floating_point() else v for k, v in obj["state_dict"].items()}
         model.load_state_dict(sd, strict=True)

@@ -12,7 +12,14 @@ Decoder (paper section "Network Architecture"), for decoder width ``W``:
   ``W/4``), fused by a 3x3 conv to ``W/2``;
 * ``up3``, ``up2``, ``up1``: upconvolution blocks halving the width
   (``W/4, W/8, W/16``) with skip concatenation at strides 4 and 2;
-* output: 3x3 conv to one channel, ``sigmoid * max_depth`` (metres).
+* output: 3x3 conv to one channel, mapped to metres by ``output``:
+  ``"sigmoid"`` (the paper's BTS-style ``sigmoid * max_depth``) or ``"log"``
+  (``min_depth * (max_depth / min_depth) ** sigmoid``: equal resolution per
+  *relative* depth step, so 60 m is represented as finely as 6 m);
+* optional uncertainty head (``uncertainty=True``): a 3x3 conv to the log of
+  the Laplace scale ``b`` of the log-depth error, trained with the Laplacian
+  negative log-likelihood (:func:`dsnvo.depth.losses.laplace_nll`); the depth
+  standard deviation is ``sigma = sqrt(2) * b * depth`` (first order).
 
 The first upconvolution block has ``W = 256`` filters by default (the paper's
 "initialized with only 256 filters which are decreased by a fraction of 2").
@@ -22,6 +29,8 @@ The optional surface-normals head is :class:`dsnvo.depth.normals.NormalsHead`.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -119,19 +128,27 @@ class DSN(nn.Module):
 
     Returns depth (B, 1, H, W) in metres in ``(0, max_depth)``; with
     ``normals=True`` a tuple ``(depth, normals)`` with unit normals (B, 3, H, W)
-    in the camera frame.
+    in the camera frame. :meth:`forward_all` returns a dict with ``depth``,
+    ``log_b`` (uncertainty head, else None) and ``normals`` (else None).
     """
 
-    def __init__(self, encoder: str, decoder_width: int, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False):
+    OUTPUTS = ("sigmoid", "log")
+
+    def __init__(self, encoder: str, decoder_width: int, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False,
+                 output: str = "sigmoid", min_depth: float = 0.5, uncertainty: bool = False):
         super().__init__()
         self.encoder_name = encoder
         self.decoder_width = int(decoder_width)
         self.max_depth = float(max_depth)
+        self.min_depth = float(min_depth)
+        self.output = str(output)
         self.sparse_input = bool(sparse_input)
         self.with_normals = bool(normals)
+        self.with_uncertainty = bool(uncertainty)
         self.encoder = build_encoder(encoder, 4 if sparse_input else 3)
         self.decoder = Decoder(self.encoder.channels, self.decoder_width)
         self.head = nn.Conv2d(self.decoder.out_channels, 1, 3, padding=1)
+        self.sigma_head = nn.Conv2d(self.decoder.out_channels, 1, 3, padding=1) if uncertainty else None
         self.normals_head = None
         if normals:
             from .normals import NormalsHead
@@ -147,9 +164,19 @@ class DSN(nn.Module):
             "max_depth": self.max_depth,
             "sparse_input": self.sparse_input,
             "normals": self.with_normals,
+            "output": self.output,
+            "min_depth": self.min_depth,
+            "uncertainty": self.with_uncertainty,
         }
 
-    def forward(self, image: torch.Tensor, sparse: torch.Tensor | None = None, intrinsics: torch.Tensor | None = None):
+    def to_depth(self, logits: torch.Tensor) -> torch.Tensor:
+        """Head output -> metres (see ``output`` in the module docstring)."""
+        if self.output == "log":
+            lo, hi = math.log(self.min_depth), math.log(self.max_depth)
+            return torch.exp(lo + torch.sigmoid(logits) * (hi - lo))
+        return torch.sigmoid(logits) * self.max_depth
+
+    def forward_all(self, image: torch.Tensor, sparse: torch.Tensor | None = None, intrinsics: torch.Tensor | None = None) -> dict:
         x = (image - self.mean) / self.std
         if self.sparse_input:
             if sparse is None:
@@ -157,15 +184,24 @@ class DSN(nn.Module):
             x = torch.cat([x, sparse / self.max_depth], 1)
         feats = self.encoder(x)
         dec = self.decoder(feats)
-        depth = torch.sigmoid(self.head(dec)) * self.max_depth
-        if self.normals_head is None:
-            return depth
-        normals = self.normals_head(dec, depth, image, intrinsics)
-        return depth, normals
+        depth = self.to_depth(self.head(dec))
+        log_b = None if self.sigma_head is None else self.sigma_head(dec).clamp(-8.0, 4.0)
+        normals = None if self.normals_head is None else self.normals_head(dec, depth, image, intrinsics)
+        return {"depth": depth, "log_b": log_b, "normals": normals}
+
+    def forward(self, image: torch.Tensor, sparse: torch.Tensor | None = None, intrinsics: torch.Tensor | None = None,
+                return_all: bool = False):
+        out = self.forward_all(image, sparse, intrinsics)
+        if return_all:
+            return out
+        if out["normals"] is None:
+            return out["depth"]
+        return out["depth"], out["normals"]
 
 
 def build_dsn(
-    encoder: str, decoder_width: int | None = None, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False
+    encoder: str, decoder_width: int | None = None, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False,
+    output: str = "sigmoid", min_depth: float = 0.5, uncertainty: bool = False,
 ) -> DSN:
     """Build a DSN with the named encoder (see :data:`dsnvo.depth.encoders.ENCODERS`).
 
@@ -181,7 +217,11 @@ def build_dsn(
         raise ConfigError(f"decoder width must be a positive multiple of 16, got {width}")
     if not max_depth > 0:
         raise ConfigError(f"max_depth must be > 0, got {max_depth}")
-    return DSN(encoder, width, max_depth, sparse_input, normals)
+    if output not in DSN.OUTPUTS:
+        raise ConfigError(f"unknown DSN output {output!r}; valid: {', '.join(DSN.OUTPUTS)}")
+    if output == "log" and not 0 < min_depth < max_depth:
+        raise ConfigError(f"min_depth must lie in (0, max_depth), got {min_depth}")
+    return DSN(encoder, width, max_depth, sparse_input, normals, output, min_depth, uncertainty)
 
 
 def count_parameters(module: nn.Module) -> int:

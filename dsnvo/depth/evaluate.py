@@ -23,16 +23,20 @@ from pathlib import Path
 from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.core.types import Frame
 
-from .metrics import METRIC_NAMES, aggregate, compute_metrics
+from .metrics import METRIC_NAMES, aggregate, compute_metrics, pool_range_bins, range_bins
 
 
 def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None,
-                      frames: tuple[int, int] | None = None) -> dict:
+                      frames: tuple[int, int] | None = None, bins: bool = False, corners: bool = False) -> dict:
     """Mean metrics over ``items`` = iterable of ``(frame, camera, gt (H, W) m)``.
 
     ``frames = (a, b)`` keeps frame indices ``a <= index < b``; ``max_frames`` caps the count.
+    ``bins``: also ``m["bins"]``, error and signed bias per range bin
+    (:func:`dsnvo.depth.metrics.range_bins`); ``corners``: also ``m["corner_bins"]``,
+    the same restricted to the pixels the front end would track (its corner
+    detector on the frame, :func:`corner_mask`).
     """
-    per = []
+    per, per_bins, per_corner = [], [], []
     for frame, cam, gt in items:
         if frames is not None and not (frames[0] <= frame.index < frames[1]):
             continue
@@ -42,12 +46,45 @@ def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", ma
         if dm is None:
             raise EvalError(f"depth provider {provider.name} gives no depth to evaluate")
         per.append(compute_metrics(dm.depth, gt, cap, crop))
+        if bins:
+            per_bins.append(range_bins(dm.depth, gt, cap, crop))
+        if corners:
+            per_corner.append(range_bins(dm.depth, gt, cap, crop, mask=corner_mask(frame.image, gt)))
     if not per:
         raise EvalError("no frames to evaluate")
-    return aggregate(per)
+    out = aggregate(per)
+    if bins:
+        out["bins"] = pool_range_bins(per_bins)
+    if corners:
+        out["corner_bins"] = pool_range_bins(per_corner)
+    return out
 
 
-def _kitti_depth_items(root):
+def corner_mask(image, gt, radius: int = 2):
+    """Pixels near the corners the front end detects on ``image`` (its default
+    detector and grid), where ``gt`` is valid: the depths the VO's seeds start from.
+    LiDAR is sparse, so a corner takes the ground truth within ``radius`` px."""
+    import cv2
+    import numpy as np
+
+    from dsnvo.frontend.features import detect_features
+    from dsnvo.frontend.options import FrontendOptions
+
+    o = FrontendOptions()
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    uv, _ = detect_features(img, o.grid_size, o.fast_threshold, border=o.feature_patch_size)
+    m = np.zeros(np.asarray(gt).shape, np.uint8)
+    for u, v in np.rint(uv).astype(int):
+        if 0 <= v < m.shape[0] and 0 <= u < m.shape[1]:
+            m[v, u] = 1
+    if radius > 0:
+        m = cv2.dilate(m, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
+    return m.astype(bool)
+
+
+def kitti_depth_items(root):
     import cv2
 
     from dsnvo.data.kitti_depth import KittiDepthSamples
@@ -90,15 +127,32 @@ def format_metrics(m: dict) -> str:
     return head + "\n" + vals
 
 
+def format_bins(bins: list[dict], what: str) -> str:
+    """One line per range bin: pixels, median pred/true, AbsRel, delta1."""
+    rows = [f"per range ({what}):    range       n  pred/true  abs_rel      d1"]
+    for b in bins:
+        rng = f"{b['lo']:.0f}-{b['hi']:.0f}m"
+        rows.append(f"{'':22}{rng:>7} {b['n']:>7d} {b['ratio']:>10.3f} {b['abs_rel']:>8.3f} {b['d1']:>7.3f}")
+    return "\n".join(rows)
+
+
+def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
+    """A one-line warning when ``provider`` is a network trained on frames of ``seq``
+    under ``root`` (checkpoint ``meta["trained_on"]``), else None."""
+    from .providers import trained_overlap
+
+    return trained_overlap(provider, root, seq, frames)
+
+
 def depth_eval_cli(args) -> str:
     from .providers import StereoProvider, make_provider
 
     if args.dataset == "kitti-depth":
         if not Path(args.data).is_dir():
             raise ConfigError(f"--data {args.data}: no such directory")
-        first = next(iter(_kitti_depth_items(args.data)))
+        first = next(iter(kitti_depth_items(args.data)))
         provider = make_provider(args.depth, camera=first[1], threads=getattr(args, "threads", None))
-        items = _kitti_depth_items(args.data)
+        items = kitti_depth_items(args.data)
         gt_source = "KITTI Depth annotated LiDAR depth"
     else:
         if not args.seq:
@@ -115,16 +169,19 @@ def depth_eval_cli(args) -> str:
             rng = (int(a or 0), int(b) if b else 10**9)
         except ValueError:
             raise ConfigError(f"--frames must look like A:B, got {args.frames!r}") from None
-    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames, rng)
+    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames, rng, bins=True, corners=True)
+    seen = seen_note(provider, args.data, args.seq if args.dataset != "kitti-depth" else "kitti-depth", rng)
     lines = [
         f"depth-eval: provider {provider.name} on {args.dataset} {args.data}" + (f" seq {args.seq}" if args.seq else ""),
         f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames"
         + (f" (indices {args.frames})" if rng else "") + f", {m['n']} pixels",
         f"provider: {'; '.join(provider.notes)}",
         format_metrics(m),
-    ]
+        format_bins(m["bins"], "all pixels"),
+        format_bins(m["corner_bins"], "front-end corners"),
+    ] + ([f"note: {seen}"] if seen else [])
     if args.json:
-        out = {"provider": provider.name, "notes": list(provider.notes), "dataset": args.dataset, "data": str(args.data),
+        out = {"provider": provider.name, "notes": list(provider.notes) + ([seen] if seen else []), "dataset": args.dataset, "data": str(args.data),
                "seq": args.seq, "reference": gt_source, "crop": args.crop, "cap": args.cap, "metrics": m}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

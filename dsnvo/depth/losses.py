@@ -51,6 +51,20 @@ def silog_plus(pred, target, mask, lam: float = 0.85, theta: float = 10.0):
     return theta * torch.sqrt(s.clamp_min(1e-12))
 
 
+def laplace_nll(pred, log_b, target, mask):
+    """Negative log-likelihood of the log-depth error under a Laplace distribution.
+
+    ``r = |log y - log y*|`` with the depth detached (the uncertainty head learns
+    how wrong the depth is, it does not move the depth), ``b = exp(log_b)``:
+    ``NLL = mean(r / b + log b) + log 2``. Minimised by ``b = E|r|``, so ``b``
+    is a calibrated per-pixel scale of the relative depth error.
+    """
+    m = mask.bool()
+    r = (torch.log(pred.detach()[m].clamp_min(EPS)) - torch.log(target[m].clamp_min(EPS))).abs()
+    lb = log_b[m]
+    return (r * torch.exp(-lb) + lb).mean() + 0.6931471805599453
+
+
 def _threshold(h, kappa):
     # g = max_i |h_i| / kappa; differentiated like the rest of the formula (the
     # gradient reaches the arg-max pixel), so autograd gives the exact gradient of Eq. huber/berhu

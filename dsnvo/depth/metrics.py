@@ -103,3 +103,56 @@ def aggregate(per_frame: list[dict]) -> dict:
     out["n"] = int(sum(f.get("n", 0) for f in per_frame))
     out["frames"] = len(per_frame)
     return out
+
+
+#: range bins (metres) of :func:`range_bins`, the ranges a driving VO's features live in
+RANGE_BINS = ((0.0, 10.0), (10.0, 20.0), (20.0, 40.0), (40.0, 80.0))
+
+
+def range_bins(pred: np.ndarray, gt: np.ndarray, cap: float = 80.0, crop: str = "garg", bins=RANGE_BINS,
+               mask: np.ndarray | None = None) -> list[dict]:
+    """Error and signed bias per ground-truth range bin.
+
+    For each ``(lo, hi]`` bin of ground-truth depth: ``n`` pixels, ``ratio`` =
+    median of pred/true (1.0 = unbiased; < 1 = too near), ``abs_rel`` and ``d1``.
+    ``mask`` (H, W) restricts the pixels further (e.g. to the front end's corners).
+    """
+    pred = np.asarray(pred, np.float64)
+    gt = np.asarray(gt, np.float64)
+    m = eval_mask(gt, cap, crop) & np.isfinite(pred) & (pred > 0)
+    if mask is not None:
+        m &= np.asarray(mask, bool)
+    p, g = np.clip(pred[m], MIN_DEPTH, cap), gt[m]
+    out = []
+    for lo, hi in bins:
+        sel = (g > lo) & (g <= hi)
+        r = p[sel] / g[sel]
+        out.append({
+            "lo": float(lo), "hi": float(hi), "n": int(sel.sum()),
+            "ratio": float(np.median(r)) if r.size else float("nan"),
+            "abs_rel": float(np.mean(np.abs(r - 1.0))) if r.size else float("nan"),
+            "d1": float(np.mean(np.maximum(r, 1.0 / r) < 1.25)) if r.size else float("nan"),
+        })
+    return out
+
+
+def pool_range_bins(per_frame: list[list[dict]]) -> list[dict]:
+    """Combine per-frame :func:`range_bins` results: pixel-weighted abs_rel / d1, n-weighted median ratio."""
+    if not per_frame:
+        return []
+    out = []
+    for j, first in enumerate(per_frame[0]):
+        rows = [f[j] for f in per_frame if f[j]["n"] > 0]
+        n = sum(r["n"] for r in rows)
+        if not n:
+            out.append(dict(first, n=0))
+            continue
+        w = np.array([r["n"] for r in rows], float)
+        ratios = np.array([r["ratio"] for r in rows])
+        order = np.argsort(ratios)
+        cum = np.cumsum(w[order])
+        med = float(ratios[order][np.searchsorted(cum, 0.5 * cum[-1])])
+        out.append({"lo": first["lo"], "hi": first["hi"], "n": int(n), "ratio": med,
+                    "abs_rel": float(np.sum(w * [r["abs_rel"] for r in rows]) / n),
+                    "d1": float(np.sum(w * [r["d1"] for r in rows]) / n)})
+    return out

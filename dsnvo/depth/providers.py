@@ -167,21 +167,41 @@ class GTProvider:
 class StereoProvider:
     """Semi-global block matching (Hirschmueller 2008, OpenCV StereoSGBM) on the right image.
 
-    ``depth = fx * baseline / disparity`` (metres), invalid where disparity <= 0
-    (or below ``min_disparity_px``). ``sigma = depth^2 / (fx b) * sigma_disp``,
-    the first-order propagation of a ``sigma_disp`` px disparity error.
+    ``depth = fx * baseline / disparity`` (metres). Only confident pixels are kept
+    (the others are 0 = invalid), so the map can serve as pseudo ground truth:
+
+    * SGBM's own uniqueness test (``uniqueness`` %) and speckle filter;
+    * a left-right consistency check (``lr_check``): the disparity of the right
+      image (SGBM on the mirrored pair) must agree within ``max_lr_diff`` px;
+    * a texture test: the mean absolute horizontal gradient over the block must
+      be at least ``min_texture`` grey levels (flat road / sky are ambiguous);
+    * a range cut: disparity >= ``min_disparity_px`` (depth <= fx b / that);
+      ``max_depth`` (metres) tightens it further when given.
+
+    ``sigma = depth^2 / (fx b) * sigma_disp``: first-order propagation of a
+    ``sigma_disp`` px disparity error, so far points weigh less. SGBM's
+    disparity is sub-pixel (1/16 px, parabolic fit of the matching cost).
+    ``last_kept`` is the fraction of pixels kept on the last frame.
     """
 
     name = "stereo"
     metric = True
     has_sigma = True
 
-    def __init__(self, num_disparities: int = 128, block_size: int = 5, sigma_disp: float = 0.5, min_disparity_px: float = 1.0):
+    def __init__(self, num_disparities: int = 128, block_size: int = 5, sigma_disp: float = 0.5, min_disparity_px: float = 3.0,
+                 lr_check: bool = True, max_lr_diff: float = 1.0, min_texture: float = 2.0, uniqueness: int = 10,
+                 max_depth: float | None = None):
         import cv2
 
         self.num_disparities = int(num_disparities)
+        self.block_size = int(block_size)
         self.sigma_disp = float(sigma_disp)
         self.min_disparity_px = float(min_disparity_px)
+        self.lr_check = bool(lr_check)
+        self.max_lr_diff = float(max_lr_diff)
+        self.min_texture = float(min_texture)
+        self.max_depth = max_depth
+        self.last_kept: float | None = None
         cn = 1
         self._sgbm = cv2.StereoSGBM_create(
             minDisparity=0,
@@ -190,16 +210,41 @@ class StereoProvider:
             P1=8 * cn * block_size**2,
             P2=32 * cn * block_size**2,
             disp12MaxDiff=1,
-            uniquenessRatio=10,
+            uniquenessRatio=int(uniqueness),
             speckleWindowSize=100,
             speckleRange=2,
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
         )
-        self.notes = [f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}), depth = fx*b/disparity"]
+        checks = ["left-right check" if self.lr_check else "no left-right check", f"texture >= {self.min_texture:g}",
+                  f"disparity >= {self.min_disparity_px:g} px"] + ([f"depth <= {max_depth:g} m"] if max_depth else [])
+        self.notes = [f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}; {', '.join(checks)}), "
+                      "depth = fx*b/disparity"]
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """(H, W) float32 disparity in pixels (<= 0 where unmatched)."""
+        """(H, W) float32 disparity in pixels (<= 0 where unmatched), no extra filtering."""
         return self._sgbm.compute(np.ascontiguousarray(left), np.ascontiguousarray(right)).astype(np.float32) / 16.0
+
+    def confident_disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """Disparity with every filter of the class docstring applied (0 = rejected)."""
+        import cv2
+
+        disp = self.disparity(left, right)
+        ok = disp >= self.min_disparity_px
+        if self.lr_check:
+            disp_r = self.disparity(left=right[:, ::-1], right=left[:, ::-1])[:, ::-1]
+            h, w = disp.shape
+            cols = np.arange(w, dtype=np.float32)[None, :] - disp
+            xr = np.clip(np.rint(cols), 0, w - 1).astype(np.int64)
+            rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+            dr = disp_r[rows, xr]
+            # the mirrored pass cannot match the right image's last num_disparities
+            # columns (no search range there): those pixels are left unchecked
+            checkable = xr < w - self.num_disparities
+            ok &= (cols >= 0) & (~checkable | (np.abs(disp - dr) <= self.max_lr_diff))
+        if self.min_texture > 0:
+            gx = np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)) / 4.0
+            ok &= cv2.blur(gx, (self.block_size, self.block_size)) >= self.min_texture
+        return np.where(ok, disp, 0.0).astype(np.float32)
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         if camera is None or not camera.baseline > 0:
@@ -212,13 +257,16 @@ class StereoProvider:
                 f"depth provider stereo: left image {left.shape[1]}x{left.shape[0]} and right image "
                 f"{right.shape[1]}x{right.shape[0]} differ in size (frame {frame.index})"
             )
-        disp = self.disparity(left, right)
-        ok = disp >= self.min_disparity_px
+        disp = self.confident_disparity(left, right)
         fb = camera.fx * camera.baseline
+        ok = disp > 0
+        if self.max_depth:
+            ok &= disp >= fb / float(self.max_depth)
         depth = np.zeros_like(disp)
         depth[ok] = fb / disp[ok]
         sigma = np.zeros_like(disp)
         sigma[ok] = depth[ok] ** 2 / fb * self.sigma_disp
+        self.last_kept = float(ok.mean())
         return DepthMap(depth, sigma)
 
 
@@ -321,24 +369,43 @@ class DSNProvider:
     at depth ``Z`` spans ``f S / Z`` pixels). ``f_in = sqrt(fx' fy')`` of the
     camera resized to the input size. Without ``fx_px`` in the checkpoint no
     correction is applied and ``notes`` says so.
+
+    Uncertainty: a checkpoint with an uncertainty head (``meta["uncertainty"]``)
+    fills ``DepthMap.sigma = sqrt(2) b depth`` (the standard deviation of a
+    Laplace log-depth error of scale ``b``, to first order) and ``has_sigma``.
+
+    Sparse input (depth completion, ``meta["sparse_input"]``): such a model needs
+    sparse depth at inference. ``sparse=DIR`` reads one map per frame from a
+    folder (as :class:`FolderProvider`; 0 = no sample); ``sparse=none`` runs it
+    on an all-zero sparse channel on purpose. Without either, building the
+    provider raises :class:`DepthError` instead of feeding zeros silently.
     """
 
-    has_sigma = False
     metric = True
 
-    def __init__(self, checkpoint=None, device: str = "cpu", threads=None):
+    def __init__(self, checkpoint=None, device: str = "cpu", threads=None, sparse: str | None = None, _loaded=None):
         import torch
 
         from .checkpoint import load_checkpoint
 
         _set_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
-        self.model, self.meta = load_checkpoint(self.checkpoint, device)
+        self.model, self.meta = _loaded if _loaded is not None else load_checkpoint(self.checkpoint, device)
         self.device = device
         self.input_size = tuple(int(x) for x in self.meta["input_size"])
         self.f_train = self.meta.get("fx_px")
         self.grey_input = self.meta.get("input_mode") == "grey"
+        self.has_sigma = bool(self.meta.get("uncertainty", False))
         self.name = "dsn" if checkpoint is None else f"dsn:{self.checkpoint}"
+        self.sparse_dir = None
+        if self.meta.get("sparse_input"):
+            if sparse is None:
+                raise DepthError(
+                    f"depth provider {self.name}: {self.checkpoint.name} was trained with sparse depth input; "
+                    "give it sparse maps (dsn:CKPT,sparse=DIR) or run it without on purpose (sparse=none)")
+            self.sparse_dir = None if sparse == "none" else FolderProvider(sparse)
+        elif sparse not in (None, "none"):
+            raise DepthError(f"depth provider {self.name}: {self.checkpoint.name} takes no sparse input (sparse={sparse})")
         fl = (
             f"depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length"
             if self.f_train
@@ -347,8 +414,18 @@ class DSNProvider:
         self.notes = [
             f"DSN {self.meta['encoder']} (decoder {self.meta['decoder_width']}) from {self.checkpoint.name}, "
             f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
+            + ("; per-pixel sigma from the uncertainty head" if self.has_sigma else "")
+            + ("" if not self.meta.get("sparse_input") else
+               f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
         ]
         self._torch = torch
+
+    @classmethod
+    def from_model(cls, model, meta: dict, name: str = "dsn(training)") -> "DSNProvider":
+        """A provider around an in-memory model (validation during training)."""
+        p = cls(None, device=str(next(model.parameters()).device), sparse="none", _loaded=(model, dict(meta)))
+        p.name = name
+        return p
 
     def focal_factor(self, camera: PinholeCamera | None) -> float:
         if not self.f_train or camera is None:
@@ -356,18 +433,58 @@ class DSNProvider:
         c = camera.resized(self.input_size[1], self.input_size[0])
         return float(np.sqrt(c.fx * c.fy) / self.f_train)
 
+    def _sparse(self, frame: Frame):
+        if self.sparse_dir is None:
+            return None
+        import cv2
+
+        d = self.sparse_dir.predict(frame, None).depth
+        h, w = self.input_size
+        # nearest-neighbour keeps samples as samples (no interpolation between them)
+        return self._torch.from_numpy(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST))[None, None].to(self.device)
+
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         rgb = frame_rgb(frame)
         if self.grey_input and frame.color is not None:
             rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
         x = _to_tensor(rgb, self.input_size).to(self.device)
         with self._torch.no_grad():
-            out = self.model(x)
-        if isinstance(out, tuple):
-            out = out[0]
-        d = out[0, 0].float().cpu().numpy() * self.focal_factor(camera)
+            out = self.model(x, self._sparse(frame), return_all=True)
+        f = self.focal_factor(camera)
+        d = out["depth"][0, 0].float().cpu().numpy() * f
         h, w = frame.shape
-        return DepthMap(sanitize_depth(_resize_depth(d, w, h)))
+        depth = sanitize_depth(_resize_depth(d, w, h))
+        sigma = None
+        if out["log_b"] is not None:
+            b = np.exp(out["log_b"][0, 0].float().cpu().numpy())
+            sigma = sanitize_depth(np.sqrt(2.0) * _resize_depth(b, w, h) * depth)
+        return DepthMap(depth, sigma)
+
+
+def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
+    """Warning text when ``provider`` (or the network inside an adapter) was trained
+    on frames of sequence ``seq``: the checkpoint's ``meta["trained_on"]`` names the
+    sequence directory (resolved) and frame range. Same directory -> "trained on";
+    same sequence name elsewhere -> "possibly the same recording"."""
+    inner = provider
+    while hasattr(inner, "inner"):
+        inner = inner.inner
+    meta = getattr(inner, "meta", None)
+    if not meta or not meta.get("trained_on"):
+        return None
+    here = (Path(root) / "sequences" / seq).resolve() if seq != "kitti-depth" else Path(root).resolve()
+    for t in meta["trained_on"]:
+        a, b = t.get("frames", [0, 0])
+        lo, hi = frames if frames else (0, 10**9)
+        if max(a, lo) >= min(b, hi):
+            continue
+        where = Path(t["root"]) / "sequences" / t["seq"] if t.get("seq") != "kitti-depth" else Path(t["root"])
+        if where.resolve() == here:
+            return f"the network was trained on frames {a}-{b - 1} of {here}: these results are not held-out"
+        if t.get("seq") == seq:
+            return (f"the network was trained on frames {a}-{b - 1} of a sequence named {seq} ({where}): "
+                    "if it is the same recording, these results are not held-out")
+    return None
 
 
 class TorchScriptProvider:
@@ -501,6 +618,36 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     return head, opts
 
 
+def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
+    """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...`` with the options
+    ``scale=height`` (+ ``height=H``) and, for ``dsn``, ``sparse=DIR|none``."""
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse"}, spec)
+    kind, _, rest = head.partition(":")
+    if "sparse" in o and kind != "dsn":
+        raise ConfigError(f"depth provider {spec!r}: sparse= applies to dsn only")
+    if kind == "dsn":
+        inner = DSNProvider(rest or None, device=device, threads=threads, sparse=o.get("sparse"))
+    else:
+        inner = make_provider(head, camera=camera, device=device, threads=threads)
+    if "height" in o and o.get("scale") != "height":
+        raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
+    if "scale" not in o:
+        return inner
+    if o["scale"] != "height":
+        raise ConfigError(f"depth provider {spec!r}: scale must be 'height', got {o['scale']!r}")
+    h = camera_height
+    if "height" in o:
+        try:
+            h = float(o["height"])
+        except ValueError:
+            raise ConfigError(f"depth provider {spec!r}: height must be a number of metres, got {o['height']!r}") from None
+    if h is None:
+        raise ConfigError(f"depth provider {spec!r}: scale=height needs depth.camera_height (or height=H in the spec)")
+    from .height import CameraHeightScale
+
+    return CameraHeightScale(inner, h)
+
+
 def _reference(name: str | None, spec: str):
     if name is None:
         return None
@@ -511,9 +658,17 @@ def _reference(name: str | None, spec: str):
     raise ConfigError(f"depth provider {spec!r}: ref must be stereo or gt, got {name!r}")
 
 
-def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str = "cpu", threads=None) -> DepthProvider:
-    """Build the provider named by ``spec`` (see the module docstring)."""
+def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str = "cpu", threads=None,
+                  camera_height: float | None = None) -> DepthProvider:
+    """Build the provider named by ``spec`` (see the module docstring).
+
+    ``camera_height`` (m, config ``depth.camera_height``) is what ``scale=height``
+    rescales to; ``height=H`` in the spec overrides it.
+    """
     spec = (spec or "").strip()
+    head, _, opts = spec.partition(",")
+    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts:
+        return _with_options(head, opts, spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
     kind, _, rest = spec.partition(":")
     if spec == "none":
         return NoneProvider()
@@ -525,6 +680,8 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return StereoProvider()
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
+    if spec.startswith("dsn,"):
+        return _with_options("dsn", spec[4:], spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
     if kind == "torchscript" and rest:
         path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
         scale = None

@@ -80,6 +80,14 @@ class TrainConfig:
     half: bool = False  #: write model.pt weights as float16
     quiet: bool = False
     command: str = ""
+    output: str = "log"  #: DSN output mapping: "log" (log-spaced, default) or "sigmoid" (the paper's sigmoid x max_depth)
+    min_depth: float = 0.5  #: lower end of the "log" output (metres)
+    uncertainty: bool = False  #: train the log-variance head with the Laplacian NLL (weight nll_weight)
+    nll_weight: float = 1.0
+    zoom: float = 1.0  #: max zoom of the scale augmentation (>1: zoom in by U(1, zoom), crop, depth / zoom)
+    val_frac: float = 0.0  #: hold out the last fraction of every stereo-target (real) sequence for validation
+    val_every: int = 250  #: steps between validations (val.csv; best.pt = lowest validation AbsRel)
+    val_lidar: str | None = None  #: a KITTI-Depth folder (real LiDAR) also evaluated at every validation (never trained on)
 
     @property
     def indoor(self) -> bool:
@@ -103,8 +111,35 @@ def _resize_pair(rgb, depth, cam, height, width):
     return Sample(rgb_r, depth_r, (c.fx, c.fy, c.cx, c.cy))
 
 
-def load_samples(cfg: TrainConfig) -> tuple[list[Sample], str]:
-    """Samples at ``cfg.height x cfg.width`` and a one-line description of the source."""
+def parse_seq_spec(spec: str) -> tuple[str, int]:
+    """``SEQ`` or ``SEQ@STEP`` (use every STEP-th frame of that sequence, times ``--frame-step``)."""
+    name, _, step = spec.partition("@")
+    try:
+        k = int(step) if step else 1
+    except ValueError:
+        raise ConfigError(f"--seqs entry {spec!r}: the stride after @ must be an integer") from None
+    if k < 1 or not name:
+        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ or SEQ@STEP with STEP >= 1")
+    return name, k
+
+
+@dataclass
+class SampleSet:
+    """What :func:`load_samples` returns."""
+
+    train: list
+    val: list
+    source: str
+    trained_on: list  #: [{"root", "seq", "frames": [a, b], "target"}] (frame indices a <= i < b, before striding)
+    kept: dict  #: per stereo sequence: mean fraction of pixels the SGBM filters keep
+
+
+def load_samples(cfg: TrainConfig) -> SampleSet:
+    """Samples at ``cfg.height x cfg.width``: training set, validation set and provenance.
+
+    Real sequences (stereo targets) lose their last ``val_frac`` of frames to the
+    validation set; synthetic sequences with ground truth are all training data.
+    """
     from .providers import StereoProvider, frame_rgb
 
     if cfg.dataset == "kitti-depth":
@@ -112,52 +147,99 @@ def load_samples(cfg: TrainConfig) -> tuple[list[Sample], str]:
 
         ds = KittiDepthSamples(cfg.data)
         out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
-        return out, f"kitti-depth {cfg.data} ({len(out)} frames)"
+        return SampleSet(out, [], f"kitti-depth {cfg.data} ({len(out)} frames)",
+                         [{"root": str(Path(cfg.data).resolve()), "seq": "kitti-depth", "frames": [0, len(out)], "target": "lidar"}], {})
     if cfg.dataset not in ("synthetic", "kitti-odometry"):
         raise ConfigError(f"unknown dataset {cfg.dataset!r}")
     if not cfg.seqs:
         raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
     from dsnvo.data.kitti import KittiOdometry
 
-    stereo = StereoProvider() if cfg.target in ("stereo", "auto") else None
-    out: list[Sample] = []
+    stereo = StereoProvider(max_depth=cfg.max_depth) if cfg.target in ("stereo", "auto") else None
+    train_s: list[Sample] = []
+    val_s: list[Sample] = []
     kinds: set[str] = set()
-    for seq in cfg.seqs:
+    trained_on, kept = [], {}
+    for spec in cfg.seqs:
+        seq, stride = parse_seq_spec(spec)
         ds = KittiOdometry(cfg.data, seq)
         cam = ds.camera
-        n = 0
+        n_total = len(ds)
+        step = stride * max(1, cfg.frame_step)
+        items, kinds_seq, fracs = [], set(), []
         for k, fr in enumerate(ds.iter_frames()):
-            if cfg.max_frames is not None and n >= cfg.max_frames:
+            if cfg.max_frames is not None and len(items) >= cfg.max_frames:
                 break
-            if k % cfg.frame_step or not hasattr(fr, "image"):
+            if k % step or not hasattr(fr, "image"):
                 continue  # skipped by stride, or a DroppedFrame
             if cfg.target == "auto" and fr.depth_gt is not None:
-                target = fr.depth_gt.depth
-                kinds.add("ground-truth depth")
+                target, kind = fr.depth_gt.depth, "ground-truth depth"
             elif stereo is not None:
-                target = stereo.predict(fr, cam).depth
-                kinds.add("SGBM stereo depth")
+                target, kind = stereo.predict(fr, cam).depth, "SGBM stereo depth"
+                fracs.append(stereo.last_kept)
             elif fr.depth_gt is not None:
-                target = fr.depth_gt.depth
-                kinds.add("ground-truth depth")
+                target, kind = fr.depth_gt.depth, "ground-truth depth"
             else:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
-            out.append(_resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width))
-            n += 1
-    if not out:
+            kinds_seq.add(kind)
+            items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
+        kinds |= kinds_seq
+        if not items:
+            continue
+        n_val = int(round(cfg.val_frac * n_total)) if "SGBM stereo depth" in kinds_seq else 0
+        cut = n_total - n_val
+        tr = [smp for i, smp in items if i < cut]
+        val_s += [smp for i, smp in items if i >= cut]
+        train_s += tr
+        last = max(i for i, _ in items if i < cut) + 1 if tr else 0
+        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "frames": [0, last], "stride": step,
+                           "target": " + ".join(sorted(kinds_seq))})
+        if fracs:
+            kept[seq] = float(np.mean(fracs))
+    if not train_s:
         raise DataError(f"{cfg.data}: no frames in sequences {','.join(cfg.seqs)}")
     tgt = " + ".join(sorted(kinds))
-    return out, f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(out)} frames, target {tgt})"
+    src = f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(train_s)} training + {len(val_s)} validation frames, target {tgt})"
+    return SampleSet(train_s, val_s, src, trained_on, kept)
 
 
-def augment(s: Sample, rng: np.random.Generator, indoor: bool = False) -> Sample:
-    """Online augmentation of the paper (flip, rotation, brightness, colour, contrast)."""
+def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Generator):
+    """Scale augmentation consistent with a fixed-focal network.
+
+    The image is enlarged by ``z`` and cropped back to its size: it looks like the
+    scene through a ``z`` times longer lens. A network that infers depth from
+    apparent size for one focal length must then answer ``depth / z`` (an object
+    of size S at depth Z spans ``z f S / Z = f S / (Z / z)`` pixels), which is
+    also what the provider's ``f_in / f_train`` correction assumes. The crop keeps
+    the horizon row (``cy``) within +-2 % of the height, so the ground plane
+    still meets the image where a level camera sees it.
+    """
+    import cv2
+
+    h, w = depth.shape
+    fx, fy, cx, cy = K
+    W, H = int(round(w * z)), int(round(h * z))
+    big = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
+    dbig = cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST)
+    x0 = int(rng.integers(0, W - w + 1))
+    y_c = int(round(cy * z - cy))  # keeps the principal point's row
+    y0 = int(np.clip(y_c + rng.integers(-int(0.02 * h), int(0.02 * h) + 1), 0, H - h))
+    rgb = big[y0 : y0 + h, x0 : x0 + w]
+    depth = dbig[y0 : y0 + h, x0 : x0 + w] / z
+    return rgb, depth, (fx * z, fy * z, cx * z - x0, cy * z - y0)
+
+
+def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0) -> Sample:
+    """Online augmentation of the paper (flip, rotation, brightness, colour, contrast),
+    plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5)."""
     import cv2
 
     rgb = s.rgb.astype(np.float32) / 255.0
     depth = s.depth
     fx, fy, cx, cy = s.K
     h, w = depth.shape
+    if zoom > 1.0 and rng.random() < 0.5:
+        rgb, depth, (fx, fy, cx, cy) = zoom_crop(rgb, depth, s.K, float(rng.uniform(1.0, zoom)), rng)
     if rng.random() < 0.5:
         rgb = rgb[:, ::-1]
         depth = depth[:, ::-1]
@@ -182,7 +264,7 @@ def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator
     from .normals import normals_from_depth
     from .sparse import sample_sparse
 
-    items = [augment(s, rng, cfg.indoor) if train else s for s in samples]
+    items = [augment(s, rng, cfg.indoor, cfg.zoom) if train else s for s in samples]
     img = np.stack([(it.rgb if it.rgb.dtype == np.float32 else it.rgb.astype(np.float32) / 255.0) for it in items])
     dep = np.stack([it.depth for it in items])[:, None]
     batch = {
@@ -204,7 +286,8 @@ def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator
 
 # --------------------------------------------------------------------------- model / optimiser
 def make_model(cfg: TrainConfig) -> DSN:
-    model = build_dsn(cfg.encoder, cfg.decoder_width, cfg.max_depth, bool(cfg.sparse_input), cfg.normals)
+    model = build_dsn(cfg.encoder, cfg.decoder_width, cfg.max_depth, bool(cfg.sparse_input), cfg.normals,
+                      cfg.output, cfg.min_depth, cfg.uncertainty)
     if cfg.init:
         obj = read_checkpoint(cfg.init)
         own = model.state_dict()
@@ -227,15 +310,18 @@ def make_optimizer(model, cfg: TrainConfig, total_steps: int):
 
 
 def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
+    """Loss of one batch: the chosen SIDE loss (or the 2.5D loss), plus the
+    Laplacian NLL of the uncertainty head when the model has one."""
+    from .losses import laplace_nll
     from .normals import loss_25d
 
-    out = model(batch["image"], batch.get("sparse"), batch["K"])
+    out = model(batch["image"], batch.get("sparse"), batch["K"], return_all=True)  # through DDP when wrapped
+    depth = out["depth"]
+    loss = loss_fn(depth, batch["depth"], batch["mask"])
     if cfg.normals:
-        depth, normals = out
-        loss = loss_25d(loss_fn(depth, batch["depth"], batch["mask"]), normals, batch["normals"], batch["normals_mask"], cfg.psi)
-    else:
-        depth = out
-        loss = loss_fn(depth, batch["depth"], batch["mask"])
+        loss = loss_25d(loss, out["normals"], batch["normals"], batch["normals_mask"], cfg.psi)
+    if out["log_b"] is not None:
+        loss = loss + cfg.nll_weight * laplace_nll(depth, out["log_b"], batch["depth"], batch["mask"])
     return loss, depth
 
 
@@ -300,6 +386,72 @@ class Progress:
             sys.stderr.write("\n")
 
 
+# --------------------------------------------------------------------------- validation
+class Validator:
+    """Validation during training, written to ``val.csv``.
+
+    * the held-out frames (``val_frac``): AbsRel, delta1 and (with the
+      uncertainty head) the Laplacian NLL against their targets at input size;
+    * ``val_lidar``: a KITTI-Depth folder of real LiDAR, through the same
+      provider code as ``dsnvo depth-eval`` (full resolution, Garg crop), with the
+      median pred/true per range bin. It is reported, never used to pick a model:
+      ``best.pt`` is the lowest AbsRel on the held-out frames.
+    """
+
+    def __init__(self, cfg: TrainConfig, val: list, path: Path, resume: bool):
+        self.cfg, self.val = cfg, val
+        self.best: dict | None = None
+        self.path = path
+        self.fields = ["step", "val_abs_rel", "val_d1", "val_nll", "lidar_abs_rel", "lidar_d1",
+                       "lidar_ratio_0_10", "lidar_ratio_10_20", "lidar_ratio_20_40", "lidar_ratio_40_80"]
+        if not (resume and path.exists()):
+            with open(path, "w", newline="") as f:
+                csv.DictWriter(f, fieldnames=self.fields).writeheader()
+
+    @torch.no_grad()
+    def run(self, model, meta: dict, step: int) -> bool:
+        """Validate; True when this is the best model so far (held-out AbsRel)."""
+        from .losses import laplace_nll
+
+        was = model.training
+        model.eval()
+        row: dict = {"step": step}
+        if self.val:
+            dev = next(model.parameters()).device
+            ps, gs, nll = [], [], []
+            for i in range(0, len(self.val), 8):
+                b = make_batch(self.val[i : i + 8], self.cfg, np.random.default_rng(0), train=False)
+                b = {k: v.to(dev) for k, v in b.items()}
+                out = model(b["image"], b.get("sparse"), b["K"], return_all=True)
+                m = b["mask"]
+                ps.append(out["depth"][m].cpu().numpy())
+                gs.append(b["depth"][m].cpu().numpy())
+                if out["log_b"] is not None:
+                    nll.append(float(laplace_nll(out["depth"], out["log_b"], b["depth"], m)))
+            e = depth_errors(np.clip(np.concatenate(ps), 1e-3, None), np.concatenate(gs))
+            row.update(val_abs_rel=e["abs_rel"], val_d1=e["d1"], val_nll=float(np.mean(nll)) if nll else "")
+        if self.cfg.val_lidar:
+            from .evaluate import evaluate_provider, kitti_depth_items
+            from .providers import DSNProvider
+
+            prov = DSNProvider.from_model(model, meta)
+            m = evaluate_provider(prov, kitti_depth_items(self.cfg.val_lidar), bins=True)
+            row.update(lidar_abs_rel=m["abs_rel"], lidar_d1=m["d1"])
+            for b in m["bins"]:
+                row[f"lidar_ratio_{int(b['lo'])}_{int(b['hi'])}"] = b["ratio"]
+        model.train(was)
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fields).writerow(
+                {k: (f"{v:.5g}" if isinstance(v, float) else v) for k, v in row.items()})
+        score = row.get("val_abs_rel")
+        if score is None:
+            return False
+        if self.best is None or score < self.best["val_abs_rel"]:
+            self.best = {k: v for k, v in row.items() if v != ""}
+            return True
+        return False
+
+
 # --------------------------------------------------------------------------- main loop
 def _dist_env():
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -328,7 +480,8 @@ def train(cfg: TrainConfig) -> dict:
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    samples, source = load_samples(cfg)
+    data = load_samples(cfg)
+    samples, source = data.train, data.source
     per_rank = len(samples) // world
     steps_per_epoch = max(1, per_rank // cfg.batch_size)
     total = cfg.epochs * steps_per_epoch
@@ -361,8 +514,11 @@ def train(cfg: TrainConfig) -> dict:
     grey = all(np.array_equal(s.rgb[..., 0], s.rgb[..., 1]) and np.array_equal(s.rgb[..., 0], s.rgb[..., 2]) for s in samples)
     meta = model_meta(
         model, (cfg.height, cfg.width), command=cfg.command, seed=cfg.seed, fx_px=fx_mean, loss=cfg.loss, data=source,
-        input_mode="grey" if grey else "rgb", init=cfg.init,
+        input_mode="grey" if grey else "rgb", init=cfg.init, trained_on=data.trained_on,
+        validation=f"last {cfg.val_frac:.0%} of each stereo-target sequence ({len(data.val)} frames)" if data.val else "none",
+        sgbm_kept=data.kept,
     )
+    validator = Validator(cfg, data.val, out / "val.csv", cfg.resume) if rank == 0 and (data.val or cfg.val_lidar) else None
     log_path = out / "log.csv"
     fields = ["step", "epoch", "loss", "lr", "silog", "abs_rel", "rmse", "d1", "seconds"]
     if rank == 0:
@@ -393,6 +549,9 @@ def train(cfg: TrainConfig) -> dict:
                 bar.update(step, f"loss {loss:.4f}")
                 if step % cfg.save_every == 0 or step == total:
                     save_training(last, model, opt, sched, epoch, step, rng_state(), meta)
+                if validator is not None and (step % cfg.val_every == 0 or step == total):
+                    if validator.run(model, meta, step):
+                        save_model(out / "best.pt", model, meta | {"steps": step, "val": validator.best}, half=cfg.half)
     finally:
         bar.close()
         if rank == 0:
@@ -406,6 +565,8 @@ def train(cfg: TrainConfig) -> dict:
         dist.destroy_process_group()
     return {
         "steps": step,
+        "val": validator.best if validator is not None else None,
+        "sgbm_kept": data.kept,
         "first_loss": losses[0] if losses else float("nan"),
         "last_loss": losses[-1] if losses else float("nan"),
         "mean_last_10": float(np.mean(losses[-10:])) if losses else float("nan"),
@@ -444,6 +605,14 @@ def config_from_args(args) -> TrainConfig:
         frame_step=getattr(args, "frame_step", 1),
         save_every=getattr(args, "save_every", 200),
         half=getattr(args, "half", False),
+        output=getattr(args, "output", "log"),
+        min_depth=getattr(args, "min_depth", 0.5),
+        uncertainty=getattr(args, "uncertainty", False),
+        nll_weight=getattr(args, "nll_weight", 1.0),
+        zoom=getattr(args, "zoom", 1.0),
+        val_frac=getattr(args, "val_frac", 0.0),
+        val_every=getattr(args, "val_every", 250),
+        val_lidar=getattr(args, "val_lidar", None),
         quiet=args.quiet,
         command=command_line(args),
     )

@@ -15,6 +15,7 @@ from dsnvo.core.types import DepthMap, Frame
 from dsnvo.depth.checkpoint import export_torchscript, load_checkpoint, model_meta, save_model
 from dsnvo.depth.dsn import build_dsn
 from dsnvo.depth.providers import (
+    StereoProvider,
     DEFAULT_CHECKPOINT,
     DepthProvider,
     ScaleAdapter,
@@ -192,9 +193,12 @@ def test_stereo_on_synthetic_pair_matches_ground_truth(synth_frames):
     out = p.predict(fr, cam)
     gt = fr.depth_gt.depth
     ok = out.valid() & (gt > 0) & (gt < 40)
-    assert ok.mean() > 0.3
+    # measured at 256x96: 0.29 of the pixels kept with the filters (0.46 without), median error 0.026
+    assert ok.mean() > 0.2 and p.last_kept == pytest.approx(out.valid().mean())
     rel = np.abs(out.depth[ok] - gt[ok]) / gt[ok]
     assert np.median(rel) < 0.05
+    raw = StereoProvider(lr_check=False, min_texture=0, min_disparity_px=1).predict(fr, cam)
+    assert np.all(raw.valid()[out.valid()])  # the filters only remove pixels
     assert out.sigma is not None and np.all(out.sigma[ok] > 0)
     small = Frame(1, 0.1, fr.image, fr.right[:, :-8])
     with pytest.raises(DepthError, match="differ in size"):

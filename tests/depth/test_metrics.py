@@ -82,9 +82,31 @@ def test_depth_eval_on_real_kitti_depth_samples(data_root, tmp_path):
         d = cv2.imread(str(root / "depth" / n), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0
         np.save(fold / f"{i:06d}.npy", d * 1.1)
     out = depth_eval_cli(_eval_args(root, f"folder:{fold}", cap=50.0))
-    vals = dict(zip(out.splitlines()[-2].split(), map(float, out.splitlines()[-1].split())))
+    vals = _metric_values(out)
     assert vals["abs_rel"] == pytest.approx(0.1, abs=2e-3)
     assert vals["d1"] == 1.0
+    # per range bin: every populated bin has median pred/true 1.1 (hand-computed: maps are gt x 1.1)
+    bins = _bin_rows(out, "all pixels")
+    assert [b[0] for b in bins] == ["0-10", "10-20", "20-40", "40-80"]
+    populated = [b for b in bins if b[1] > 0]
+    assert len(populated) >= 3 and all(b[2] == pytest.approx(1.1, abs=2e-3) for b in populated)
+
+
+def _metric_values(out: str) -> dict:
+    lines = out.splitlines()
+    i = next(k for k, l in enumerate(lines) if l.split()[:2] == ["silog", "abs_rel"])
+    return dict(zip(lines[i].split(), map(float, lines[i + 1].split())))
+
+
+def _bin_rows(out: str, what: str) -> list:
+    """(range, n, ratio, abs_rel, d1) rows of the per-range table for ``what``."""
+    lines = out.splitlines()
+    i = next(k for k, l in enumerate(lines) if l.startswith(f"per range ({what})"))
+    rows = []
+    for l in lines[i + 1 : i + 5]:
+        r, n, ratio, ar, d1 = l.split()
+        rows.append((r.rstrip("m"), int(n), float(ratio), float(ar), float(d1)))
+    return rows
 
 
 def test_depth_eval_on_synthetic_and_real_odometry_names_its_reference(data_root, tmp_path):
@@ -94,7 +116,7 @@ def test_depth_eval_on_synthetic_and_real_odometry_names_its_reference(data_root
     synthesize_sequence("sim00", tmp_path / "synth", n_frames=2, size=(256, 96), seed=3)
     out = depth_eval_cli(_eval_args(tmp_path / "synth", "stereo", dataset="synthetic", seq="sim00"))
     assert "dataset ground-truth depth" in out
-    vals = dict(zip(out.splitlines()[-2].split(), map(float, out.splitlines()[-1].split())))
+    vals = _metric_values(out)
     assert vals["abs_rel"] < 0.15 and 0.3 < vals["coverage"] <= 1.0  # SGBM against rendered depth
     kitti = data_root / "kitti"
     if not (kitti / "sequences" / "06" / "image_1").exists():
