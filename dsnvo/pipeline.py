@@ -70,6 +70,9 @@ class DepthConfig:
     """Torch device of network providers (cpu, cuda)."""
     check_units: bool = True
     """Stop when a provider's depth looks like millimetres or inverse depth."""
+    camera_height: float = 0.0
+    """Camera height above the road (m; KITTI 1.65). > 0 rescales network depth (dsn, torchscript, folder) so the
+    road plane fitted in it lies at this height (dsnvo.depth.height); 0 = off. Also what 'scale=height' uses."""
 
 
 @dataclass
@@ -181,13 +184,33 @@ def run_name(cfg: PipelineConfig) -> str:
     return f"{provider_label(cfg.depth.provider)}-{'ba' if cfg.backend.enabled else 'noba'}-s{cfg.run.seed}"
 
 
+def make_depth_provider(cfg: PipelineConfig, camera):
+    """The run's depth provider: ``depth.provider``, wrapped in the camera-height
+    scale adapter when ``depth.camera_height`` > 0 and the source is a network or
+    a folder of maps (stereo and gt are metric by construction)."""
+    from dsnvo.depth.height import CameraHeightScale
+    from dsnvo.depth.providers import make_provider
+
+    h = float(cfg.depth.camera_height or 0.0)
+    p = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads,
+                      camera_height=h if h > 0 else None)
+    kind = cfg.depth.provider.split(",")[0].split(":")[0]
+    if h > 0 and not isinstance(p, CameraHeightScale) and kind in ("dsn", "torchscript", "folder"):
+        p = CameraHeightScale(p, h)
+    return p
+
+
 def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
     """Root for ``seq``: synthetic presets are generated on first use."""
     from dsnvo.data import synthetic
 
-    if seq in synthetic.PRESETS:
-        return Path(synthetic.ensure_preset(seq, cache_dir=cfg.data.cache or None))
     root = cfg.data.root or os.environ.get("DSNVO_DATA", "")
+    if seq in synthetic.PRESETS:
+        if root and (Path(root) / "sequences" / seq).is_dir():
+            # a sequence written under --data (e.g. a longer drive) wins over the cached preset
+            warnings.warn(f"sequence {seq}: using {Path(root) / 'sequences' / seq} (found under the data root), not the cached preset")
+            return Path(root)
+        return Path(synthetic.ensure_preset(seq, cache_dir=cfg.data.cache or None))
     if not root:
         raise DataError(
             f"sequence {seq!r}: no dataset root given; pass --data ROOT (KITTI layout ROOT/sequences/{seq}/image_0) "
@@ -316,7 +339,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                  resume: bool = False, command: str = "") -> dict:
     """Run one sequence end to end; returns the metrics dict (also in metrics.json)."""
     from dsnvo.data.kitti import DroppedFrame
-    from dsnvo.depth.providers import check_depth_units, make_provider
+    from dsnvo.depth.providers import check_depth_units, trained_overlap
     from dsnvo.frontend.vo import SemiDirectVO
 
     _set_threads(cfg.run.threads)
@@ -338,7 +361,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     state_path = run_dir / "state" / "snapshot.pkl"
     metrics_path = run_dir / "metrics.json"
 
-    provider = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads)
+    provider = make_depth_provider(cfg, camera)
 
     state: _RunState | None = None
     if resume and metrics_path.exists() and not state_path.exists():
@@ -370,6 +393,9 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     vo = state.vo
     writers = _Writers(run_dir, truncate_to=state.rows_written)
     notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
+    seen = trained_overlap(provider, ds.root, seq, (start, stop))
+    if seen:
+        notes.append(seen)
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
     t_wall = time.perf_counter()
@@ -431,6 +457,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             ba_log.append(info)
     wall = time.perf_counter() - t_wall
     metrics = _finish_run(ds, vo, run_dir, seq, state, notes, ba_log, start, stop, cfg, wall)
+    if hasattr(provider, "summary"):
+        metrics["depth_scale"] = provider.summary()  # camera-height adapter: estimated factors (not resumed)
     atomic_write_text(metrics_path, json.dumps(metrics, indent=2, default=float))
     state_path.unlink(missing_ok=True)
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
