@@ -128,8 +128,14 @@ def config_from_args(args) -> PipelineConfig:
     extra: dict = {}
     if getattr(args, "data", None):
         extra.setdefault("data", {})["root"] = args.data
-    if getattr(args, "depth", None) and "," not in args.depth:
-        extra.setdefault("depth", {})["provider"] = args.depth
+    if getattr(args, "depth", None) and getattr(args, "command", None) != "compare":
+        from dsnvo.depth.providers import split_depth_specs
+
+        specs = split_depth_specs(args.depth)
+        if len(specs) > 1:
+            raise ConfigError(f"--depth {args.depth!r} names {len(specs)} providers; `dsnvo run` takes one "
+                              f"(use `dsnvo compare --depth {args.depth}` to run several)")
+        extra.setdefault("depth", {})["provider"] = specs[0]
     if getattr(args, "ba", None) is not None:
         extra.setdefault("backend", {})["enabled"] = bool(args.ba)
     if getattr(args, "final_ba", None):
@@ -172,12 +178,14 @@ def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
 
 
 def provider_label(spec: str) -> str:
-    """File-system friendly short name of a provider spec (``dsn:/x/m.pt`` -> ``dsn-m``)."""
-    kind, _, arg = spec.partition(":")
-    if not arg:
-        return kind
-    stem = Path(arg.split(",")[0]).stem or "x"
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", f"{kind}-{stem}")
+    """File-system friendly short name of a provider spec (``dsn:/x/m.pt`` -> ``dsn-m``,
+    ``dsn,scale=height`` -> ``dsn-scale_height``)."""
+    head, _, opts = spec.partition(",")
+    kind, _, arg = head.partition(":")
+    label = kind if not arg else f"{kind}-{Path(arg).stem or 'x'}"
+    if opts:
+        label += "-" + opts.replace("=", "_").replace(",", "-")
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", label)
 
 
 def run_name(cfg: PipelineConfig) -> str:
@@ -814,7 +822,9 @@ def _validate_provider_spec(spec: str) -> None:
 
 def compare_cli(args) -> str:
     cfg = config_from_args(args)
-    depths = [d.strip() for d in args.depth.split(",") if d.strip()]
+    from dsnvo.depth.providers import split_depth_specs
+
+    depths = split_depth_specs(args.depth)
     ba_modes = {"on": [True], "off": [False], "both": [False, True]}[args.ba_mode]
     out = str(Path(cfg.run.out) / "compare")
     res = compare(cfg, parse_seqs(args.seqs), depths, ba_modes, args.runs, out, frames=args.frames,

@@ -106,6 +106,7 @@ class CameraHeightScale:
         self.metric = True
         self.has_sigma = bool(getattr(inner, "has_sigma", False))
         self.meta = getattr(inner, "meta", None)
+        self.grey_input = getattr(inner, "grey_input", True)
         self.notes = list(inner.notes) + [
             f"scale from the camera height: road plane fitted in the depth, rescaled to {self.camera_height:g} m "
             f"(running median of {self.window} frames, <= {self.max_step:.0%} change per frame)"]

@@ -648,6 +648,20 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     return CameraHeightScale(inner, h)
 
 
+def split_depth_specs(text: str) -> list[str]:
+    """``"dsn,scale=height,none,stereo"`` -> ``["dsn,scale=height", "none", "stereo"]``:
+    comma-separated provider specs, where ``KEY=VALUE`` parts belong to the spec before them."""
+    out: list[str] = []
+    for part in (p.strip() for p in (text or "").split(",")):
+        if not part:
+            continue
+        if "=" in part and out:
+            out[-1] += "," + part
+        else:
+            out.append(part)
+    return out
+
+
 def _reference(name: str | None, spec: str):
     if name is None:
         return None

@@ -252,3 +252,27 @@ def test_every_provider_on_real_kitti06(kitti06, tiny_ckpt, tmp_path):
     assert make_provider("none").predict(fr, cam) is None
     with pytest.raises(DepthError, match="no ground-truth depth"):
         make_provider("gt").predict(fr, cam)
+
+
+def test_stereo_depth_sigma_and_range_cut_on_shifted_texture():
+    """A textured fronto-parallel plane at a known disparity: exact depth, sigma = z^2/(f b) sigma_d,
+    and a plane beyond the range cut (disparity < 3 px) is rejected rather than returned biased."""
+    import cv2
+
+    rng = np.random.default_rng(4)
+    tex = cv2.resize(rng.integers(0, 255, (60, 120), dtype=np.uint8), (480, 240), interpolation=cv2.INTER_NEAREST)
+    cam = PinholeCamera(400.0, 400.0, 240.0, 120.0, 480, 240, baseline=0.5)
+    fb = 400.0 * 0.5
+    p = StereoProvider(num_disparities=64)
+    for disp, kept in ((8, True), (2, False)):
+        right = np.roll(tex, -disp, axis=1)  # x_right = x_left - disp
+        out = p.predict(Frame(0, 0.0, tex, right), cam)
+        inner = out.depth[20:-20, 80:-20]
+        if kept:
+            ok = inner > 0
+            assert ok.mean() > 0.8
+            assert np.median(inner[ok]) == pytest.approx(fb / disp, rel=0.01)
+            z = fb / disp
+            assert np.median(out.sigma[20:-20, 80:-20][ok]) == pytest.approx(z * z / fb * 0.5, rel=0.02)
+        else:
+            assert (inner > 0).mean() < 0.01

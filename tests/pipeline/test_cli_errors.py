@@ -68,3 +68,19 @@ def test_help_lists_subcommands(capsys):
     out = capsys.readouterr().out
     for cmd in ("run", "compare", "demo", "eval", "data", "depth", "train", "config"):
         assert cmd in out
+
+
+def test_run_with_several_depth_providers_points_to_compare(capsys, synth_root):
+    root, names = synth_root
+    code, err = _run(capsys, ["run", "--seq", names[0], "--data", str(root), "--depth", "gt,none", "--quiet",
+                              "--out", str(root / "out")])
+    assert code == 2 and "dsnvo compare" in err and err.count("\n") == 1
+
+
+def test_depth_specs_keep_their_options():
+    from dsnvo.depth.providers import split_depth_specs
+    from dsnvo.pipeline import provider_label
+
+    assert split_depth_specs("dsn,scale=height,none, stereo") == ["dsn,scale=height", "none", "stereo"]
+    assert split_depth_specs("dsn:/m/x.pt,scale=height,height=1.7") == ["dsn:/m/x.pt,scale=height,height=1.7"]
+    assert provider_label("dsn,scale=height") != provider_label("dsn")

@@ -1,0 +1,108 @@
+"""Depth quality of a DSN checkpoint on real frames: metrics, bias per range, uncertainty calibration.
+
+    python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared ../shared/data]
+        [--json out.json]
+
+Evaluation sets (all real, none trained on by the shipped checkpoint):
+
+* ``kitti_depth_samples``: annotated LiDAR (3 frames of other drives);
+* ``r26a`` validation frames (the last 20 % of the raw training drive, held
+  out), against SGBM stereo depth with the left-right check;
+* KITTI odometry 06 (51 frames) against the same SGBM depth.
+
+For each: AbsRel, delta1, the median pred/true per range bin (all pixels and
+the front end's corners), and, when the checkpoint has an uncertainty head,
+the Laplacian NLL of the log-depth error and the sparsification curve: AbsRel
+of the pixels left after removing the most uncertain 0, 10, ..., 90 %
+(by the predicted sigma/depth) next to the oracle curve (removing the largest
+errors first) and the area between them (AUSE; lower is better).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def sparsification(rel_err: np.ndarray, unc: np.ndarray, steps: int = 10) -> dict:
+    """AbsRel after removing the most uncertain fractions 0, 1/steps, ...; oracle; AUSE."""
+    fr = np.arange(steps) / steps
+    order_u = np.argsort(-unc)
+    order_o = np.argsort(-rel_err)
+    n = rel_err.size
+    curve = [float(rel_err[order_u[int(f * n):]].mean()) for f in fr]
+    oracle = [float(rel_err[order_o[int(f * n):]].mean()) for f in fr]
+    ause = float(np.mean(np.array(curve) - np.array(oracle)))
+    return {"fractions": fr.tolist(), "abs_rel": curve, "oracle": oracle, "ause": ause}
+
+
+def evaluate(provider, items, name: str) -> dict:
+    from dsnvo.depth.evaluate import evaluate_provider
+    from dsnvo.depth.metrics import eval_mask
+
+    items = list(items)
+    m = evaluate_provider(provider, items, bins=True, corners=True)
+    out = {"set": name, "frames": m["frames"], "abs_rel": m["abs_rel"], "d1": m["d1"], "rmse": m["rmse"],
+           "bins": m["bins"], "corner_bins": m["corner_bins"]}
+    if provider.has_sigma:
+        errs, uncs, nll = [], [], []
+        for fr, cam, gt in items:
+            dm = provider.predict(fr, cam)
+            ok = eval_mask(gt) & (dm.depth > 0) & (dm.sigma > 0)
+            r = np.abs(dm.depth[ok] - gt[ok]) / gt[ok]
+            b = dm.sigma[ok] / dm.depth[ok] / np.sqrt(2.0)  # Laplace scale of the log error
+            lr = np.abs(np.log(dm.depth[ok]) - np.log(gt[ok]))
+            errs.append(r)
+            uncs.append(b)
+            nll.append(lr / b + np.log(b) + np.log(2.0))
+        out["nll"] = float(np.mean(np.concatenate(nll)))
+        out["sparsification"] = sparsification(np.concatenate(errs), np.concatenate(uncs))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--ckpt", default=None)
+    ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+
+    from dsnvo.depth.evaluate import _odometry_items, kitti_depth_items
+    from dsnvo.depth.providers import StereoProvider, make_provider
+
+    shared = Path(args.shared)
+    prov = make_provider(f"dsn:{args.ckpt}" if args.ckpt else "dsn", threads=args.threads)
+    res = []
+    lidar = shared / "kitti_depth_samples"
+    if lidar.is_dir():
+        res.append(evaluate(prov, kitti_depth_items(lidar), "kitti_depth_samples (LiDAR)"))
+    ref = StereoProvider()
+    r26a = shared / "kitti_train"
+    if (r26a / "sequences" / "r26a").is_dir():
+        items = [it for it in _odometry_items(r26a, "r26a", ref) if it[0].index >= 151]
+        res.append(evaluate(prov, items, "r26a frames 151-188 (SGBM)"))
+    k06 = shared / "kitti"
+    if (k06 / "sequences" / "06" / "image_1").is_dir():
+        res.append(evaluate(prov, _odometry_items(k06, "06", ref), "KITTI 06 frames 0-50 (SGBM)"))
+    print(f"checkpoint: {prov.notes[0]}")
+    for r in res:
+        bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])
+        cb = " ".join(f"{b['ratio']:.3f}" for b in r["corner_bins"])
+        line = f"{r['set']:<34} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
+        if "nll" in r:
+            line += f" | NLL {r['nll']:.3f} AUSE {r['sparsification']['ause']:.4f}"
+        print(line)
+        if "sparsification" in r:
+            sp = r["sparsification"]
+            print(f"{'':34} sparsification AbsRel " + " ".join(f"{v:.3f}" for v in sp["abs_rel"])
+                  + " | oracle " + " ".join(f"{v:.3f}" for v in sp["oracle"]))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
