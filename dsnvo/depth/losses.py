@@ -7,7 +7,7 @@ returns a scalar tensor. Pixels outside ``mask`` are disregarded (the paper:
 Logarithms need ``pred > 0``; the DSN's sigmoid output guarantees it, and
 :data:`EPS` guards the log otherwise.
 
-Names accepted by :func:`get_loss`: ``silog``, ``silog+``, ``huber``, ``berhu``,
+Names accepted by :func:`get_loss`: ``silog``, ``silog+``, ``silog+rb`` (range-balanced), ``huber``, ``berhu``,
 ``l1``, ``l2``, ``l1+``, ``l2+``, ``charbonnier``, ``logcosh``; any of the
 pixel-wise ones can be wrapped by the attention loss :func:`attention_loss`
 (``get_loss("berhu", attention=True)``).
@@ -15,6 +15,7 @@ pixel-wise ones can be wrapped by the attention loss :func:`attention_loss`
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import Callable
 
@@ -63,6 +64,35 @@ def laplace_nll(pred, log_b, target, mask):
     r = (torch.log(pred.detach()[m].clamp_min(EPS)) - torch.log(target[m].clamp_min(EPS))).abs()
     lb = log_b[m]
     return (r * torch.exp(-lb) + lb).mean() + 0.6931471805599453
+
+
+def range_weights(target, mask, bins: int = 8, lo: float = 1.0, hi: float = 80.0, power: float = 0.5, clip: float = 5.0):
+    """Per-pixel weights that balance ground-truth depth ranges within a batch.
+
+    Pixels are binned by ``log(target)`` (``bins`` bins over ``[lo, hi]`` m); a
+    pixel's weight is ``(mean count / its bin's count) ** power``, clipped to
+    ``[1/clip, clip]`` and normalised to mean 1. Far pixels are rare in driving
+    scenes (on a residential drive ~3 % lie at 40-80 m), so an unweighted loss
+    regresses them towards the common near range: the far range comes out short.
+    """
+    m = mask.bool()
+    t = target[m].clamp(lo, hi)
+    k = ((torch.log(t) - math.log(lo)) / (math.log(hi) - math.log(lo)) * bins).long().clamp(0, bins - 1)
+    counts = torch.bincount(k, minlength=bins).float()
+    occupied = counts > 0
+    mean = counts[occupied].mean()
+    w = (mean / counts.clamp_min(1.0))[k] ** power
+    w = w.clamp(1.0 / clip, clip)
+    return w / w.mean()
+
+
+def silog_plus_balanced(pred, target, mask, lam: float = 0.85, theta: float = 10.0):
+    """:func:`silog_plus` with the range-balancing weights of :func:`range_weights`."""
+    h = _log_residual(pred, target, mask)
+    w = range_weights(target, mask).detach()
+    mean = (w * h).mean()
+    s = (w * h**2).mean() - mean**2 + (1.0 - lam) * mean**2
+    return theta * torch.sqrt(s.clamp_min(1e-12))
 
 
 def _threshold(h, kappa):
@@ -191,6 +221,7 @@ LOSSES: dict[str, LossFn] = {
     "silog+": silog_plus,
     "huber": huber,
     "berhu": berhu,
+    "silog+rb": silog_plus_balanced,
     "l1": l1,
     "l2": l2,
     "l1+": l1_plus,

@@ -98,3 +98,20 @@ def test_gradcheck_float64(name):
 def test_unknown_loss():
     with pytest.raises(ConfigError, match="valid"):
         L.get_loss("mse")
+
+
+def test_range_balanced_silog_weights_rare_far_pixels_up():
+    from dsnvo.depth.losses import get_loss, range_weights
+
+    # 90 % of the pixels at 5 m, 10 % at 60 m: square-root balancing gives the far ones 3x the near weight
+    t = torch.cat([torch.full((900,), 5.0), torch.full((100,), 60.0)]).view(1, 1, 10, 100)
+    m = t > 0
+    w = range_weights(t, m)
+    assert float(w.mean()) == pytest.approx(1.0)
+    assert float(w[900:].mean() / w[:900].mean()) == pytest.approx(3.0, rel=1e-5)
+    # a uniform relative error is scored the same either way; an error on the far pixels only costs more balanced
+    f = get_loss("silog+rb")
+    assert float(f(t * 0.9, t, m)) == pytest.approx(float(get_loss("silog+")(t * 0.9, t, m)), rel=1e-5)
+    far_short = t.clone()
+    far_short[..., 9, :] *= 0.7
+    assert float(f(far_short, t, m)) > 1.3 * float(get_loss("silog+")(far_short, t, m))
