@@ -83,6 +83,13 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_view(args) -> int:
+    from dsnvo.viz import view
+
+    print(view(args.run_dir, spawn=not args.print_only))
+    return 0
+
+
 def _cmd_config_show(args) -> int:
     from dsnvo.pipeline import config_show_cli
 
@@ -116,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", help="frame range A:B")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in the same output directory")
     p.add_argument("--name", help="run name (default: <depth>-<ba|noba>-s<seed>)")
+    p.add_argument("--record", action="store_true",
+                   help="also write a Rerun recording (RUN_DIR/recording.rrd; needs pip install 'dsnvo[viz]')")
+    p.add_argument("--record-images", type=int, default=5, metavar="N",
+                   help="with --record: log the camera image every N frames (default 5; 0: none)")
     _add_run_args(p)
     p.set_defaults(func=_cmd_run)
 
@@ -140,6 +151,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("view", help="open a run's Rerun recording (or print the command to open it elsewhere)")
+    p.add_argument("run_dir", help="run directory (with recording.rrd) or the .rrd file")
+    p.add_argument("--print-only", action="store_true", help="print the rerun command, do not start the viewer")
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("eval", help="evaluate an estimated trajectory against ground truth")
     p.add_argument("--gt", required=True)

@@ -19,6 +19,8 @@ Run directory layout (``OUT/<seq>/<run-name>/``)::
     metrics.json           ATE/RPE/t_rel/r_rel/scale, tracking and timing figures
     trajectory.png         top-down plot against ground truth
     map.ply                converged map points (Open3D)
+    report.html            self-contained interactive report (dsnvo.viz.report)
+    recording.rrd          Rerun recording, with --record (dsnvo.viz.record)
     state/snapshot.pkl     resume point (front-end state), removed when the run ends
 """
 
@@ -313,8 +315,10 @@ def _ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
 
 
 def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
-                 resume: bool = False, command: str = "") -> dict:
-    """Run one sequence end to end; returns the metrics dict (also in metrics.json)."""
+                 resume: bool = False, command: str = "", record=False) -> dict:
+    """Run one sequence end to end; returns the metrics dict (also in metrics.json).
+
+    ``record``: True (or a :class:`dsnvo.viz.RecordOptions`) also writes a Rerun ``recording.rrd``."""
     from dsnvo.data.kitti import DroppedFrame
     from dsnvo.depth.providers import check_depth_units, make_provider
     from dsnvo.frontend.vo import SemiDirectVO
@@ -369,6 +373,9 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
     writers = _Writers(run_dir, truncate_to=state.rows_written)
+    from dsnvo import viz
+
+    rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
     notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
@@ -383,6 +390,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 break
             t_read = time.perf_counter() - t0
             t_depth = t_ba = 0.0
+            depth = info = None
             if isinstance(item, DroppedFrame):
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
@@ -409,6 +417,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
                                                       res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
                                                       f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"])
+            rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
             state.rows_written += 1
             state.next_index = res.index + 1
             tm = state.timing
@@ -431,6 +440,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             ba_log.append(info)
     wall = time.perf_counter() - t_wall
     metrics = _finish_run(ds, vo, run_dir, seq, state, notes, ba_log, start, stop, cfg, wall)
+    viz.after_run(ds, vo, run_dir, metrics, rec)  # report.html (+ closes recording.rrd)
     atomic_write_text(metrics_path, json.dumps(metrics, indent=2, default=float))
     state_path.unlink(missing_ok=True)
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -591,7 +601,14 @@ def format_run_summary(run_dir: Path, m: dict) -> str:
 def run_cli(args) -> str:
     cfg = config_from_args(args)
     name = args.name or run_name(cfg)
-    m = run_sequence(cfg, args.seq, frames=args.frames, name=name, resume=args.resume, command=" ".join(sys.argv))
+    record = False
+    if getattr(args, "record", False):
+        from dsnvo.viz import RecordOptions, require_rerun
+
+        require_rerun()
+        record = RecordOptions(image_every=args.record_images)
+    m = run_sequence(cfg, args.seq, frames=args.frames, name=name, resume=args.resume, command=" ".join(sys.argv),
+                     record=record)
     return format_run_summary(Path(cfg.run.out) / args.seq / name, m)
 
 
@@ -746,7 +763,11 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
         files[kind] = md
     atomic_write_text(out_p / "cells.json", json.dumps(results, indent=2, default=float))
     _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_trajectories, plot_scale_bars)
-    return {"ate": ate_rows, "scale": scale_rows, "t_rel": trel_rows, "tables": files, "results": results,
+    from dsnvo.viz import after_compare
+
+    report = after_compare(out_p, base_cfg, seqs, methods, {"ate": ate_rows, "scale": scale_rows, "t_rel": trel_rows},
+                           results, best_run)
+    return {"report": report, "ate": ate_rows, "scale": scale_rows, "t_rel": trel_rows, "tables": files, "results": results,
             "reused": sum(r.get("reused", False) for r in results), "out": str(out_p)}
 
 
@@ -793,7 +814,8 @@ def compare_cli(args) -> str:
                   executor=args.executor, jobs=args.jobs, address=args.address)
     return (f"ATE RMSE (m, Sim(3) aligned, median of {args.runs} runs)\n\n{res['tables']['ate']}\n"
             f"scale factors\n\n{res['tables']['scale']}\n"
-            f"{len(res['results'])} cells ({res['reused']} reused); tables and plots in {res['out']}")
+            f"{len(res['results'])} cells ({res['reused']} reused); tables and plots in {res['out']}\n"
+            f"report: {res['report']}")
 
 
 # ============================================================================ demo
@@ -816,7 +838,8 @@ def demo_cli(args) -> str:
     dt = time.perf_counter() - t0
     return (f"dsnvo demo on synthetic sequence {DEMO_SEQ} ({dt:.0f} s)\n\nATE RMSE (m, Sim(3) aligned)\n\n"
             f"{res['tables']['ate']}\nscale factors\n\n{res['tables']['scale']}\n"
-            f"plots: {res['out']}/trajectories_{DEMO_SEQ}.png, {res['out']}/scale_drift.png; runs under {res['out']}/{DEMO_SEQ}/")
+            f"plots: {res['out']}/trajectories_{DEMO_SEQ}.png, {res['out']}/scale_drift.png; runs under {res['out']}/{DEMO_SEQ}/\n"
+            f"report: {res['report']}")
 
 
 def config_show_cli(args) -> str:

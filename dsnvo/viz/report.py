@@ -1,0 +1,452 @@
+"""Self-contained HTML reports (``report.html``) of a run and of a comparison.
+
+One file, no external URL: plotly.js is inlined once per page (plotly from PyPI,
+the same bundle ``include_plotlyjs=True`` writes), each figure is a ``<div>``
+with its data. The page opens offline in any browser.
+
+Run report (``RUN_DIR/report.html``): metrics table, top-down and side views of
+the Sim(3)-aligned estimate against ground truth, translation error along the
+path, per-frame status and tracked features, per-stage timing, scale drift over
+distance. Compare report (``OUT/compare/report.html``): the paper-style tables
+(ATE, scale, t_rel) with each cell linked to its run's report, and all methods
+overlaid per sequence.
+"""
+
+from __future__ import annotations
+
+import base64
+import gzip
+import html
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from dsnvo.core.fileio import atomic_write_text
+from dsnvo.core.types import TrackStatus, Trajectory
+
+REPORT_NAME = "report.html"
+
+STATUS_COLORS = {
+    "INIT": "#2ca02c", "GOOD": "#1f9e48", "WEAK": "#ffbf00", "RELOCALIZED": "#9467bd", "NEW_MAP": "#ff7f0e",
+    "LOST": "#d62728", "DROPPED": "#7f7f7f", "INITIALIZING": "#17becf",
+}
+METHOD_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"]
+GT_STYLE = dict(color="#444", width=2, dash="dash")
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.2em auto;max-width:1280px;color:#222;padding:0 1em}
+h1{font-size:1.5em;margin-bottom:.2em} h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
+.sub{color:#666;font-size:.9em} table{border-collapse:collapse;margin:.6em 0;font-size:.92em}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right} th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
+.grid{display:grid;grid-template-columns:1fr 1fr;gap:.6em} .plot{min-height:380px}
+.fail{color:#b00} .note{color:#666;font-size:.85em} a{color:#0b5cad}
+@media (max-width:900px){.grid{grid-template-columns:1fr}}
+"""
+
+# Records any script error of the page into the DOM (read by tests, shown to a reader).
+ERROR_TRAP = ("<script>window.__dsnvoErrors=[];window.addEventListener('error',function(e){"
+              "window.__dsnvoErrors.push(String(e.message));var d=document.getElementById('js-errors');"
+              "if(d){d.textContent=window.__dsnvoErrors.join('\\n');d.style.display='block';}});"
+              "window.addEventListener('unhandledrejection',function(e){window.dispatchEvent(new ErrorEvent('error',"
+              "{message:'unhandled rejection: '+String(e.reason)}));});</script>")
+
+
+# ============================================================================ page
+def plotly_js() -> str:
+    from plotly.offline import get_plotlyjs
+
+    return get_plotlyjs()
+
+
+def _page(title: str, body: list[str], figures: list[tuple[str, object]], compress: bool = True) -> str:
+    """Whole HTML page; ``figures`` are (div id, plotly Figure) drawn into ``<div id=...>``.
+
+    With ``compress`` plotly.js is stored gzip+base64 and unpacked by the browser's
+    DecompressionStream (about 2.9 MB smaller); without it, it is inlined as plain text.
+    """
+    specs = []
+    for div_id, fig in figures:
+        specs.append({"id": div_id, "fig": json.loads(fig.to_json())})
+    data = json.dumps(specs, separators=(",", ":")).replace("</", "<\\/")
+    draw = ("function __dsnvoDraw(){var S=JSON.parse(document.getElementById('figs').textContent);"
+            "S.forEach(function(s){var el=document.getElementById(s.id);if(!el)return;"
+            "Plotly.newPlot(el,s.fig.data,s.fig.layout||{},{responsive:true,displaylogo:false});});"
+            "document.body.setAttribute('data-plots-drawn',String(S.length));}")
+    js = plotly_js()
+    if compress:
+        packed = base64.b64encode(gzip.compress(js.encode("utf-8"), 9, mtime=0)).decode("ascii")
+        loader = (
+            f"<script id='plotly-gz' type='application/octet-stream'>{packed}</script>\n<script>{draw}\n"
+            "(function(){var b=atob(document.getElementById('plotly-gz').textContent.trim());"
+            "var u=new Uint8Array(b.length);for(var i=0;i<b.length;i++)u[i]=b.charCodeAt(i);"
+            "if(typeof DecompressionStream==='undefined'){document.getElementById('js-errors').textContent="
+            "'this browser cannot unpack the embedded plotly.js (no DecompressionStream); regenerate the report '"
+            "+'with compress=False';document.getElementById('js-errors').style.display='block';return;}"
+            "new Response(new Blob([u]).stream().pipeThrough(new DecompressionStream('gzip'))).text()"
+            ".then(function(t){var s=document.createElement('script');s.text=t;document.head.appendChild(s);"
+            "__dsnvoDraw();});})();</script>")
+    else:
+        loader = f"<script>{js}</script>\n<script>{draw}\n__dsnvoDraw();</script>"
+    return "\n".join([
+        "<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
+        f"<title>{html.escape(title)}</title>", f"<style>{CSS}</style>", ERROR_TRAP, "</head><body>",
+        "<pre id='js-errors' style='display:none;color:#b00;border:1px solid #b00;padding:.5em'></pre>",
+        *body,
+        f"<script id='figs' type='application/json'>{data}</script>",
+        loader, "</body></html>"])
+
+
+def _fmt(v, fmt: str = "{:.4f}", suffix: str = "") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    try:
+        return fmt.format(float(v)) + suffix
+    except (TypeError, ValueError):
+        return html.escape(str(v))
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    th = "".join(f"<th>{h}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _r(a, nd: int = 3) -> list:
+    """Rounded plain list (smaller pages)."""
+    return np.round(np.asarray(a, float), nd).tolist()
+
+
+# ============================================================================ data
+def _read_frames(run_dir: Path) -> tuple[Trajectory, list[dict]]:
+    from dsnvo.pipeline import read_run_trajectory
+
+    return read_run_trajectory(Path(run_dir))
+
+
+def _aligned(gt: Trajectory, est: Trajectory):
+    """(aligned tracked estimate, its associated GT, scale) or None when alignment is impossible."""
+    from dsnvo.eval.metrics import align_trajectory, associate
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            g, e = associate(gt, est.subset(est.tracked()))
+            if len(g) < 3:
+                return None
+            al, s = align_trajectory(g, e, "sim3")
+        return al, g, float(s)
+    except Exception:
+        return None
+
+
+def _gt_span(gt: Trajectory | None, est: Trajectory) -> Trajectory | None:
+    """Ground truth over the time span of the run (a run of frames A:B shows that part only)."""
+    if gt is None or not len(gt) or not len(est):
+        return gt
+    t0, t1 = float(est.timestamps.min()) - 0.05, float(est.timestamps.max()) + 0.05
+    keep = (gt.timestamps >= t0) & (gt.timestamps <= t1)
+    return gt.subset(keep) if keep.sum() >= 2 else gt
+
+
+def _distances(P: np.ndarray) -> np.ndarray:
+    if len(P) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+
+
+# ============================================================================ run report
+def _metrics_table(m: dict) -> str:
+    ev = m.get("eval") or {}
+    ate = ev.get("ate") or {}
+    k = ev.get("kitti") or {}
+    rpe = ev.get("rpe") or {}
+    fps = m.get("fps") or {}
+    rows = [
+        ["ATE RMSE, Sim(3) aligned", _fmt(ate.get("rmse"), suffix=" m")],
+        ["ATE RMSE, SE(3) aligned", _fmt((m.get("ate_se3") or {}).get("rmse"), suffix=" m")],
+        ["ATE RMSE, keyframes (Sim(3))", _fmt((m.get("ate_keyframes") or {}).get("rmse"), suffix=" m")],
+        [f"RPE translation RMSE (delta {rpe.get('delta', '-')} {rpe.get('unit', '')})",
+         _fmt(rpe.get("trans_rmse"), suffix=" m")],
+        ["RPE rotation RMSE", _fmt(rpe.get("rot_rmse_deg"), "{:.3f}", " deg")],
+        ["t_rel (KITTI segments)", _fmt(k.get("t_rel"), "{:.3f}", " %")],
+        ["r_rel (KITTI segments)", _fmt(k.get("r_rel"), "{:.3f}", " deg/100 m")],
+        ["scale (Sim(3) factor, 1 = metric)", _fmt(ev.get("scale"), "{:.4f}")],
+        ["tracked fraction", _fmt(m.get("tracked_fraction"), "{:.1%}") if m.get("tracked_fraction") is not None else "-"],
+        ["fps total (read+depth+front end+BA)", _fmt(fps.get("total"), "{:.2f}")],
+        ["fps front end", _fmt(fps.get("frontend"), "{:.2f}")],
+        ["frames / keyframes / map points", f"{m.get('frames', '-')} / {m.get('keyframes', '-')} / {m.get('map_points', '-')}"],
+        ["lost / dropped / new maps / relocalised",
+         f"{m.get('lost_frames', '-')} / {m.get('dropped_frames', '-')} / {m.get('new_maps', '-')} / {m.get('relocalized', '-')}"],
+        ["BA runs / mean final reprojection error",
+         f"{(m.get('ba') or {}).get('runs', '-')} / {_fmt((m.get('ba') or {}).get('mean_final_px'), '{:.3f}', ' px')}"],
+        ["depth / BA / seed", f"{html.escape(str(m.get('depth', '-')))} / {'on' if m.get('ba_enabled') else 'off'} / {m.get('seed', '-')}"],
+    ]
+    out = _table(["metric", "value"], rows)
+    if ev.get("failed"):
+        out += "<p class='fail'>FAILED: tracking lost on too many frames; figures cover the tracked frames only.</p>"
+    elif ev.get("error"):
+        out += f"<p class='fail'>evaluation impossible: {html.escape(str(ev['error']))}</p>"
+    return out
+
+
+def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: str):
+    """Top-down (x-z) and side (distance-height) figures of Sim(3)-aligned estimates against GT."""
+    import plotly.graph_objects as go
+
+    top, side = go.Figure(), go.Figure()
+    if gt is not None and len(gt):
+        P = gt.positions
+        top.add_trace(go.Scatter(x=_r(P[:, 0]), y=_r(P[:, 2]), mode="lines", name="ground truth", line=GT_STYLE))
+        side.add_trace(go.Scatter(x=_r(_distances(P), 2), y=_r(-P[:, 1]), mode="lines", name="ground truth",
+                                  line=GT_STYLE))
+    for j, (name, est) in enumerate(ests.items()):
+        P = est.positions
+        c = METHOD_COLORS[j % len(METHOD_COLORS)]
+        top.add_trace(go.Scatter(x=_r(P[:, 0]), y=_r(P[:, 2]), mode="lines", name=name, line=dict(color=c, width=2),
+                                 text=[f"frame ts {t:.2f}s" for t in est.timestamps], hoverinfo="x+y+text+name"))
+        side.add_trace(go.Scatter(x=_r(_distances(P), 2), y=_r(-P[:, 1]), mode="lines", name=name,
+                                  line=dict(color=c, width=2)))
+    top.update_layout(title=f"{title}: top-down (x-z, Sim(3) aligned)", xaxis_title="x [m]", yaxis_title="z [m]",
+                      yaxis=dict(scaleanchor="x", scaleratio=1), margin=dict(l=50, r=20, t=50, b=40),
+                      legend=dict(orientation="h", y=-0.22))
+    side.update_layout(title=f"{title}: side (height along the path)", xaxis_title="distance along the path [m]",
+                       yaxis_title="height -y [m]", margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
+    return top, side
+
+
+def _error_fig(gt: Trajectory | None, ests: dict[str, tuple], title: str):
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    for j, (name, (al, g)) in enumerate(ests.items()):
+        err = np.linalg.norm(al.positions - g.positions, axis=1)
+        fig.add_trace(go.Scatter(x=_r(_distances(g.positions), 2), y=_r(err), mode="lines", name=name,
+                                 line=dict(color=METHOD_COLORS[j % len(METHOD_COLORS)])))
+    fig.update_layout(title=f"{title}: translation error along the path (Sim(3) aligned)",
+                      xaxis_title="distance along the ground-truth path [m]", yaxis_title="|t_est - t_gt| [m]",
+                      margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
+    return fig
+
+
+def _status_fig(rows: list[dict]):
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    idx = np.array([int(r["index"]) for r in rows])
+    st = [r["status"] for r in rows]
+    n = np.array([int(r["n_tracked"]) for r in rows])
+    kf = np.array([r["keyframe"] == "1" for r in rows])
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.3, 0.7], vertical_spacing=0.06)
+    names = [s.name for s in TrackStatus]
+    for s in names:
+        m = np.array([x == s for x in st])
+        if m.any():
+            fig.add_trace(go.Scatter(x=idx[m].tolist(), y=[s] * int(m.sum()), mode="markers", name=s,
+                                     marker=dict(color=STATUS_COLORS.get(s, "#333"), symbol="line-ns-open", size=10)),
+                          row=1, col=1)
+    fig.add_trace(go.Scatter(x=idx.tolist(), y=n.tolist(), mode="lines", name="tracked features",
+                             line=dict(color="#1f77b4")), row=2, col=1)
+    if kf.any():
+        fig.add_trace(go.Scatter(x=idx[kf].tolist(), y=n[kf].tolist(), mode="markers", name="keyframe",
+                                 marker=dict(color="#ff7f0e", size=5)), row=2, col=1)
+    fig.update_yaxes(categoryorder="array", categoryarray=names, row=1, col=1)
+    fig.update_yaxes(title_text="tracked features", row=2, col=1)
+    fig.update_xaxes(title_text="frame", row=2, col=1)
+    fig.update_layout(title="per-frame tracking status and tracked features", height=480,
+                      margin=dict(l=90, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
+    return fig
+
+
+def _timing_fig(rows: list[dict]):
+    import plotly.graph_objects as go
+
+    idx = [int(r["index"]) for r in rows]
+    fig = go.Figure()
+    for key, label, c in (("t_read", "read", "#8c564b"), ("t_depth", "depth", "#9467bd"),
+                          ("t_frontend", "front end", "#1f77b4"), ("t_ba", "BA", "#d62728")):
+        v = np.array([float(r.get(key) or 0.0) for r in rows]) * 1000.0
+        mean = float(v.mean()) if len(v) else 0.0
+        fig.add_trace(go.Scatter(x=idx, y=_r(v, 2), mode="lines", stackgroup="t", name=f"{label} ({mean:.1f} ms)",
+                                 line=dict(color=c, width=0.5)))
+    fig.update_layout(title="per-stage time per frame (stacked; mean in the legend)", xaxis_title="frame",
+                      yaxis_title="ms", margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
+    return fig
+
+
+def _scale_fig(runs: dict[str, dict]):
+    """Scale drift: per-window Sim(3) scale over distance (from metrics.json's eval.scale_drift)."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    for j, (name, m) in enumerate(runs.items()):
+        sd = ((m.get("eval") or {}).get("scale_drift") or {})
+        per = sd.get("per_window") or []
+        if not per:
+            continue
+        c = METHOD_COLORS[j % len(METHOD_COLORS)]
+        fig.add_trace(go.Scatter(x=[p[0] for p in per], y=[p[1] for p in per], mode="lines+markers",
+                                 name=f"{name} (whole run {sd.get('scale', float('nan')):.3f})", line=dict(color=c)))
+    title = "scale drift: Sim(3) scale per window of the path"
+    if runs:
+        w = next(iter(((m.get("eval") or {}).get("scale_drift") or {}).get("window_m") for m in runs.values()), None)
+        if w:
+            title += f" ({w:.0f} m windows; 1 = metric)"
+    fig.update_layout(title=title, xaxis_title="distance along the ground-truth path [m]", yaxis_title="scale",
+                      margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
+    return fig
+
+
+def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory | None = None,
+                     compress: bool = True) -> Path:
+    """Write ``RUN_DIR/report.html`` from the run's files (and ``gt`` when known); returns its path."""
+    run_dir = Path(run_dir)
+    if metrics is None:
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+    est, rows = _read_frames(run_dir)
+    seq = metrics.get("sequence", run_dir.parent.name)
+    title = f"{seq} / {run_dir.name}"
+    figs = []
+    body = [f"<h1>dsnvo run {html.escape(title)}</h1>",
+            f"<p class='sub'>dsnvo {html.escape(str(metrics.get('dsnvo_version', '')))} &middot; "
+            f"{len(rows)} frames &middot; {html.escape(str(run_dir))}</p>",
+            "<h2>Metrics</h2>", _metrics_table(metrics)]
+    al = _aligned(gt, est) if gt is not None and len(gt) else None
+    label = str(metrics.get("depth", "estimate"))
+    body.append("<h2>Trajectory</h2>")
+    if al is not None:
+        ests = {f"{label} (Sim(3) aligned)": al[0]}
+    else:
+        tr = est.subset(est.tracked()) if len(est) else est
+        ests = {f"{label} (raw, not aligned)": tr}
+        if gt is None:
+            body.append("<p class='note'>no ground truth: the raw estimate alone.</p>")
+    top, side = _trajectory_figs(_gt_span(gt, est), ests, seq)
+    body.append("<div class='grid'><div id='top' class='plot'></div><div id='side' class='plot'></div></div>")
+    figs += [("top", top), ("side", side)]
+    if al is not None:
+        body.append("<h2>Error along the path</h2><div id='err' class='plot'></div>")
+        figs.append(("err", _error_fig(gt, {label: (al[0], al[1])}, seq)))
+    body.append("<h2>Tracking</h2><div id='status' class='plot'></div>")
+    figs.append(("status", _status_fig(rows)))
+    body.append("<h2>Timing</h2><div id='timing' class='plot'></div>")
+    figs.append(("timing", _timing_fig(rows)))
+    if ((metrics.get("eval") or {}).get("scale_drift") or {}).get("per_window"):
+        body.append("<h2>Scale drift</h2><div id='scale' class='plot'></div>")
+        figs.append(("scale", _scale_fig({label: metrics})))
+    notes = metrics.get("notes") or []
+    ev_notes = (metrics.get("eval") or {}).get("notes") or []
+    if notes or ev_notes:
+        body.append("<h2>Notes</h2><ul class='note'>" +
+                    "".join(f"<li>{html.escape(str(n))}</li>" for n in list(notes)[:30] + list(ev_notes)[:20]) + "</ul>")
+    if (run_dir / "recording.rrd").exists():
+        body.append(f"<p class='note'>3-D recording: <code>dsnvo view {html.escape(str(run_dir))}</code> "
+                    f"(or <code>rerun recording.rrd</code> in this folder).</p>")
+    path = run_dir / REPORT_NAME
+    atomic_write_text(path, _page(f"dsnvo {title}", body, figs, compress=compress))
+    return path
+
+
+# ============================================================================ compare report
+def _cell_table(rows: dict, methods: list[str], links: dict, fmt: str, best: str | None) -> str:
+    from dsnvo.eval.tables import _best, _is_num
+
+    out = []
+    for seq, row in rows.items():
+        winners = _best(row, methods, best)
+        cells = [html.escape(str(seq))]
+        for m in methods:
+            v = row.get(m)
+            s = fmt.format(float(v)) if _is_num(v) else "-"
+            if m in winners:
+                s = f"<b>{s}</b>"
+            runs = links.get((seq, m)) or []
+            if runs:
+                main_link, *others = runs
+                s = f"<a href='{html.escape(main_link)}' title='report of the median run'>{s}</a>"
+                if others:
+                    s += " <span class='note'>" + " ".join(
+                        f"<a href='{html.escape(l)}'>r{i}</a>" for i, l in enumerate(runs)) + "</span>"
+            cells.append(s)
+        out.append(cells)
+    return _table(["Sequence"] + [html.escape(m) for m in methods], out)
+
+
+def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables: dict, results: list[dict],
+                         best_run: dict, gt_for=None, compress: bool = True) -> Path:
+    """``OUT/report.html``: the tables with links to each cell's report, all methods overlaid per sequence.
+
+    ``tables``: {"ate": rows, "scale": rows, "t_rel": rows} as built by ``pipeline.compare``;
+    ``best_run``: (seq, method) -> run directory of the median run; ``gt_for(seq)`` -> GT or None.
+    """
+    from dsnvo.pipeline import Cell
+
+    out = Path(out)
+    links: dict = {}
+    for r in results:
+        rd = r.get("run_dir")
+        if not rd:
+            continue
+        c = Cell(**r["cell"])
+        rel = os.path.relpath(Path(rd) / REPORT_NAME, out)
+        links.setdefault((c.seq, c.method), []).append((c.run, rel))
+    for key, lst in links.items():
+        lst.sort()
+        best = best_run.get(key)
+        order = [rel for _, rel in lst]
+        if best:
+            b = os.path.relpath(Path(best) / REPORT_NAME, out)
+            if b in order:
+                order.remove(b)
+                order.insert(0, b)
+        links[key] = order
+    body = ["<h1>dsnvo compare</h1>",
+            f"<p class='sub'>{len(seqs)} sequences &times; {len(methods)} methods, {len(results)} runs; "
+            f"each number links to the report of the run behind it (the median run; r0.. all runs).</p>",
+            "<h2>ATE RMSE [m], Sim(3) aligned, median over runs (best in bold; - = failed)</h2>",
+            _cell_table(tables["ate"], methods, links, "{:.4f}", "min"),
+            "<h2>Scale factor (Sim(3), 1 = metric)</h2>",
+            _cell_table(tables["scale"], methods, links, "{:.3f}", None),
+            "<h2>t_rel [%] (KITTI segments)</h2>",
+            _cell_table(tables["t_rel"], methods, links, "{:.2f}", "min")]
+    failed = [r for r in results if r.get("failed") and r.get("error")]
+    if failed:
+        body.append("<h2>Failed cells</h2><ul class='note'>" + "".join(
+            f"<li>{html.escape(str(r['cell']))}: {html.escape(str(r['error'])[:300])}</li>" for r in failed) + "</ul>")
+    figs = []
+    for s in seqs:
+        gt = gt_for(s) if gt_for else None
+        ests, errs, runs = {}, {}, {}
+        for meth in methods:
+            rd = best_run.get((s, meth))
+            if not rd:
+                continue
+            try:
+                est, _ = _read_frames(Path(rd))
+                m = json.loads((Path(rd) / "metrics.json").read_text())
+            except Exception:
+                continue
+            runs[meth] = m
+            al = _aligned(gt, est) if gt is not None and len(gt) else None
+            if al is not None:
+                ests[meth] = al[0]
+                errs[meth] = (al[0], al[1])
+            else:
+                ests[f"{meth} (raw)"] = est.subset(est.tracked())
+        if not ests:
+            continue
+        sid = "s" + "".join(ch if ch.isalnum() else "_" for ch in s)
+        body.append(f"<h2>Sequence {html.escape(s)}: all methods (median runs)</h2>")
+        span = next(iter(ests.values()))
+        top, side = _trajectory_figs(_gt_span(gt, span), ests, s)
+        body.append(f"<div class='grid'><div id='{sid}_top' class='plot'></div><div id='{sid}_side' class='plot'></div></div>")
+        figs += [(f"{sid}_top", top), (f"{sid}_side", side)]
+        if errs:
+            body.append(f"<div class='grid'><div id='{sid}_err' class='plot'></div><div id='{sid}_scale' class='plot'></div></div>")
+            figs += [(f"{sid}_err", _error_fig(gt, errs, s)), (f"{sid}_scale", _scale_fig(runs))]
+    path = out / REPORT_NAME
+    atomic_write_text(path, _page("dsnvo compare", body, figs, compress=compress))
+    return path
