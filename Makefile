@@ -1,12 +1,14 @@
 # dsnvo set-up. `make demo` and `make test` work on a fresh machine:
 # they install the system library Open3D needs (libusb-1.0, Debian/Ubuntu),
 # create .venv, install the CPU build of PyTorch and dsnvo, then run.
+# `make test` also installs Debian's chromium for the report-rendering tests
+# (tolerant of failure: without it those tests are skipped with the reason).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.dsnvo-installed
 TORCH  ?= torch==2.13.0
 
-.PHONY: setup demo test bench clean
+.PHONY: setup browser demo test bench clean
 
 setup: $(STAMP)
 
@@ -26,7 +28,17 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/dsnvo demo
 
-test: setup
+# Headless browser of the report tests (tests/viz); never fails the build.
+browser:
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	    ( $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium ) >/dev/null 2>&1 \
+	      || echo "chromium could not be installed: the browser tests of the HTML report will be skipped"; \
+	  else echo "no apt-get: install chromium to run the browser tests of the HTML report (skipped otherwise)"; fi; \
+	fi
+
+test: setup browser
 	OMP_NUM_THREADS=2 $(PY) -m pytest -q tests
 
 bench: setup

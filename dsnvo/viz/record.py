@@ -5,15 +5,19 @@ Entity layout (world = the first camera frame, KITTI camera axes: x right,
 y down, z forward)::
 
     world                         view coordinates RDF (static)
-    world/camera                  Transform3D, every frame
+    world/camera                  Transform3D, every frame (sent as columns every ``flush_every`` frames)
     world/camera/image            Pinhole (static) + JPEG image every ``image_every`` frames
-    world/camera/image/features   Points2D coloured by status (tracked / lost / new seed), every frame
+    world/camera/image/features   Points2D coloured by status (class ids 0 tracked / 1 lost / 2 new seed), every frame
     world/camera/image/depth      DepthImage (mm), every ``depth_every`` frames where depth was computed
     world/keyframes               LineStrips3D: one frustum per keyframe, on keyframes
     world/map                     Points3D: converged map points coloured by depth, every ``map_every`` keyframes + end
     world/trajectory/estimate     LineStrips3D: the estimated path so far (every ``path_every`` frames + end)
     world/trajectory/gt           LineStrips3D: ground truth, raw while running, Sim(3)-aligned onto the estimate at the end
-    stats/tracked, stats/status, stats/ms/<stage>, stats/ba_reprojection_px    Scalars
+    stats/tracked, stats/status, stats/ms/<stage>, stats/ba_reprojection_px    Scalars (columns, as the pose)
+
+Per-frame cost is kept low by sending the pose and the scalar series as columns
+in blocks (``send_columns``) instead of one log call per value; a crashed run
+loses at most the last block of those (the file is readable up to its last message).
 
 Feature status comes from the front end's state after ``process`` (no change to
 the front end): *tracked* are the features of the frame's pose optimisation
@@ -41,6 +45,7 @@ from dsnvo.core.errors import ConfigError
 from dsnvo.core.types import TrackStatus
 
 RRD_NAME = "recording.rrd"
+FEATURE_CLASSES = ("tracked", "lost", "seed")
 TIMELINE = "frame"
 MISSING = "--record needs the Rerun SDK: pip install 'dsnvo[viz]' (or pip install rerun-sdk)"
 
@@ -65,6 +70,8 @@ class RecordOptions:
     """Log the map points every N keyframes (and at the end)."""
     path_every: int = 10
     """Log the estimated path every N frames (and at the end)."""
+    flush_every: int = 50
+    """Frames of pose and scalar series sent together as columns."""
 
 
 def _import_rerun():
@@ -81,14 +88,14 @@ def _status_value(status) -> int:
 
 def _turbo(values: np.ndarray) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 colours (turbo, 5th to 95th percentile)."""
-    from matplotlib import colormaps
+    import cv2
 
     v = np.asarray(values, float)
     if len(v) == 0:
         return np.zeros((0, 3), np.uint8)
     lo, hi = np.percentile(v, [5, 95])
-    x = np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1)
-    return (colormaps["turbo"](x)[:, :3] * 255).astype(np.uint8)
+    x = (np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1) * 255).astype(np.uint8)
+    return cv2.applyColorMap(x.reshape(-1, 1), cv2.COLORMAP_TURBO).reshape(-1, 3)[:, ::-1].copy()
 
 
 def frustum_strips(T_w_c: np.ndarray, camera, scale: float) -> list[np.ndarray]:
@@ -141,6 +148,11 @@ def frame_features(vo, res, prev: dict | None) -> tuple[dict[str, np.ndarray], d
     return out, state
 
 
+def _safe(name: str) -> str:
+    """An entity-path friendly stage name (``reproject+pose`` -> ``reproject_pose``)."""
+    return "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in str(name))
+
+
 class NullRecorder:
     """No ``--record``: every hook is a no-op."""
 
@@ -167,6 +179,7 @@ class Recorder:
         self.path.unlink(missing_ok=True)
         self.rec = rr.RecordingStream("dsnvo", recording_id=name)
         self.rec.save(str(self.path))
+        rr.set_log_time_enabled(False, recording=self.rec)  # one timeline: the frame index
         self.positions: list[np.ndarray] = []
         self.indices: list[int] = []
         self.n_frames = 0
@@ -183,9 +196,10 @@ class Recorder:
                                                  width=camera.width, height=camera.height,
                                                  camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=1.0),
                 static=True)
-        for k in ("tracked", "lost", "seed"):
-            rec.log(f"world/camera/image/features/{k}", rr.Points2D(np.zeros((0, 2)), colors=[COLORS[k]], radii=2.5),
-                    static=True)
+        rec.log("world/camera/image/features", rr.AnnotationContext(
+            [(j, k, COLORS[k]) for j, k in enumerate(FEATURE_CLASSES)]), static=True)
+        self._pose_buf: tuple[list, list, list] = ([], [], [])
+        self._scalar_buf: dict[str, tuple[list, list]] = {}
         rec.log("stats/status", rr.SeriesPoints(names="status (0 INIT 1 GOOD 2 WEAK 3 RELOC 4 NEW_MAP 5 LOST "
                                                       "6 DROPPED 7 INITIALIZING)"), static=True)
 
@@ -208,13 +222,15 @@ class Recorder:
         i = int(res.index)
         rec.set_time(TIMELINE, sequence=i)
         T = np.asarray(res.T_w_c, float)
-        rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        fb, tb, rb = self._pose_buf
+        fb.append(i), tb.append(T[:3, 3].copy()), rb.append(T[:3, :3].copy())
         status = TrackStatus(res.status)
         self.positions.append(T[:3, 3].copy())
         self.indices.append(i)
         feats, self.prev = frame_features(vo, res, self.prev)
-        for k, uv in feats.items():
-            rec.log(f"world/camera/image/features/{k}", rr.Points2D(uv, colors=[COLORS[k]], radii=2.5))
+        uv = np.concatenate([feats[k] for k in FEATURE_CLASSES])
+        cls = np.concatenate([np.full(len(feats[k]), j, np.uint16) for j, k in enumerate(FEATURE_CLASSES)])
+        rec.log("world/camera/image/features", rr.Points2D(uv, class_ids=cls, radii=2.5))
         image = getattr(item, "image", None)  # None on a dropped frame
         if image is not None and o.image_every > 0 and self.n_frames % o.image_every == 0:
             self._log_image(image)
@@ -222,15 +238,15 @@ class Recorder:
             d = np.asarray(getattr(depth, "depth", depth), np.float32)
             mm = np.where(np.isfinite(d) & (d > 0), np.clip(d * 1000.0, 0, 65535), 0).astype(np.uint16)
             rec.log("world/camera/image/depth", rr.DepthImage(mm, meter=1000.0))
-        rec.log("stats/tracked", rr.Scalars(float(res.n_tracked)))
-        rec.log("stats/status", rr.Scalars(float(status.value)))
+        self._scalar(i, "stats/tracked", res.n_tracked)
+        self._scalar(i, "stats/status", status.value)
         stages = dict(times_s or {})
         for k, v in (res.timings or {}).items():
-            stages[f"frontend/{k}"] = v
+            stages[f"frontend/{_safe(k)}"] = v
         for k, v in stages.items():
-            rec.log(f"stats/ms/{k}", rr.Scalars(1000.0 * float(v)))
+            self._scalar(i, f"stats/ms/{k}", 1000.0 * float(v))
         if ba:
-            rec.log("stats/ba_reprojection_px", rr.Scalars(float(ba["final_error"])))
+            self._scalar(i, "stats/ba_reprojection_px", ba["final_error"])
         if res.is_keyframe:
             self.n_kf += 1
             self._log_keyframes(vo)
@@ -239,6 +255,27 @@ class Recorder:
         if self.n_frames % max(o.path_every, 1) == 0:
             self._log_paths(upto=i)
         self.n_frames += 1
+        if len(fb) >= max(self.o.flush_every, 1):
+            self._flush_columns()
+
+    def _scalar(self, i: int, entity: str, value) -> None:
+        f, v = self._scalar_buf.setdefault(entity, ([], []))
+        f.append(i)
+        v.append(float(value))
+
+    def _flush_columns(self) -> None:
+        """Send the buffered poses and scalar series as columns on the frame timeline."""
+        rr, rec = self.rr, self.rec
+        fb, tb, rb = self._pose_buf
+        if fb:
+            rec.send_columns("world/camera", indexes=[rr.TimeColumn(TIMELINE, sequence=fb)],
+                             columns=rr.Transform3D.columns(translation=np.stack(tb), mat3x3=np.stack(rb)))
+        for entity, (f, v) in self._scalar_buf.items():
+            if f:
+                rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, sequence=f)],
+                                 columns=rr.Scalars.columns(scalars=np.asarray(v)))
+        self._pose_buf = ([], [], [])
+        self._scalar_buf = {}
 
     def _log_image(self, img) -> None:
         import cv2
@@ -282,6 +319,7 @@ class Recorder:
         """Final map, keyframes after BA, the estimate and the Sim(3)-aligned GT; closes the file."""
         t0 = time.perf_counter()
         rr, rec = self.rr, self.rec
+        self._flush_columns()
         last = self.indices[-1] if self.indices else 0
         rec.set_time(TIMELINE, sequence=last)
         gt_al = None
