@@ -19,7 +19,11 @@ def after_run(ds, vo, run_dir: Path, metrics: dict, recorder=None) -> None:
     info: dict = {}
     gt = None
     try:
-        gt = ds.gt_trajectory()
+        import warnings
+
+        with warnings.catch_warnings():  # _finish_run already reported them
+            warnings.simplefilter("ignore")
+            gt = ds.gt_trajectory()
     except Exception:  # no ground truth: the report shows the estimate alone
         gt = None
     if recorder is not None and isinstance(recorder, Recorder):

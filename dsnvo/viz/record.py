@@ -8,7 +8,8 @@ y down, z forward)::
     world/camera                  Transform3D, every frame (sent as columns every ``flush_every`` frames)
     world/camera/image            Pinhole (static) + JPEG image every ``image_every`` frames
     world/camera/image/features   Points2D coloured by status (class ids 0 tracked / 1 lost / 2 new seed), every frame
-    world/camera/image/depth      DepthImage (mm), every ``depth_every`` frames where depth was computed
+    world/camera/depth            Pinhole (static) + DepthImage (mm), every ``depth_every`` frames where depth was
+                                  computed (a point cloud in the 3-D view, an image in the "depth" tab)
     world/keyframes               LineStrips3D: one frustum per keyframe, on keyframes
     world/map                     Points3D: converged map points coloured by depth, every ``map_every`` keyframes + end
     world/trajectory/estimate     LineStrips3D: the estimated path so far (every ``path_every`` frames + end)
@@ -153,6 +154,27 @@ def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in str(name))
 
 
+def _blueprint():
+    """Default layout: the 3-D world large, the image with its features, the series beside it."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="trajectory, keyframes, map"),
+            rrb.Vertical(
+                rrb.Tabs(rrb.Spatial2DView(origin="world/camera/image",
+                                           name="image: tracked (green), lost (red), new seeds (blue)"),
+                         rrb.Spatial2DView(origin="world/camera/depth", name="depth")),
+                rrb.TimeSeriesView(origin="stats", contents=["stats/tracked"], name="tracked features"),
+                rrb.TimeSeriesView(origin="stats/ms", name="ms per stage"),
+                rrb.TimeSeriesView(origin="stats", contents=["stats/status", "stats/ba_reprojection_px"],
+                                   name="status, BA reprojection px"),
+                row_shares=[3, 2, 2, 2]),
+            column_shares=[3, 2]),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"), rrb.TimePanel(state="collapsed"),
+    )
+
+
 class NullRecorder:
     """No ``--record``: every hook is a no-op."""
 
@@ -178,7 +200,7 @@ class Recorder:
         self.path = Path(run_dir) / RRD_NAME
         self.path.unlink(missing_ok=True)
         self.rec = rr.RecordingStream("dsnvo", recording_id=name)
-        self.rec.save(str(self.path))
+        self.rec.save(str(self.path), default_blueprint=_blueprint())
         rr.set_log_time_enabled(False, recording=self.rec)  # one timeline: the frame index
         self.positions: list[np.ndarray] = []
         self.indices: list[int] = []
@@ -191,11 +213,10 @@ class Recorder:
         self.error = ""
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
-        rec.log("world/camera/image", rr.Pinhole(focal_length=[camera.fx, camera.fy],
-                                                 principal_point=[camera.cx, camera.cy],
-                                                 width=camera.width, height=camera.height,
-                                                 camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=1.0),
-                static=True)
+        for ent in ("world/camera/image", "world/camera/depth"):
+            rec.log(ent, rr.Pinhole(focal_length=[camera.fx, camera.fy], principal_point=[camera.cx, camera.cy],
+                                    width=camera.width, height=camera.height, camera_xyz=rr.ViewCoordinates.RDF,
+                                    image_plane_distance=1.0), static=True)
         rec.log("world/camera/image/features", rr.AnnotationContext(
             [(j, k, COLORS[k]) for j, k in enumerate(FEATURE_CLASSES)]), static=True)
         self._pose_buf: tuple[list, list, list] = ([], [], [])
@@ -237,7 +258,7 @@ class Recorder:
         if (depth is not None and o.depth_every > 0 and self.n_frames % o.depth_every == 0):
             d = np.asarray(getattr(depth, "depth", depth), np.float32)
             mm = np.where(np.isfinite(d) & (d > 0), np.clip(d * 1000.0, 0, 65535), 0).astype(np.uint16)
-            rec.log("world/camera/image/depth", rr.DepthImage(mm, meter=1000.0))
+            rec.log("world/camera/depth", rr.DepthImage(mm, meter=1000.0))
         self._scalar(i, "stats/tracked", res.n_tracked)
         self._scalar(i, "stats/status", status.value)
         stages = dict(times_s or {})

@@ -15,6 +15,7 @@ overlaid per sequence.
 from __future__ import annotations
 
 import base64
+import functools
 import gzip
 import html
 import json
@@ -56,10 +57,17 @@ ERROR_TRAP = ("<script>window.__dsnvoErrors=[];window.addEventListener('error',f
 
 
 # ============================================================================ page
+@functools.lru_cache(maxsize=1)
 def plotly_js() -> str:
     from plotly.offline import get_plotlyjs
 
     return get_plotlyjs()
+
+
+@functools.lru_cache(maxsize=1)
+def plotly_js_packed() -> str:
+    """plotly.js, gzip (deterministic: mtime 0) + base64."""
+    return base64.b64encode(gzip.compress(plotly_js().encode("utf-8"), 9, mtime=0)).decode("ascii")
 
 
 def _page(title: str, body: list[str], figures: list[tuple[str, object]], compress: bool = True) -> str:
@@ -76,9 +84,8 @@ def _page(title: str, body: list[str], figures: list[tuple[str, object]], compre
             "S.forEach(function(s){var el=document.getElementById(s.id);if(!el)return;"
             "Plotly.newPlot(el,s.fig.data,s.fig.layout||{},{responsive:true,displaylogo:false});});"
             "document.body.setAttribute('data-plots-drawn',String(S.length));}")
-    js = plotly_js()
     if compress:
-        packed = base64.b64encode(gzip.compress(js.encode("utf-8"), 9, mtime=0)).decode("ascii")
+        packed = plotly_js_packed()
         loader = (
             f"<script id='plotly-gz' type='application/octet-stream'>{packed}</script>\n<script>{draw}\n"
             "(function(){var b=atob(document.getElementById('plotly-gz').textContent.trim());"
@@ -90,7 +97,7 @@ def _page(title: str, body: list[str], figures: list[tuple[str, object]], compre
             ".then(function(t){var s=document.createElement('script');s.text=t;document.head.appendChild(s);"
             "__dsnvoDraw();});})();</script>")
     else:
-        loader = f"<script>{js}</script>\n<script>{draw}\n__dsnvoDraw();</script>"
+        loader = f"<script>{plotly_js()}</script>\n<script>{draw}\n__dsnvoDraw();</script>"
     return "\n".join([
         "<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
         f"<title>{html.escape(title)}</title>", f"<style>{CSS}</style>", ERROR_TRAP, "</head><body>",

@@ -56,7 +56,7 @@ def test_recording_has_trajectory_map_and_series_with_the_right_counts(recorded_
     assert any(r.get("EncodedImage:blob") is not None for _, r in ents["/world/camera/image"])
     assert any(r.get("Pinhole:image_from_camera") is not None for _, r in ents["/world/camera/image"])
     assert len([1 for f, r in ents["/world/camera/image/features"] if f is not None]) == n
-    assert ents["/world/camera/image/depth"]
+    assert any(r.get("DepthImage:buffer") is not None for _, r in ents["/world/camera/depth"])
     tracked = {f: r["Scalars:scalars"] for f, r in ents["/stats/tracked"] if f is not None}
     assert len(tracked) == n
     ba = [r for f, r in ents["/stats/ba_reprojection_px"] if f is not None]
