@@ -10,7 +10,7 @@ y down, z forward)::
     world/camera/image/features   Points2D coloured by status (class ids 0 tracked / 1 lost / 2 new seed), every frame
     world/camera/depth            Pinhole (static) + DepthImage (mm), every ``depth_every`` frames where depth was
                                   computed (a point cloud in the 3-D view, an image in the "depth" tab)
-    world/keyframes               LineStrips3D: one frustum per keyframe, on keyframes
+    world/keyframes               LineStrips3D: one frustum (one strip) per keyframe, on keyframes
     world/map                     Points3D: converged map points coloured by depth, every ``map_every`` keyframes + end
     world/trajectory/estimate     LineStrips3D: the estimated path so far (every ``path_every`` frames + end)
     world/trajectory/gt           LineStrips3D: ground truth, raw while running, Sim(3)-aligned onto the estimate at the end
@@ -99,16 +99,16 @@ def _turbo(values: np.ndarray) -> np.ndarray:
     return cv2.applyColorMap(x.reshape(-1, 1), cv2.COLORMAP_TURBO).reshape(-1, 3)[:, ::-1].copy()
 
 
-def frustum_strips(T_w_c: np.ndarray, camera, scale: float) -> list[np.ndarray]:
-    """Line strips of a camera frustum (apex to the image corners at depth ``scale``)."""
+def frustum_strip(T_w_c: np.ndarray, camera, scale: float) -> np.ndarray:
+    """One line strip drawing a camera frustum: the image rectangle at depth ``scale`` and the
+    four edges to the apex (10 points, one strip per keyframe keeps logging cheap)."""
     w, h = camera.width, camera.height
     corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
     rays = np.column_stack([(corners[:, 0] - camera.cx) / camera.fx, (corners[:, 1] - camera.cy) / camera.fy,
                             np.ones(4)]) * scale
     R, t = T_w_c[:3, :3], T_w_c[:3, 3]
     c = rays @ R.T + t
-    rect = np.vstack([c, c[:1]])
-    return [rect] + [np.stack([t, ci]) for ci in c]
+    return np.stack([c[0], c[1], c[2], c[3], c[0], t, c[1], c[2], t, c[3]])
 
 
 def frame_features(vo, res, prev: dict | None) -> tuple[dict[str, np.ndarray], dict]:
@@ -313,7 +313,7 @@ class Recorder:
         if len(C) >= 2:  # frusta a fraction of the typical keyframe spacing
             step = np.median(np.linalg.norm(np.diff(C, axis=0), axis=1))
             self.frustum_scale = float(max(step * 0.6, 1e-3))
-        strips = [s for k in sorted(poses) for s in frustum_strips(poses[k], self.camera, self.frustum_scale)]
+        strips = [frustum_strip(poses[k], self.camera, self.frustum_scale) for k in sorted(poses)]
         self.rec.log("world/keyframes", self.rr.LineStrips3D(strips, colors=[COLORS["keyframe"]], radii=-1.0))
 
     def _log_map(self, vo, T_w_c: np.ndarray) -> int:

@@ -49,9 +49,9 @@ def test_recording_has_trajectory_map_and_series_with_the_right_counts(recorded_
     # the converged map points at the end: as many as the run reports (and map.ply holds)
     pts = last_value(ents["/world/map"], "Points3D:positions")
     assert len(pts) == m["map_points"] > 0
-    # keyframes as frusta: 5 strips (image rectangle + 4 edges) per keyframe
+    # keyframes as frusta: one 10-point strip (image rectangle + 4 edges to the apex) per keyframe
     kf = last_value(ents["/world/keyframes"], "LineStrips3D:strips")
-    assert len(kf) == 5 * m["keyframes"]
+    assert len(kf) == m["keyframes"] and all(len(s) == 10 for s in kf)
     # images, features coloured by status, depth (gt provider), scalar series
     assert any(r.get("EncodedImage:blob") is not None for _, r in ents["/world/camera/image"])
     assert any(r.get("Pinhole:image_from_camera") is not None for _, r in ents["/world/camera/image"])
