@@ -26,6 +26,8 @@ inliers (``vo.last``), *lost* the points tracked on the previous frame that are
 not tracked any more (outliers or unmatched), projected with the new pose, and
 *new seed* the depth-filter seeds created on this keyframe.
 
+A resumed run (``--resume --record``) records the resumed part only (a new file).
+
 rerun-sdk is an optional extra (``pip install 'dsnvo[viz]'``); without it
 ``--record`` fails before the run with one line (exit code of ConfigError).
 """

@@ -344,6 +344,8 @@ def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory 
     if ((metrics.get("eval") or {}).get("scale_drift") or {}).get("per_window"):
         body.append("<h2>Scale drift</h2><div id='scale' class='plot'></div>")
         figs.append(("scale", _scale_fig({label: metrics})))
+        if label.split(":")[0] in ("none", "classical"):
+            body.append("<p class='note'>no depth prior: the scale is arbitrary, only its drift is meaningful.</p>")
     notes = metrics.get("notes") or []
     ev_notes = (metrics.get("eval") or {}).get("notes") or []
     if notes or ev_notes:
@@ -453,7 +455,9 @@ def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables:
         figs += [(f"{sid}_top", top), (f"{sid}_side", side)]
         if errs:
             body.append(f"<div class='grid'><div id='{sid}_err' class='plot'></div><div id='{sid}_scale' class='plot'></div></div>")
-            figs += [(f"{sid}_err", _error_fig(gt, errs, s)), (f"{sid}_scale", _scale_fig(runs))]
+            # scale drift of metric methods only: without a depth prior (none, classical) the scale is arbitrary
+            metric = {k: v for k, v in runs.items() if k.split(" ")[0] not in ("none", "classical")}
+            figs += [(f"{sid}_err", _error_fig(gt, errs, s)), (f"{sid}_scale", _scale_fig(metric))]
     path = out / REPORT_NAME
     atomic_write_text(path, _page("dsnvo compare", body, figs, compress=compress))
     return path
