@@ -82,7 +82,8 @@ def _page(title: str, body: list[str], figures: list[tuple[str, object]], compre
     data = json.dumps(specs, separators=(",", ":")).replace("</", "<\\/")
     draw = ("function __dsnvoDraw(){var S=JSON.parse(document.getElementById('figs').textContent);"
             "S.forEach(function(s){var el=document.getElementById(s.id);if(!el)return;"
-            "Plotly.newPlot(el,s.fig.data,s.fig.layout||{},{responsive:true,displaylogo:false});});"
+            "var L=s.fig.layout||{};L.modebar={orientation:'v'};"
+            "Plotly.newPlot(el,s.fig.data,L,{responsive:true,displaylogo:false});});"
             "document.body.setAttribute('data-plots-drawn',String(S.length));}")
     if compress:
         packed = plotly_js_packed()
@@ -200,7 +201,16 @@ def _metrics_table(m: dict) -> str:
     return out
 
 
-def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: str):
+def _color(name: str, j: int, colors: dict | None) -> str:
+    """A method keeps its colour in every figure of a page."""
+    if colors:
+        for key, c in colors.items():
+            if name == key or name.startswith(key + " ("):
+                return c
+    return METHOD_COLORS[j % len(METHOD_COLORS)]
+
+
+def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: str, colors: dict | None = None):
     """Top-down (x-z) and side (distance-height) figures of Sim(3)-aligned estimates against GT."""
     import plotly.graph_objects as go
 
@@ -212,7 +222,7 @@ def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: 
                                   line=GT_STYLE))
     for j, (name, est) in enumerate(ests.items()):
         P = est.positions
-        c = METHOD_COLORS[j % len(METHOD_COLORS)]
+        c = _color(name, j, colors)
         top.add_trace(go.Scatter(x=_r(P[:, 0]), y=_r(P[:, 2]), mode="lines", name=name, line=dict(color=c, width=2),
                                  text=[f"frame ts {t:.2f}s" for t in est.timestamps], hoverinfo="x+y+text+name"))
         side.add_trace(go.Scatter(x=_r(_distances(P), 2), y=_r(-P[:, 1]), mode="lines", name=name,
@@ -225,14 +235,14 @@ def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: 
     return top, side
 
 
-def _error_fig(gt: Trajectory | None, ests: dict[str, tuple], title: str):
+def _error_fig(gt: Trajectory | None, ests: dict[str, tuple], title: str, colors: dict | None = None):
     import plotly.graph_objects as go
 
     fig = go.Figure()
     for j, (name, (al, g)) in enumerate(ests.items()):
         err = np.linalg.norm(al.positions - g.positions, axis=1)
         fig.add_trace(go.Scatter(x=_r(_distances(g.positions), 2), y=_r(err), mode="lines", name=name,
-                                 line=dict(color=METHOD_COLORS[j % len(METHOD_COLORS)])))
+                                 line=dict(color=_color(name, j, colors))))
     fig.update_layout(title=f"{title}: translation error along the path (Sim(3) aligned)",
                       xaxis_title="distance along the ground-truth path [m]", yaxis_title="|t_est - t_gt| [m]",
                       margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
@@ -284,7 +294,7 @@ def _timing_fig(rows: list[dict]):
     return fig
 
 
-def _scale_fig(runs: dict[str, dict]):
+def _scale_fig(runs: dict[str, dict], colors: dict | None = None):
     """Scale drift: per-window Sim(3) scale over distance (from metrics.json's eval.scale_drift)."""
     import plotly.graph_objects as go
 
@@ -294,14 +304,14 @@ def _scale_fig(runs: dict[str, dict]):
         per = sd.get("per_window") or []
         if not per:
             continue
-        c = METHOD_COLORS[j % len(METHOD_COLORS)]
+        c = _color(name, j, colors)
         fig.add_trace(go.Scatter(x=[p[0] for p in per], y=[p[1] for p in per], mode="lines+markers",
                                  name=f"{name} (whole run {sd.get('scale', float('nan')):.3f})", line=dict(color=c)))
-    title = "scale drift: Sim(3) scale per window of the path"
+    title = "scale drift: Sim(3) scale per window"
     if runs:
         w = next(iter(((m.get("eval") or {}).get("scale_drift") or {}).get("window_m") for m in runs.values()), None)
         if w:
-            title += f" ({w:.0f} m windows; 1 = metric)"
+            title = f"scale drift: Sim(3) scale per {w:.0f} m (1 = metric)"
     fig.update_layout(title=title, xaxis_title="distance along the ground-truth path [m]", yaxis_title="scale",
                       margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
     return fig
@@ -426,11 +436,17 @@ def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables:
         body.append("<h2>Failed cells</h2><ul class='note'>" + "".join(
             f"<li>{html.escape(str(r['cell']))}: {html.escape(str(r['error'])[:300])}</li>" for r in failed) + "</ul>")
     figs = []
+    cmap = {m: METHOD_COLORS[j % len(METHOD_COLORS)] for j, m in enumerate(methods)}
     for s in seqs:
         gt = gt_for(s) if gt_for else None
         ests, errs, runs = {}, {}, {}
         for meth in methods:
             rd = best_run.get((s, meth))
+            label = meth
+            if not rd:  # a failed cell: its first run that finished, drawn as failed
+                rd = next((r["run_dir"] for r in results if r["cell"]["seq"] == s and Cell(**r["cell"]).method == meth
+                           and r.get("run_dir") and (Path(r["run_dir"]) / "metrics.json").exists()), None)
+                label = f"{meth} (failed)"
             if not rd:
                 continue
             try:
@@ -438,26 +454,26 @@ def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables:
                 m = json.loads((Path(rd) / "metrics.json").read_text())
             except Exception:
                 continue
-            runs[meth] = m
+            runs[label] = m
             al = _aligned(gt, est) if gt is not None and len(gt) else None
             if al is not None:
-                ests[meth] = al[0]
-                errs[meth] = (al[0], al[1])
+                ests[label] = al[0]
+                errs[label] = (al[0], al[1])
             else:
-                ests[f"{meth} (raw)"] = est.subset(est.tracked())
+                ests[f"{label} (raw)"] = est.subset(est.tracked())
         if not ests:
             continue
         sid = "s" + "".join(ch if ch.isalnum() else "_" for ch in s)
         body.append(f"<h2>Sequence {html.escape(s)}: all methods (median runs)</h2>")
         span = next(iter(ests.values()))
-        top, side = _trajectory_figs(_gt_span(gt, span), ests, s)
+        top, side = _trajectory_figs(_gt_span(gt, span), ests, s, cmap)
         body.append(f"<div class='grid'><div id='{sid}_top' class='plot'></div><div id='{sid}_side' class='plot'></div></div>")
         figs += [(f"{sid}_top", top), (f"{sid}_side", side)]
         if errs:
             body.append(f"<div class='grid'><div id='{sid}_err' class='plot'></div><div id='{sid}_scale' class='plot'></div></div>")
             # scale drift of metric methods only: without a depth prior (none, classical) the scale is arbitrary
             metric = {k: v for k, v in runs.items() if k.split(" ")[0] not in ("none", "classical")}
-            figs += [(f"{sid}_err", _error_fig(gt, errs, s)), (f"{sid}_scale", _scale_fig(metric))]
+            figs += [(f"{sid}_err", _error_fig(gt, errs, s, cmap)), (f"{sid}_scale", _scale_fig(metric, cmap))]
     path = out / REPORT_NAME
     atomic_write_text(path, _page("dsnvo compare", body, figs, compress=compress))
     return path
