@@ -201,7 +201,9 @@ class Recorder:
         self.camera = camera
         self.path = Path(run_dir) / RRD_NAME
         self.path.unlink(missing_ok=True)
-        self.rec = rr.RecordingStream("dsnvo", recording_id=name)
+        # few, large chunks: the batcher wakes up rarely and its work stays off the tracking thread
+        batcher = rr.ChunkBatcherConfig(flush_tick=1.0, flush_num_bytes=8 << 20, flush_num_rows=1 << 16)
+        self.rec = rr.RecordingStream("dsnvo", recording_id=name, batcher_config=batcher)
         self.rec.save(str(self.path), default_blueprint=_blueprint())
         rr.set_log_time_enabled(False, recording=self.rec)  # one timeline: the frame index
         self.positions: list[np.ndarray] = []
@@ -315,7 +317,8 @@ class Recorder:
         if len(C) >= 2:  # frusta a fraction of the typical keyframe spacing
             step = np.median(np.linalg.norm(np.diff(C, axis=0), axis=1))
             self.frustum_scale = float(max(step * 0.6, 1e-3))
-        strips = [frustum_strip(poses[k], self.camera, self.frustum_scale) for k in sorted(poses)]
+        # one (K, 10, 3) array: Rerun's numpy fast path (a list of strips is converted one by one)
+        strips = np.stack([frustum_strip(poses[k], self.camera, self.frustum_scale) for k in sorted(poses)])
         self.rec.log("world/keyframes", self.rr.LineStrips3D(strips, colors=[COLORS["keyframe"]], radii=-1.0))
 
     def _log_map(self, vo, T_w_c: np.ndarray) -> int:
