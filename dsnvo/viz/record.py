@@ -451,7 +451,7 @@ def view(run_dir: str | Path, spawn: bool = True) -> str:
     if not _has_display():
         return f"no display here ($DISPLAY unset); copy the file and run elsewhere:\n  {cmd}"
     if spawn:
-        subprocess.Popen([viewer, str(rrd)], start_new_session=True, stdout=subprocess.DEVNULL,
+        subprocess.Popen([viewer, str(rrd), "--bind", "127.0.0.1"], start_new_session=True, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)
         return f"opened {rrd} in the Rerun viewer ({viewer})"
     return cmd
