@@ -7,7 +7,7 @@ y down, z forward)::
     world                         view coordinates RDF (static)
     world/camera                  Transform3D, every frame (sent as columns every ``flush_every`` frames)
     world/camera/image            Pinhole (static) + JPEG image every ``image_every`` frames
-    world/camera/image/features   Points2D coloured by status (class ids 0 tracked / 1 lost / 2 new seed), every frame
+    world/camera/image/features   Points2D coloured by status (class ids 0 tracked / 1 lost / 2 new seed), with each image
     world/camera/depth            Pinhole (static) + DepthImage (mm), every ``depth_every`` frames where depth was
                                   computed (a point cloud in the 3-D view, an image in the "depth" tab)
     world/keyframes               LineStrips3D: one frustum (one strip) per keyframe, on keyframes
@@ -65,7 +65,7 @@ COLORS = {
 @dataclass
 class RecordOptions:
     image_every: int = 5
-    """Log the camera image every N frames (JPEG)."""
+    """Log the camera image and its features every N frames (JPEG; 0: never)."""
     jpeg_quality: int = 60
     depth_every: int = 10
     """Log the depth map every N frames where the provider computed one (0: never)."""
@@ -128,8 +128,8 @@ def frame_features(vo, res, prev: dict | None) -> tuple[dict[str, np.ndarray], d
         pid = np.asarray(last.pid, np.int64)
         state["pid"] = pid
         mp = getattr(vo, "map", None)
-        if prev is not None and mp is not None and len(prev["pid"]) and res.status.tracked:
-            gone = np.setdiff1d(prev["pid"], pid)
+        if prev is not None and mp is not None and len(prev["pid"]) and TrackStatus(res.status).tracked:
+            gone = np.setdiff1d(np.asarray(prev["pid"], np.int64), pid)
             gone = np.array([p for p in gone if int(p) in mp.points], np.int64)
             if len(gone):
                 T_c_w = np.linalg.inv(res.T_w_c)
@@ -175,6 +175,14 @@ def _blueprint():
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"), rrb.TimePanel(state="collapsed"),
     )
+
+
+def feature_state(vo, res) -> dict:
+    """What :func:`frame_features` needs of the previous frame (the ids it tracked); no copy."""
+    last = getattr(vo, "last", None)
+    if last is not None and getattr(last, "index", None) == res.index and hasattr(last, "pid"):
+        return {"pid": last.pid}
+    return {"pid": np.zeros(0, np.int64)}
 
 
 class NullRecorder:
@@ -252,13 +260,15 @@ class Recorder:
         status = TrackStatus(res.status)
         self.positions.append(T[:3, 3].copy())
         self.indices.append(i)
-        feats, self.prev = frame_features(vo, res, self.prev)
-        uv = np.concatenate([feats[k] for k in FEATURE_CLASSES])
-        cls = np.concatenate([np.full(len(feats[k]), j, np.uint16) for j, k in enumerate(FEATURE_CLASSES)])
-        rec.log("world/camera/image/features", rr.Points2D(uv, class_ids=cls, radii=2.5))
         image = getattr(item, "image", None)  # None on a dropped frame
         if image is not None and o.image_every > 0 and self.n_frames % o.image_every == 0:
+            # the image and its features together (features of other frames would not match the image shown)
             self._log_image(image)
+            feats, _ = frame_features(vo, res, self.prev)
+            uv = np.concatenate([feats[k] for k in FEATURE_CLASSES])
+            cls = np.concatenate([np.full(len(feats[k]), j, np.uint16) for j, k in enumerate(FEATURE_CLASSES)])
+            rec.log("world/camera/image/features", rr.Points2D(uv, class_ids=cls, radii=2.5))
+        self.prev = feature_state(vo, res)
         if (depth is not None and o.depth_every > 0 and self.n_frames % o.depth_every == 0):
             d = np.asarray(getattr(depth, "depth", depth), np.float32)
             mm = np.where(np.isfinite(d) & (d > 0), np.clip(d * 1000.0, 0, 65535), 0).astype(np.uint16)

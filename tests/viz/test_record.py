@@ -55,7 +55,14 @@ def test_recording_has_trajectory_map_and_series_with_the_right_counts(recorded_
     # images, features coloured by status, depth (gt provider), scalar series
     assert any(r.get("EncodedImage:blob") is not None for _, r in ents["/world/camera/image"])
     assert any(r.get("Pinhole:image_from_camera") is not None for _, r in ents["/world/camera/image"])
-    assert len([1 for f, r in ents["/world/camera/image/features"] if f is not None]) == n
+    # features with every image (--record-images 3): frames 0, 3, 6, ...
+    img_frames = sorted(f for f, r in ents["/world/camera/image"] if r.get("EncodedImage:blob") is not None)
+    feat_frames = sorted(f for f, r in ents["/world/camera/image/features"] if r.get("Points2D:positions") is not None)
+    assert img_frames == feat_frames == list(range(0, n, 3))
+    classes = np.concatenate([np.asarray(r["Points2D:class_ids"]) for f, r in ents["/world/camera/image/features"]
+                              if r.get("Points2D:class_ids") is not None])
+    # 0 tracked, 1 lost since the previous frame, 2 new seeds (only where an image frame is a keyframe)
+    assert (classes == 0).sum() > 0 and set(np.unique(classes)) <= {0, 1, 2}
     assert any(r.get("DepthImage:buffer") is not None for _, r in ents["/world/camera/depth"])
     tracked = {f: r["Scalars:scalars"] for f, r in ents["/stats/tracked"] if f is not None}
     assert len(tracked) == n
