@@ -48,12 +48,15 @@ td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right} th{background:#
 @media (max-width:900px){.grid{grid-template-columns:1fr}}
 """
 
-# Records any script error of the page into the DOM (read by tests, shown to a reader).
-ERROR_TRAP = ("<script>window.__dsnvoErrors=[];window.addEventListener('error',function(e){"
-              "window.__dsnvoErrors.push(String(e.message));var d=document.getElementById('js-errors');"
-              "if(d){d.textContent=window.__dsnvoErrors.join('\\n');d.style.display='block';}});"
-              "window.addEventListener('unhandledrejection',function(e){window.dispatchEvent(new ErrorEvent('error',"
-              "{message:'unhandled rejection: '+String(e.reason)}));});</script>")
+# Records any script error, and any element that failed to load (capture phase), into the DOM
+# (read by the tests, shown to a reader).
+ERROR_TRAP = ("<script>window.__dsnvoErrors=[];function __dsnvoErr(m){window.__dsnvoErrors.push(String(m));"
+              "var d=document.getElementById('js-errors');if(d){d.textContent=window.__dsnvoErrors.join('\\n');"
+              "d.style.display='block';}}"
+              "window.addEventListener('error',function(e){var t=e.target;if(t&&t!==window&&(t.src||t.href)){"
+              "__dsnvoErr('failed to load '+(t.src||t.href));}else{__dsnvoErr(e.message);}},true);"
+              "window.addEventListener('unhandledrejection',function(e){__dsnvoErr('unhandled rejection: '+String(e.reason));});"
+              "</script>")
 
 
 # ============================================================================ page
@@ -84,7 +87,11 @@ def _page(title: str, body: list[str], figures: list[tuple[str, object]], compre
             "S.forEach(function(s){var el=document.getElementById(s.id);if(!el)return;"
             "var L=s.fig.layout||{};L.modebar={orientation:'v'};"
             "Plotly.newPlot(el,s.fig.data,L,{responsive:true,displaylogo:false});});"
-            "document.body.setAttribute('data-plots-drawn',String(S.length));}")
+            "document.body.setAttribute('data-plots-drawn',String(S.length));"
+            # every resource the page fetched from anywhere but itself (0 for a self-contained report)
+            "var R=(performance.getEntriesByType('resource')||[]).filter(function(r){"
+            "return !/^(data|blob):/.test(r.name);});"
+            "document.body.setAttribute('data-external-resources',String(R.length));}")
     if compress:
         packed = plotly_js_packed()
         loader = (

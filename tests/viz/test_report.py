@@ -80,6 +80,7 @@ def test_run_report_renders_in_chromium_without_js_errors(recorded_run, tmp_path
     dom, log = render(page, tmp_path)
     n = expected_figures(page.read_text())
     assert f'data-plots-drawn="{n}"' in dom, "the figures were not drawn"
+    assert 'data-external-resources="0"' in dom  # nothing fetched from outside the file
     assert dom.count("js-plotly-plot") >= n
     assert dom.count("class=\"main-svg\"") >= n  # plotly drew SVG for every figure
     err = re.search(r'<pre id="js-errors"[^>]*>(.*?)</pre>', dom, re.S)
@@ -107,7 +108,9 @@ def test_compare_report_renders_in_chromium(compared, tmp_path):
     page = cdir / "report.html"
     dom, log = render(page, tmp_path)
     n = expected_figures(page.read_text())
-    assert f'data-plots-drawn="{n}"' in dom
+    assert f'data-plots-drawn="{n}"' in dom and 'data-external-resources="0"' in dom
+    err = re.search(r'<pre id="js-errors"[^>]*>(.*?)</pre>', dom, re.S)
+    assert err is not None and err.group(1).strip() == ""
     # every method overlaid: a trace per method plus ground truth in the top-down view
     assert dom.count("class=\"main-svg\"") >= n
     assert console_errors(log) == []
