@@ -264,7 +264,7 @@ def _status_fig(rows: list[dict]):
     st = [r["status"] for r in rows]
     n = np.array([int(r["n_tracked"]) for r in rows])
     kf = np.array([r["keyframe"] == "1" for r in rows])
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.3, 0.7], vertical_spacing=0.06)
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.35, 0.65], vertical_spacing=0.06)
     names = [s.name for s in TrackStatus]
     for s in names:
         m = np.array([x == s for x in st])
@@ -277,7 +277,9 @@ def _status_fig(rows: list[dict]):
     if kf.any():
         fig.add_trace(go.Scatter(x=idx[kf].tolist(), y=n[kf].tolist(), mode="markers", name="keyframe",
                                  marker=dict(color="#ff7f0e", size=5)), row=2, col=1)
-    fig.update_yaxes(categoryorder="array", categoryarray=names, row=1, col=1)
+    present = [s for s in names if s in set(st)]  # only the statuses that occur, every one labelled
+    fig.update_yaxes(categoryorder="array", categoryarray=present, tickmode="array", tickvals=present,
+                     row=1, col=1)
     fig.update_yaxes(title_text="tracked features", row=2, col=1)
     fig.update_xaxes(title_text="frame", row=2, col=1)
     fig.update_layout(title="per-frame tracking status and tracked features", height=480,
