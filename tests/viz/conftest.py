@@ -28,3 +28,15 @@ def recorded_run(viz_root, tmp_path_factory):
     assert main(["run", "--seq", seq, "--data", str(root), "--depth", "gt", "--out", str(out), "--quiet",
                  "--record", "--record-images", "3"]) == 0
     return out / seq / "gt-ba-s0"
+
+
+@pytest.fixture(scope="session")
+def compared(viz_root, tmp_path_factory):
+    """`dsnvo compare` of gt and none depth (BA on, one run each): run reports + the compare report."""
+    from dsnvo.cli import main
+
+    root, seq = viz_root
+    out = tmp_path_factory.mktemp("viz_compare")
+    assert main(["compare", "--seqs", seq, "--data", str(root), "--depth", "gt,none", "--runs", "1", "--jobs", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    return out / "compare", seq

@@ -100,3 +100,11 @@ def test_record_without_rerun_sdk_is_one_line_error_before_the_run(viz_root, tmp
     assert p.returncode == 2, p.stderr
     assert p.stderr.strip().count("\n") == 0 and "pip install 'dsnvo[viz]'" in p.stderr
     assert not (tmp_path / seq).exists()  # failed before anything was written
+
+
+def test_recording_does_not_change_the_run(recorded_run, compared):
+    """The compare cell gt-ba-r0 has the recorded run's configuration (gt depth, BA, seed 0) without --record."""
+    cdir, seq = compared
+    plain = cdir / seq / "gt-ba-r0"
+    assert (recorded_run / "trajectory.kitti.txt").read_text() == (plain / "trajectory.kitti.txt").read_text()
+    assert not (plain / "recording.rrd").exists() and (plain / "report.html").exists()

@@ -53,15 +53,6 @@ def assert_self_contained(html_text: str) -> None:
     assert "cdn.plot.ly" not in html_text and "cdn.jsdelivr" not in html_text
 
 
-@pytest.fixture(scope="module")
-def compared(viz_root, tmp_path_factory):
-    root, seq = viz_root
-    out = tmp_path_factory.mktemp("viz_compare")
-    assert main(["compare", "--seqs", seq, "--data", str(root), "--depth", "gt,none", "--runs", "1", "--jobs", "1",
-                 "--out", str(out), "--quiet"]) == 0
-    return out / "compare", seq
-
-
 def test_every_run_writes_a_self_contained_report(recorded_run):
     page = recorded_run / "report.html"
     text = page.read_text()
