@@ -135,6 +135,15 @@ def _r(a, nd: int = 3) -> list:
     return np.round(np.asarray(a, float), nd).tolist()
 
 
+def _write(path: Path, text: str) -> Path:
+    """Atomic write, readable like any file the user creates (the temporary file is 0600)."""
+    atomic_write_text(path, text)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+    return path
+
+
 # ============================================================================ data
 def _read_frames(run_dir: Path) -> tuple[Trajectory, list[dict]]:
     from dsnvo.pipeline import read_run_trajectory
@@ -373,9 +382,7 @@ def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory 
     if (run_dir / "recording.rrd").exists():
         body.append(f"<p class='note'>3-D recording: <code>dsnvo view {html.escape(str(run_dir))}</code> "
                     f"(or <code>rerun recording.rrd</code> in this folder).</p>")
-    path = run_dir / REPORT_NAME
-    atomic_write_text(path, _page(f"dsnvo {title}", body, figs, compress=compress))
-    return path
+    return _write(run_dir / REPORT_NAME, _page(f"dsnvo {title}", body, figs, compress=compress))
 
 
 # ============================================================================ compare report
@@ -483,6 +490,4 @@ def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables:
             # scale drift of metric methods only: without a depth prior (none, classical) the scale is arbitrary
             metric = {k: v for k, v in runs.items() if k.split(" ")[0] not in ("none", "classical")}
             figs += [(f"{sid}_err", _error_fig(gt, errs, s, cmap)), (f"{sid}_scale", _scale_fig(metric, cmap))]
-    path = out / REPORT_NAME
-    atomic_write_text(path, _page("dsnvo compare", body, figs, compress=compress))
-    return path
+    return _write(out / REPORT_NAME, _page("dsnvo compare", body, figs, compress=compress))
