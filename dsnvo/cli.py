@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
+
 from dsnvo.core.errors import ConfigError, DsnvoError
 
 
@@ -44,6 +46,22 @@ def _cmd_depth_info(args) -> int:
     from dsnvo.depth.info import format_depth_info
 
     print(format_depth_info(args.encoder, decoder_width=args.decoder_width, height=args.height, width=args.width))
+    return 0
+
+
+def _cmd_depth_calibrate(args) -> int:
+    from dsnvo.depth.calibration import calibrate_checkpoint
+    from dsnvo.depth.checkpoint import read_checkpoint
+    from dsnvo.depth.train import TrainConfig
+
+    meta = read_checkpoint(args.ckpt)["meta"]
+    h, w = meta["input_size"]
+    cfg = TrainConfig(data=args.data, out="", dataset=args.dataset, seqs=[s for s in args.seqs.split(",") if s],
+                      target=args.target, val_frac=args.val_frac, height=int(h), width=int(w),
+                      max_depth=float(meta["max_depth"]))
+    cal = calibrate_checkpoint(args.ckpt, cfg, args.out)
+    knots = ", ".join(f"{np.exp(x):.1f}->{np.exp(y):.1f} m" for x, y in zip(cal["log_pred"], cal["log_true"]))
+    print(f"calibration (prediction -> true median per range bin): {knots}\nfitted on {cal['fitted_on']}; wrote {args.out}")
     return 0
 
 
@@ -184,6 +202,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--height", type=int, default=352)
     q.add_argument("--width", type=int, default=704)
     q.set_defaults(func=_cmd_depth_info)
+    q = dsub.add_parser("calibrate", help="fit a range calibration of a checkpoint on its training frames")
+    q.add_argument("--ckpt", required=True, help="checkpoint to calibrate")
+    q.add_argument("--data", required=True, help="the training root (as given to dsnvo train)")
+    q.add_argument("--dataset", choices=["kitti-odometry", "synthetic"], default="kitti-odometry")
+    q.add_argument("--seqs", required=True, help="the training sequences (SEQ or SEQ@STEP, as given to dsnvo train)")
+    q.add_argument("--target", choices=["gt", "stereo", "auto"], default="auto")
+    q.add_argument("--val-frac", type=float, default=0.2, help="held-out fraction left out of the fit (as in training)")
+    q.add_argument("--out", required=True, help="calibrated checkpoint to write")
+    q.set_defaults(func=_cmd_depth_calibrate)
 
     p = sub.add_parser("depth-eval", help="depth metrics of a provider against ground-truth depth")
     p.add_argument("--data", required=True, help="KITTI Depth style folder, or a KITTI odometry/synthetic root")

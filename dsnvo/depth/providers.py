@@ -42,6 +42,8 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
+from .calibration import apply_range_calibration
+
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dsn_default.pt"
 PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "folder:DIR", "stereo", "gt", "none")
 #: the ``KIND`` part of ``KIND[:ARG]`` specs
@@ -415,6 +417,7 @@ class DSNProvider:
             f"DSN {self.meta['encoder']} (decoder {self.meta['decoder_width']}) from {self.checkpoint.name}, "
             f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
             + ("; per-pixel sigma from the uncertainty head" if self.has_sigma else "")
+            + ("; range calibration from its training frames" if self.meta.get("calibration") else "")
             + ("" if not self.meta.get("sparse_input") else
                f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
         ]
@@ -451,7 +454,7 @@ class DSNProvider:
         with self._torch.no_grad():
             out = self.model(x, self._sparse(frame), return_all=True)
         f = self.focal_factor(camera)
-        d = out["depth"][0, 0].float().cpu().numpy() * f
+        d = apply_range_calibration(out["depth"][0, 0].float().cpu().numpy(), self.meta.get("calibration")) * f
         h, w = frame.shape
         depth = sanitize_depth(_resize_depth(d, w, h))
         sigma = None
