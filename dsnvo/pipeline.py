@@ -120,8 +120,28 @@ def load_config(file: str | None = None, overrides: list[str] | None = None, ext
     return cfgmod.resolve(PipelineConfig, file, overrides, extra)
 
 
+#: ``--preset NAME``: a configuration layer between the defaults and the ``--config`` file.
+#: "paper": CNN-SVO as the paper ran it (rpg_svo's vo_kitti.yaml of yan99033/CNN-SVO: 30 px
+#: grid, 4 pyramid levels, 200 features, quality 50 / drop 150, keyframe distance 0.01,
+#: Shi-Tomasi score 30, 2 px thresholds, 10 iterations everywhere, BA over 5 core
+#: keyframes; CNN-SVO seed initialisation and convergence) and no depth priors in BA.
+PRESETS: dict[str, dict] = {
+    "paper": {
+        "frontend": {
+            "grid_size": 30, "n_pyr_levels": 4, "align_max_level": 3, "align_min_level": 2,
+            "max_features": 200, "quality_min_good": 50, "quality_max_drop_fts": 150, "quality_max_drop": 1.0,
+            "kf_min_dist": 0.01, "pose_outlier_px": 2.0, "align_max_iter": 10, "feature_align_max_iter": 10,
+            "structure_max_iter": 10, "reproject_n_keyframes": 20, "seed_rule": "cnn", "seed_cnn_divisor": 6.0,
+            "seed_convergence_rule": "cnn", "seed_convergence_cnn": 50.0, "weak_depth_points": False,
+            "weak_seed_convergence_rel": 0.0, "corner_score": "shi_tomasi", "corner_min_score": 30.0,
+        },
+        "backend": {"window": 5, "depth_priors": False, "ba": {"max_iterations": 10}},
+    },
+}
+
+
 def config_from_args(args) -> PipelineConfig:
-    """Defaults <- --config file <- explicit CLI flags <- --set overrides."""
+    """Defaults <- --preset <- --config file <- explicit CLI flags <- --set overrides."""
     extra: dict = {}
     if getattr(args, "data", None):
         extra.setdefault("data", {})["root"] = args.data
@@ -137,6 +157,16 @@ def config_from_args(args) -> PipelineConfig:
         extra.setdefault("run", {})["seed"] = args.seed
     if getattr(args, "quiet", False):
         extra.setdefault("run", {})["progress"] = False
+    preset = getattr(args, "preset", None)
+    if preset:
+        if preset not in PRESETS:
+            raise ConfigError(f"--preset: unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
+        data = cfgmod.merge({}, PRESETS[preset])
+        if getattr(args, "config", None):
+            data = cfgmod.merge(data, cfgmod.load_file(args.config))
+        data = cfgmod.merge(data, extra)
+        data = cfgmod.merge(data, cfgmod.parse_overrides(getattr(args, "set", None) or []))
+        return cfgmod.build(PipelineConfig, data)
     return load_config(getattr(args, "config", None), getattr(args, "set", None), extra)
 
 
@@ -295,11 +325,48 @@ def _truncate_lines(path: Path, n_lines: int) -> None:
             os.fsync(f.fileno())
 
 
+class _MemoDepth:
+    """Zero-argument callable: the provider's depth of one frame, computed (and unit-checked)
+    on the first call only; ``seconds`` is the time that took (0 when never called)."""
+
+    def __init__(self, provider, item, camera, check_units: bool):
+        self.provider, self.item, self.camera, self.check_units = provider, item, camera, check_units
+        self.seconds = 0.0
+        self._done = False
+        self._value = None
+
+    def __call__(self):
+        if self._done:
+            return self._value
+        from dsnvo.depth.providers import check_depth_units
+
+        t1 = time.perf_counter()
+        depth = self.provider.predict(self.item, self.camera)
+        item = self.item
+        if depth is not None:
+            if depth.shape != item.image.shape[:2]:
+                raise DepthError(f"depth provider {self.provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
+                                 f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
+            if self.check_units:
+                check_depth_units(depth, self.provider.name)
+        self.seconds = time.perf_counter() - t1
+        self._done, self._value = True, depth
+        return depth
+
+
+def _lazy_depth(provider, item, camera, cfg) -> _MemoDepth | None:
+    """None for the ``none`` provider (no depth source), else a memoising callable."""
+    if getattr(provider, "name", None) == "none":
+        return None
+    return _MemoDepth(provider, item, camera, cfg.depth.check_units)
+
+
 def _ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
     from dsnvo.backend.ba import full_ba, optimize
 
     window = 10**9 if full else cfg.backend.window
-    problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors)
+    # full BA: the active map only (retired keyframes would enter as free, barely observed poses)
+    problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors, retired=not full)
     if problem is None or problem.num_observations == 0:
         return None
     result = (full_ba if full else optimize)(problem, cfg.backend.ba)
@@ -316,7 +383,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                  resume: bool = False, command: str = "") -> dict:
     """Run one sequence end to end; returns the metrics dict (also in metrics.json)."""
     from dsnvo.data.kitti import DroppedFrame
-    from dsnvo.depth.providers import check_depth_units, make_provider
+    from dsnvo.depth.providers import make_provider
     from dsnvo.frontend.vo import SemiDirectVO
 
     _set_threads(cfg.run.threads)
@@ -324,6 +391,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     cv2.setRNGSeed(int(cfg.run.seed))
     np.random.seed(cfg.run.seed % 2**32)
+    # the run seed reaches the two-view initialisation's RANSAC (it reseeds OpenCV per attempt)
+    cfg = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, rng_seed=int(cfg.run.seed)))
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -368,6 +437,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
+    # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
+    lazy_ok = isinstance(vo, SemiDirectVO)
     writers = _Writers(run_dir, truncate_to=state.rows_written)
     notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
     ba_log: list[dict] = []
@@ -387,16 +458,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
             else:
-                t1 = time.perf_counter()
-                depth = provider.predict(item, camera)
-                if depth is not None:
-                    if depth.shape != item.image.shape[:2]:
-                        raise DepthError(f"depth provider {provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
-                                         f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
-                    if cfg.depth.check_units:
-                        check_depth_units(depth, provider.name)
-                t_depth = time.perf_counter() - t1
-                res = vo.process(item, depth)
+                lazy = _lazy_depth(provider, item, camera, cfg)
+                res = vo.process(item, lazy if lazy is not None and lazy_ok else
+                                 (None if lazy is None else lazy()))
+                t_depth = 0.0 if lazy is None else lazy.seconds
                 if res.is_keyframe:
                     state.n_keyframes += 1
                     if cfg.backend.enabled:
@@ -406,6 +471,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                         if info:
                             ba_log.append(info)
             t_front = float(sum(res.timings.values())) if res.timings else 0.0
+            if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
+                t_front = max(t_front - t_depth, 0.0)
             writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
                                                       res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
                                                       f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"])

@@ -299,7 +299,7 @@ class ClassicalVO:
         self.T_w_c = self.T_w_c @ self.velocity
         return self._result(index, timestamp, TrackStatus.DROPPED, 0, False, {})
 
-    def ba_problem(self, window: int = 10, depth_priors: bool = True):
+    def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True):
         return None
 
     def apply_ba(self, problem, result) -> None:  # pragma: no cover - no BA in the baseline

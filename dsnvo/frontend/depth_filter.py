@@ -21,8 +21,11 @@ Seed initialisation (:func:`init_seeds`), the point of dsnvo:
 * ``none`` — SVO's default: ``mu = 1 / median scene depth``,
   ``sigma = z_range / 6`` with ``z_range = 1 / minimum scene depth``.
 
-A seed *converges* when ``sigma < z_range / seed_convergence`` (SVO) or
-``sigma < seed_convergence_rel * mu``.
+Convergence (``seed_convergence_rule``): a seed started from a predicted depth
+converges as in CNN-SVO, ``sigma < z_range / seed_convergence_cnn`` (50) with
+``z_range = 1 / (0.5 * minimum scene depth)``; a seed without one (``none``, or
+an invalid pixel) as in SVO, ``sigma < z_range / seed_convergence`` (200) with
+``z_range = 1 / minimum scene depth``, or ``sigma < seed_convergence_rel * mu``.
 """
 
 from __future__ import annotations
@@ -72,6 +75,17 @@ def init_seeds(
     sigma2 = np.where(have, s_rho**2, sigma2)
     z_range = np.where(have, np.maximum(z_range, 1.5 * np.nan_to_num(rho)), z_range)
     return mu, sigma2, z_range
+
+
+def prior_sigma_from_range(d: np.ndarray, options: FrontendOptions) -> np.ndarray:
+    """One-sigma (metres) of a BA depth prior without a provider sigma: ``d / seed_cnn_divisor``
+    (CNN-SVO's mu/6 to first order), times ``max(1, d / ba_prior_range_ref)`` so that far
+    points, where learned depth is least reliable, weigh less (``ba_prior_range_ref`` 0: off)."""
+    d = np.asarray(d, float)
+    s = d / options.seed_cnn_divisor
+    if options.ba_prior_range_ref > 0:
+        s = s * np.maximum(1.0, d / options.ba_prior_range_ref)
+    return s
 
 
 def compute_tau(T_ref_cur: np.ndarray, f: np.ndarray, z: np.ndarray, px_error_angle: float) -> np.ndarray:
@@ -161,7 +175,8 @@ class ConvergedSeeds:
 class DepthFilter:
     """Seeds of the recent keyframes (struct of arrays), updated by every frame."""
 
-    _FIELDS = ("kf_id", "kf_seq", "uv", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma")
+    _FIELDS = ("kf_id", "kf_seq", "uv", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma",
+               "conv_div", "conv_rel")
 
     def __init__(self, camera: PinholeCamera, options: FrontendOptions):
         self.camera = camera
@@ -184,6 +199,8 @@ class DepthFilter:
         self.n_upd = np.zeros(0, np.int64)
         self.prior_depth = np.zeros(0)
         self.prior_sigma = np.zeros(0)
+        self.conv_div = np.zeros(0)  #: per seed: converged when sigma < z_range / conv_div ...
+        self.conv_rel = np.zeros(0)  #: ... or sigma < conv_rel * mu
 
     def __len__(self) -> int:
         return len(self.mu)
@@ -213,10 +230,15 @@ class DepthFilter:
         s_pred = None if sigma_z is None else np.asarray(sigma_z, float) * norm
         mu, s2, zr = init_seeds(r_pred, s_pred, rule, depth_median * float(np.median(norm)), depth_min, divisor)
         pd = np.full(n, np.nan) if depth_z is None or not is_prediction else np.asarray(depth_z, float)
+        # convergence rule per seed: CNN-SVO's for seeds started from a predicted depth
+        cnn = np.isfinite(pd) & (pd > 0) & (rule != "none") & (self.o.seed_convergence_rule == "cnn")
+        zr = np.where(cnn, np.maximum(2.0 / max(depth_min, 1e-6), zr), zr)
+        conv_div = np.where(cnn, self.o.seed_convergence_cnn, self.o.seed_convergence)
+        conv_rel = np.where(cnn, 0.0, self.o.seed_convergence_rel)
         if depth_z is None or not is_prediction:
             ps = np.full(n, np.nan)
         else:
-            ps = pd / self.o.seed_cnn_divisor  # sigma_rho = mu/6  ->  sigma_d ~ d/6 to first order
+            ps = prior_sigma_from_range(pd, self.o)  # sigma_rho = mu/6 -> sigma_d ~ d/6, range-weighted
             if rule == "provider" and sigma_z is not None:
                 sz = np.asarray(sigma_z, float)
                 ps = np.where(np.isfinite(sz) & (sz > 0), sz, ps)
@@ -233,6 +255,8 @@ class DepthFilter:
             n_upd=np.zeros(n, np.int64),
             prior_depth=pd,
             prior_sigma=ps,
+            conv_div=conv_div,
+            conv_rel=conv_rel,
         )
         for name in self._FIELDS:
             setattr(self, name, np.concatenate([getattr(self, name), add[name]]))
@@ -251,7 +275,8 @@ class DepthFilter:
         keyframes : id -> Keyframe (for the reference images and poses).
         only_kf : update only the seeds of this keyframe (backward filtering).
         skip_kf : do not update the seeds of this keyframe (the frame itself).
-        rel : relative convergence threshold to use instead of ``seed_convergence_rel``.
+        rel : relative convergence threshold applied to every seed in addition to its own
+            rule (relaxation while tracking is weak; None or 0: none).
         """
         o = self.o
         T_c_w = inv_T(T_w_c)
@@ -309,8 +334,11 @@ class DepthFilter:
                     self.stats["updated"] += len(gi)
         # bad seeds: inlier ratio collapsed or invalid inverse depth
         bad = ~np.isfinite(self.mu) | (self.mu <= 0) | (self.a / (self.a + self.b) < 0.15)
-        rel = o.seed_convergence_rel if rel is None else rel
-        conv = ~bad & converged(self.sigma2, self.z_range, o.seed_convergence, self.mu, rel) & (self.n_upd > 0)
+        s = np.sqrt(self.sigma2)
+        conv = (s < self.z_range / self.conv_div) | (s < self.conv_rel * self.mu)
+        if rel:
+            conv |= s < rel * self.mu
+        conv &= ~bad & (self.n_upd > 0)
         out = ConvergedSeeds(
             self.kf_id[conv],
             self.uv[conv],

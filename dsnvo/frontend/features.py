@@ -62,3 +62,86 @@ def detect_features(
     if max_features is not None:
         sel = sel[:max_features]
     return uv[sel], score[sel]
+
+
+def shi_tomasi_map(image: np.ndarray, half: int = 4) -> np.ndarray:
+    """(H, W) float32 Shi-Tomasi score of every pixel: the smaller eigenvalue of the gradient
+    structure tensor over the ``2 half`` x ``2 half`` box starting ``half`` px up-left of the pixel,
+    with central-difference gradients, normalised by twice the box area (the scale of SVO's
+    ``shiTomasiScore``: thresholds 20-30 on 8-bit images). Zero within ``half + 1`` px of the border."""
+    img = np.asarray(image, np.float32)
+    h, w = img.shape
+    dx = np.zeros_like(img)
+    dy = np.zeros_like(img)
+    dx[:, 1:-1] = img[:, 2:] - img[:, :-2]
+    dy[1:-1, :] = img[2:, :] - img[:-2, :]
+    k = 2 * half
+    box = dict(ksize=(k, k), anchor=(half, half), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    norm = 1.0 / (2.0 * k * k)
+    a = cv2.boxFilter(dx * dx, -1, **box) * norm
+    c = cv2.boxFilter(dy * dy, -1, **box) * norm
+    b = cv2.boxFilter(dx * dy, -1, **box) * norm
+    score = 0.5 * (a + c - np.sqrt(np.maximum((a - c) ** 2 + 4.0 * b * b, 0.0)))
+    m = half + 1
+    score[:m, :] = 0.0
+    score[-m:, :] = 0.0
+    score[:, :m] = 0.0
+    score[:, -m:] = 0.0
+    return score
+
+
+def detect_corners(pyr, options, occupied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """New features for a keyframe / map, as configured by ``options`` (a FrontendOptions).
+
+    ``corner_score = "shi_tomasi"`` (default, SVO ``FastDetector``): FAST corners on each of the
+    ``corner_n_levels`` finest pyramid levels, scored by their Shi-Tomasi score at their level;
+    per grid cell (level-0 ``grid_size`` px, cells holding an ``occupied`` feature excluded) the
+    best-scoring corner is kept if its score exceeds ``corner_min_score``, so edge-like corners
+    (small second eigenvalue: lane markings, façade edges) are rejected. ``"fast"``: the
+    strongest FAST-9 response per cell on level 0 (:func:`detect_features`).
+    ``pyr`` is a pyramid (list, level 0 first) or a level-0 image.
+    Returns (uv (M, 2) level-0 pixels, score (M,)), strongest first.
+    """
+    o = options
+    if not isinstance(pyr, (list, tuple)):
+        pyr = [np.asarray(pyr, np.float32)]
+    if o.corner_score == "fast":
+        return detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
+    if len(pyr) < o.corner_n_levels:
+        from .pyramid import build_pyramid
+
+        pyr = build_pyramid(pyr[0], o.corner_n_levels)
+    h, w = np.asarray(pyr[0]).shape
+    border = o.feature_patch_size
+    uv_all, sc_all = [], []
+    for L in range(o.corner_n_levels):
+        img = np.asarray(pyr[L])
+        img8 = img if img.dtype == np.uint8 else np.clip(img, 0, 255).astype(np.uint8)
+        det = cv2.FastFeatureDetector_create(threshold=int(o.fast_threshold), nonmaxSuppression=True)
+        kps = det.detect(img8, None)
+        if not kps:
+            continue
+        xy = np.rint(np.array([k.pt for k in kps], dtype=np.float64)).astype(np.int64)
+        st = shi_tomasi_map(img)
+        score = st[xy[:, 1], xy[:, 0]].astype(np.float64)
+        uv = xy.astype(np.float64) * (2**L)
+        keep = (uv[:, 0] >= border) & (uv[:, 1] >= border) & (uv[:, 0] < w - border) & (uv[:, 1] < h - border)
+        uv_all.append(uv[keep])
+        sc_all.append(score[keep])
+    if not uv_all:
+        return np.zeros((0, 2)), np.zeros(0)
+    uv = np.concatenate(uv_all)
+    score = np.concatenate(sc_all)
+    cells = cell_index(uv, w, h, o.grid_size)
+    if occupied is not None and len(occupied):
+        occ = np.unique(cell_index(np.asarray(occupied, float), w, h, o.grid_size))
+        free = ~np.isin(cells, occ)
+        uv, score, cells = uv[free], score[free], cells[free]
+    order = np.lexsort((-score, cells))
+    cells_sorted = cells[order]
+    first = np.ones(len(order), bool)
+    first[1:] = cells_sorted[1:] != cells_sorted[:-1]
+    sel = order[first]
+    sel = sel[score[sel] > o.corner_min_score]
+    sel = sel[np.argsort(-score[sel], kind="stable")]
+    return uv[sel], score[sel]

@@ -8,8 +8,8 @@
   KLT until their median disparity exceeds a threshold, then the relative pose
   comes from the essential matrix (or a homography when the scene is planar or
   the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
-  and the map is scaled to a median depth of 1 (arbitrary scale). RANSAC is
-  made reproducible with ``cv2.setRNGSeed``.
+  and the map is scaled to a median depth of 1 (arbitrary scale). RANSAC's
+  random generator state is ``rng_seed`` (the run seed): reproducible per seed.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.types import DepthMap
 
-from .features import detect_features
+from .features import detect_corners, detect_features
 from .options import FrontendOptions
 
 
@@ -46,9 +46,9 @@ def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarr
     return z, s
 
 
-def init_from_depth(image: np.ndarray, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
-    """Corners with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
-    uv, _ = detect_features(image, options.grid_size, options.fast_threshold, border=options.feature_patch_size)
+def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
+    """Corners (``image``: level-0 image or pyramid) with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
+    uv, _ = detect_corners(image, options)
     if len(uv) == 0:
         return uv, np.zeros(0), None
     d, s = sample_depth(depth, uv, options.depth_sample_radius)
@@ -127,11 +127,24 @@ class TwoViewInitializer:
         return self._solve()
 
     def _solve(self) -> TwoViewResult | None:
-        cv2.setRNGSeed(int(self.o.rng_seed))
         K = self.camera.K
-        E, mask = cv2.findEssentialMat(
-            self.uv0, self.uv_cur, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh
-        )
+        # Plain RANSAC (uniform sampling, inlier count, no local optimisation) whose random
+        # generator state is the run seed: cv2.setRNGSeed does not reach OpenCV 5's RANSAC,
+        # so without this every seed gave the same initialisation.
+        p = cv2.UsacParams()
+        p.randomGeneratorState = int(self.o.rng_seed) % 2**31
+        p.threshold = float(self.o.init_ransac_thresh)
+        p.confidence = 0.999
+        p.maxIterations = 1000
+        p.sampler = cv2.SAMPLING_UNIFORM
+        p.score = cv2.SCORE_METHOD_RANSAC
+        p.loMethod = cv2.LOCAL_OPTIM_NULL
+        p.final_polisher = cv2.NONE_POLISHER
+        no_dist = np.zeros((1, 5))
+        try:
+            E, mask = cv2.findEssentialMat(self.uv0, self.uv_cur, K, K, no_dist, no_dist, params=p)
+        except cv2.error:
+            return None
         if E is None or E.shape != (3, 3):
             return None
         n_in, R, t, mask2 = cv2.recoverPose(E, self.uv0, self.uv_cur, K, mask=mask.copy())

@@ -25,10 +25,16 @@ _HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO:
 def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray, p_ref: np.ndarray) -> np.ndarray:
     """(N, 2, 2) ``A_cur_ref`` mapping level-0 pixel offsets in the reference to the current view.
 
-    The patch is assumed fronto-parallel at the point's z-depth ``p_ref[:, 2]``.
+    The warp is centred on the reference *observation*: the point is taken at
+    its range ``|p_ref|`` along the bearing of ``ref_uv`` (SVO
+    ``getWarpMatrixAffine`` with ``f_ref * depth_ref``), so a point that
+    structure refinement or BA moved off its observation ray does not skew the
+    warp; the patch is fronto-parallel at that point's z-depth.
     """
-    z = p_ref[:, 2]
-    p0 = p_ref
+    f = camera.bearing(ref_uv)
+    f = f / np.linalg.norm(f, axis=1, keepdims=True)
+    p0 = f * np.linalg.norm(p_ref, axis=1)[:, None]
+    z = p0[:, 2]
     pu = camera.backproject(ref_uv + np.array([_HALF, 0.0]), z)
     pv = camera.backproject(ref_uv + np.array([0.0, _HALF]), z)
     c0 = camera.project(transform(T_cur_ref, p0))

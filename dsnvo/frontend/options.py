@@ -14,6 +14,7 @@ from dsnvo.core.errors import ConfigError
 
 SEED_RULES = ("cnn", "provider", "none")
 ROBUST_KERNELS = ("tukey", "huber")
+BA_PRIOR_MODES = ("keyframe", "point", "off")
 
 
 @dataclass
@@ -67,8 +68,17 @@ class FrontendOptions:
     kf_min_tracked : ... or when fewer features than this are tracked.
     kf_window : active keyframes kept in the map (older ones and their points
         are retired), so the cost per frame stays flat on long runs.
-    fast_threshold : FAST-9 intensity threshold (grey levels); corners are
-        detected on level 0 and the strongest response per grid cell is kept.
+    fast_threshold : FAST-9 intensity threshold (grey levels).
+    corner_score : how new features are chosen per grid cell: "fast" (default:
+        the strongest FAST response on level 0) or "shi_tomasi" (SVO: FAST
+        corners on the ``corner_n_levels`` finest pyramid levels, the best
+        Shi-Tomasi score per cell, kept above ``corner_min_score``; rejects
+        edge-like corners along which 2-D alignment slides; used by ``--preset
+        paper``). Not the default because it measured worse here (FE_RESULTS.md:
+        KITTI 06 stereo 0.025 -> 0.058 m, 07 none 0.170 -> 0.329 m).
+    corner_n_levels : pyramid levels searched for corners ("shi_tomasi").
+    corner_min_score : Shi-Tomasi threshold (SVO ``triang_min_corner_score``: 20;
+        CNN-SVO's vo_kitti.yaml: 30), grey levels squared scale of SVO.
 
     Depth filter (Vogiatzis & Hernandez 2011 as in SVO; CNN-SVO seeds)
     ------------------------------------------------------------------
@@ -86,7 +96,15 @@ class FrontendOptions:
         default prior) at corners where it is invalid (sky, no stereo match);
         off by default: their long epipolar searches cost time and rarely converge.
     seed_a0, seed_b0 : initial Beta parameters (inlier / outlier evidence).
-    seed_convergence : a seed converges when sigma_rho < z_range / this (SVO: 200) ...
+    seed_convergence_rule : "cnn" (default) or "svo". With "cnn", seeds started
+        from a predicted depth (rules "cnn"/"provider") converge as in CNN-SVO:
+        sigma_rho < z_range / ``seed_convergence_cnn`` with z_range = 1 / (0.5 *
+        minimum scene depth) (CNN-SVO's ``addKeyframe(..., 0.5 * depth_min)``);
+        seeds without a predicted depth (``--depth none``, invalid pixels) always
+        use SVO's rule below. "svo" applies SVO's rule to every seed.
+    seed_convergence_cnn : divisor of the CNN-SVO rule (CNN-SVO: 50).
+    seed_convergence : SVO's rule: a seed converges when sigma_rho < z_range /
+        this (SVO: 200), z_range = 1 / minimum scene depth ...
     seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
         uncertainty; SVO's absolute rule alone is too strict for the short
         baselines of forward motion, where near points rarely reach it).
@@ -105,9 +123,11 @@ class FrontendOptions:
     seed_epi_step : step along the epipolar segment (px at the search level).
     weak_depth_points : on a keyframe taken while tracking is WEAK and depth is
         given, new corners with valid depth become map points at once (as at
-        initialisation) instead of seeds, so the map recovers before it is lost.
+        initialisation) instead of seeds. Off by default: CNN-SVO puts
+        unfiltered network depths into the map only at (re)initialisation.
     weak_seed_convergence_rel : relative convergence threshold used instead
-        of ``seed_convergence_rel`` while tracking is WEAK.
+        of ``seed_convergence_rel`` while tracking is WEAK (0 = no relaxation,
+        the default).
     n_backward_keyframes : a new keyframe's seeds are also updated from this
         many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
     seed_max_per_frame : at most this many seeds are updated per frame.
@@ -116,8 +136,10 @@ class FrontendOptions:
     -----------------------------
     quality_min_good : at least this many inliers for GOOD.
     quality_min_tracked : fewer inliers than this is LOST.
-    quality_max_drop : relative drop of inliers from the previous frame above
-        which the frame is WEAK.
+    quality_max_drop_fts : a frame is WEAK when it tracks more than this many
+        features fewer than the previous frame (CNN-SVO ``quality_max_drop_fts``: 150) ...
+    quality_max_drop : ... or when the relative drop of inliers from the
+        previous frame exceeds this (1 = off, the default; dsnvo used 0.6).
     reloc_n_keyframes : relocalisation tries this many recent keyframes.
     reloc_max_frames : the map is kept (the frames are LOST, the pose coasts at
         constant velocity) for at most this many consecutive failed frames
@@ -134,7 +156,22 @@ class FrontendOptions:
     init_ransac_thresh : RANSAC threshold of the essential matrix (px).
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
-    rng_seed : seed of OpenCV's RANSAC (cv2.setRNGSeed): runs are reproducible.
+    rng_seed : seed of OpenCV's RANSAC (cv2.setRNGSeed) of the two-view
+        initialisation; the pipeline sets it from ``run.seed`` (a value in a
+        config file is overridden by the run seed), so runs with different
+        seeds differ and runs with the same seed are identical.
+
+    Depth priors of bundle adjustment (built by ``SemiDirectVO.ba_problem``)
+    -------------------------------------------------------------------------
+    ba_prior_mode : "keyframe" (default): the per-point priors of one keyframe
+        together carry the information of ONE scale prior: each sigma is
+        inflated by sqrt(number of priors of that keyframe), since network
+        errors are spatially correlated and converged seeds already contain
+        the prior (no double counting); "point": independent per-point priors
+        (dsnvo before issue 12); "off": none.
+    ba_prior_range_ref : metres; without a provider sigma, a prior's sigma is
+        d / seed_cnn_divisor * max(1, d / this), so far points (where networks
+        are biased short) weigh less (0 disables the range weighting).
     """
 
     # pyramid / sparse alignment
@@ -165,6 +202,9 @@ class FrontendOptions:
     kf_min_tracked: int = 50
     kf_window: int = 10
     fast_threshold: int = 15
+    corner_score: str = "fast"
+    corner_n_levels: int = 3
+    corner_min_score: float = 20.0
     # depth filter
     seed_rule: str = "cnn"
     seed_cnn_divisor: float = 6.0
@@ -173,6 +213,8 @@ class FrontendOptions:
     seeds_without_depth: bool = False
     seed_a0: float = 10.0
     seed_b0: float = 10.0
+    seed_convergence_rule: str = "cnn"
+    seed_convergence_cnn: float = 50.0
     seed_convergence: float = 200.0
     seed_convergence_rel: float = 0.03
     depth_sample_radius: int = 0
@@ -184,13 +226,14 @@ class FrontendOptions:
     seed_max_epi_length: float = 200.0
     seed_epi_step: float = 0.7
     n_backward_keyframes: int = 2
-    weak_depth_points: bool = True
-    weak_seed_convergence_rel: float = 0.08
+    weak_depth_points: bool = False
+    weak_seed_convergence_rel: float = 0.0
     seed_max_per_frame: int = 400
     # quality / recovery
     quality_min_good: int = 50
     quality_min_tracked: int = 20
-    quality_max_drop: float = 0.6
+    quality_max_drop_fts: int = 150
+    quality_max_drop: float = 1.0
     reloc_n_keyframes: int = 3
     reloc_max_frames: int = 3
     mono_standby_init: bool = True
@@ -200,6 +243,9 @@ class FrontendOptions:
     init_ransac_thresh: float = 1.0
     init_max_frames: int = 30
     rng_seed: int = 0
+    # bundle-adjustment depth priors
+    ba_prior_mode: str = "keyframe"
+    ba_prior_range_ref: float = 20.0
 
     def __post_init__(self):
         self.validate()
@@ -219,6 +265,14 @@ class FrontendOptions:
             raise ConfigError("frontend.feature_patch_size must be even and >= 4")
         if self.seed_rule not in SEED_RULES:
             raise ConfigError(f"frontend.seed_rule must be one of {SEED_RULES}, got {self.seed_rule!r}")
+        if self.seed_convergence_rule not in ("cnn", "svo"):
+            raise ConfigError(f"frontend.seed_convergence_rule must be 'cnn' or 'svo', got {self.seed_convergence_rule!r}")
+        if self.corner_score not in ("shi_tomasi", "fast"):
+            raise ConfigError(f"frontend.corner_score must be 'shi_tomasi' or 'fast', got {self.corner_score!r}")
+        if not (1 <= self.corner_n_levels <= self.n_pyr_levels):
+            raise ConfigError("frontend.corner_n_levels must be in [1, n_pyr_levels]")
+        if self.ba_prior_mode not in BA_PRIOR_MODES:
+            raise ConfigError(f"frontend.ba_prior_mode must be one of {BA_PRIOR_MODES}, got {self.ba_prior_mode!r}")
         if self.robust_kernel not in ROBUST_KERNELS:
             raise ConfigError(f"frontend.robust_kernel must be one of {ROBUST_KERNELS}, got {self.robust_kernel!r}")
         for name in ("grid_size", "max_features", "kf_window", "align_max_iter", "pose_max_iter"):

@@ -28,8 +28,8 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import DataError
 from dsnvo.core.types import DepthMap, Frame, TrackStatus
 
-from .depth_filter import DepthFilter
-from .features import detect_features
+from .depth_filter import DepthFilter, prior_sigma_from_range
+from .features import detect_corners, detect_features
 from .initializer import TwoViewInitializer, init_from_depth, sample_depth
 from .map import DepthPrior, Keyframe, Map, inv_T, rigid, transform
 from .options import FrontendOptions
@@ -58,6 +58,36 @@ class FrameResult:
     n_tracked: int
     is_keyframe: bool
     timings: dict[str, float] = field(default_factory=dict)
+
+
+class _LazyDepth:
+    """The depth of one frame, computed on first use (``process`` may be given a callable).
+
+    The front end asks for the depth only where it consumes it: a new keyframe's
+    seeds (and their BA depth priors), a new map, the initialisation. Whether a
+    depth source exists at all (``depth is None`` or not) decides the mode
+    (monocular standby initialisation, new maps from depth) without computing it.
+    """
+
+    __slots__ = ("_src", "_value", "_done", "_shape", "_index")
+
+    def __init__(self, src, shape, index):
+        self._src, self._shape, self._index = src, shape, index
+        self._done = not callable(src)
+        self._value = None if callable(src) else src
+
+    def get(self) -> DepthMap | None:
+        if not self._done:
+            self._value = self._src()
+            self._done = True
+        d = self._value
+        if d is not None and d.shape != self._shape:
+            raise DataError(f"frame {self._index}: depth shape {d.shape} does not match the image {self._shape}")
+        return d
+
+
+def _resolve(depth) -> DepthMap | None:
+    return depth.get() if isinstance(depth, _LazyDepth) else depth
 
 
 @dataclass
@@ -98,16 +128,24 @@ class SemiDirectVO:
         self._old_kf_poses: dict[int, np.ndarray] = {}
 
     # ---------------------------------------------------------------- public API
-    def process(self, frame: Frame, depth: DepthMap | None) -> FrameResult:
-        """Track one frame (SVO processFrame) and update the map; never raises on tracking failure."""
+    def process(self, frame: Frame, depth) -> FrameResult:
+        """Track one frame (SVO processFrame) and update the map; never raises on tracking failure.
+
+        depth : a :class:`DepthMap`, None (no depth source), or a zero-argument callable
+            returning ``DepthMap | None``, called at most once and only where the depth is
+            consumed (keyframe seeds, new maps, initialisation); the result is the same as
+            passing its value directly.
+        """
         img = np.asarray(frame.image)
         if img.ndim != 2 or img.shape != (self.camera.height, self.camera.width):
             raise DataError(
                 f"frame {frame.index}: image shape {img.shape} does not match the camera "
                 f"({self.camera.height}, {self.camera.width})"
             )
-        if depth is not None and depth.shape != img.shape:
-            raise DataError(f"frame {frame.index}: depth shape {depth.shape} does not match the image {img.shape}")
+        if depth is not None:
+            depth = _LazyDepth(depth, img.shape, frame.index)
+            if not callable(depth._src):
+                depth.get()  # a given map is checked at once
         tm: dict[str, float] = {}
         t = time.perf_counter()
         pyr = build_pyramid(img, self.o.n_pyr_levels)
@@ -151,7 +189,11 @@ class SemiDirectVO:
         if keep.sum() < 6:
             return None
         pts = self.map.positions(ref_pid[keep])
-        p_ref = transform(inv_T(ref_T_w_c), pts)
+        # SVO: the reference point is ``f_ref * range`` along the observed pixel's bearing, so a
+        # point refined off that ray does not bias the photometric residual's geometry
+        r = np.linalg.norm(transform(inv_T(ref_T_w_c), pts), axis=1)
+        f = self.camera.bearing(ref_uv[keep])
+        p_ref = f * (r / np.linalg.norm(f, axis=1))[:, None]
         T_cur_ref0 = inv_T(T_w_init) @ ref_T_w_c
         al = sparse_align(ref_pyr, pyr, self.camera, ref_uv[keep], p_ref, T_cur_ref0, self.o)
         if al.n_used < 6 or not np.all(np.isfinite(al.T_cur_ref)):
@@ -191,7 +233,11 @@ class SemiDirectVO:
                 return self._start_new_map(frame, pyr, depth, T_pred, tm)
             T_opt, n_inl, status = T_rel, int(pr.inliers.sum()), TrackStatus.RELOCALIZED
         else:
-            if n_inl < o.quality_min_good or n_inl < (1.0 - o.quality_max_drop) * self.n_last_inliers:
+            # SVO / CNN-SVO setTrackingQuality: too few features, or an absolute drop of more
+            # than quality_max_drop_fts from the previous frame (optionally a relative drop)
+            drop = min(self.n_last_inliers, o.max_features) - n_inl
+            if (n_inl < o.quality_min_good or drop > o.quality_max_drop_fts
+                    or n_inl < (1.0 - o.quality_max_drop) * self.n_last_inliers):
                 status = TrackStatus.WEAK
         T_w_cur = T_opt
         self._n_failed = 0
@@ -337,6 +383,8 @@ class SemiDirectVO:
                       status: TrackStatus = TrackStatus.GOOD) -> Keyframe:
         """New keyframe: observations of the tracked points, seeds at new corners, backward filtering."""
         o = self.o
+        depth = _resolve(depth)
+        direct = direct and depth is not None
         d_med, d_min = self._scene_depth(T_w_c, pid)
         kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
         # the previous frames' seeds see this frame too
@@ -356,21 +404,21 @@ class SemiDirectVO:
         return kf
 
     def _seed_rel(self, status) -> float:
-        """Relative convergence threshold: relaxed while tracking is weak (the map must grow)."""
+        """Extra relative convergence threshold while tracking is weak (0 = none, the default)."""
         if status is not None and status != TrackStatus.GOOD:
-            return max(self.o.seed_convergence_rel, self.o.weak_seed_convergence_rel)
-        return self.o.seed_convergence_rel
+            return self.o.weak_seed_convergence_rel
+        return 0.0
 
     def _depth_sigma(self, d, s):
         o = self.o
         if s is not None and o.seed_rule == "provider":
-            return np.where(np.isfinite(s) & (s > 0), s, d / o.seed_cnn_divisor)
-        return d / o.seed_cnn_divisor
+            return np.where(np.isfinite(s) & (s > 0), s, prior_sigma_from_range(d, o))
+        return prior_sigma_from_range(d, o)
 
     def _add_depth_points(self, kf: Keyframe, pyr, depth, occupied_uv) -> list[int]:
         """Corners of free cells with valid depth become map points of ``kf`` at once."""
         o = self.o
-        uv, _ = detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied_uv, border=o.feature_patch_size)
+        uv, _ = detect_corners(pyr, o, occupied=occupied_uv)
         if len(uv) == 0:
             return []
         d, s = sample_depth(depth, uv, o.depth_sample_radius)
@@ -389,7 +437,7 @@ class SemiDirectVO:
         """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,
         optionally narrowed to the depth of the nearest tracked features (``none_seed_neighbours``)."""
         o = self.o
-        uv_new, _ = detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied_uv, border=o.feature_patch_size)
+        uv_new, _ = detect_corners(pyr, o, occupied=occupied_uv)
         if len(uv_new) == 0:
             return
         if depth is not None:
@@ -439,7 +487,10 @@ class SemiDirectVO:
     def _map_from_depth(self, index, T_w_c, pyr, depth) -> int:
         """Metric map at this frame from the depth; returns the number of points (0 = failed)."""
         o = self.o
-        uv, d, s = init_from_depth(pyr[0], depth, self.camera, o)
+        depth = _resolve(depth)
+        if depth is None:
+            return 0
+        uv, d, s = init_from_depth(pyr, depth, self.camera, o)
         if len(uv) < o.quality_min_good:
             return 0
         d_med, d_min = float(np.median(d)), float(np.min(d))
@@ -564,66 +615,91 @@ class SemiDirectVO:
         return T_w1, len(pids)
 
     # ---------------------------------------------------------------- back-end interface
-    def ba_problem(self, window: int = 10, depth_priors: bool = True) -> BAProblem | None:
-        """The last ``window`` keyframes, their points (>= 2 observations or fixed) and observations.
+    def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True) -> BAProblem | None:
+        """The local-BA window (:func:`dsnvo.backend.window.window_problem`) of the current map.
 
-        The 2 oldest keyframes of the window are fixed (gauge); points also seen
-        by keyframes outside the window are fixed. Depth priors: each point's
-        predicted z-depth in its first keyframe with its sigma (provider sigma or
-        d / 6, the CNN-SVO rule propagated to depth).
+        The whole-map problem holds every active keyframe, every keyframe that left the
+        active window (``retired``) as a *fixed* camera, and every active point with at
+        least two keyframe observations (points are never fixed). The window is the newest
+        ``window`` keyframes, their points with all observations, and the older keyframes
+        seeing those points as fixed cameras (CNN-SVO / SVO ``localBA``: neighbour keyframes
+        fixed, points free). The gauge is left to ``BAOptions.n_gauge_kfs`` (the oldest
+        keyframes of the window problem, i.e. the fixed neighbours when there are any).
+        ``retired=False`` leaves the retired keyframes out (full BA of the active map).
+        Depth priors (``ba_prior_mode``): each point's predicted z-depth in its first keyframe
+        with its sigma (provider sigma, else range-weighted d / 6); in "keyframe" mode the
+        sigmas of one keyframe's priors are inflated by sqrt(their number), so together they
+        are one scale prior of that keyframe.
         """
-        kfs = list(self.map.keyframes.values())[-max(int(window), 2):]
+        from dsnvo.backend.window import window_problem
+
+        kfs = list(self.map.keyframes.values())
         if len(kfs) < 2:
             return None
-        kidx = {k.id: i for i, k in enumerate(kfs)}
-        pids = sorted(set().union(*[k.point_ids for k in kfs]))
-        point_ids, points, fixed = [], [], []
+        kf_ids = [k.id for k in kfs]
+        kf_poses = [k.T_w_c for k in kfs]
+        kf_fixed = [False] * len(kfs)
+        kidx = {k: i for i, k in enumerate(kf_ids)}
+        if retired:
+            for k, T in self.map.retired_kfs.items():
+                kidx[k] = len(kf_ids)
+                kf_ids.append(k)
+                kf_poses.append(T)
+                kf_fixed.append(True)
+        point_ids, points = [], []
         obs_kf, obs_pt, obs_uv, obs_lev = [], [], [], []
         pri_pt, pri_kf, pri_d, pri_s = [], [], [], []
-        for pid in pids:
-            p = self.map.points.get(pid)
-            if p is None:
-                continue
-            inside = [k for k in p.obs if k in kidx]
-            outside = len(p.obs) > len(inside)
-            if not inside or (len(inside) < 2 and not outside):
+        use_priors = depth_priors and self.o.ba_prior_mode != "off"
+        for pid in sorted(self.map.points):
+            p = self.map.points[pid]
+            seen = [k for k in p.obs if k in kidx]
+            if len(seen) < 2:
                 continue
             j = len(point_ids)
             point_ids.append(pid)
             points.append(p.pos)
-            fixed.append(outside)
-            for k in inside:
+            for k in seen:
                 u, l = p.obs[k]
                 obs_kf.append(kidx[k])
                 obs_pt.append(j)
                 obs_uv.append(u)
                 obs_lev.append(l)
-            if depth_priors and p.prior is not None and p.prior.kf_id in kidx:
+            if use_priors and p.prior is not None and p.prior.kf_id in kidx:
                 pri_pt.append(j)
                 pri_kf.append(kidx[p.prior.kf_id])
                 pri_d.append(p.prior.depth)
                 pri_s.append(p.prior.sigma)
         if not point_ids:
             return None
-        kf_fixed = np.zeros(len(kfs), bool)
-        kf_fixed[: min(2, len(kfs) - 1)] = True
-        return BAProblem(
+        pri_s = np.array(pri_s, float)
+        if self.o.ba_prior_mode == "keyframe" and len(pri_s):
+            # one keyframe's priors together weigh as one scale prior: network errors are
+            # correlated across the image, and converged seeds already contain the prior
+            k_of = np.array(pri_kf, np.int64)
+            n_k = np.bincount(k_of, minlength=len(kf_ids))
+            pri_s = pri_s * np.sqrt(n_k[k_of])
+        order = np.argsort(np.array(kf_ids), kind="stable")  # keyframes oldest first
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
+        full = BAProblem(
             camera=self.camera,
-            kf_ids=np.array([k.id for k in kfs]),
-            kf_poses=np.stack([k.T_w_c for k in kfs]),
-            kf_fixed=kf_fixed,
+            kf_ids=np.array(kf_ids)[order],
+            kf_poses=np.stack(kf_poses)[order],
+            kf_fixed=np.array(kf_fixed, bool)[order],
             point_ids=np.array(point_ids),
             points=np.array(points),
-            point_fixed=np.array(fixed),
-            obs_kf=np.array(obs_kf),
+            point_fixed=np.zeros(len(point_ids), bool),
+            obs_kf=rank[np.array(obs_kf)],
             obs_point=np.array(obs_pt),
             obs_uv=np.array(obs_uv).reshape(-1, 2),
             obs_level=np.array(obs_lev),
-            prior_point=np.array(pri_pt),
-            prior_kf=np.array(pri_kf),
+            prior_point=np.array(pri_pt, np.int64),
+            prior_kf=rank[np.array(pri_kf, np.int64)] if pri_kf else np.zeros(0, np.int64),
             prior_depth=np.array(pri_d),
-            prior_sigma=np.array(pri_s),
+            prior_sigma=pri_s,
         )
+        n_win = min(max(int(window), 2), int((~full.kf_fixed).sum()))
+        return window_problem(full, n_win).problem
 
     def apply_ba(self, problem: BAProblem, result: BAResult) -> None:
         """Write refined keyframe poses and points back; drop rejected observations / points;

@@ -120,8 +120,13 @@ def test_ba_problem_roundtrip(street):
     vo, results = run(street, True, n=40)
     prob = vo.ba_problem(window=6, depth_priors=True)
     assert prob is not None
-    assert prob.num_keyframes == 6 and prob.kf_fixed[:2].all() and not prob.kf_fixed[2:].any()
-    assert prob.num_points > 50 and prob.num_observations >= 2 * prob.num_points - prob.point_fixed.sum()
+    # the 6 newest keyframes are free; older keyframes that see their points come in as fixed
+    # cameras (oldest first); points are never fixed (CNN-SVO localBA)
+    n_fixed = int(prob.kf_fixed.sum())
+    assert prob.num_keyframes == 6 + n_fixed and prob.kf_fixed[:n_fixed].all() and not prob.kf_fixed[n_fixed:].any()
+    assert np.all(np.diff(prob.kf_ids) > 0)
+    assert not prob.point_fixed.any()
+    assert prob.num_points > 50 and prob.num_observations >= 2 * prob.num_points
     assert len(prob.prior_point) > 0 and np.all(prob.prior_sigma > 0)
     # observations reproject close to their pixels (the map is consistent)
     cam = prob.camera
@@ -244,3 +249,51 @@ def test_depth_prior_seeds_converge_more(street):
           f"GOOD frames cnn {good['cnn']} / none {good['none']}")
     assert counts["cnn"] > 3 * max(counts["none"], 1)
     assert good["cnn"] >= good["none"]
+
+
+def test_ba_retired_keyframes_fixed_points_free(street):
+    """Keyframes that left the active window enter BA as fixed cameras: their poses come back
+    bit-identical while the points they observe (with the window's keyframes) move."""
+    from dsnvo.backend.ba import optimize
+
+    vo, _ = run(street, True, n=70, kf_window=4)
+    assert len(vo.map.retired_kfs) > 0
+    prob = vo.ba_problem(window=4, depth_priors=True)
+    retired = np.isin(prob.kf_ids, list(vo.map.retired_kfs))
+    assert retired.any() and prob.kf_fixed[retired].all()
+    assert not prob.point_fixed.any()
+    seen_by_retired = np.unique(prob.obs_point[retired[prob.obs_kf]])
+    assert len(seen_by_retired) > 10
+    before = {k: T.copy() for k, T in vo.map.retired_kfs.items()}
+    res = optimize(prob)
+    assert np.array_equal(res.kf_poses[retired], prob.kf_poses[retired])
+    moved = np.linalg.norm(res.points[seen_by_retired] - prob.points[seen_by_retired], axis=1)
+    assert np.median(moved) > 1e-6 and np.all(np.isfinite(moved))
+    vo.apply_ba(prob, res)
+    for k, T in before.items():
+        assert np.array_equal(vo.map.retired_kfs[k], T)
+    valid = res.point_valid[seen_by_retired]
+    for j in seen_by_retired[valid][:20]:
+        p = vo.map.points.get(int(prob.point_ids[j]))
+        if p is not None:
+            assert np.array_equal(p.pos, res.points[j])
+
+
+def test_lazy_depth_gives_identical_trajectory(street):
+    """``process`` with a zero-argument callable for the depth: called only where the depth is
+    consumed (keyframes, the initial map), and the trajectory is bit-identical to eager depth."""
+    n = 40
+    _, eager = run(street, True, n=n)
+    vo = SemiDirectVO(street.camera, FrontendOptions(**TEST_OPTIONS))
+    calls = []
+    lazy = []
+    for i in range(n):
+        def depth(i=i):
+            calls.append(i)
+            return DepthMap(street.depths[i])
+        lazy.append(vo.process(Frame(i, float(street.timestamps[i]), street.images[i]), depth))
+    for a, b in zip(eager, lazy):
+        assert np.array_equal(a.T_w_c, b.T_w_c) and a.status == b.status and a.is_keyframe == b.is_keyframe
+    kf = [r.index for r in lazy if r.is_keyframe]
+    assert len(set(calls)) == len(calls)  # at most once per frame
+    assert set(kf) <= set(calls) and len(calls) < n // 2, (len(calls), len(kf))

@@ -128,3 +128,16 @@ def test_map_ply_round_trips_through_open3d_also_when_empty(tmp_path):
     np.testing.assert_allclose(back, pts)
     _write_map(tmp_path / "e.ply", np.zeros((0, 3)))
     assert len(o3d.io.read_point_cloud(str(tmp_path / "e.ply")).points) == 0
+
+
+def test_run_seed_reaches_ransac_of_none_runs(synth_root, tmp_path):
+    """The run seed reaches the two-view initialisation's RANSAC: two ``none`` runs with different
+    seeds differ, two with the same seed are byte-identical (``gt`` runs have no random draw)."""
+    root, names = synth_root
+    traj = {}
+    for seed, name in ((0, "a"), (0, "b"), (7, "c")):
+        assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "none", "--no-ba", "--seed", str(seed),
+                     "--name", name, "--out", str(tmp_path), "--quiet"]) == 0
+        traj[name] = (tmp_path / names[1] / name / "trajectory.kitti.txt").read_bytes()
+    assert traj["a"] == traj["b"]
+    assert traj["a"] != traj["c"]
