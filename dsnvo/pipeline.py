@@ -408,6 +408,18 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     metrics_path = run_dir / "metrics.json"
 
     provider = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads)
+    colour_notes: list[str] = []
+    if getattr(provider, "grey_input", True) is False and not cfg.data.color:
+        # a network trained on colour: give it image_2 when the sequence has it, else say so
+        if (Path(ds.seq_dir) / "image_2").is_dir():
+            cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, color=True))
+            ds = open_sequence(cfg, seq)
+            camera = ds.camera
+            colour_notes.append(f"depth network {provider.name} takes colour: reading image_2 (camera P2)")
+        else:
+            colour_notes.append(f"depth network {provider.name} was trained on colour images but {seq} has no "
+                                "image_2: it receives the grey image copied to 3 channels")
+        print(f"dsnvo: warning: {colour_notes[-1]}", file=sys.stderr)
 
     state: _RunState | None = None
     if resume and metrics_path.exists() and not state_path.exists():
@@ -440,7 +452,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
     lazy_ok = isinstance(vo, SemiDirectVO)
     writers = _Writers(run_dir, truncate_to=state.rows_written)
-    notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
+    notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
     t_wall = time.perf_counter()
@@ -529,6 +541,9 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
                          keyframe=np.ones(len(kf_idx), bool))
     write_kitti_poses(run_dir / "keyframes.kitti.txt", kf_traj)
     write_tum(run_dir / "keyframes.tum.txt", kf_traj)
+    est_ba = _reanchored_on_keyframes(est, rows, kf_poses)
+    write_kitti_poses(run_dir / "trajectory_ba.kitti.txt", est_ba)
+    write_tum(run_dir / "trajectory_ba.tum.txt", est_ba)
     _write_map(run_dir / "map.ply", vo.map_points())
 
     statuses = [r["status"] for r in rows]
@@ -572,6 +587,8 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             try:
                 ev = evaluate(gt, est, align="sim3", expected_frames=n)
                 metrics["eval"] = ev
+                # the same evaluation of the all-frame trajectory after BA (trajectory_ba.*)
+                metrics["eval_ba"] = evaluate(gt, est_ba, align="sim3", expected_frames=n)
                 metrics["ate_se3"] = _associated_ate(gt, est, "se3")
                 if len(kf_traj) >= 3:
                     metrics["ate_keyframes"] = _associated_ate(gt, kf_traj, "sim3")
@@ -583,6 +600,22 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             except Exception as e:  # plotting never kills a finished run
                 metrics["notes"].append(f"plot failed: {e}")
     return metrics
+
+
+def _reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict) -> Trajectory:
+    """The all-frame trajectory after bundle adjustment: every frame keeps its online pose
+    relative to its reference keyframe (the last keyframe at or before it) and follows that
+    keyframe's BA-corrected pose, ``T_i' = T_kf_ba T_kf_online^-1 T_i``; frames before the first
+    keyframe (and every keyframe without a BA pose) are unchanged."""
+    poses = np.array(est.poses, dtype=float).copy()
+    D = None
+    for k, r in enumerate(rows):
+        i = int(r["index"])
+        if r["keyframe"] == "1" and i in kf_poses:
+            D = kf_poses[i] @ np.linalg.inv(poses[k])
+        if D is not None:
+            poses[k] = D @ poses[k]
+    return dataclasses.replace(est, poses=poses)
 
 
 def _tracked_pairs(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
@@ -649,6 +682,10 @@ def format_run_summary(run_dir: Path, m: dict) -> str:
         k = ev.get("kitti") or {}
         if k.get("t_rel") is not None:
             lines.append(f"t_rel {k['t_rel']:.3f} %  r_rel {k['r_rel']:.3f} deg/100m")
+        b = (m.get("eval_ba") or {}).get("ate")
+        if b:
+            lines.append(f"after BA (trajectory_ba, frames re-anchored on keyframes): ATE (Sim3) rmse {b['rmse']:.4f} m, "
+                         f"scale {b.get('scale', float('nan')):.4f}")
     elif ev.get("error"):
         lines.append(f"evaluation impossible: {ev['error']}")
     lines.append(f"outputs: {run_dir}")

@@ -318,14 +318,16 @@ def align_normal_equations(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain,
 
 
 @njit(cache=True)
-def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey):
+def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0):
     """Normal equations of motion-only pose optimisation (see :mod:`dsnvo.frontend.pose_optimizer`).
 
     T : (4, 4) T_c_w; pts : (N, 3) world points; uv : (N, 2) measured level-0 pixels;
     s : (N,) 1 / 2**level. Error ``e = (uv - pi(T p)) * s``; IRLS weights (Tukey c = 4.685
     or Huber k = 1.345) on ``|e|`` at the MAD scale (at least 0.5 px). Jacobian of ``e``
     w.r.t. a left increment ``exp(delta) T``, tangent (rho, phi).
-    Returns (H (6, 6), g (6,)) with the GN step ``delta = -H^-1 g``.
+    ``fixed_scale`` > 0 replaces the MAD scale (SVO keeps the scale of the first iteration).
+    Returns (H (6, 6), g (6,), chi2, scale) with the GN step ``delta = -H^-1 g``, ``chi2`` the
+    weighted squared error ``sum w |e|^2`` at ``T`` and ``scale`` the robust scale used.
     """
     n = pts.shape[0]
     e = np.zeros((n, 2))
@@ -349,15 +351,19 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey):
         nf += 1
     H = np.zeros((6, 6))
     g = np.zeros(6)
+    chi2 = 0.0
     if nf == 0:
-        return H, g
-    tmp = np.empty(nf)
-    q = 0
-    for i in range(n):
-        if front[i]:
-            tmp[q] = en[i]
-            q += 1
-    scale = max(1.4826 * np.median(tmp), 0.5)
+        return H, g, chi2, 0.0
+    if fixed_scale > 0.0:
+        scale = fixed_scale
+    else:
+        tmp = np.empty(nf)
+        q = 0
+        for i in range(n):
+            if front[i]:
+                tmp[q] = en[i]
+                q += 1
+        scale = max(1.4826 * np.median(tmp), 0.5)
     J = np.zeros((2, 6))
     for i in range(n):
         if not front[i]:
@@ -369,6 +375,7 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey):
             w = 1.0 if x <= 1.345 else 1.345 / x
         if w == 0.0:
             continue
+        chi2 += w * en[i] * en[i]
         X, Y, Z = P[i, 0], P[i, 1], P[i, 2]
         zi = 1.0 / Z
         zi2 = zi * zi
@@ -394,4 +401,4 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey):
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
-    return H, g
+    return H, g, chi2, scale

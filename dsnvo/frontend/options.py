@@ -14,7 +14,7 @@ from dsnvo.core.errors import ConfigError
 
 SEED_RULES = ("cnn", "provider", "none")
 ROBUST_KERNELS = ("tukey", "huber")
-BA_PRIOR_MODES = ("keyframe", "point", "off")
+BA_PRIOR_MODES = ("keyframe", "point", "none")
 
 
 @dataclass
@@ -54,6 +54,10 @@ class FrontendOptions:
     pose_max_iter : Gauss-Newton iterations of motion-only optimisation.
     robust_kernel : "tukey" or "huber" weights on reprojection errors,
         scale from the median absolute deviation (MAD).
+    pose_scale_rule : "svo" (default): the robust scale is the MAD of the initial
+        errors, kept fixed, forced to 0.85 px after 5 iterations, and a step that
+        raises the weighted chi2 is rolled back (SVO ``pose_optimizer``); "irls":
+        the MAD scale re-estimated every iteration, no rollback (dsnvo before issue 12).
     pose_outlier_px : reprojection error (px at level 0, times 2**level of the
         measurement) above which a match is an outlier after optimisation.
     structure_n_points : points whose position is refined from all their
@@ -168,7 +172,7 @@ class FrontendOptions:
         inflated by sqrt(number of priors of that keyframe), since network
         errors are spatially correlated and converged seeds already contain
         the prior (no double counting); "point": independent per-point priors
-        (dsnvo before issue 12); "off": none.
+        (dsnvo before issue 12); "none": no depth priors.
     ba_prior_range_ref : metres; without a provider sigma, a prior's sigma is
         d / seed_cnn_divisor * max(1, d / this), so far points (where networks
         are biased short) weigh less (0 disables the range weighting).
@@ -195,6 +199,7 @@ class FrontendOptions:
     pose_max_iter: int = 10
     robust_kernel: str = "tukey"
     pose_outlier_px: float = 2.0
+    pose_scale_rule: str = "svo"
     structure_n_points: int = 20
     structure_max_iter: int = 5
     # keyframes / features
@@ -267,6 +272,8 @@ class FrontendOptions:
             raise ConfigError(f"frontend.seed_rule must be one of {SEED_RULES}, got {self.seed_rule!r}")
         if self.seed_convergence_rule not in ("cnn", "svo"):
             raise ConfigError(f"frontend.seed_convergence_rule must be 'cnn' or 'svo', got {self.seed_convergence_rule!r}")
+        if self.pose_scale_rule not in ("svo", "irls"):
+            raise ConfigError(f"frontend.pose_scale_rule must be 'svo' or 'irls', got {self.pose_scale_rule!r}")
         if self.corner_score not in ("shi_tomasi", "fast"):
             raise ConfigError(f"frontend.corner_score must be 'shi_tomasi' or 'fast', got {self.corner_score!r}")
         if not (1 <= self.corner_n_levels <= self.n_pyr_levels):

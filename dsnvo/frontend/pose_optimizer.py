@@ -39,8 +39,17 @@ def optimize_pose(
     kernel: str = "tukey",
     max_iter: int = 10,
     outlier_px: float = 2.0,
+    scale_rule: str = "svo",
+    fix_scale_iter: int = 5,
+    fixed_scale_px: float = 0.85,
 ) -> PoseResult:
-    """Refine ``T_c_w`` (4, 4) from world points (N, 3) and their level-0 pixels (N, 2)."""
+    """Refine ``T_c_w`` (4, 4) from world points (N, 3) and their level-0 pixels (N, 2).
+
+    scale_rule "svo" (SVO ``optimizeGaussNewton``): the robust scale is the MAD of the
+    initial errors, kept fixed, and forced to ``fixed_scale_px`` from iteration
+    ``fix_scale_iter`` on; a step that increases the weighted chi2 is rolled back and ends
+    the optimisation. "irls": the MAD scale is re-estimated at every iteration, no rollback.
+    """
     T = np.array(T_c_w, dtype=float)
     n = len(points_w)
     if n < 6:
@@ -49,12 +58,28 @@ def optimize_pose(
     it = 0
     P = np.ascontiguousarray(points_w, dtype=np.float64)
     U = np.ascontiguousarray(uv, dtype=np.float64)
+    svo = scale_rule == "svo"
+    fixed = 0.0
+    chi2_prev, T_prev, scale_changed = np.inf, T, True
     for it in range(1, max_iter + 1):
-        H, g = pose_normal_equations(T, P, U, s, camera.fx, camera.fy, camera.cx, camera.cy, kernel == "tukey")
+        if svo and it - 1 == fix_scale_iter:
+            fixed, scale_changed = float(fixed_scale_px), True
+        H, g, chi2, scale = pose_normal_equations(T, P, U, s, camera.fx, camera.fy, camera.cx, camera.cy,
+                                                  kernel == "tukey", fixed)
+        if svo:
+            if not scale_changed and chi2 > chi2_prev:
+                T = T_prev  # the last step made it worse: roll back and stop
+                break
+            scale_changed = False
+            if fixed <= 0.0:
+                fixed = scale  # MAD of the initial errors, kept
         try:
             delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:
             break
+        if not np.all(np.isfinite(delta)):
+            break
+        chi2_prev, T_prev = chi2, T
         T = SE3.exp(delta).matrix() @ T
         if float(np.linalg.norm(delta)) < 1e-9:
             break

@@ -206,7 +206,7 @@ class SemiDirectVO:
             return None, m, None
         pos = self.map.positions(m.pid)
         pr = optimize_pose(inv_T(T_w_cur), pos, m.uv, m.level, self.camera, self.o.robust_kernel,
-                           self.o.pose_max_iter, self.o.pose_outlier_px)
+                           self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule)
         if not np.all(np.isfinite(pr.T_c_w)):
             return None, m, None
         return inv_T(rigid(pr.T_c_w)), m, pr
@@ -598,7 +598,7 @@ class SemiDirectVO:
             pids.append(pt.id)
         pids = np.array(pids, np.int64)
         pr = optimize_pose(inv_T(T_w1), self.map.positions(pids), res.uv1, np.zeros(len(pids), np.int64), self.camera,
-                           self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px)
+                           self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule)
         d_med, d_min = self._scene_depth(T_w1, pids)
         kf1 = Keyframe(index, T_w1.copy(), pyr, None, set(), d_med, d_min)
         self.map.add_keyframe(kf1)
@@ -649,7 +649,7 @@ class SemiDirectVO:
         point_ids, points = [], []
         obs_kf, obs_pt, obs_uv, obs_lev = [], [], [], []
         pri_pt, pri_kf, pri_d, pri_s = [], [], [], []
-        use_priors = depth_priors and self.o.ba_prior_mode != "off"
+        use_priors = depth_priors and self.o.ba_prior_mode != "none"
         for pid in sorted(self.map.points):
             p = self.map.points[pid]
             seen = [k for k in p.obs if k in kidx]
