@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("data", help="datasets")
     dsub = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
     q = dsub.add_parser("synth", help="render a synthetic sequence in the KITTI layout")
-    q.add_argument("--seq", default="sim00", help="preset name (sim00..sim05)")
+    q.add_argument("--seq", default="sim00", help="preset name (sim00..sim06)")
     q.add_argument("--out", required=True, help="dataset root to write into")
     q.add_argument("--frames", type=int, default=None)
     q.add_argument("--size", help="WxH, e.g. 1241x376")

@@ -8,7 +8,7 @@
   atomic writes
 - :mod:`dsnvo.data.synthetic` - procedural street world rendered with Open3D ray
   casting (``StreetWorld``, ``render_frames``, ``synthesize_sequence``,
-  ``ensure_preset``, presets ``sim00``..``sim05``)
+  ``ensure_preset``, presets ``sim00``..``sim06``)
 
 Submodules are imported explicitly (``from dsnvo.data.kitti import KittiOdometry``)
 so that reading KITTI never imports Open3D or numba.

@@ -147,7 +147,7 @@ class KittiOdometry:
             raise DataError(
                 f"no KITTI sequence at {self.seq_dir}; put KITTI Odometry data there "
                 f"(ROOT/sequences/NN/image_0, calib.txt, times.txt from cvlibs.net) or render a synthetic "
-                f"preset with `dsnvo data synth --seq sim00 --out {self.root}` (presets sim00..sim05)"
+                f"preset with `dsnvo data synth --seq sim00 --out {self.root}` (presets sim00..sim06)"
             )
         left_name, right_name = ("image_2", "image_3") if self.color else ("image_0", "image_1")
         self.left_dir = self.seq_dir / left_name

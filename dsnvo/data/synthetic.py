@@ -103,7 +103,8 @@ class SynthConfig:
     """One synthetic sequence: camera path, world generator and image settings.
 
     path : "straight" | "scurve" | "turns" | "loop" (rounded 320 m x 220 m
-        rectangle, perimeter 1045.7 m).
+        rectangle, perimeter 1045.7 m) | "highway" (long straight with gentle
+        curves: heading 0.06 rad * sin(2 pi s / 800 m)).
     n_frames : number of frames (10 Hz, timestamps 0.1 s apart).
     width, height : image size, px. Intrinsics are KITTI's at 1241x376 resized
         to this size (:func:`synth_camera`).
@@ -119,6 +120,7 @@ class SynthConfig:
     building_gap, tree_prob, car_prob, pole_spacing : world density knobs
         (mean gap between buildings in metres, probability of a tree / parked
         car per slot, distance between poles in metres).
+    guard_rail : a steel guard rail (0.45-0.80 m high) 0.6 m outside both kerbs.
     """
 
     path: str = "straight"
@@ -136,10 +138,11 @@ class SynthConfig:
     tree_prob: float = 0.5
     car_prob: float = 0.35
     pole_spacing: float = 25.0
+    guard_rail: bool = False
 
     def __post_init__(self):
-        if self.path not in ("straight", "scurve", "turns", "loop"):
-            raise ConfigError(f"SynthConfig.path must be straight|scurve|turns|loop, got {self.path!r}")
+        if self.path not in ("straight", "scurve", "turns", "loop", "highway"):
+            raise ConfigError(f"SynthConfig.path must be straight|scurve|turns|loop|highway, got {self.path!r}")
         if self.n_frames < 1:
             raise ConfigError(f"SynthConfig.n_frames must be >= 1, got {self.n_frames}")
         if self.width < 8 or self.height < 8:
@@ -184,6 +187,20 @@ PRESETS: dict[str, SynthConfig] = {
         pole_spacing=18.0,
         photometric=PhotometricFaults(noise_sigma=1.0, vignetting=0.15),
     ),
+    # highway: 27 m/s at 10 Hz (2.7 m/frame), long straight with gentle curves, guard rails,
+    # sparse roadside (few buildings, trees, cars, poles), mild sensor noise
+    "sim06": SynthConfig(
+        path="highway",
+        n_frames=300,
+        speed=2.7,
+        seed=6,
+        building_gap=40.0,
+        tree_prob=0.15,
+        car_prob=0.1,
+        pole_spacing=40.0,
+        guard_rail=True,
+        photometric=PhotometricFaults(noise_sigma=1.0),
+    ),
 }
 
 
@@ -203,6 +220,8 @@ def _heading_profile(kind: str, length: float, ds: float) -> tuple[np.ndarray, n
         return s, np.zeros_like(s)
     if kind == "scurve":
         return s, 0.55 * np.sin(2 * np.pi * s / 160.0)
+    if kind == "highway":
+        return s, 0.06 * np.sin(2 * np.pi * s / 800.0)
     if kind == "turns":
         segs = []  # (length, curvature)
         r = 18.0
@@ -557,14 +576,18 @@ class StreetWorld:
                 (hw, hw + sw, gy - kh, gy - kh, M_SIDEWALK),
                 (-hw - sw, -hw, gy - kh, gy - kh, M_SIDEWALK),
             ]
+            if self.config.guard_rail:  # vertical steel bands beyond both kerbs
+                strips += [(hw + 0.6, hw + 0.6, gy - 0.45, gy - 0.80, M_POLE),
+                           (-hw - 0.6, -hw - 0.6, gy - 0.80, gy - 0.45, M_POLE)]
             for d0, d1, y0, y1, mat in strips:
                 p0 = pts[idx] + d0 * right[idx]
                 p1 = pts[idx] + d1 * right[idx]
                 V = np.concatenate(
                     [np.stack([p0[:, 0], np.full(n, y0), p0[:, 1]], 1), np.stack([p1[:, 0], np.full(n, y1), p1[:, 1]], 1)]
                 )
-                if mat == M_KERB:
-                    uv = np.concatenate([np.stack([s[idx], np.zeros(n)], 1), np.stack([s[idx], np.full(n, kh)], 1)])
+                if mat in (M_KERB, M_POLE):
+                    h = abs(y1 - y0)
+                    uv = np.concatenate([np.stack([s[idx], np.zeros(n)], 1), np.stack([s[idx], np.full(n, h)], 1)])
                 else:
                     uv = np.concatenate([np.stack([s[idx], np.full(n, d0)], 1), np.stack([s[idx], np.full(n, d1)], 1)])
                 k0 = np.arange(n - 1)
@@ -906,7 +929,10 @@ _MARKER = ".complete"
 
 
 def _config_json(cfg: SynthConfig) -> str:
-    return json.dumps(asdict(cfg), sort_keys=True)
+    d = asdict(cfg)
+    if not d.get("guard_rail"):
+        d.pop("guard_rail", None)  # unchanged JSON (and caches) for the older presets
+    return json.dumps(d, sort_keys=True)
 
 
 def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=None) -> Path:

@@ -46,7 +46,8 @@ def test_preset_paths(name):
     assert len(P) == cfg.n_frames
     assert P[0].allclose(SE3.identity(), atol=0)
     steps = np.linalg.norm(np.diff([T.t for T in P], axis=0), axis=1)
-    assert steps.min() >= 0.5 - 2e-3 and steps.max() <= 1.5 + 2e-3  # arc length on the track; chord + 1 cm bump
+    hi = max(1.5, cfg.speed)  # steps clipped to [0.5, max(1.5, speed)] m/frame (highway: 2.7)
+    assert steps.min() >= 0.5 - 2e-3 and steps.max() <= hi + 2e-3  # arc length on the track; chord + 1 cm bump
     # camera stays ~level and at the KITTI height: y (down) within a few cm of the first camera
     assert np.abs([T.t[1] for T in P]).max() < 0.05
     tilt = [math.degrees(math.acos(np.clip(T.R[1, 1], -1, 1))) for T in P]
@@ -234,7 +235,7 @@ def test_ensure_preset_caches(tmp_path, monkeypatch):
     assert img.exists() and KittiOdometry(root, "tiny").num_frames == 2
     monkeypatch.setenv("DSNVO_CACHE", str(tmp_path / "env"))
     assert syn.default_cache_dir() == tmp_path / "env"
-    with pytest.raises(ConfigError, match="sim00.*sim05"):
+    with pytest.raises(ConfigError, match="sim00.*sim06"):
         ensure_preset("nope", cache_dir=tmp_path)
 
 

@@ -125,3 +125,35 @@ def test_shi_tomasi_corners_reject_edge_points():
     # the edge is strong (a gradient-energy or response ranking would favour it), yet rejected
     grad = np.abs(np.diff(img.astype(float), axis=1))
     assert grad[10:110, 99].min() > 50
+
+
+def test_highway_preset_tracked():
+    """The synthetic highway (2.7 m/frame, guard rails, sparse roadside), 30 frames at its
+    640x192 size: every frame tracked with ground-truth depth and with none."""
+    from dataclasses import replace
+
+    from dsnvo.core.types import DepthMap, Frame, Trajectory
+    from dsnvo.data.synthetic import PRESETS, render_frames, synth_camera
+    from dsnvo.eval.metrics import ate
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.vo import SemiDirectVO
+
+    cfg = replace(PRESETS["sim06"], n_frames=30)
+    frames = list(render_frames(cfg))
+    cam = synth_camera(cfg)
+    gt = Trajectory(np.arange(30) * 0.1, np.stack([T.matrix() for _, T, _, _, _ in frames]))
+    assert gt.path_length() > 55.0  # highway speed: 61.6 m in 30 frames (2-2.7 m per frame)
+    for with_depth in (True, False):
+        vo = SemiDirectVO(cam, FrontendOptions(grid_size=20))
+        res = [vo.process(Frame(i, 0.1 * i, left), DepthMap(depth) if with_depth else None)
+               for i, _, left, _, depth in frames]
+        st = [r.status for r in res]
+        if with_depth:
+            assert vo.n_maps == 1  # (without depth, standby re-initialisations swap maps without a loss)
+        start = next(k for k, s in enumerate(st) if s.tracked and k > 0) if not with_depth else 0
+        assert all(s.tracked for s in st[start:]), [s.name for s in st]
+        if with_depth:
+            est = Trajectory(gt.timestamps, np.stack([r.T_w_c for r in res]))
+            e = ate(gt, est, align="se3")["rmse"]
+            print(f"highway gt depth: ATE SE3 {e:.3f} m over {gt.path_length():.0f} m")
+            assert e < 0.01 * gt.path_length()  # measured 0.287 m over 61.6 m (0.47 %): ~2x margin
