@@ -8,8 +8,8 @@
   KLT until their median disparity exceeds a threshold, then the relative pose
   comes from the essential matrix (or a homography when the scene is planar or
   the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
-  and the map is scaled to a median depth of 1 (arbitrary scale). RANSAC's
-  random generator state is ``rng_seed`` (the run seed): reproducible per seed.
+  and the map is scaled to a median depth of 1 (arbitrary scale). The run seed
+  (``rng_seed``) orders the correspondences given to RANSAC: reproducible per seed.
 """
 
 from __future__ import annotations
@@ -128,27 +128,19 @@ class TwoViewInitializer:
 
     def _solve(self) -> TwoViewResult | None:
         K = self.camera.K
-        # Plain RANSAC (uniform sampling, inlier count, no local optimisation) whose random
-        # generator state is the run seed: cv2.setRNGSeed does not reach OpenCV 5's RANSAC,
-        # so without this every seed gave the same initialisation.
-        p = cv2.UsacParams()
-        p.randomGeneratorState = int(self.o.rng_seed) % 2**31
-        p.threshold = float(self.o.init_ransac_thresh)
-        p.confidence = 0.999
-        p.maxIterations = 1000
-        p.sampler = cv2.SAMPLING_UNIFORM
-        p.score = cv2.SCORE_METHOD_RANSAC
-        p.loMethod = cv2.LOCAL_OPTIM_NULL
-        p.final_polisher = cv2.NONE_POLISHER
-        no_dist = np.zeros((1, 5))
-        try:
-            E, mask = cv2.findEssentialMat(self.uv0, self.uv_cur, K, K, no_dist, no_dist, params=p)
-        except cv2.error:
-            return None
+        # OpenCV 5's RANSAC ignores cv2.setRNGSeed (its sampler has a fixed internal state), so
+        # the run seed enters as a seeded permutation of the correspondences, which changes the
+        # minimal samples drawn (seed 0 keeps the detection order, i.e. the pre-issue-12 result).
+        n = len(self.uv0)
+        seed = int(self.o.rng_seed)
+        perm = np.arange(n) if seed == 0 else np.random.default_rng([seed, 0x5EED]).permutation(n)
+        u0, u1 = self.uv0[perm], self.uv_cur[perm]
+        E, mask = cv2.findEssentialMat(u0, u1, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh)
         if E is None or E.shape != (3, 3):
             return None
-        n_in, R, t, mask2 = cv2.recoverPose(E, self.uv0, self.uv_cur, K, mask=mask.copy())
-        inl = mask2.reshape(-1).astype(bool)
+        n_in, R, t, mask2 = cv2.recoverPose(E, u0, u1, K, mask=mask.copy())
+        inl = np.zeros(n, bool)
+        inl[perm] = mask2.reshape(-1).astype(bool)
         if inl.sum() < self.o.init_min_inliers:
             return None
         T_1_0 = np.eye(4)

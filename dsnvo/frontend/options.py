@@ -160,10 +160,10 @@ class FrontendOptions:
     init_ransac_thresh : RANSAC threshold of the essential matrix (px).
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
-    rng_seed : seed of OpenCV's RANSAC (cv2.setRNGSeed) of the two-view
-        initialisation; the pipeline sets it from ``run.seed`` (a value in a
-        config file is overridden by the run seed), so runs with different
-        seeds differ and runs with the same seed are identical.
+    rng_seed : seed of the two-view initialisation's RANSAC (a seeded order of
+        the correspondences; 0 = detection order); the pipeline sets it from
+        ``run.seed`` (a value in a config file is overridden by the run seed), so
+        runs with different seeds differ and runs with the same seed are identical.
 
     Depth priors of bundle adjustment (built by ``SemiDirectVO.ba_problem``)
     -------------------------------------------------------------------------

@@ -141,3 +141,18 @@ def test_run_seed_reaches_ransac_of_none_runs(synth_root, tmp_path):
         traj[name] = (tmp_path / names[1] / name / "trajectory.kitti.txt").read_bytes()
     assert traj["a"] == traj["b"]
     assert traj["a"] != traj["c"]
+
+
+def test_preset_paper_layers_under_flags_and_set():
+    """``--preset paper``: CNN-SVO's parameters and no BA depth priors; --set still wins."""
+    from dsnvo.cli import build_parser
+    from dsnvo.pipeline import config_from_args
+
+    args = build_parser().parse_args(["run", "--seq", "07", "--preset", "paper", "--set", "frontend.max_features=150"])
+    cfg = config_from_args(args)
+    assert cfg.backend.depth_priors is False and cfg.backend.window == 5
+    assert cfg.frontend.kf_min_dist == 0.01 and cfg.frontend.corner_score == "shi_tomasi"
+    assert cfg.frontend.corner_min_score == 30.0 and cfg.frontend.n_pyr_levels == 4
+    assert cfg.frontend.max_features == 150  # --set over the preset
+    plain = config_from_args(build_parser().parse_args(["run", "--seq", "07"]))
+    assert plain.backend.depth_priors is True and plain.frontend.kf_min_dist != 0.01
