@@ -327,7 +327,8 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0)
     w.r.t. a left increment ``exp(delta) T``, tangent (rho, phi).
     ``fixed_scale`` > 0 replaces the MAD scale (SVO keeps the scale of the first iteration).
     Returns (H (6, 6), g (6,), chi2, scale) with the GN step ``delta = -H^-1 g``, ``chi2`` the
-    weighted squared error ``sum w |e|^2`` at ``T`` and ``scale`` the robust scale used.
+    robust cost ``sum scale^2 rho(|e| / scale)`` at ``T`` (the objective the IRLS steps
+    minimise, comparable across iterations at a fixed scale) and ``scale`` the scale used.
     """
     n = pts.shape[0]
     e = np.zeros((n, 2))
@@ -371,11 +372,13 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0)
         x = en[i] / scale
         if tukey:
             w = (1.0 - (x / 4.685) ** 2) ** 2 if x <= 4.685 else 0.0
+            u = min(x / 4.685, 1.0)
+            chi2 += scale * scale * 4.685**2 / 6.0 * (1.0 - (1.0 - u * u) ** 3)
         else:
             w = 1.0 if x <= 1.345 else 1.345 / x
+            chi2 += scale * scale * (0.5 * x * x if x <= 1.345 else 1.345 * x - 0.5 * 1.345**2)
         if w == 0.0:
             continue
-        chi2 += w * en[i] * en[i]
         X, Y, Z = P[i, 0], P[i, 1], P[i, 2]
         zi = 1.0 / Z
         zi2 = zi * zi

@@ -56,8 +56,9 @@ class FrontendOptions:
         scale from the median absolute deviation (MAD).
     pose_scale_rule : "svo" (default): the robust scale is the MAD of the initial
         errors, kept fixed, forced to 0.85 px after 5 iterations, and a step that
-        raises the weighted chi2 is rolled back (SVO ``pose_optimizer``); "irls":
+        raises the robust cost is rolled back (SVO ``pose_optimizer``); "irls":
         the MAD scale re-estimated every iteration, no rollback (dsnvo before issue 12).
+    pose_fix_scale_iter : with "svo", the iteration from which the scale is 0.85 px.
     pose_outlier_px : reprojection error (px at level 0, times 2**level of the
         measurement) above which a match is an outlier after optimisation.
     structure_n_points : points whose position is refined from all their
@@ -200,6 +201,7 @@ class FrontendOptions:
     robust_kernel: str = "tukey"
     pose_outlier_px: float = 2.0
     pose_scale_rule: str = "svo"
+    pose_fix_scale_iter: int = 5
     structure_n_points: int = 20
     structure_max_iter: int = 5
     # keyframes / features

@@ -47,8 +47,8 @@ def optimize_pose(
 
     scale_rule "svo" (SVO ``optimizeGaussNewton``): the robust scale is the MAD of the
     initial errors, kept fixed, and forced to ``fixed_scale_px`` from iteration
-    ``fix_scale_iter`` on; a step that increases the weighted chi2 is rolled back and ends
-    the optimisation. "irls": the MAD scale is re-estimated at every iteration, no rollback.
+    ``fix_scale_iter`` on; a step that increases the robust cost (sum of the kernel's rho at
+    that scale) is rolled back and ends the optimisation. "irls": the MAD scale is re-estimated at every iteration, no rollback.
     """
     T = np.array(T_c_w, dtype=float)
     n = len(points_w)

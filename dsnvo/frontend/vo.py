@@ -206,7 +206,8 @@ class SemiDirectVO:
             return None, m, None
         pos = self.map.positions(m.pid)
         pr = optimize_pose(inv_T(T_w_cur), pos, m.uv, m.level, self.camera, self.o.robust_kernel,
-                           self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule)
+                           self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule,
+                           self.o.pose_fix_scale_iter)
         if not np.all(np.isfinite(pr.T_c_w)):
             return None, m, None
         return inv_T(rigid(pr.T_c_w)), m, pr
@@ -598,7 +599,8 @@ class SemiDirectVO:
             pids.append(pt.id)
         pids = np.array(pids, np.int64)
         pr = optimize_pose(inv_T(T_w1), self.map.positions(pids), res.uv1, np.zeros(len(pids), np.int64), self.camera,
-                           self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule)
+                           self.o.robust_kernel, self.o.pose_max_iter, self.o.pose_outlier_px, self.o.pose_scale_rule,
+                           self.o.pose_fix_scale_iter)
         d_med, d_min = self._scene_depth(T_w1, pids)
         kf1 = Keyframe(index, T_w1.copy(), pyr, None, set(), d_med, d_min)
         self.map.add_keyframe(kf1)
