@@ -123,6 +123,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ba", dest="ba", action="store_false", help="disable bundle adjustment")
     p.add_argument("--final-ba", action="store_true", default=None, help="full BA over all keyframes at the end")
     p.add_argument("--config", help="TOML or YAML config file")
+    p.add_argument("--preset", choices=["paper"], default=None,
+                   help="configuration layer under --config: 'paper' = CNN-SVO's vo_kitti.yaml parameters, no BA depth priors")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--out", help="output directory (default ./runs)")
     p.add_argument("--seed", type=int, default=None)
@@ -187,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("data", help="datasets")
     dsub = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
     q = dsub.add_parser("synth", help="render a synthetic sequence in the KITTI layout")
-    q.add_argument("--seq", default="sim00", help="preset name (sim00..sim05)")
+    q.add_argument("--seq", default="sim00", help="preset name (sim00..sim06)")
     q.add_argument("--out", required=True, help="dataset root to write into")
     q.add_argument("--frames", type=int, default=None)
     q.add_argument("--size", help="WxH, e.g. 1241x376")

@@ -125,8 +125,28 @@ def load_config(file: str | None = None, overrides: list[str] | None = None, ext
     return cfgmod.resolve(PipelineConfig, file, overrides, extra)
 
 
+#: ``--preset NAME``: a configuration layer between the defaults and the ``--config`` file.
+#: "paper": CNN-SVO as the paper ran it (rpg_svo's vo_kitti.yaml of yan99033/CNN-SVO: 30 px
+#: grid, 4 pyramid levels, 200 features, quality 50 / drop 150, keyframe distance 0.01,
+#: Shi-Tomasi score 30, 2 px thresholds, 10 iterations everywhere, BA over 5 core
+#: keyframes; CNN-SVO seed initialisation and convergence) and no depth priors in BA.
+PRESETS: dict[str, dict] = {
+    "paper": {
+        "frontend": {
+            "grid_size": 30, "n_pyr_levels": 4, "align_max_level": 3, "align_min_level": 2,
+            "max_features": 200, "quality_min_good": 50, "quality_max_drop_fts": 150, "quality_max_drop": 1.0,
+            "kf_min_dist": 0.01, "pose_outlier_px": 2.0, "align_max_iter": 10, "feature_align_max_iter": 10,
+            "structure_max_iter": 10, "reproject_n_keyframes": 20, "seed_rule": "cnn", "seed_cnn_divisor": 6.0,
+            "seed_convergence_rule": "cnn", "seed_convergence_cnn": 50.0, "weak_depth_points": False,
+            "weak_seed_convergence_rel": 0.0, "corner_score": "shi_tomasi", "corner_min_score": 30.0,
+        },
+        "backend": {"window": 5, "depth_priors": False, "ba": {"max_iterations": 10}},
+    },
+}
+
+
 def config_from_args(args) -> PipelineConfig:
-    """Defaults <- --config file <- explicit CLI flags <- --set overrides."""
+    """Defaults <- --preset <- --config file <- explicit CLI flags <- --set overrides."""
     extra: dict = {}
     if getattr(args, "data", None):
         extra.setdefault("data", {})["root"] = args.data
@@ -148,6 +168,16 @@ def config_from_args(args) -> PipelineConfig:
         extra.setdefault("run", {})["seed"] = args.seed
     if getattr(args, "quiet", False):
         extra.setdefault("run", {})["progress"] = False
+    preset = getattr(args, "preset", None)
+    if preset:
+        if preset not in PRESETS:
+            raise ConfigError(f"--preset: unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
+        data = cfgmod.merge({}, PRESETS[preset])
+        if getattr(args, "config", None):
+            data = cfgmod.merge(data, cfgmod.load_file(args.config))
+        data = cfgmod.merge(data, extra)
+        data = cfgmod.merge(data, cfgmod.parse_overrides(getattr(args, "set", None) or []))
+        return cfgmod.build(PipelineConfig, data)
     return load_config(getattr(args, "config", None), getattr(args, "set", None), extra)
 
 
@@ -328,11 +358,53 @@ def _truncate_lines(path: Path, n_lines: int) -> None:
             os.fsync(f.fileno())
 
 
+class _MemoDepth:
+    """Zero-argument callable: the provider's depth of one frame, computed (and unit-checked)
+    on the first call only; ``seconds`` is the time that took (0 when never called)."""
+
+    def __init__(self, provider, item, camera, check_units: bool):
+        self.provider, self.item, self.camera, self.check_units = provider, item, camera, check_units
+        self.seconds = 0.0
+        self._done = False
+        self._value = None
+
+    def __call__(self):
+        if self._done:
+            return self._value
+        from dsnvo.depth.providers import check_depth_units
+
+        t1 = time.perf_counter()
+        depth = self.provider.predict(self.item, self.camera)
+        item = self.item
+        if depth is not None:
+            if depth.shape != item.image.shape[:2]:
+                raise DepthError(f"depth provider {self.provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
+                                 f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
+            if self.check_units:
+                check_depth_units(depth, self.provider.name)
+        self.seconds = time.perf_counter() - t1
+        self._done, self._value = True, depth
+        return depth
+
+    @property
+    def value(self):
+        """The depth if it was computed, else None (never computes)."""
+        return self._value if self._done else None
+
+
+def _lazy_depth(provider, item, camera, cfg) -> _MemoDepth | None:
+    """None for the ``none`` provider (no depth source), else a memoising callable."""
+    if getattr(provider, "name", None) == "none":
+        return None
+    return _MemoDepth(provider, item, camera, cfg.depth.check_units)
+
+
 def _ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
     from dsnvo.backend.ba import full_ba, optimize
 
     window = 10**9 if full else cfg.backend.window
-    problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors)
+    # full BA: the active map only (retired keyframes would enter as free, barely observed poses)
+    problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors, retired=not full)
     if problem is None or problem.num_observations == 0:
         return None
     result = (full_ba if full else optimize)(problem, cfg.backend.ba)
@@ -351,7 +423,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     ``record``: True (or a :class:`dsnvo.viz.RecordOptions`) also writes a Rerun ``recording.rrd``."""
     from dsnvo.data.kitti import DroppedFrame
-    from dsnvo.depth.providers import check_depth_units, trained_overlap
+    from dsnvo.depth.providers import trained_overlap
     from dsnvo.frontend.vo import SemiDirectVO
 
     _set_threads(cfg.run.threads)
@@ -359,6 +431,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     cv2.setRNGSeed(int(cfg.run.seed))
     np.random.seed(cfg.run.seed % 2**32)
+    # the run seed reaches the two-view initialisation's RANSAC (it reseeds OpenCV per attempt)
+    cfg = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, rng_seed=int(cfg.run.seed)))
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -374,6 +448,18 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     metrics_path = run_dir / "metrics.json"
 
     provider = make_depth_provider(cfg, camera)
+    colour_notes: list[str] = []
+    if getattr(provider, "grey_input", True) is False and not cfg.data.color:
+        # a network trained on colour: give it image_2 when the sequence has it, else say so
+        if (Path(ds.seq_dir) / "image_2").is_dir():
+            cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, color=True))
+            ds = open_sequence(cfg, seq)
+            camera = ds.camera
+            colour_notes.append(f"depth network {provider.name} takes colour: reading image_2 (camera P2)")
+        else:
+            colour_notes.append(f"depth network {provider.name} was trained on colour images but {seq} has no "
+                                "image_2: it receives the grey image copied to 3 channels")
+        print(f"dsnvo: warning: {colour_notes[-1]}", file=sys.stderr)
 
     state: _RunState | None = None
     if resume and metrics_path.exists() and not state_path.exists():
@@ -403,11 +489,13 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
+    # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
+    lazy_ok = isinstance(vo, SemiDirectVO)
     writers = _Writers(run_dir, truncate_to=state.rows_written)
     from dsnvo import viz
 
     rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
-    notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
+    notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
     seen = trained_overlap(provider, ds.root, seq, (start, stop))
     if seen:
         notes.append(seen)
@@ -429,16 +517,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
             else:
-                t1 = time.perf_counter()
-                depth = provider.predict(item, camera)
-                if depth is not None:
-                    if depth.shape != item.image.shape[:2]:
-                        raise DepthError(f"depth provider {provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
-                                         f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
-                    if cfg.depth.check_units:
-                        check_depth_units(depth, provider.name)
-                t_depth = time.perf_counter() - t1
-                res = vo.process(item, depth)
+                lazy = _lazy_depth(provider, item, camera, cfg)
+                res = vo.process(item, lazy if lazy is not None and lazy_ok else
+                                 (None if lazy is None else lazy()))
+                t_depth = 0.0 if lazy is None else lazy.seconds
+                depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
                 if res.is_keyframe:
                     state.n_keyframes += 1
                     if cfg.backend.enabled:
@@ -448,6 +531,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                         if info:
                             ba_log.append(info)
             t_front = float(sum(res.timings.values())) if res.timings else 0.0
+            if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
+                t_front = max(t_front - t_depth, 0.0)
             writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
                                                       res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
                                                       f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"])
@@ -508,6 +593,9 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
                          keyframe=np.ones(len(kf_idx), bool))
     write_kitti_poses(run_dir / "keyframes.kitti.txt", kf_traj)
     write_tum(run_dir / "keyframes.tum.txt", kf_traj)
+    est_ba = _reanchored_on_keyframes(est, rows, kf_poses)
+    write_kitti_poses(run_dir / "trajectory_ba.kitti.txt", est_ba)
+    write_tum(run_dir / "trajectory_ba.tum.txt", est_ba)
     _write_map(run_dir / "map.ply", vo.map_points())
 
     statuses = [r["status"] for r in rows]
@@ -551,6 +639,8 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             try:
                 ev = evaluate(gt, est, align="sim3", expected_frames=n)
                 metrics["eval"] = ev
+                # the same evaluation of the all-frame trajectory after BA (trajectory_ba.*)
+                metrics["eval_ba"] = evaluate(gt, est_ba, align="sim3", expected_frames=n)
                 metrics["ate_se3"] = _associated_ate(gt, est, "se3")
                 if len(kf_traj) >= 3:
                     metrics["ate_keyframes"] = _associated_ate(gt, kf_traj, "sim3")
@@ -562,6 +652,22 @@ def _finish_run(ds, vo, run_dir: Path, seq: str, state: _RunState, notes, ba_log
             except Exception as e:  # plotting never kills a finished run
                 metrics["notes"].append(f"plot failed: {e}")
     return metrics
+
+
+def _reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict) -> Trajectory:
+    """The all-frame trajectory after bundle adjustment: every frame keeps its online pose
+    relative to its reference keyframe (the last keyframe at or before it) and follows that
+    keyframe's BA-corrected pose, ``T_i' = T_kf_ba T_kf_online^-1 T_i``; frames before the first
+    keyframe (and every keyframe without a BA pose) are unchanged."""
+    poses = np.array(est.poses, dtype=float).copy()
+    D = None
+    for k, r in enumerate(rows):
+        i = int(r["index"])
+        if r["keyframe"] == "1" and i in kf_poses:
+            D = kf_poses[i] @ np.linalg.inv(poses[k])
+        if D is not None:
+            poses[k] = D @ poses[k]
+    return dataclasses.replace(est, poses=poses)
 
 
 def _tracked_pairs(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
@@ -628,6 +734,10 @@ def format_run_summary(run_dir: Path, m: dict) -> str:
         k = ev.get("kitti") or {}
         if k.get("t_rel") is not None:
             lines.append(f"t_rel {k['t_rel']:.3f} %  r_rel {k['r_rel']:.3f} deg/100m")
+        b = (m.get("eval_ba") or {}).get("ate")
+        if b:
+            lines.append(f"after BA (trajectory_ba, frames re-anchored on keyframes): ATE (Sim3) rmse {b['rmse']:.4f} m, "
+                         f"scale {b.get('scale', float('nan')):.4f}")
     elif ev.get("error"):
         lines.append(f"evaluation impossible: {ev['error']}")
     lines.append(f"outputs: {run_dir}")

@@ -8,8 +8,8 @@
   KLT until their median disparity exceeds a threshold, then the relative pose
   comes from the essential matrix (or a homography when the scene is planar or
   the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
-  and the map is scaled to a median depth of 1 (arbitrary scale). RANSAC is
-  made reproducible with ``cv2.setRNGSeed``.
+  and the map is scaled to a median depth of 1 (arbitrary scale). The run seed
+  (``rng_seed``) orders the correspondences given to RANSAC: reproducible per seed.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.types import DepthMap
 
-from .features import detect_features
+from .features import detect_corners, detect_features
 from .options import FrontendOptions
 
 
@@ -46,9 +46,9 @@ def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarr
     return z, s
 
 
-def init_from_depth(image: np.ndarray, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
-    """Corners with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
-    uv, _ = detect_features(image, options.grid_size, options.fast_threshold, border=options.feature_patch_size)
+def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
+    """Corners (``image``: level-0 image or pyramid) with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
+    uv, _ = detect_corners(image, options)
     if len(uv) == 0:
         return uv, np.zeros(0), None
     d, s = sample_depth(depth, uv, options.depth_sample_radius)
@@ -127,15 +127,20 @@ class TwoViewInitializer:
         return self._solve()
 
     def _solve(self) -> TwoViewResult | None:
-        cv2.setRNGSeed(int(self.o.rng_seed))
         K = self.camera.K
-        E, mask = cv2.findEssentialMat(
-            self.uv0, self.uv_cur, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh
-        )
+        # OpenCV 5's RANSAC ignores cv2.setRNGSeed (its sampler has a fixed internal state), so
+        # the run seed enters as a seeded permutation of the correspondences, which changes the
+        # minimal samples drawn (seed 0 keeps the detection order, i.e. the pre-issue-12 result).
+        n = len(self.uv0)
+        seed = int(self.o.rng_seed)
+        perm = np.arange(n) if seed == 0 else np.random.default_rng([seed, 0x5EED]).permutation(n)
+        u0, u1 = self.uv0[perm], self.uv_cur[perm]
+        E, mask = cv2.findEssentialMat(u0, u1, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh)
         if E is None or E.shape != (3, 3):
             return None
-        n_in, R, t, mask2 = cv2.recoverPose(E, self.uv0, self.uv_cur, K, mask=mask.copy())
-        inl = mask2.reshape(-1).astype(bool)
+        n_in, R, t, mask2 = cv2.recoverPose(E, u0, u1, K, mask=mask.copy())
+        inl = np.zeros(n, bool)
+        inl[perm] = mask2.reshape(-1).astype(bool)
         if inl.sum() < self.o.init_min_inliers:
             return None
         T_1_0 = np.eye(4)
