@@ -125,7 +125,8 @@ def config_from_args(args) -> PipelineConfig:
     extra: dict = {}
     if getattr(args, "data", None):
         extra.setdefault("data", {})["root"] = args.data
-    if getattr(args, "depth", None) and "," not in args.depth:
+    # a comma separates compare's provider list, unless every extra part is a KEY=VALUE option (dsn,engine=onnx)
+    if getattr(args, "depth", None) and all("=" in p for p in args.depth.split(",")[1:]):
         extra.setdefault("depth", {})["provider"] = args.depth
     if getattr(args, "ba", None) is not None:
         extra.setdefault("backend", {})["enabled"] = bool(args.ba)
@@ -172,7 +173,7 @@ def provider_label(spec: str) -> str:
     """File-system friendly short name of a provider spec (``dsn:/x/m.pt`` -> ``dsn-m``)."""
     kind, _, arg = spec.partition(":")
     if not arg:
-        return kind
+        return re.sub(r"[^A-Za-z0-9_.-]", "_", kind)
     stem = Path(arg.split(",")[0]).stem or "x"
     return re.sub(r"[^A-Za-z0-9_.-]", "_", f"{kind}-{stem}")
 
@@ -779,7 +780,7 @@ def _compare_plots(seqs, methods, best_run, base_cfg, out_p, scale_rows, plot_tr
 def _validate_provider_spec(spec: str) -> None:
     from dsnvo.depth.providers import PROVIDER_KINDS
 
-    kind = spec.split(":")[0]
+    kind = re.split("[:,]", spec)[0]
     if kind not in PROVIDER_KINDS:
         raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(PROVIDER_KINDS)})")
 

@@ -3,8 +3,10 @@
 ``make_provider(spec)`` parses the ``--depth`` option:
 
 =====================================================  ===========================================
-``dsn[:CHECKPOINT]``                                    the DSN (default: the shipped checkpoint
-                                                        ``dsnvo/depth/weights/dsn_default.pt``)
+``dsn[:CHECKPOINT][,engine=E]``                         the DSN (default: the shipped checkpoint
+                                                        ``dsnvo/depth/weights/dsn_default.pt``);
+                                                        E = auto|torch|channels_last|onnx|onnx-int8
+                                                        (``dsnvo.depth.engine``; auto: ONNX Runtime)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
@@ -326,10 +328,11 @@ class DSNProvider:
     has_sigma = False
     metric = True
 
-    def __init__(self, checkpoint=None, device: str = "cpu", threads=None):
+    def __init__(self, checkpoint=None, device: str = "cpu", threads=None, engine: str = "auto"):
         import torch
 
         from .checkpoint import load_checkpoint
+        from .engine import make_engine
 
         _set_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -349,6 +352,10 @@ class DSNProvider:
             f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
         ]
         self._torch = torch
+        # Inference engine (dsnvo.depth.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
+        self.engine = make_engine(self.model, self.input_size, engine, threads=threads, device=device,
+                                  checkpoint=self.checkpoint, notes=self.notes)
+        self.notes.append(f"engine {self.engine.name}: {self.engine.description}")
 
     def focal_factor(self, camera: PinholeCamera | None) -> float:
         if not self.f_train or camera is None:
@@ -360,12 +367,9 @@ class DSNProvider:
         rgb = frame_rgb(frame)
         if self.grey_input and frame.color is not None:
             rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
-        x = _to_tensor(rgb, self.input_size).to(self.device)
-        with self._torch.no_grad():
-            out = self.model(x)
-        if isinstance(out, tuple):
-            out = out[0]
-        d = out[0, 0].float().cpu().numpy() * self.focal_factor(camera)
+        x = _to_tensor(rgb, self.input_size)
+        out = self.engine(x)[0]
+        d = out[0, 0] * self.focal_factor(camera)
         h, w = frame.shape
         return DepthMap(sanitize_depth(_resize_depth(d, w, h)))
 
@@ -523,8 +527,9 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         if camera is not None and not camera.baseline > 0:
             raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
         return StereoProvider()
-    if kind == "dsn":
-        return DSNProvider(rest or None, device=device, threads=threads)
+    if kind.split(",")[0] == "dsn":  # dsn[:CKPT][,engine=auto|torch|channels_last|onnx|onnx-int8]
+        ckpt, o = _parse_options(spec[len("dsn"):].lstrip(":"), {"engine"}, spec)
+        return DSNProvider(ckpt or None, device=device, threads=threads, engine=o.get("engine", "auto"))
     if kind == "torchscript" and rest:
         path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
         scale = None
