@@ -13,6 +13,11 @@ Engines (``dsn[:CKPT],engine=NAME`` on the command line):
 ``channels_last``
     eager PyTorch with the model and input in ``torch.channels_last`` memory
     format (NHWC convolutions in oneDNN).
+``bf16``
+    channels_last under ``torch.autocast("cpu", torch.bfloat16)`` (oneDNN uses
+    AMX / AVX512-BF16 where the CPU has them). Reduced precision: errors of
+    order 0.1 m, not within 1e-3 m of fp32; for speed comparisons and users who
+    accept it.
 ``onnx``
     the network exported once with ``torch.onnx.export`` at the fixed input
     size (no dynamic axes), run by ONNX Runtime's CPU provider with all graph
@@ -46,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-ENGINES = ("auto", "torch", "channels_last", "onnx", "onnx-int8")
+ENGINES = ("auto", "torch", "channels_last", "bf16", "onnx", "onnx-int8")
 OPSET = 17
 #: a fresh ONNX export must match torch within this many metres
 EXPORT_TOL_M = 1e-3
@@ -95,17 +100,19 @@ def _outputs_tuple(out) -> tuple:
 class TorchEngine:
     """Eager PyTorch (optionally channels_last)."""
 
-    def __init__(self, model, device: str = "cpu", channels_last: bool = False):
+    def __init__(self, model, device: str = "cpu", channels_last: bool = False, bf16: bool = False):
         import torch
 
         self._torch = torch
         self.model = model.eval()
         self.device = device
-        self.channels_last = bool(channels_last)
+        self.bf16 = bool(bf16)
+        self.channels_last = bool(channels_last) or self.bf16
         if self.channels_last:
-            self.model = self.model.to(memory_format=torch.channels_last)
-        self.name = "channels_last" if self.channels_last else "torch"
-        self.description = f"torch {torch.__version__} eager" + (", channels_last" if self.channels_last else "")
+            self.model = self.model.to(memory_format=torch.channels_last)  # in place: the module's own weights
+        self.name = "bf16" if self.bf16 else ("channels_last" if self.channels_last else "torch")
+        self.description = (f"torch {torch.__version__} eager" + (", channels_last" if self.channels_last else "")
+                            + (", bfloat16 autocast" if self.bf16 else ""))
 
     def __call__(self, x) -> tuple[np.ndarray, ...]:
         torch = self._torch
@@ -114,7 +121,7 @@ class TorchEngine:
         x = x.to(self.device)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        with torch.inference_mode():
+        with torch.inference_mode(), torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             out = self.model(x)
         return tuple(o.float().cpu().numpy() for o in _outputs_tuple(out))
 
@@ -171,7 +178,7 @@ def export_onnx(model, path, input_size, check: bool = True) -> Path:
         ref = _outputs_tuple(model(x))
     names = ["depth"] + [f"out{i}" for i in range(1, len(ref))]
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             # The TorchScript-based exporter (dynamo=False): no onnxscript needed, fixed shapes.
             torch.onnx.export(model, (x,), str(tmp), input_names=["image"], output_names=names,
@@ -245,8 +252,8 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
             if notes is not None:
                 notes.append(f"ONNX engine unavailable ({type(exc).__name__}: {str(exc)[:100]}); using torch")
             return TorchEngine(model, device)
-    if engine in ("torch", "channels_last"):
-        return TorchEngine(model, device, channels_last=engine == "channels_last")
+    if engine in ("torch", "channels_last", "bf16"):
+        return TorchEngine(model, device, channels_last=engine == "channels_last", bf16=engine == "bf16")
     if device != "cpu":
         raise ConfigError(f"DSN engine {engine} runs on the CPU only (device {device!r})")
     if not onnxruntime_available():
