@@ -11,6 +11,11 @@ Window: 10 keyframes, ~1,000 points on the synthetic KITTI-like scene of
 Two starts: ``cold`` (poses 0.3 m / 2 deg, points 0.5 m off, the test
 perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
 that was optimised at the previous keyframe, the per-keyframe case in a run).
+``default`` is ``BAOptions()`` (generic factors + range depth priors, a
+``max_points=300`` budget, relative tolerance 1e-3); ``[before]`` rows run the
+same variant with the settings before issue 13 (every point, 1e-4, second LM
+pass after any outlier), in the same run; the last lines give the median
+over all visibility / start cells of each variant.
 Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 
@@ -36,12 +41,19 @@ from dsnvo.backend import BAOptions, optimize  # noqa: E402
 from dsnvo.backend.ba import L, X, _build_graph  # noqa: E402
 from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
 
+#: the settings before issue 13 (every point, relative tol 1e-4, second pass after any outlier)
+BEFORE = dict(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=0.0)
+
 VARIANTS = {
+    "default": BAOptions(),
+    "default[before]": BAOptions(**BEFORE),
     "generic": BAOptions(use_depth_priors=False),
     "generic+prior(range)": BAOptions(use_depth_priors=True, depth_prior_factor="range"),
     "generic+prior(custom)": BAOptions(use_depth_priors=True, depth_prior_factor="custom"),
     "smart": BAOptions(use_depth_priors=False, factor="smart"),
     "smart+prior(range)": BAOptions(use_depth_priors=True, factor="smart"),
+    "generic[before]": BAOptions(use_depth_priors=False, **BEFORE),
+    "smart[before]": BAOptions(use_depth_priors=False, factor="smart", **BEFORE),
 }
 
 STARTS = {"cold": dict(pose_m=0.3, pose_deg=2.0, point_m=0.5), "warm": dict(pose_m=0.02, pose_deg=0.2, point_m=0.05)}
@@ -54,12 +66,14 @@ def main() -> None:
     ap.add_argument("--keyframes", type=int, default=10)
     ap.add_argument("--skip-custom", action="store_true", help="skip the slow Python CustomFactor variant")
     ap.add_argument("--isam2", action="store_true", help="also time the incremental (ISAM2) alternative")
+    ap.add_argument("--variants", default="", help="comma-separated subset of the variants")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(
         f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} "
         f"{'min ms':>8s} {'iters':>6s} {'pose err m':>10s}"
     )
+    all_times: dict[str, list[float]] = {}
     for vis, max_track in (("full", None), ("track4", 4)):
         scene = make_scene(seed=0, n_keyframes=args.keyframes, n_points=args.points, max_track=max_track)
         keep = np.arange(args.keyframes) < 2
@@ -67,6 +81,8 @@ def main() -> None:
             start = perturb(scene, seed=1, keep=keep, **pert)
             for name, opts in VARIANTS.items():
                 if args.skip_custom and "custom" in name:
+                    continue
+                if args.variants and name not in args.variants.split(","):
                     continue
                 reps = 1 if "custom" in name else args.reps
                 times, builds = [], []
@@ -76,12 +92,15 @@ def main() -> None:
                     builds.append(time.perf_counter() - t)
                     res = optimize(start, opts)
                     times.append(res.time_s)
+                all_times.setdefault(name, []).extend(times)
                 err = np.linalg.norm(res.kf_poses[:, :3, 3] - scene.poses_gt[:, :3, 3], axis=1).mean()
                 print(
                     f"{vis:10s} {start_name:5s} {name:22s} {start.num_observations:6d} {1e3 * np.median(builds):9.1f} "
                     f"{1e3 * np.median(times):10.1f} {1e3 * np.min(times):8.1f} {res.iterations:6d} {err:10.4f}",
                     flush=True,
                 )
+    for name, ts in all_times.items():
+        print(f"median over all cells: {name:22s} {1e3 * np.median(ts):7.1f} ms ({len(ts)} runs)")
     if args.isam2:
         isam2_comparison(args.points)
 
@@ -92,7 +111,7 @@ def isam2_comparison(n_points: int) -> None:
 
     scene = make_scene(seed=0, n_keyframes=10, n_points=n_points)
     start = perturb(scene, seed=1, keep=np.arange(10) < 2, pose_m=0.02, pose_deg=0.2, point_m=0.05)
-    opts = BAOptions(use_depth_priors=False, reoptimize_iterations=0)
+    opts = BAOptions(use_depth_priors=False, reoptimize_iterations=0, max_points=None)
     batch = optimize(start, opts)
     graph, values, _ = _build_graph(start, opts)
     n_before = np.bincount(start.obs_point[start.obs_kf < 9], minlength=start.num_points)

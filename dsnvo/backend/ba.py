@@ -86,6 +86,11 @@ class BAOptions:
     reoptimize_iterations : int
         If outliers were rejected, a second LM pass without them runs for this
         many iterations (0 disables it).
+    reoptimize_min_fraction : float
+        ... and only when more than this fraction of the judged observations
+        were rejected (a handful of outliers among thousands barely moves the
+        optimum; the second pass would cost as much as the first). 0: whenever
+        any observation was rejected.
     n_gauge_kfs : int
         The oldest ``n_gauge_kfs`` keyframes (smallest ``kf_ids``) are held
         fixed in addition to ``kf_fixed``. 2 (default, SVO-style local BA)
@@ -113,7 +118,24 @@ class BAOptions:
     solver : str
         Only ``"lm"`` (Levenberg-Marquardt, GTSAM defaults otherwise).
     relative_error_tol : float
-        LM stops when the relative decrease of the error is below this.
+        LM stops when the relative decrease of the error is below this (early
+        stop; 1e-3 saves 1-2 iterations of a warm window for < 0.1 % of error).
+    linear_solver : str
+        GTSAM ``LevenbergMarquardtParams.setLinearSolverType`` (the points-first
+        Schur ordering is always used; measured in ``benchmarks/ba_speed.py``:
+        MULTIFRONTAL_CHOLESKY ~ SEQUENTIAL_CHOLESKY, QR ~3x slower, COLAMD ordering
+        no faster, METIS crashed GTSAM 4.3's Python build).
+    max_points : int | None
+        Point budget of a window (speed): when more free points than this have
+        observations, the best observed point of each image cell (``grid`` cells
+        of the point's oldest observing keyframe; most observations, then depth
+        prior, then lowest index) is taken, then the second best per cell, and so
+        on. Points left out of the graph are moved rigidly with the pose
+        correction of that keyframe, refined with the optimised poses fixed
+        (a few vectorised Gauss-Newton steps) and judged like the others
+        (outlier observations, ``point_valid``). None: every point.
+    grid : tuple[int, int]
+        Columns x rows of the cells of ``max_points``.
     """
 
     sigma_px: float = 1.0
@@ -130,7 +152,11 @@ class BAOptions:
     depth_prior_factor: str = "range"
     factor: str = "generic"
     solver: str = "lm"
-    relative_error_tol: float = 1e-4
+    relative_error_tol: float = 1e-3
+    linear_solver: str = "MULTIFRONTAL_CHOLESKY"
+    max_points: int | None = 300
+    reoptimize_min_fraction: float = 0.01
+    grid: tuple = (8, 4)
 
     def validate(self) -> None:
         if not (self.sigma_px > 0 and np.isfinite(self.sigma_px)):
@@ -150,6 +176,10 @@ class BAOptions:
             )
         if self.solver != "lm":
             raise BackendError(f"BAOptions.solver must be 'lm', got {self.solver!r}")
+        if self.linear_solver not in ("MULTIFRONTAL_CHOLESKY", "SEQUENTIAL_CHOLESKY", "MULTIFRONTAL_QR", "SEQUENTIAL_QR"):
+            raise BackendError(f"BAOptions.linear_solver: unknown GTSAM linear solver {self.linear_solver!r}")
+        if self.max_points is not None and self.max_points < 1:
+            raise BackendError(f"BAOptions.max_points must be >= 1 or None, got {self.max_points}")
 
     @property
     def huber_sigmas(self) -> float:
@@ -254,8 +284,9 @@ def gauge_keyframes(problem: BAProblem, n_gauge_kfs: int) -> np.ndarray:
     return fixed
 
 
-def _lm(graph, values, iterations: int, rel_tol: float, ordering=None):
+def _lm(graph, values, iterations: int, rel_tol: float, ordering=None, linear_solver: str = "MULTIFRONTAL_CHOLESKY"):
     params = gtsam.LevenbergMarquardtParams()
+    params.setLinearSolverType(linear_solver)
     if ordering is not None:
         params.setOrdering(ordering)
     params.setMaxIterations(int(iterations))
@@ -291,7 +322,8 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     t0 = time.perf_counter()
     graph, values, book = _build_graph(problem, options)
     try:
-        result, iters = _lm(graph, values, options.max_iterations, options.relative_error_tol, book.ordering)
+        result, iters = _lm(graph, values, options.max_iterations, options.relative_error_tol, book.ordering,
+                            options.linear_solver)
     except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
         raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
     poses, pts = _extract(problem, result, book)
@@ -299,16 +331,28 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     thresh = options.outlier_px * 2.0 ** problem.obs_level
     judged = book.in_graph.copy()  # observations that took part in the optimisation
     inlier = ~judged | (front & (err <= thresh))
-    if options.reoptimize_iterations > 0 and not inlier.all():
+    n_out = int(np.count_nonzero(judged & ~inlier))
+    if options.reoptimize_iterations > 0 and n_out > options.reoptimize_min_fraction * max(int(judged.sum()), 1):
         _remove_observations(graph, book, ~inlier, problem, options)
         try:
-            result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol, book.ordering)
+            result2, it2 = _lm(graph, result, options.reoptimize_iterations, options.relative_error_tol, book.ordering,
+                                options.linear_solver)
             iters += it2
             poses, pts = _extract(problem, result2, book)
             err, front = reprojection_errors(problem, poses, pts)
             inlier = inlier & (~judged | (front & (err <= thresh)))
         except RuntimeError:
             pass  # e.g. a point lost all its inliers: keep the first pass
+    if book.skipped.any():
+        # points over the max_points budget: moved with their anchor keyframe, refined with the
+        # optimised poses fixed (structure-only Gauss-Newton), then judged like the others
+        _move_with_anchor(problem, poses, pts, book.skipped)
+        sk = book.skipped[problem.obs_point]
+        for _ in range(2):  # refine, reject, refine on the inliers, reject (like the LM passes)
+            _refine_points(problem, poses, pts, book.skipped, inlier)
+            err, front = reprojection_errors(problem, poses, pts)
+            inlier = np.where(sk, front & (err <= thresh), inlier)
+        judged = judged | sk
     kf_fixed, pt_fixed = book.kf_fixed, book.pt_fixed
     poses[kf_fixed] = problem.kf_poses[kf_fixed]
     pts[pt_fixed] = problem.points[pt_fixed]
@@ -340,6 +384,7 @@ class _Book:
     obs_factor: np.ndarray  # (M,) int64 factor index of a generic observation, -1 otherwise
     smart_factors: dict  # point index -> (factor index, factor)
     scale_gauge: bool = False
+    skipped: np.ndarray = None  # (P,) bool, free points left out by the max_points budget
     ordering: object = None  # gtsam.Ordering: points first, then keyframes (Schur-complement order)
 
 
@@ -382,6 +427,10 @@ def _build_graph(problem: BAProblem, options: BAOptions):
     # free points need two views (or one view + a depth prior); fixed points
     # matter only where a free keyframe sees them
     pt_in = np.where(pt_fixed, n_free >= 1, (n_obs >= 2) | (has_prior & (n_obs >= 1)))
+    skipped = np.zeros(P, bool)
+    if options.max_points is not None and np.count_nonzero(pt_in & ~pt_fixed) > options.max_points:
+        skipped = pt_in & ~pt_fixed & ~_budget_points(problem, pt_in & ~pt_fixed, n_obs, has_prior, options)
+        pt_in = pt_in & ~skipped
     smart = np.zeros(P, bool)
     if options.factor == "smart":
         smart = pt_in & ~pt_fixed & ~has_prior
@@ -440,7 +489,7 @@ def _build_graph(problem: BAProblem, options: BAOptions):
             graph.add(tri(cameras[kf_l[i]], uv_l[i], noise[lvl_l[i]], L(pt_l[i])))
         obs_factor[con] = np.arange(start, start + len(con))
 
-    book = _Book(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, obs_factor, {})
+    book = _Book(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, obs_factor, {}, skipped=skipped)
     for j in np.flatnonzero(smart).tolist():
         f = _smart_factor(problem, options, calib, j, in_graph)
         book.smart_factors[j] = (graph.size(), f)
@@ -458,6 +507,96 @@ def _build_graph(problem: BAProblem, options: BAOptions):
         ordering.push_back(X(k))
     book.ordering = ordering
     return graph, values, book
+
+
+def _anchor_keyframes(problem: BAProblem) -> np.ndarray:
+    """(P,) index of each point's oldest observing keyframe (smallest kf_id), -1 if unobserved."""
+    P = problem.num_points
+    rank = np.argsort(np.argsort(problem.kf_ids, kind="stable"), kind="stable")  # 0 = oldest
+    best = np.full(P, np.iinfo(np.int64).max)
+    np.minimum.at(best, problem.obs_point, rank[problem.obs_kf])
+    order = np.argsort(problem.kf_ids, kind="stable")
+    return np.where(best < len(rank), order[np.minimum(best, len(rank) - 1)], -1)
+
+
+def _budget_points(problem: BAProblem, cand: np.ndarray, n_obs, has_prior, options: BAOptions) -> np.ndarray:
+    """(P,) bool: the ``max_points`` candidates kept, best observed first in each image cell (BAOptions)."""
+    P = problem.num_points
+    anchor = _anchor_keyframes(problem)
+    # the anchor keyframe's observation of each point (first one in obs order)
+    uv = np.zeros((P, 2))
+    m = np.flatnonzero(anchor[problem.obs_point] == problem.obs_kf)
+    first = np.full(P, -1)
+    first[problem.obs_point[m[::-1]]] = m[::-1]
+    ok = first >= 0
+    uv[ok] = problem.obs_uv[first[ok]]
+    gx, gy = int(options.grid[0]), int(options.grid[1])
+    cx = np.clip((uv[:, 0] * gx / max(problem.camera.width, 1)).astype(int), 0, gx - 1)
+    cy = np.clip((uv[:, 1] * gy / max(problem.camera.height, 1)).astype(int), 0, gy - 1)
+    cell = (np.maximum(anchor, 0) * gy + cy) * gx + cx
+    idx = np.flatnonzero(cand)
+    # sort by cell, then best first: most observations, depth prior, lowest index
+    o = np.lexsort((idx, ~has_prior[idx], -n_obs[idx], cell[idx]))
+    srt, c = idx[o], cell[idx][o]
+    start = np.r_[0, np.flatnonzero(np.diff(c)) + 1]
+    rank_in_cell = np.arange(len(srt)) - np.repeat(start, np.diff(np.r_[start, len(srt)]))
+    # round robin over cells: every cell's best, then every cell's second best, ...
+    pick = srt[np.lexsort((np.arange(len(srt)), rank_in_cell))[: options.max_points]]
+    keep = np.zeros(P, bool)
+    keep[pick] = True
+    return keep
+
+
+def _move_with_anchor(problem: BAProblem, poses: np.ndarray, pts: np.ndarray, which: np.ndarray) -> None:
+    """Points ``which`` (P,) move rigidly with their anchor keyframe's correction (in place)."""
+    anchor = _anchor_keyframes(problem)
+    for k in np.unique(anchor[which & (anchor >= 0)]).tolist():
+        sel = which & (anchor == k)
+        D = poses[k] @ np.linalg.inv(problem.kf_poses[k])
+        pts[sel] = pts[sel] @ D[:3, :3].T + D[:3, 3]
+
+
+def _refine_points(problem: BAProblem, poses, pts, which, inlier, iterations: int = 2) -> None:
+    """Gauss-Newton on the points ``which`` with the poses fixed, all points at once (in place).
+
+    Inlier observations only, Huber weights at 2 px (level-0 units), no weight for
+    an observation behind its camera; a point whose normal matrix is
+    ill-conditioned (fewer than two useful rays) keeps its position.
+    """
+    cam = problem.camera
+    m = np.flatnonzero(which[problem.obs_point] & inlier)
+    if not len(m):
+        return
+    m = m[np.argsort(problem.obs_point[m], kind="stable")]  # grouped by point for reduceat
+    j, k = problem.obs_point[m], problem.obs_kf[m]
+    starts = np.r_[0, np.flatnonzero(np.diff(j)) + 1]
+    idx = j[starts]
+    R, t = poses[k, :3, :3], poses[k, :3, 3]
+    Rt = np.transpose(R, (0, 2, 1))
+    w_lvl = 1.0 / 4.0 ** problem.obs_level[m]
+    f = np.array([cam.fx, cam.fy])
+    c = np.array([cam.cx, cam.cy])
+    for _ in range(iterations):
+        p_c = (Rt @ (pts[j] - t)[:, :, None])[:, :, 0]
+        z = p_c[:, 2]
+        good = z > 1e-6
+        zs = np.where(good, z, 1.0)
+        r = f * p_c[:, :2] / zs[:, None] + c - problem.obs_uv[m]
+        # d(uv)/d(p_w) = d(uv)/d(p_c) R^T, rows u and v
+        Ju = (cam.fx / zs)[:, None] * (Rt[:, 0] - (p_c[:, 0] / zs)[:, None] * Rt[:, 2])
+        Jv = (cam.fy / zs)[:, None] * (Rt[:, 1] - (p_c[:, 1] / zs)[:, None] * Rt[:, 2])
+        nr = np.sqrt((r**2).sum(1) * w_lvl)
+        w = w_lvl * np.where(nr <= 2.0, 1.0, 2.0 / np.maximum(nr, 1e-12)) * good
+        JJ = (Ju[:, :, None] * Ju[:, None, :] + Jv[:, :, None] * Jv[:, None, :]) * w[:, None, None]
+        Jr = (Ju * r[:, :1] + Jv * r[:, 1:]) * w[:, None]
+        H = np.add.reduceat(JJ, starts, axis=0)
+        g = np.add.reduceat(Jr, starts, axis=0)
+        # well conditioned: smallest eigenvalue not negligible against the largest
+        ev = np.linalg.eigvalsh(H)
+        ok = ev[:, 0] > 1e-8 * np.maximum(ev[:, 2], 1e-300)
+        if not ok.any():
+            return
+        pts[idx[ok]] -= np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
 
 
 def _add_depth_priors(graph, problem: BAProblem, options: BAOptions, kf_var, pt_var, pt_fixed) -> None:
