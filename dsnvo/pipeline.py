@@ -82,6 +82,11 @@ class BackendConfig:
     """Add each point's predicted depth in its first keyframe as a factor."""
     final_ba: bool = False
     """Full BA over all keyframes at the end of the run (--final-ba)."""
+    async_merge_frames: int = 0
+    """0: BA inline after each keyframe (synchronous). K > 0: the keyframe's BA runs in a worker process and
+    its result is merged just before frame keyframe+K is tracked (waiting for the worker if needed), so a run
+    is identical for a given K whatever the machine speed. One BA in flight; a keyframe made meanwhile gets
+    its BA at that merge."""
     ba: BAOptions = field(default_factory=BAOptions)
     """Optimiser options (noise, robust kernel, outlier threshold)."""
 
@@ -242,6 +247,7 @@ class _RunState:
     vo: object
     n_keyframes: int
     timing: dict
+    ba_job: tuple | None = None  # asynchronous BA: (problem, merge_at, map at submission, pending), see _AsyncBA
 
 
 class _Writers:
@@ -296,21 +302,115 @@ def _truncate_lines(path: Path, n_lines: int) -> None:
             os.fsync(f.fileno())
 
 
-def _ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
-    from dsnvo.backend.ba import full_ba, optimize
-
+def _ba_problem(vo, cfg: PipelineConfig, full: bool = False):
     window = 10**9 if full else cfg.backend.window
     problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors)
     if problem is None or problem.num_observations == 0:
         return None
-    result = (full_ba if full else optimize)(problem, cfg.backend.ba)
-    vo.apply_ba(problem, result)
+    return problem
+
+
+def _ba_info(result) -> dict:
     return {
         "initial_error": result.initial_error,
         "final_error": result.final_error,
         "rejected": int((~result.obs_inlier).sum()),
         "time_s": result.time_s,
     }
+
+
+def _ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
+    from dsnvo.backend.ba import full_ba, optimize
+
+    problem = _ba_problem(vo, cfg, full)
+    if problem is None:
+        return None
+    result = (full_ba if full else optimize)(problem, cfg.backend.ba)
+    vo.apply_ba(problem, result)
+    return _ba_info(result)
+
+
+class _AsyncBA:
+    """Keyframe BA in one worker process, merged at a fixed frame (``backend.async_merge_frames`` = K).
+
+    A process, not a thread: GTSAM's ``optimize()`` holds the GIL (``benchmarks/ba_gil.py``).
+    Deterministic schedule, independent of how fast the worker is:
+
+    * keyframe at frame f, no BA in flight: snapshot the window (``vo.ba_problem``), submit it,
+      merge it just before frame f + K is tracked (``vo.apply_ba``, waiting for the worker);
+    * keyframe while a BA is in flight: remembered (``pending``); at that BA's merge frame a new
+      problem is snapshotted from the merged map and submitted (merge K frames later);
+    * a result whose map was replaced meanwhile (tracking lost, new map) is dropped;
+    * end of the run: the job in flight is merged, a pending keyframe gets a synchronous BA.
+
+    The job (problem, merge frame, map, pending) is kept in ``_RunState.ba_job`` so a resumed run
+    resubmits it (the worker is deterministic) and continues identically.
+    """
+
+    def __init__(self, k: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from dsnvo.backend import worker
+
+        self.k = int(k)
+        self._worker = worker
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=worker.init_worker)
+        self.pool.submit(worker.ping)  # start the process (imports) while the first frames are tracked
+        self.future = None
+
+    def restore(self, state: "_RunState", cfg: PipelineConfig) -> None:
+        if state.ba_job is not None and state.ba_job[0] is not None:
+            self.future = self.pool.submit(self._worker.run_ba, state.ba_job[0], cfg.backend.ba)
+
+    def submit(self, vo, cfg: PipelineConfig, state: "_RunState", index: int) -> None:
+        problem = _ba_problem(vo, cfg)
+        if problem is None:
+            state.ba_job = None
+            return
+        self.future = self.pool.submit(self._worker.run_ba, problem, cfg.backend.ba)
+        state.ba_job = (problem, index + self.k, vo.map, False)
+
+    def step(self, vo, cfg: PipelineConfig, state: "_RunState", index: int, is_keyframe: bool | None) -> list[dict]:
+        """Before frame ``index`` is tracked (``is_keyframe`` None) merge a due job; after it, submit."""
+        infos = []
+        job = state.ba_job
+        if is_keyframe is None:
+            if job is not None and index >= job[1]:
+                infos += self._merge(vo, state)
+                if job[3]:  # a keyframe came while the merged BA was running
+                    self.submit(vo, cfg, state, index)
+            return infos
+        if is_keyframe:
+            if job is None:
+                self.submit(vo, cfg, state, index)
+            else:
+                state.ba_job = job[:3] + (True,)
+        return infos
+
+    def _merge(self, vo, state: "_RunState") -> list[dict]:
+        problem, _, map_at_submit, _ = state.ba_job
+        result = self.future.result()
+        self.future = None
+        state.ba_job = None
+        if getattr(vo, "map", None) is not map_at_submit:
+            return []  # a new map was started since the snapshot: the result is for a map that is gone
+        vo.apply_ba(problem, result)
+        return [_ba_info(result)]
+
+    def finish(self, vo, cfg: PipelineConfig, state: "_RunState") -> list[dict]:
+        infos = []
+        if state.ba_job is not None:
+            pending = state.ba_job[3]
+            infos += self._merge(vo, state)
+            if pending:
+                info = _ba_step(vo, cfg)
+                infos += [info] if info else []
+        return infos
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
@@ -373,6 +473,12 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     notes: list[str] = data_notes + list(getattr(provider, "notes", []) or [])
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
+    if cfg.backend.async_merge_frames < 0:
+        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {cfg.backend.async_merge_frames}")
+    async_ba = None
+    if cfg.backend.enabled and cfg.backend.async_merge_frames > 0:
+        async_ba = _AsyncBA(cfg.backend.async_merge_frames)
+        async_ba.restore(state, cfg)
     t_wall = time.perf_counter()
     try:
         it = ds.iter_frames(state.next_index, stop)
@@ -384,6 +490,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 break
             t_read = time.perf_counter() - t0
             t_depth = t_ba = 0.0
+            if async_ba is not None:  # merge a BA result due at this frame, before the frame is tracked
+                t2 = time.perf_counter()
+                ba_log += async_ba.step(vo, cfg, state, item.index, None)
+                t_ba += time.perf_counter() - t2
             if isinstance(item, DroppedFrame):
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
@@ -400,7 +510,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res = vo.process(item, depth)
                 if res.is_keyframe:
                     state.n_keyframes += 1
-                    if cfg.backend.enabled:
+                    if async_ba is not None:
+                        t2 = time.perf_counter()
+                        async_ba.step(vo, cfg, state, item.index, True)
+                        t_ba += time.perf_counter() - t2
+                    elif cfg.backend.enabled:
                         t2 = time.perf_counter()
                         info = _ba_step(vo, cfg)
                         t_ba = time.perf_counter() - t2
@@ -421,9 +535,15 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             progress.update(TrackStatus(res.status).name, state.n_keyframes, res.n_tracked)
             if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0):
                 save_snapshot(state_path, state)
+        if async_ba is not None:  # the BA still in flight is merged (and timed) before the end
+            t2 = time.perf_counter()
+            ba_log += async_ba.finish(vo, cfg, state)
+            state.timing["ba"] += time.perf_counter() - t2
     finally:
         progress.close()
         writers.close()
+        if async_ba is not None:
+            async_ba.close()
 
     if cfg.backend.final_ba:
         info = _ba_step(vo, cfg, full=True)

@@ -634,6 +634,23 @@ class SemiDirectVO:
             kf = self.map.keyframes.get(int(kid))
             if kf is not None and not problem.kf_fixed[i]:
                 kf.T_w_c = np.array(result.kf_poses[i], dtype=float)
+        # --- asynchronous BA (issue 13; pipeline backend.async_merge_frames > 0) -------------------
+        # The problem may be a few frames old: keyframes made since (ids above the problem's newest)
+        # and the points first seen by them are moved rigidly with the correction of the problem's
+        # newest keyframe; the last frame follows below. Removed points / keyframes are skipped by
+        # the .get() lookups. No-op when the problem is current (synchronous BA).
+        i_new = int(np.argmax(problem.kf_ids))
+        kf_new = self.map.keyframes.get(int(problem.kf_ids[i_new]))
+        newer = [k for k in self.map.keyframes.values() if k.id > int(problem.kf_ids[i_new])]
+        if kf_new is not None and newer:
+            D = kf_new.T_w_c @ inv_T(problem.kf_poses[i_new])
+            for k in newer:
+                k.T_w_c = D @ k.T_w_c
+            in_problem = set(problem.point_ids.tolist())
+            for p in self.map.points.values():
+                if p.id not in in_problem and p.obs and min(p.obs) > int(problem.kf_ids[i_new]):
+                    p.pos = D[:3, :3] @ p.pos + D[:3, 3]
+        # ------------------------------------------------------------------------------------------
         for j, pid in enumerate(problem.point_ids):
             p = self.map.points.get(int(pid))
             if p is None:

@@ -1,0 +1,28 @@
+"""Bundle adjustment in a worker process (asynchronous BA, ``backend.async_merge_frames``).
+
+GTSAM's Python ``optimize()`` keeps the GIL for the whole C++ solve
+(``benchmarks/ba_gil.py``: a thread running it stalls the main thread), so the
+pipeline runs the BA in one spawned process. Only this small module and
+:mod:`dsnvo.backend.ba` are imported there (no torch).
+"""
+
+from __future__ import annotations
+
+import os
+
+
+def init_worker() -> None:
+    """Process initialiser: one BLAS / OpenMP thread, the BA imported once."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    from dsnvo.backend import ba  # noqa: F401
+
+
+def ping() -> bool:
+    return True
+
+
+def run_ba(problem, options):
+    """``dsnvo.backend.ba.optimize(problem, options)`` in the worker."""
+    from dsnvo.backend.ba import optimize
+
+    return optimize(problem, options)
