@@ -11,7 +11,8 @@
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
-``stereo``                                              OpenCV StereoSGBM on the right image
+``stereo[,scale=S]``                                    OpenCV StereoSGBM on the right image
+                                                        (S < 1: on images downscaled by S)
 ``gt``                                                  the dataset's ground-truth depth
 ``none``                                                no depth prior (returns ``None``)
 =====================================================  ===========================================
@@ -178,9 +179,18 @@ class StereoProvider:
     metric = True
     has_sigma = True
 
-    def __init__(self, num_disparities: int = 128, block_size: int = 5, sigma_disp: float = 0.5, min_disparity_px: float = 1.0):
+    def __init__(self, num_disparities: int = 128, block_size: int = 5, sigma_disp: float = 0.5, min_disparity_px: float = 1.0,
+                 downscale: float = 1.0):
         import cv2
 
+        # downscale < 1 (``stereo,scale=0.5``): SGBM on images resized by this factor with
+        # num_disparities scaled alike; the disparity is resized back and divided by the factor
+        # (benchmarks/stereo_speed.py)
+        self.downscale = float(downscale)
+        if not 0.1 <= self.downscale <= 1.0:
+            raise ConfigError(f"stereo scale must be in [0.1, 1], got {downscale}")
+        if self.downscale < 1.0:
+            num_disparities = max(16, int(round(num_disparities * self.downscale / 16)) * 16)
         self.num_disparities = int(num_disparities)
         self.sigma_disp = float(sigma_disp)
         self.min_disparity_px = float(min_disparity_px)
@@ -198,10 +208,27 @@ class StereoProvider:
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
         )
         self.notes = [f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}), depth = fx*b/disparity"]
+        if self.downscale < 1.0:
+            self.notes[0] += f", at {self.downscale:g}x resolution, disparity resized back"
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """(H, W) float32 disparity in pixels (<= 0 where unmatched)."""
+        if self.downscale < 1.0:
+            return self._disparity_downscaled(left, right)
         return self._sgbm.compute(np.ascontiguousarray(left), np.ascontiguousarray(right)).astype(np.float32) / 16.0
+
+    def _disparity_downscaled(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        import cv2
+
+        h, w = left.shape[:2]
+        sw, sh = max(16, int(round(w * self.downscale))), max(16, int(round(h * self.downscale)))
+        small = [cv2.resize(np.ascontiguousarray(im), (sw, sh), interpolation=cv2.INTER_AREA) for im in (left, right)]
+        d = self._sgbm.compute(small[0], small[1]).astype(np.float32) / 16.0
+        up = cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR) * (w / sw)
+        # no value interpolated with an unmatched neighbour: the nearest low-res pixel must be matched too
+        ok = cv2.resize((d > 0).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        up[~ok] = 0.0
+        return up
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         if camera is None or not camera.baseline > 0:
@@ -523,10 +550,15 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return NoneProvider()
     if spec == "gt":
         return GTProvider()
-    if spec == "stereo":
+    if spec.split(",")[0] == "stereo":  # stereo[,scale=S]
+        _, o = _parse_options(spec, {"scale"}, spec)
         if camera is not None and not camera.baseline > 0:
             raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        return StereoProvider()
+        try:
+            scale = float(o.get("scale", 1.0))
+        except ValueError:
+            raise ConfigError(f"depth provider {spec!r}: scale must be a number, got {o['scale']!r}") from None
+        return StereoProvider(downscale=scale)
     if kind.split(",")[0] == "dsn":  # dsn[:CKPT][,engine=auto|torch|channels_last|onnx|onnx-int8]
         ckpt, o = _parse_options(spec[len("dsn"):].lstrip(":"), {"engine"}, spec)
         return DSNProvider(ckpt or None, device=device, threads=threads, engine=o.get("engine", "auto"))
