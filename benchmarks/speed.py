@@ -1,8 +1,14 @@
 """Speed benchmark: front end, per stage, DSN inference, BA, rendering, memory.
 
     python benchmarks/speed.py [--out runs/bench] [--repeats 3] [--long sim03] [--quick]
+        [--data ../shared/data/kitti] [--e2e-only] [--before DIR]
 
 Collects, in one run on this machine:
+- end to end: ``fps.total`` of ``dsnvo run`` on KITTI 07 (``dsn``, ``none``) and 06
+  (``stereo``), plus the tuned options (async BA, half-resolution SGBM), as ratios
+  to a tutorial-style ORB + essential-matrix VO (``benchmarks/tutorial_vo.py``) run
+  on the same 160 frames of 07, everything interleaved ``--repeats`` times
+  (``--before DIR`` adds the same runs from another source tree); ``--e2e-only``;
 - front-end frames/s of tracking + mapping at 1241x376 with precomputed depth
   and per-stage times (``benchmarks/frontend_speed.py``), median and spread
   over ``--repeats`` runs, and the classical OpenCV baseline's frames/s on the
@@ -94,6 +100,63 @@ def _classical_fps(n_frames: int) -> int:
     return 0
 
 
+#: end-to-end runs of the ratio table: (label, sequence, depth spec, extra --set overrides)
+E2E_RUNS = [
+    ("07 dsn", "07", "dsn", []),
+    ("07 none", "07", "none", []),
+    ("06 stereo", "06", "stereo", []),
+]
+#: the same with this branch's speed options (not defaults): async BA merged at the next frame (identical
+#: results to synchronous BA, see tests/pipeline/test_async_ba.py) and half-resolution SGBM
+E2E_TUNED = [
+    ("07 dsn +async1", "07", "dsn", ["backend.async_merge_frames=1"]),
+    ("07 none +async1", "07", "none", ["backend.async_merge_frames=1"]),
+    ("06 stereo,scale=0.5 +async1", "06", "stereo,scale=0.5", ["backend.async_merge_frames=1"]),
+]
+
+
+def _e2e(data: str, out: Path, repeats: int, before: str | None) -> str:
+    """dsnvo fps.total per clip / depth against the tutorial ORB VO, all interleaved in one run."""
+    import json
+
+    trees = [("after", str(REPO))] + ([("before", str(Path(before).resolve()))] if before else [])
+    fps: dict[tuple[str, str], list[float]] = {}
+    ate: dict[tuple[str, str], float] = {}
+    base: list[float] = []
+    env1 = {"OMP_NUM_THREADS": "1"}
+    for rep in range(repeats):
+        body, _ = _run([PY, "benchmarks/tutorial_vo.py", "--data", data, "--seq", "07", "--frames", "160",
+                        "--reps", "1"], env=env1)
+        try:
+            base.append(float(body.rsplit("median", 1)[1].split()[0]))
+        except (IndexError, ValueError):
+            return f"tutorial baseline failed: {body[-500:]}"
+        for tree_label, tree in trees:
+            runs = E2E_RUNS + (E2E_TUNED if tree_label == "after" else [])
+            for label, seq, depth, sets in runs:
+                rd = out / "e2e" / tree_label / f"r{rep}" / label.replace(" ", "_").replace(",", "_").replace("=", "")
+                cmd = [PY, "-m", "dsnvo", "run", "--seq", seq, "--data", data, "--depth", depth, "--out", str(rd),
+                       "--quiet", "--name", "run"] + [x for kv in sets for x in ("--set", kv)]
+                body, _ = _run(cmd, env={**env1, "PYTHONPATH": tree})
+                mj = rd / seq / "run" / "metrics.json"
+                if not mj.exists():
+                    print(f"[{tree_label} {label}] failed: {body[-400:]}", file=sys.stderr)
+                    continue
+                m = json.loads(mj.read_text())
+                fps.setdefault((tree_label, label), []).append(float(m["fps"]["total"]))
+                ate[(tree_label, label)] = float(m["eval"]["ate"]["rmse"])
+    b = statistics.median(base)
+    lines = [f"tutorial ORB+E VO on KITTI 07, 160 frames: median {b:.1f} frames/s over {len(base)} runs "
+             f"({', '.join(f'{x:.1f}' for x in base)})",
+             f"{'tree':<7} {'clip / depth':<30} {'fps.total (median)':>18} {'runs':>22} {'x baseline':>10} {'ATE m':>7}"]
+    for (tree_label, label), v in fps.items():
+        med = statistics.median(v)
+        lines.append(f"{tree_label:<7} {label:<30} {med:18.1f} {', '.join(f'{x:.1f}' for x in v):>22} {med / b:10.2f} "
+                     f"{ate[(tree_label, label)]:7.3f}")
+    lines.append(f"load average at the end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    return "\n".join(lines)
+
+
 def _section(title: str, body: str, seconds: float | None = None) -> list[str]:
     head = f"### {title}" + (f" ({seconds:.0f} s)" if seconds is not None else "")
     return [head, "", "```", body.strip() or "(no output)", "```", ""]
@@ -105,6 +168,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--long", default="sim03", help="synthetic preset for the memory / flat-time run")
     ap.add_argument("--quick", action="store_true", help="short versions of every measurement (smoke test)")
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "kitti"), help="KITTI root (06, 07)")
+    ap.add_argument("--e2e-only", action="store_true", help="only the end-to-end ratio table")
+    ap.add_argument("--before", help="another source tree (e.g. an export of the previous commit) to run side by side")
     ap.add_argument("--classical-only", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--frames", type=int, default=150, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -115,6 +181,18 @@ def main(argv=None) -> int:
     env1 = {"OMP_NUM_THREADS": "1"}
     lines = [f"## Speed ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores)", "",
              f"Command: `python benchmarks/speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`", ""]
+    if Path(args.data, "sequences", "07").is_dir():
+        t0 = time.perf_counter()
+        body = _e2e(args.data, out, 1 if args.quick else args.repeats, args.before)
+        lines += _section("End to end: dsnvo fps.total vs the tutorial ORB + essential-matrix VO (KITTI 07, 160 frames)",
+                          body, time.perf_counter() - t0)
+    else:
+        lines += [f"End-to-end table skipped: no KITTI 07 under {args.data}.", ""]
+    if args.e2e_only:
+        text = "\n".join(lines)
+        (out / "speed.md").write_text(text)
+        print(text)
+        return 0
 
     fe = REPO / "benchmarks" / "frontend_speed.py"
     if fe.exists():

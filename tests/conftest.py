@@ -29,3 +29,15 @@ def kitti_root(shared_data) -> Path:
     if not (d / "sequences").is_dir():
         pytest.skip(f"KITTI clips not found under {d}")
     return d
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _onnx_cache(tmp_path_factory):
+    """ONNX exports of the DSN engine (dsnvo.depth.engine) go to a session directory, not ~/.cache."""
+    old = os.environ.get("DSNVO_ONNX_CACHE")
+    os.environ["DSNVO_ONNX_CACHE"] = str(tmp_path_factory.mktemp("onnx_cache"))
+    yield
+    if old is None:
+        os.environ.pop("DSNVO_ONNX_CACHE", None)
+    else:
+        os.environ["DSNVO_ONNX_CACHE"] = old

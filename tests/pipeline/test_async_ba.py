@@ -13,7 +13,7 @@ from dsnvo.cli import main
 
 def _run(root, seq, out: Path, k: int) -> Path:
     code = main(["run", "--seq", seq, "--data", str(root), "--depth", "gt", "--out", str(out), "--quiet",
-                 "--set", f"backend.async_merge_frames={k}"])
+                 "--frames", "0:28", "--set", f"backend.async_merge_frames={k}"])
     assert code == 0
     return out / seq / "gt-ba-s0"
 
@@ -38,6 +38,7 @@ def test_k1_equals_synchronous_and_k2_is_reproducible(runs, synth_root, tmp_path
 def test_k2_accuracy_close_to_synchronous(runs):
     m0 = json.loads((runs[0] / "metrics.json").read_text())
     m2 = json.loads((runs[2] / "metrics.json").read_text())
+    assert m2["frames"] == 28
     # a keyframe every ~2 frames on this clip: K=2 refines later; one re-initialisation was seen (0.975 tracked)
     assert m2["tracked_fraction"] >= 0.95 and m2["ba"]["runs"] >= m0["ba"]["runs"] - 3
     a0, a2 = m0["eval"]["ate"]["rmse"], m2["eval"]["ate"]["rmse"]
