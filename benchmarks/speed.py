@@ -38,10 +38,10 @@ REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
 
-def _run(cmd: list[str], timeout: int = 1800, env=None) -> tuple[str, float]:
+def _run(cmd: list[str], timeout: int = 1800, env=None, cwd=None) -> tuple[str, float]:
     t0 = time.perf_counter()
     env = dict(os.environ, **(env or {}))
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd or REPO, env=env)
     out = r.stdout + (f"\n[exit {r.returncode}] {r.stderr[-2000:]}" if r.returncode else "")
     return out.strip(), time.perf_counter() - t0
 
@@ -134,10 +134,11 @@ def _e2e(data: str, out: Path, repeats: int, before: str | None) -> str:
         for tree_label, tree in trees:
             runs = E2E_RUNS + (E2E_TUNED if tree_label == "after" else [])
             for label, seq, depth, sets in runs:
-                rd = out / "e2e" / tree_label / f"r{rep}" / label.replace(" ", "_").replace(",", "_").replace("=", "")
+                rd = out.resolve() / "e2e" / tree_label / f"r{rep}" / label.replace(" ", "_").replace(",", "_").replace("=", "")
                 cmd = [PY, "-m", "dsnvo", "run", "--seq", seq, "--data", data, "--depth", depth, "--out", str(rd),
                        "--quiet", "--name", "run"] + [x for kv in sets for x in ("--set", kv)]
-                body, _ = _run(cmd, env={**env1, "PYTHONPATH": tree})
+                # cwd = the tree: `python -m` puts the working directory first on sys.path
+                body, _ = _run(cmd, env={**env1, "PYTHONPATH": tree}, cwd=tree)
                 mj = rd / seq / "run" / "metrics.json"
                 if not mj.exists():
                     print(f"[{tree_label} {label}] failed: {body[-400:]}", file=sys.stderr)
