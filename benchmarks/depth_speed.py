@@ -17,7 +17,9 @@ runs, the median of ``--repeats`` timed forward passes gives frames/s. Engines
 * ``bf16``: channels_last under bfloat16 autocast (AMX / AVX512-BF16 in oneDNN);
 * ``onnx``: ONNX Runtime fp32, fixed shape, ORT_ENABLE_ALL, ``--threads`` intra-op;
 * ``onnx-int8``: ONNX Runtime on the export with dynamic int8 weights
-  (``onnxruntime.quantization.quantize_dynamic``; needs ``onnx``).
+  (``onnxruntime.quantization.quantize_dynamic``; needs ``onnx``);
+* ``openvino`` / ``openvino-bf16``: OpenVINO's CPU plugin on the same export,
+  f32 / bf16 inference precision (needs ``openvino``).
 
 ``max|d|`` is the largest depth difference (m) to torch eager on the same input.
 Then the shipped checkpoint (``dsnvo/depth/weights/dsn_default.pt``) at its own
@@ -40,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-ENGINES = ("torch", "channels_last", "torch-int8", "bf16", "onnx", "onnx-int8")
+ENGINES = ("torch", "channels_last", "torch-int8", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16")
 
 
 def _engine(model, name: str, size, threads: int, checkpoint=None, cache_dir=None):

@@ -28,6 +28,13 @@ Engines (``dsn[:CKPT],engine=NAME`` on the command line):
     the ONNX model with ONNX Runtime dynamic int8 quantisation of its weights
     (``onnxruntime.quantization.quantize_dynamic``; needs the ``onnx`` package).
     Benchmark only: not within 1e-3 m of fp32.
+``openvino`` / ``openvino-bf16``
+    the same ONNX export compiled by OpenVINO's CPU plugin (optional package
+    ``openvino``, extra ``dsnvo[openvino]``) with ``INFERENCE_PRECISION_HINT``
+    f32 or bf16 (AMX / AVX512-BF16 where the CPU has them; OpenVINO keeps
+    precision-sensitive ops in f32: max error ~0.02 m on Model 1 at 352x704,
+    not within 1e-3 m), ``INFERENCE_NUM_THREADS`` = the thread setting,
+    ``PERFORMANCE_HINT`` LATENCY.
 ``auto``
     ``onnx`` when ``onnxruntime`` imports and the device is the CPU, else
     ``torch``; an export / load failure falls back to ``torch`` with a note.
@@ -51,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-ENGINES = ("auto", "torch", "channels_last", "bf16", "onnx", "onnx-int8")
+ENGINES = ("auto", "torch", "channels_last", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16")
 OPSET = 17
 #: a fresh ONNX export must match torch within this many metres
 EXPORT_TOL_M = 1e-3
@@ -160,6 +167,34 @@ class OnnxEngine:
         return tuple(np.asarray(o, dtype=np.float32) for o in self.session.run(None, {self.input_name: x}))
 
 
+class OpenVinoEngine:
+    """OpenVINO CPU plugin on the cached ONNX export (f32 or bf16 inference precision)."""
+
+    def __init__(self, path, threads: int | None = None, bf16: bool = False):
+        import openvino as ov
+
+        self.path = Path(path)
+        cfg = {"INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32", "PERFORMANCE_HINT": "LATENCY"}
+        if threads:
+            cfg["INFERENCE_NUM_THREADS"] = int(threads)
+        self.compiled = ov.Core().compile_model(str(self.path), "CPU", cfg)
+        self.request = self.compiled.create_infer_request()
+        self.input_shape = tuple(int(d) for d in self.compiled.input(0).shape)
+        self.name = "openvino-bf16" if bf16 else "openvino"
+        self.description = f"OpenVINO {ov.__version__} CPU ({cfg['INFERENCE_PRECISION_HINT']}, {threads or 'default'} threads), {self.path}"
+
+    def __call__(self, x) -> tuple[np.ndarray, ...]:
+        if not isinstance(x, np.ndarray):
+            x = x.detach().cpu().numpy()
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if x.shape != self.input_shape:
+            from dsnvo.core.errors import DepthError
+
+            raise DepthError(f"OpenVINO engine {self.path.name}: input shape {x.shape} != exported {self.input_shape}")
+        res = self.request.infer({0: x})
+        return tuple(np.array(res[o], dtype=np.float32) for o in self.compiled.outputs)
+
+
 def export_onnx(model, path, input_size, check: bool = True) -> Path:
     """Export ``model`` at the fixed ``input_size`` (H, W) to ``path`` (atomic); return the path.
 
@@ -256,8 +291,13 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
         return TorchEngine(model, device, channels_last=engine == "channels_last", bf16=engine == "bf16")
     if device != "cpu":
         raise ConfigError(f"DSN engine {engine} runs on the CPU only (device {device!r})")
-    if not onnxruntime_available():
+    if not onnxruntime_available():  # the export is checked with ONNX Runtime, also for OpenVINO
         raise ConfigError(f"DSN engine {engine} needs onnxruntime (pip install onnxruntime)")
+    if engine.startswith("openvino"):
+        try:
+            import openvino  # noqa: F401
+        except Exception:
+            raise ConfigError(f"DSN engine {engine} needs openvino (pip install openvino)") from None
     if not threads:
         import torch
 
@@ -265,6 +305,9 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
     key = file_sha256(checkpoint) if checkpoint is not None else None
     t = time.perf_counter()
     path = cached_onnx(model, input_size, key, cache_dir, int8=engine == "onnx-int8")
-    eng = OnnxEngine(path, threads, int8=engine == "onnx-int8")
+    if engine.startswith("openvino"):
+        eng = OpenVinoEngine(path, threads, bf16=engine == "openvino-bf16")
+    else:
+        eng = OnnxEngine(path, threads, int8=engine == "onnx-int8")
     eng.setup_s = time.perf_counter() - t
     return eng

@@ -96,3 +96,15 @@ def test_cache_dir_is_never_the_package(monkeypatch, tmp_path):
     monkeypatch.delenv("DSNVO_CACHE")
     d = onnx_cache_dir()
     assert DEFAULT_CHECKPOINT.parent not in (d, *d.parents) and d.parts[-2:] == ("dsnvo", "onnx")
+
+
+def test_openvino_f32_equals_torch_and_bf16_is_close(cache):
+    pytest.importorskip("openvino")
+    torch.manual_seed(0)
+    m = build_dsn("grasp", 32).eval()
+    x = torch.rand(1, 3, 64, 128)
+    ref = make_engine(m, (64, 128), "torch")(x)[0]
+    f32 = make_engine(m, (64, 128), "openvino", threads=1)
+    assert f32.name == "openvino" and float(np.abs(f32(x)[0] - ref).max()) <= 1e-3
+    bf = make_engine(m, (64, 128), "openvino-bf16", threads=1)(x)[0]
+    assert float(np.median(np.abs(bf - ref) / ref)) < 0.01
