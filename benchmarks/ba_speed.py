@@ -12,7 +12,7 @@ Two starts: ``cold`` (poses 0.3 m / 2 deg, points 0.5 m off, the test
 perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
 that was optimised at the previous keyframe, the per-keyframe case in a run).
 ``default`` is ``BAOptions()`` (generic factors + range depth priors, a
-``max_points=300`` budget, relative tolerance 1e-3); ``[before]`` rows run the
+``max_points=500`` budget, relative tolerance 1e-3); ``[before]`` rows run the
 same variant with the settings before issue 13 (every point, 1e-4, second LM
 pass after any outlier), in the same run; the last lines give the median
 over all visibility / start cells of each variant.
@@ -47,6 +47,7 @@ BEFORE = dict(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=
 VARIANTS = {
     "default": BAOptions(),
     "default[before]": BAOptions(**BEFORE),
+    "default(max_points=300)": BAOptions(max_points=300),
     "generic": BAOptions(use_depth_priors=False),
     "generic+prior(range)": BAOptions(use_depth_priors=True, depth_prior_factor="range"),
     "generic+prior(custom)": BAOptions(use_depth_priors=True, depth_prior_factor="custom"),

@@ -134,6 +134,9 @@ class BAOptions:
         correction of that keyframe, refined with the optimised poses fixed
         (a few vectorised Gauss-Newton steps) and judged like the others
         (outlier observations, ``point_valid``). None: every point.
+        500 keeps every point of the real KITTI 06/07 windows (ATE unchanged:
+        300 raised 06 stereo's ATE from 0.022 to 0.038 m) and halves the
+        1,000-point benchmark window.
     grid : tuple[int, int]
         Columns x rows of the cells of ``max_points``.
     """
@@ -154,7 +157,7 @@ class BAOptions:
     solver: str = "lm"
     relative_error_tol: float = 1e-3
     linear_solver: str = "MULTIFRONTAL_CHOLESKY"
-    max_points: int | None = 300
+    max_points: int | None = 500
     reoptimize_min_fraction: float = 0.01
     grid: tuple = (8, 4)
 
