@@ -110,6 +110,7 @@ E2E_RUNS = [
 #: results to synchronous BA, see tests/pipeline/test_async_ba.py) and half-resolution SGBM
 E2E_TUNED = [
     ("07 dsn +async1", "07", "dsn", ["backend.async_merge_frames=1"]),
+    ("07 dsn,engine=openvino-bf16 +async1", "07", "dsn,engine=openvino-bf16", ["backend.async_merge_frames=1"]),
     ("07 none +async1", "07", "none", ["backend.async_merge_frames=1"]),
     ("06 stereo,scale=0.5 +async1", "06", "stereo,scale=0.5", ["backend.async_merge_frames=1"]),
 ]
