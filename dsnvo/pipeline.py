@@ -247,7 +247,7 @@ class _RunState:
     vo: object
     n_keyframes: int
     timing: dict
-    ba_job: tuple | None = None  # asynchronous BA: (problem, merge_at, map at submission, pending), see _AsyncBA
+    ba_job: tuple | None = None  # asynchronous BA: (problem, merge_at, map at submission, pending, next pid)
 
 
 class _Writers:
@@ -343,7 +343,7 @@ class _AsyncBA:
     * a result whose map was replaced meanwhile (tracking lost, new map) is dropped;
     * end of the run: the job in flight is merged, a pending keyframe gets a synchronous BA.
 
-    The job (problem, merge frame, map, pending) is kept in ``_RunState.ba_job`` so a resumed run
+    The job (problem, merge frame, map, pending, next point id) is kept in ``_RunState.ba_job`` so a resumed run
     resubmits it (the worker is deterministic) and continues identically.
     """
 
@@ -370,7 +370,8 @@ class _AsyncBA:
             state.ba_job = None
             return
         self.future = self.pool.submit(self._worker.run_ba, problem, cfg.backend.ba)
-        state.ba_job = (problem, index + self.k, vo.map, False)
+        # the map's next point id: points created after the snapshot are moved at the merge
+        state.ba_job = (problem, index + self.k, vo.map, False, getattr(vo.map, "_next_pid", None))
 
     def step(self, vo, cfg: PipelineConfig, state: "_RunState", index: int, is_keyframe: bool | None) -> list[dict]:
         """Before frame ``index`` is tracked (``is_keyframe`` None) merge a due job; after it, submit."""
@@ -386,17 +387,17 @@ class _AsyncBA:
             if job is None:
                 self.submit(vo, cfg, state, index)
             else:
-                state.ba_job = job[:3] + (True,)
+                state.ba_job = job[:3] + (True,) + job[4:]
         return infos
 
     def _merge(self, vo, state: "_RunState") -> list[dict]:
-        problem, _, map_at_submit, _ = state.ba_job
+        problem, _, map_at_submit, _, next_pid = state.ba_job
         result = self.future.result()
         self.future = None
         state.ba_job = None
         if getattr(vo, "map", None) is not map_at_submit:
             return []  # a new map was started since the snapshot: the result is for a map that is gone
-        vo.apply_ba(problem, result)
+        vo.apply_ba(problem, result, snapshot_next_pid=next_pid)
         return [_ba_info(result)]
 
     def finish(self, vo, cfg: PipelineConfig, state: "_RunState") -> list[dict]:

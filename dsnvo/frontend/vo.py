@@ -625,9 +625,12 @@ class SemiDirectVO:
             prior_sigma=np.array(pri_s),
         )
 
-    def apply_ba(self, problem: BAProblem, result: BAResult) -> None:
+    def apply_ba(self, problem: BAProblem, result: BAResult, snapshot_next_pid: int | None = None) -> None:
         """Write refined keyframe poses and points back; drop rejected observations / points;
-        re-anchor the last frame so its pose relative to the newest keyframe is kept."""
+        re-anchor the last frame so its pose relative to the newest keyframe is kept.
+
+        ``snapshot_next_pid`` (asynchronous BA): the map's next point id when the problem was
+        taken; points created since then follow the correction of their oldest keyframe."""
         ref = self.map.last_keyframe
         T_ref_old = None if ref is None else ref.T_w_c.copy()
         for i, kid in enumerate(problem.kf_ids):
@@ -641,15 +644,20 @@ class SemiDirectVO:
         # the .get() lookups. No-op when the problem is current (synchronous BA).
         i_new = int(np.argmax(problem.kf_ids))
         kf_new = self.map.keyframes.get(int(problem.kf_ids[i_new]))
-        newer = [k for k in self.map.keyframes.values() if k.id > int(problem.kf_ids[i_new])]
-        if kf_new is not None and newer:
+        if kf_new is not None and snapshot_next_pid is not None:
             D = kf_new.T_w_c @ inv_T(problem.kf_poses[i_new])
-            for k in newer:
-                k.T_w_c = D @ k.T_w_c
-            in_problem = set(problem.point_ids.tolist())
+            corr = {int(kid): np.array(result.kf_poses[i]) @ inv_T(problem.kf_poses[i])
+                    for i, kid in enumerate(problem.kf_ids) if not problem.kf_fixed[i]}
+            for k in self.map.keyframes.values():
+                if k.id > int(problem.kf_ids[i_new]):
+                    k.T_w_c = D @ k.T_w_c
+                    corr[k.id] = D
+            # points made since the snapshot (new keyframes' depth, converged seeds of window
+            # keyframes) were placed with the old poses: move them with their oldest keyframe
             for p in self.map.points.values():
-                if p.id not in in_problem and p.obs and min(p.obs) > int(problem.kf_ids[i_new]):
-                    p.pos = D[:3, :3] @ p.pos + D[:3, 3]
+                if p.id >= snapshot_next_pid and p.obs and min(p.obs) in corr:
+                    C = corr[min(p.obs)]
+                    p.pos = C[:3, :3] @ p.pos + C[:3, 3]
         # ------------------------------------------------------------------------------------------
         for j, pid in enumerate(problem.point_ids):
             p = self.map.points.get(int(pid))

@@ -60,6 +60,7 @@ def test_apply_ba_moves_keyframes_made_after_the_snapshot(synth_root):
         res = vo.process(fr, fr.depth_gt)
         if res.is_keyframe and problem is None and len(vo.map.keyframes) >= 4:
             problem = vo.ba_problem(window=10)
+            next_pid = vo.map._next_pid
         elif res.is_keyframe and problem is not None:
             break
     assert problem is not None
@@ -76,9 +77,22 @@ def test_apply_ba_moves_keyframes_made_after_the_snapshot(synth_root):
     i_new = int(np.argmax(problem.kf_ids))
     rel_before = [np.linalg.inv(problem.kf_poses[i_new]) @ k.T_w_c for k in newer]
     last_before = np.linalg.inv(vo.map.last_keyframe.T_w_c) @ vo.T_w_last
-    vo.apply_ba(problem, moved)
+    new_pts = {p.id: (min(p.obs), p.pos.copy()) for p in vo.map.points.values() if p.id >= next_pid and p.obs}
+    assert new_pts, "no point created after the snapshot"
+    vo.apply_ba(problem, moved, snapshot_next_pid=next_pid)
     kf_new = vo.map.keyframes[newest]
     assert np.allclose(kf_new.T_w_c, moved.kf_poses[i_new])
     for k, rel in zip(newer, rel_before):
         assert np.allclose(np.linalg.inv(kf_new.T_w_c) @ k.T_w_c, rel, atol=1e-9)
     assert np.allclose(np.linalg.inv(vo.map.last_keyframe.T_w_c) @ vo.T_w_last, last_before, atol=1e-9)
+    # points made after the snapshot keep their position in their oldest keyframe
+    T_old = {int(k): T for k, T in zip(problem.kf_ids, problem.kf_poses)}
+    T_old.update({k.id: problem.kf_poses[i_new] @ r for k, r in zip(newer, rel_before)})
+    for pid, (k0, pos0) in new_pts.items():
+        p = vo.map.points.get(pid)
+        if p is None or k0 not in T_old:
+            continue
+        T_now = vo.map.keyframes[k0].T_w_c
+        a = np.linalg.inv(T_old[k0]) @ np.r_[pos0, 1.0]
+        b = np.linalg.inv(T_now) @ np.r_[p.pos, 1.0]
+        assert np.allclose(a, b, atol=1e-8)
