@@ -11,10 +11,9 @@ Window: 10 keyframes, ~1,000 points on the synthetic KITTI-like scene of
 Two starts: ``cold`` (poses 0.3 m / 2 deg, points 0.5 m off, the test
 perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
 that was optimised at the previous keyframe, the per-keyframe case in a run).
-``default`` is ``BAOptions()`` (generic factors + range depth priors, a
-``max_points=500`` budget, relative tolerance 1e-3); ``[before]`` rows run the
-same variant with the settings before issue 13 (every point, 1e-4, second LM
-pass after any outlier), in the same run; the last lines give the median
+``default`` is ``BAOptions()`` (generic factors + range depth priors, every
+point, relative tolerance 1e-3, second LM pass only above 1 % outliers); ``[before]`` rows run the
+same variant with the settings before issue 13 (1e-4, second LM pass after any outlier), in the same run; the last lines give the median
 over all visibility / start cells of each variant.
 Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
@@ -48,6 +47,7 @@ VARIANTS = {
     "default": BAOptions(),
     "default[before]": BAOptions(**BEFORE),
     "default(max_points=300)": BAOptions(max_points=300),
+    "default(max_points=500)": BAOptions(max_points=500),
     "generic": BAOptions(use_depth_priors=False),
     "generic+prior(range)": BAOptions(use_depth_priors=True, depth_prior_factor="range"),
     "generic+prior(custom)": BAOptions(use_depth_priors=True, depth_prior_factor="custom"),

@@ -134,9 +134,12 @@ class BAOptions:
         correction of that keyframe, refined with the optimised poses fixed
         (a few vectorised Gauss-Newton steps) and judged like the others
         (outlier observations, ``point_valid``). None: every point.
-        500 keeps every point of the real KITTI 06/07 windows (ATE unchanged:
-        300 raised 06 stereo's ATE from 0.022 to 0.038 m) and halves the
-        1,000-point benchmark window.
+        Off by default: the real KITTI 06/07 windows hold < 500 free points
+        (300 raised 06 stereo's ATE from 0.022 to 0.038 m), and on the
+        1,000-point synthetic benchmark window (``track4``, cold start) a budget
+        of 500 / 700 gave 3x the pose error of every point (300: +15 %) while
+        making the window 2.5-5x faster; the selection needs more work before
+        it can be a default (issue 13).
     grid : tuple[int, int]
         Columns x rows of the cells of ``max_points``.
     """
@@ -157,7 +160,7 @@ class BAOptions:
     solver: str = "lm"
     relative_error_tol: float = 1e-3
     linear_solver: str = "MULTIFRONTAL_CHOLESKY"
-    max_points: int | None = 500
+    max_points: int | None = None
     reoptimize_min_fraction: float = 0.01
     grid: tuple = (8, 4)
 
