@@ -5,7 +5,8 @@
 =====================================================  ===========================================
 ``dsn[:CHECKPOINT][,engine=E]``                         the DSN (default: the shipped checkpoint
                                                         ``dsnvo/depth/weights/dsn_default.pt``);
-                                                        E = auto|torch|channels_last|onnx|onnx-int8
+                                                        E = auto|torch|channels_last|bf16|onnx|
+                                                        onnx-int8|openvino|openvino-bf16
                                                         (``dsnvo.depth.engine``; auto: ONNX Runtime)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
