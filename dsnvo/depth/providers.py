@@ -3,13 +3,17 @@
 ``make_provider(spec)`` parses the ``--depth`` option:
 
 =====================================================  ===========================================
-``dsn[:CHECKPOINT]``                                    the DSN (default: the shipped checkpoint
-                                                        ``dsnvo/depth/weights/dsn_default.pt``)
+``dsn[:CHECKPOINT][,engine=E]``                         the DSN (default: the shipped checkpoint
+                                                        ``dsnvo/depth/weights/dsn_default.pt``);
+                                                        E = auto|torch|channels_last|bf16|onnx|
+                                                        onnx-int8|openvino|openvino-bf16
+                                                        (``dsnvo.depth.engine``; auto: ONNX Runtime)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
-``stereo``                                              OpenCV StereoSGBM on the right image
+``stereo[,scale=S]``                                    OpenCV StereoSGBM on the right image
+                                                        (S < 1: on images downscaled by S)
 ``gt``                                                  the dataset's ground-truth depth
 ``none``                                                no depth prior (returns ``None``)
 =====================================================  ===========================================
@@ -192,9 +196,17 @@ class StereoProvider:
 
     def __init__(self, num_disparities: int = 128, block_size: int = 5, sigma_disp: float = 0.5, min_disparity_px: float = 3.0,
                  lr_check: bool = True, max_lr_diff: float = 1.0, min_texture: float = 2.0, uniqueness: int = 10,
-                 max_depth: float | None = None):
+                 max_depth: float | None = None, downscale: float = 1.0):
         import cv2
 
+        # downscale < 1 (``stereo,scale=0.5``): SGBM on images resized by this factor with
+        # num_disparities scaled alike; the disparity is resized back and divided by the factor
+        # (benchmarks/stereo_speed.py)
+        self.downscale = float(downscale)
+        if not 0.1 <= self.downscale <= 1.0:
+            raise ConfigError(f"stereo scale must be in [0.1, 1], got {downscale}")
+        if self.downscale < 1.0:
+            num_disparities = max(16, int(round(num_disparities * self.downscale / 16)) * 16)
         self.num_disparities = int(num_disparities)
         self.block_size = int(block_size)
         self.sigma_disp = float(sigma_disp)
@@ -221,10 +233,27 @@ class StereoProvider:
                   f"disparity >= {self.min_disparity_px:g} px"] + ([f"depth <= {max_depth:g} m"] if max_depth else [])
         self.notes = [f"OpenCV StereoSGBM ({self.num_disparities} disparities, block {block_size}; {', '.join(checks)}), "
                       "depth = fx*b/disparity"]
+        if self.downscale < 1.0:
+            self.notes[0] += f", at {self.downscale:g}x resolution, disparity resized back"
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """(H, W) float32 disparity in pixels (<= 0 where unmatched), no extra filtering."""
+        """(H, W) float32 disparity in pixels (<= 0 where unmatched)."""
+        if self.downscale < 1.0:
+            return self._disparity_downscaled(left, right)
         return self._sgbm.compute(np.ascontiguousarray(left), np.ascontiguousarray(right)).astype(np.float32) / 16.0
+
+    def _disparity_downscaled(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        import cv2
+
+        h, w = left.shape[:2]
+        sw, sh = max(16, int(round(w * self.downscale))), max(16, int(round(h * self.downscale)))
+        small = [cv2.resize(np.ascontiguousarray(im), (sw, sh), interpolation=cv2.INTER_AREA) for im in (left, right)]
+        d = self._sgbm.compute(small[0], small[1]).astype(np.float32) / 16.0
+        up = cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR) * (w / sw)
+        # no value interpolated with an unmatched neighbour: the nearest low-res pixel must be matched too
+        ok = cv2.resize((d > 0).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        up[~ok] = 0.0
+        return up
 
     def confident_disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Disparity with every filter of the class docstring applied (0 = rejected)."""
@@ -241,7 +270,7 @@ class StereoProvider:
             dr = disp_r[rows, xr]
             # the mirrored pass cannot match the right image's last num_disparities
             # columns (no search range there): those pixels are left unchecked
-            checkable = xr < w - self.num_disparities
+            checkable = xr < w - self.num_disparities / self.downscale
             ok &= (cols >= 0) & (~checkable | (np.abs(disp - dr) <= self.max_lr_diff))
         if self.min_texture > 0:
             gx = np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)) / 4.0
@@ -357,6 +386,25 @@ def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(d, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
+class _InferenceNet:
+    """``x -> (depth, log_b)`` of a DSN with an uncertainty head, for the inference engines
+    (which export / run ``module(x)`` and return every output, depth first)."""
+
+    def __new__(cls, model):
+        import torch
+
+        class _Net(torch.nn.Module):
+            def __init__(self, m):
+                super().__init__()
+                self.m = m
+
+            def forward(self, x):
+                out = self.m(x, return_all=True)
+                return out["depth"], out["log_b"]
+
+        return _Net(model).eval()
+
+
 class DSNProvider:
     """The DSN from a dsnvo checkpoint.
 
@@ -385,10 +433,12 @@ class DSNProvider:
 
     metric = True
 
-    def __init__(self, checkpoint=None, device: str = "cpu", threads=None, sparse: str | None = None, _loaded=None):
+    def __init__(self, checkpoint=None, device: str = "cpu", threads=None, engine: str = "auto", sparse: str | None = None,
+                 _loaded=None):
         import torch
 
         from .checkpoint import load_checkpoint
+        from .engine import make_engine
 
         _set_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -422,11 +472,18 @@ class DSNProvider:
                f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
         ]
         self._torch = torch
+        # Inference engine (dsnvo.depth.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
+        if _loaded is not None:
+            engine = "torch"  # an in-memory model under training: no export
+        net = _InferenceNet(self.model) if self.has_sigma else self.model
+        self.engine = make_engine(net, self.input_size, engine, threads=threads, device=device,
+                                  checkpoint=None if _loaded is not None else self.checkpoint, notes=self.notes)
+        self.notes.append(f"engine {self.engine.name}: {self.engine.description}")
 
     @classmethod
     def from_model(cls, model, meta: dict, name: str = "dsn(training)") -> "DSNProvider":
         """A provider around an in-memory model (validation during training)."""
-        p = cls(None, device=str(next(model.parameters()).device), sparse="none", _loaded=(model, dict(meta)))
+        p = cls(None, device=str(next(model.parameters()).device), engine="torch", sparse="none", _loaded=(model, dict(meta)))
         p.name = name
         return p
 
@@ -450,16 +507,23 @@ class DSNProvider:
         rgb = frame_rgb(frame)
         if self.grey_input and frame.color is not None:
             rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
-        x = _to_tensor(rgb, self.input_size).to(self.device)
-        with self._torch.no_grad():
-            out = self.model(x, self._sparse(frame), return_all=True)
+        x = _to_tensor(rgb, self.input_size)
+        if self.meta.get("sparse_input"):  # two inputs: eager torch (the engines take the image only)
+            with self._torch.no_grad():
+                o = self.model(x.to(self.device), self._sparse(frame), return_all=True)
+            raw = o["depth"][0, 0].float().cpu().numpy()
+            log_b = None if o["log_b"] is None else o["log_b"][0, 0].float().cpu().numpy()
+        else:
+            outs = self.engine(x)
+            raw = outs[0][0, 0]
+            log_b = outs[1][0, 0] if self.has_sigma else None
         f = self.focal_factor(camera)
-        d = apply_range_calibration(out["depth"][0, 0].float().cpu().numpy(), self.meta.get("calibration")) * f
+        d = apply_range_calibration(raw, self.meta.get("calibration")) * f
         h, w = frame.shape
         depth = sanitize_depth(_resize_depth(d, w, h))
         sigma = None
-        if out["log_b"] is not None:
-            b = np.exp(out["log_b"][0, 0].float().cpu().numpy())
+        if log_b is not None:
+            b = np.exp(log_b)
             sigma = sanitize_depth(np.sqrt(2.0) * _resize_depth(b, w, h) * depth)
         return DepthMap(depth, sigma)
 
@@ -622,22 +686,31 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
 
 
 def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
-    """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...`` with the options
-    ``scale=height`` (+ ``height=H``) and, for ``dsn``, ``sparse=DIR|none``."""
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse"}, spec)
+    """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...``. Options:
+
+    * ``scale=height`` (+ ``height=H``): the camera-height scale adapter (any of the three);
+    * ``scale=S`` (a number, stereo only): SGBM on images downscaled by S;
+    * ``engine=E`` and ``sparse=DIR|none``: dsn only.
+    """
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine"}, spec)
     kind, _, rest = head.partition(":")
-    if "sparse" in o and kind != "dsn":
-        raise ConfigError(f"depth provider {spec!r}: sparse= applies to dsn only")
+    for key in ("sparse", "engine"):
+        if key in o and kind != "dsn":
+            raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
+    height_scale = o.get("scale") == "height"
+    if "height" in o and not height_scale:
+        raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
-        inner = DSNProvider(rest or None, device=device, threads=threads, sparse=o.get("sparse"))
+        inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
+                            sparse=o.get("sparse"))
+    elif kind == "stereo" and "scale" in o and not height_scale:
+        return make_provider(f"stereo,scale={o['scale']}", camera=camera)
     else:
         inner = make_provider(head, camera=camera, device=device, threads=threads)
-    if "height" in o and o.get("scale") != "height":
-        raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if "scale" not in o:
         return inner
-    if o["scale"] != "height":
-        raise ConfigError(f"depth provider {spec!r}: scale must be 'height', got {o['scale']!r}")
+    if not height_scale:
+        raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
     h = camera_height
     if "height" in o:
         try:
@@ -684,21 +757,25 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     """
     spec = (spec or "").strip()
     head, _, opts = spec.partition(",")
-    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts:
+    numeric_stereo = head == "stereo" and re.fullmatch(r"scale=[0-9.]+", opts or "")
+    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts and not numeric_stereo:
         return _with_options(head, opts, spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
     kind, _, rest = spec.partition(":")
     if spec == "none":
         return NoneProvider()
     if spec == "gt":
         return GTProvider()
-    if spec == "stereo":
+    if spec.split(",")[0] == "stereo":  # stereo[,scale=S]
+        _, o = _parse_options(spec, {"scale"}, spec)
         if camera is not None and not camera.baseline > 0:
             raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        return StereoProvider()
+        try:
+            scale = float(o.get("scale", 1.0))
+        except ValueError:
+            raise ConfigError(f"depth provider {spec!r}: scale must be a number or 'height', got {o['scale']!r}") from None
+        return StereoProvider(downscale=scale)
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
-    if spec.startswith("dsn,"):
-        return _with_options("dsn", spec[4:], spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
     if kind == "torchscript" and rest:
         path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
         scale = None
