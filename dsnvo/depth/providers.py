@@ -545,7 +545,8 @@ def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = N
         lo, hi = frames if frames else (0, 10**9)
         if max(a, lo) >= min(b, hi):
             continue
-        where = Path(t["root"]) / "sequences" / t["seq"] if t.get("seq") != "kitti-depth" else Path(t["root"])
+        where = Path(t["seq_dir"]) if t.get("seq_dir") else (
+            Path(t["root"]) / "sequences" / t["seq"] if t.get("seq") != "kitti-depth" else Path(t["root"]))
         if where.resolve() == here:
             return f"the network was trained on frames {a}-{b - 1} of {here}: these results are not held-out"
         if t.get("seq") == seq:

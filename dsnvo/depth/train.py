@@ -192,7 +192,8 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         val_s += [smp for i, smp in items if i >= cut]
         train_s += tr
         last = max(i for i, _ in items if i < cut) + 1 if tr else 0
-        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "frames": [0, last], "stride": step,
+        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),
+                           "frames": [0, last], "stride": step,
                            "target": " + ".join(sorted(kinds_seq))})
         if fracs:
             kept[seq] = float(np.mean(fracs))
