@@ -14,7 +14,8 @@ configured height:
    on the inliers; the plane must face up: its normal within ``max_tilt_deg``
    of the camera's down axis (+y);
 3. confidence test: at least ``min_inliers`` inlier pixels and an inlier
-   fraction >= ``min_inlier_frac`` of the candidates; otherwise (no road in
+   fraction >= ``min_inlier_frac`` of the candidates (0.15: on KITTI 07 the road
+   holds 13-20 % of the lower image's valid pixels); otherwise (no road in
    view: a wall, a car right ahead, a corrupt map) the frame keeps the last
    factor and is counted as ``rejected``;
 4. the raw factor ``h_true / h_plane`` enters a running median over the last
@@ -92,7 +93,7 @@ class CameraHeightScale:
     has_sigma = False
 
     def __init__(self, inner, camera_height: float, *, window: int = 10, max_step: float = 0.05, min_inliers: int = 300,
-                 min_inlier_frac: float = 0.3, **fit_options):
+                 min_inlier_frac: float = 0.15, **fit_options):
         if not camera_height > 0:
             from dsnvo.core.errors import ConfigError
 

@@ -29,11 +29,17 @@ def test_onnx_provider_equals_torch_on_the_shipped_checkpoint_real_frame(cache, 
     ox = make_provider("dsn,engine=onnx", threads=1)
     assert pt.engine.name == "torch" and ox.engine.name == "onnx"
     exported = list(cache.glob("*.onnx"))
-    assert len(exported) == 1 and "8a7d5c509303b426" in exported[0].name and "96x320" in exported[0].name
+    from dsnvo.depth.engine import file_sha256
+
+    key = file_sha256(DEFAULT_CHECKPOINT)[:16]  # the cache is keyed by the checkpoint's sha256
+    assert len(exported) == 1 and key in exported[0].name and "96x320" in exported[0].name
     for fr in frames[:2]:
-        a, b = pt.predict(fr, cam).depth, ox.predict(fr, cam).depth
+        pa, pb = pt.predict(fr, cam), ox.predict(fr, cam)
+        a, b = pa.depth, pb.depth
         assert a.shape == b.shape == fr.shape
         assert float(np.abs(a - b).max()) <= 1e-3
+        if pt.has_sigma:  # the uncertainty head goes through the engine too
+            assert float(np.abs(pa.sigma - pb.sigma).max()) <= 1e-3
         assert 3.0 < float(np.median(a)) < 60.0
     # a second provider reuses the cached file (no new export)
     mtime = exported[0].stat().st_mtime_ns
