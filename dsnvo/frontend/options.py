@@ -79,7 +79,7 @@ class FrontendOptions:
         corners on the ``corner_n_levels`` finest pyramid levels, the best
         Shi-Tomasi score per cell, kept above ``corner_min_score``; rejects
         edge-like corners along which 2-D alignment slides; used by ``--preset
-        paper``). Not the default because it measured worse here (FE_RESULTS.md:
+        paper``). Not the default because it measured worse here (docs/benchmarks/frontend_issue12.md:
         KITTI 06 stereo 0.025 -> 0.058 m, 07 none 0.170 -> 0.329 m).
     corner_n_levels : pyramid levels searched for corners ("shi_tomasi").
     corner_min_score : Shi-Tomasi threshold (SVO ``triang_min_corner_score``: 20;
