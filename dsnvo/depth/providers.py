@@ -686,6 +686,13 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     return head, opts
 
 
+def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float:
+    try:
+        return float(o[key])
+    except ValueError:
+        raise ConfigError(f"depth provider {spec!r}: {key} must be {what}, got {o[key]!r}") from None
+
+
 def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
     """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...``. Options:
 
@@ -705,19 +712,16 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
                             sparse=o.get("sparse"))
     elif kind == "stereo" and "scale" in o and not height_scale:
-        return make_provider(f"stereo,scale={o['scale']}", camera=camera)
+        if camera is not None and not camera.baseline > 0:
+            raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
+        return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'"))
     else:
         inner = make_provider(head, camera=camera, device=device, threads=threads)
     if "scale" not in o:
         return inner
     if not height_scale:
         raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
-    h = camera_height
-    if "height" in o:
-        try:
-            h = float(o["height"])
-        except ValueError:
-            raise ConfigError(f"depth provider {spec!r}: height must be a number of metres, got {o['height']!r}") from None
+    h = _float_option(o, "height", spec, "a number of metres") if "height" in o else camera_height
     if h is None:
         raise ConfigError(f"depth provider {spec!r}: scale=height needs depth.camera_height (or height=H in the spec)")
     from .height import CameraHeightScale
@@ -770,21 +774,12 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         _, o = _parse_options(spec, {"scale"}, spec)
         if camera is not None and not camera.baseline > 0:
             raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        try:
-            scale = float(o.get("scale", 1.0))
-        except ValueError:
-            raise ConfigError(f"depth provider {spec!r}: scale must be a number or 'height', got {o['scale']!r}") from None
-        return StereoProvider(downscale=scale)
+        return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'") if "scale" in o else 1.0)
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
     if kind == "torchscript" and rest:
         path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
-        scale = None
-        if "scale" in o:
-            try:
-                scale = float(o["scale"])
-            except ValueError:
-                raise ConfigError(f"depth provider {spec!r}: scale must be a number, got {o['scale']!r}") from None
+        scale = _float_option(o, "scale", spec) if "scale" in o else None
         size = None
         if "size" in o:
             m = re.fullmatch(r"(\d+)x(\d+)", o["size"])

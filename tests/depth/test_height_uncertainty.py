@@ -80,6 +80,12 @@ def test_provider_spec_scale_height(tmp_path):
         make_provider(f"dsn:{path},scale=height")
     with pytest.raises(ConfigError, match="unknown option"):
         make_provider(f"dsn:{path},bogus=1")
+    with pytest.raises(ConfigError, match="scale must be a number or 'height'"):
+        make_provider("stereo,scale=abc")
+    with pytest.raises(ConfigError, match="height must be a number of metres"):
+        make_provider(f"dsn:{path},scale=height,height=tall")
+    assert make_provider("stereo,scale=0.5").downscale == 0.5
+    assert isinstance(make_provider("stereo,scale=height,height=1.6"), CameraHeightScale)
 
 
 def test_log_output_spans_its_range():
