@@ -11,12 +11,15 @@ from dsnvo.frontend.classical import ClassicalVO
 
 def test_classical_vo_tracks_kitti06_with_small_sim3_error(kitti_root):
     ds = KittiOdometry(kitti_root, "06")
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # the run's fixed thread count (run.threads), whatever earlier tests left behind
     cv2.setRNGSeed(0)
     vo = ClassicalVO(ds.camera)
     res = [vo.process(f) for f in ds.iter_frames()]
     est = Trajectory(np.array([r.timestamp for r in res]), np.stack([r.T_w_c for r in res]),
                      status=np.array([int(r.status) for r in res]))
     gt = ds.gt_trajectory()
+    cv2.setNumThreads(threads)
     tracked = np.mean([TrackStatus(s).tracked for s in est.status])
     assert tracked >= 0.9
     a = ate(gt, est, "sim3")
