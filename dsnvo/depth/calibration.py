@@ -63,22 +63,13 @@ def apply_range_calibration(depth: np.ndarray, cal: dict | None) -> np.ndarray:
 def calibrate_checkpoint(ckpt, cfg, out) -> dict:
     """Fit the calibration of ``ckpt`` on the training frames of ``cfg`` (a TrainConfig; the
     validation split is left out) and write the checkpoint with ``meta["calibration"]`` to ``out``."""
-    import torch
-
     from .checkpoint import load_checkpoint, save_model
-    from .train import load_samples, make_batch
+    from .train import load_samples, predict_samples
 
     model, meta = load_checkpoint(ckpt)
     data = load_samples(cfg)
-    ps, gs = [], []
-    with torch.no_grad():
-        for i in range(0, len(data.train), 8):
-            b = make_batch(data.train[i : i + 8], cfg, np.random.default_rng(0), train=False)
-            d = model(b["image"], b.get("sparse"), b["K"], return_all=True)["depth"]
-            m = b["mask"]
-            ps.append(d[m].numpy())
-            gs.append(b["depth"][m].numpy())
-    cal = fit_range_calibration(np.concatenate(ps), np.concatenate(gs))
+    pred, gt, _ = predict_samples(model, data.train, cfg)
+    cal = fit_range_calibration(pred, gt)
     cal["fitted_on"] = data.source
     meta = dict(meta, calibration=cal)
     save_model(out, model, meta)

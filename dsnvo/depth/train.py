@@ -388,6 +388,27 @@ class Progress:
 
 
 # --------------------------------------------------------------------------- validation
+@torch.no_grad()
+def predict_samples(model, samples: list, cfg: TrainConfig, batch_size: int = 8):
+    """``model`` (eval mode, as it is) on un-augmented ``samples``: the predicted and target depth
+    of every valid target pixel (1-D arrays) and the per-batch Laplacian NLL (empty without an
+    uncertainty head)."""
+    from .losses import laplace_nll
+
+    dev = next(model.parameters()).device
+    ps, gs, nll = [], [], []
+    for i in range(0, len(samples), batch_size):
+        b = make_batch(samples[i : i + batch_size], cfg, np.random.default_rng(0), train=False)
+        b = {k: v.to(dev) for k, v in b.items()}
+        out = model(b["image"], b.get("sparse"), b["K"], return_all=True)
+        m = b["mask"]
+        ps.append(out["depth"][m].cpu().numpy())
+        gs.append(b["depth"][m].cpu().numpy())
+        if out["log_b"] is not None:
+            nll.append(float(laplace_nll(out["depth"], out["log_b"], b["depth"], m)))
+    return np.concatenate(ps), np.concatenate(gs), nll
+
+
 class Validator:
     """Validation during training, written to ``val.csv``.
 
@@ -412,24 +433,12 @@ class Validator:
     @torch.no_grad()
     def run(self, model, meta: dict, step: int) -> bool:
         """Validate; True when this is the best model so far (held-out AbsRel)."""
-        from .losses import laplace_nll
-
         was = model.training
         model.eval()
         row: dict = {"step": step}
         if self.val:
-            dev = next(model.parameters()).device
-            ps, gs, nll = [], [], []
-            for i in range(0, len(self.val), 8):
-                b = make_batch(self.val[i : i + 8], self.cfg, np.random.default_rng(0), train=False)
-                b = {k: v.to(dev) for k, v in b.items()}
-                out = model(b["image"], b.get("sparse"), b["K"], return_all=True)
-                m = b["mask"]
-                ps.append(out["depth"][m].cpu().numpy())
-                gs.append(b["depth"][m].cpu().numpy())
-                if out["log_b"] is not None:
-                    nll.append(float(laplace_nll(out["depth"], out["log_b"], b["depth"], m)))
-            e = depth_errors(np.clip(np.concatenate(ps), 1e-3, None), np.concatenate(gs))
+            p, g, nll = predict_samples(model, self.val, self.cfg)
+            e = depth_errors(np.clip(p, 1e-3, None), g)
             row.update(val_abs_rel=e["abs_rel"], val_d1=e["d1"], val_nll=float(np.mean(nll)) if nll else "")
         if self.cfg.val_lidar:
             from .evaluate import evaluate_provider, kitti_depth_items
