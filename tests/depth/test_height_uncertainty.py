@@ -182,3 +182,19 @@ def test_trained_on_note(tmp_path):
     assert trained_overlap(P(), tmp_path, "r26a", (151, 189)) is None
     assert "same recording" in trained_overlap(P(), tmp_path / "other", "r26a")
     assert trained_overlap(P(), tmp_path, "07") is None
+
+
+def test_range_calibration_undoes_a_range_compression_measured_on_its_fitting_data():
+    from dsnvo.depth.calibration import apply_range_calibration, fit_range_calibration
+    from dsnvo.depth.metrics import range_bins
+
+    rng = np.random.default_rng(0)
+    gt = np.exp(rng.uniform(np.log(2.0), np.log(80.0), 200000))
+    pred = 2.0 * (gt / 2.0) ** 0.8 * np.exp(rng.normal(0, 0.05, gt.size))  # right at 2 m, x0.48 at 80 m
+    cal = fit_range_calibration(pred, gt)
+    before = [b["ratio"] for b in range_bins(pred[None], gt[None], crop="none")]
+    after = [b["ratio"] for b in range_bins(apply_range_calibration(pred, cal)[None], gt[None], crop="none")]
+    assert before[-1] < 0.6
+    assert all(abs(r - 1.0) < 0.03 for r in after), after
+    assert np.all(np.diff(cal["log_pred"]) > 0)  # monotone knots
+    assert apply_range_calibration(pred, None) is pred
