@@ -426,7 +426,14 @@ class Validator:
         self.path = path
         self.fields = ["step", "val_abs_rel", "val_d1", "val_nll", "lidar_abs_rel", "lidar_d1",
                        "lidar_ratio_0_10", "lidar_ratio_10_20", "lidar_ratio_20_40", "lidar_ratio_40_80"]
-        if not (resume and path.exists()):
+        if resume and path.exists():
+            # a resumed run keeps the best model of before the interruption (best.pt is not overwritten by a worse one)
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("val_abs_rel")]
+            if rows:
+                r = min(rows, key=lambda r: float(r["val_abs_rel"]))
+                self.best = {k: (int(v) if k == "step" else float(v)) for k, v in r.items() if v != ""}
+        else:
             with open(path, "w", newline="") as f:
                 csv.DictWriter(f, fieldnames=self.fields).writeheader()
 

@@ -198,3 +198,14 @@ def test_range_calibration_undoes_a_range_compression_measured_on_its_fitting_da
     assert all(abs(r - 1.0) < 0.03 for r in after), after
     assert np.all(np.diff(cal["log_pred"]) > 0)  # monotone knots
     assert apply_range_calibration(pred, None) is pred
+
+
+def test_validator_keeps_the_best_model_across_a_resume(tmp_path):
+    from dsnvo.depth.train import TrainConfig, Validator
+
+    path = tmp_path / "val.csv"
+    path.write_text("step,val_abs_rel,val_d1,val_nll,lidar_abs_rel,lidar_d1,lidar_ratio_0_10,lidar_ratio_10_20,"
+                    "lidar_ratio_20_40,lidar_ratio_40_80\n100,0.30,0.5,,,,,,,\n200,0.21,0.6,,,,,,,\n300,0.25,0.6,,,,,,,\n")
+    v = Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=True)
+    assert v.best == {"step": 200, "val_abs_rel": 0.21, "val_d1": 0.6}
+    assert Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=False).best is None
