@@ -67,14 +67,13 @@ def corner_mask(image, gt, radius: int = 2):
     import cv2
     import numpy as np
 
-    from dsnvo.frontend.features import detect_features
+    from dsnvo.frontend.features import detect_corners
     from dsnvo.frontend.options import FrontendOptions
 
-    o = FrontendOptions()
     img = np.asarray(image)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-    uv, _ = detect_features(img, o.grid_size, o.fast_threshold, border=o.feature_patch_size)
+    uv, _ = detect_corners(img, FrontendOptions())
     m = np.zeros(np.asarray(gt).shape, np.uint8)
     for u, v in np.rint(uv).astype(int):
         if 0 <= v < m.shape[0] and 0 <= u < m.shape[1]:

@@ -47,9 +47,19 @@ def detect_features(
     score = np.array([k.response for k in kps], dtype=np.float64)
     keep = (uv[:, 0] >= border) & (uv[:, 1] >= border) & (uv[:, 0] < w - border) & (uv[:, 1] < h - border)
     uv, score = uv[keep], score[keep]
-    cells = cell_index(uv, w, h, cell)
+    uv, score = best_per_free_cell(uv, score, w, h, cell, occupied)
+    if max_features is not None:
+        uv, score = uv[:max_features], score[:max_features]
+    return uv, score
+
+
+def best_per_free_cell(uv: np.ndarray, score: np.ndarray, width: int, height: int, cell: int,
+                       occupied: np.ndarray | None = None, min_score: float | None = None):
+    """Grid bucketing: the best-scoring candidate of every ``cell``-px cell that holds no
+    ``occupied`` feature (and, with ``min_score``, only if its score exceeds it), strongest first."""
+    cells = cell_index(uv, width, height, cell)
     if occupied is not None and len(occupied):
-        occ = np.unique(cell_index(np.asarray(occupied, float), w, h, cell))
+        occ = np.unique(cell_index(np.asarray(occupied, float), width, height, cell))
         free = ~np.isin(cells, occ)
         uv, score, cells = uv[free], score[free], cells[free]
     # strongest corner per cell: sort by (cell, -score), keep the first of each cell
@@ -58,9 +68,9 @@ def detect_features(
     first = np.ones(len(order), bool)
     first[1:] = cells_sorted[1:] != cells_sorted[:-1]
     sel = order[first]
+    if min_score is not None:
+        sel = sel[score[sel] > min_score]
     sel = sel[np.argsort(-score[sel], kind="stable")]
-    if max_features is not None:
-        sel = sel[:max_features]
     return uv[sel], score[sel]
 
 
@@ -93,11 +103,11 @@ def shi_tomasi_map(image: np.ndarray, half: int = 4) -> np.ndarray:
 def detect_corners(pyr, options, occupied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """New features for a keyframe / map, as configured by ``options`` (a FrontendOptions).
 
-    ``corner_score = "shi_tomasi"`` (default, SVO ``FastDetector``): FAST corners on each of the
+    ``corner_score = "shi_tomasi"`` (SVO ``FastDetector``; ``--preset paper``): FAST corners on each of the
     ``corner_n_levels`` finest pyramid levels, scored by their Shi-Tomasi score at their level;
     per grid cell (level-0 ``grid_size`` px, cells holding an ``occupied`` feature excluded) the
     best-scoring corner is kept if its score exceeds ``corner_min_score``, so edge-like corners
-    (small second eigenvalue: lane markings, façade edges) are rejected. ``"fast"``: the
+    (small second eigenvalue: lane markings, façade edges) are rejected. ``"fast"`` (default): the
     strongest FAST-9 response per cell on level 0 (:func:`detect_features`).
     ``pyr`` is a pyramid (list, level 0 first) or a level-0 image.
     Returns (uv (M, 2) level-0 pixels, score (M,)), strongest first.
@@ -132,16 +142,4 @@ def detect_corners(pyr, options, occupied: np.ndarray | None = None) -> tuple[np
         return np.zeros((0, 2)), np.zeros(0)
     uv = np.concatenate(uv_all)
     score = np.concatenate(sc_all)
-    cells = cell_index(uv, w, h, o.grid_size)
-    if occupied is not None and len(occupied):
-        occ = np.unique(cell_index(np.asarray(occupied, float), w, h, o.grid_size))
-        free = ~np.isin(cells, occ)
-        uv, score, cells = uv[free], score[free], cells[free]
-    order = np.lexsort((-score, cells))
-    cells_sorted = cells[order]
-    first = np.ones(len(order), bool)
-    first[1:] = cells_sorted[1:] != cells_sorted[:-1]
-    sel = order[first]
-    sel = sel[score[sel] > o.corner_min_score]
-    sel = sel[np.argsort(-score[sel], kind="stable")]
-    return uv[sel], score[sel]
+    return best_per_free_cell(uv, score, w, h, o.grid_size, occupied, min_score=o.corner_min_score)
