@@ -791,30 +791,23 @@ def _reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict) 
     return dataclasses.replace(est, poses=poses)
 
 
-def _tracked_pairs(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
-    """Tracked poses of ``est`` and their ground truth, matched by timestamp."""
-    from dsnvo.eval.metrics import associate
-
-    return associate(gt, est.subset(est.tracked()))
-
-
 def _aligned_for_plot(gt: Trajectory, est: Trajectory) -> Trajectory:
     """Tracked poses of ``est`` Sim(3)-aligned onto ``gt`` (raw poses if alignment is impossible)."""
-    from dsnvo.eval.metrics import align_trajectory
+    from dsnvo.eval.metrics import align_trajectory, associate_tracked
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return align_trajectory(*_tracked_pairs(gt, est), "sim3")[0]
+            return align_trajectory(*associate_tracked(gt, est), "sim3")[0]
     except DsnvoError:
         return est
 
 
 def _associated_ate(gt: Trajectory, est: Trajectory, align: str) -> dict:
     """ATE of the tracked poses of ``est`` matched to ``gt`` by timestamp."""
-    from dsnvo.eval.metrics import ate
+    from dsnvo.eval.metrics import associate_tracked, ate
 
-    return ate(*_tracked_pairs(gt, est), align=align)
+    return ate(*associate_tracked(gt, est), align=align)
 
 
 def _write_map(path: Path, points: np.ndarray) -> None:

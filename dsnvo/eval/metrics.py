@@ -122,6 +122,11 @@ def _indices_of(all_ts: np.ndarray, picked: np.ndarray) -> np.ndarray:
     return idx
 
 
+def associate_tracked(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
+    """The tracked poses of ``est`` (:meth:`Trajectory.tracked`) and their ground truth, matched by timestamp."""
+    return associate(gt, est.subset(est.tracked()))
+
+
 def _pair_evo(gt: Trajectory, est: Trajectory):
     if len(gt) != len(est):
         raise EvalError(f"trajectories must be associated first ({len(gt)} vs {len(est)} poses); use associate()")

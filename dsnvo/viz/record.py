@@ -385,7 +385,7 @@ def gt_onto_estimate(run_dir: Path, gt) -> np.ndarray | None:
     aligns the tracked estimate onto the ground truth (so camera, map and GT share one frame)."""
     import warnings
 
-    from dsnvo.eval.metrics import associate
+    from dsnvo.eval.metrics import associate_tracked
     from evo.core import geometry
 
     from dsnvo.pipeline import read_run_trajectory
@@ -394,7 +394,7 @@ def gt_onto_estimate(run_dir: Path, gt) -> np.ndarray | None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            g, e = associate(gt, est.subset(est.tracked()))
+            g, e = associate_tracked(gt, est)
         if len(g) < 3:
             return None
         R, t, s = geometry.umeyama_alignment(e.positions.T, g.positions.T, True)

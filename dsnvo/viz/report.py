@@ -153,12 +153,12 @@ def _read_frames(run_dir: Path) -> tuple[Trajectory, list[dict]]:
 
 def _aligned(gt: Trajectory, est: Trajectory):
     """(aligned tracked estimate, its associated GT, scale) or None when alignment is impossible."""
-    from dsnvo.eval.metrics import align_trajectory, associate
+    from dsnvo.eval.metrics import align_trajectory, associate_tracked
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            g, e = associate(gt, est.subset(est.tracked()))
+            g, e = associate_tracked(gt, est)
             if len(g) < 3:
                 return None
             al, s = align_trajectory(g, e, "sim3")
