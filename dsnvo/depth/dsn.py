@@ -199,6 +199,19 @@ class DSN(nn.Module):
         return out["depth"], out["normals"]
 
 
+class DepthAndUncertainty(nn.Module):
+    """``x -> (depth, log_b)`` of a DSN with an uncertainty head: the single-input,
+    tuple-output form the inference engines (:mod:`dsnvo.depth.engine`) export and run."""
+
+    def __init__(self, dsn: DSN):
+        super().__init__()
+        self.dsn = dsn
+
+    def forward(self, image: torch.Tensor):
+        out = self.dsn(image, return_all=True)
+        return out["depth"], out["log_b"]
+
+
 def build_dsn(
     encoder: str, decoder_width: int | None = None, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False,
     output: str = "sigmoid", min_depth: float = 0.5, uncertainty: bool = False,

@@ -386,25 +386,6 @@ def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(d, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
-class _InferenceNet:
-    """``x -> (depth, log_b)`` of a DSN with an uncertainty head, for the inference engines
-    (which export / run ``module(x)`` and return every output, depth first)."""
-
-    def __new__(cls, model):
-        import torch
-
-        class _Net(torch.nn.Module):
-            def __init__(self, m):
-                super().__init__()
-                self.m = m
-
-            def forward(self, x):
-                out = self.m(x, return_all=True)
-                return out["depth"], out["log_b"]
-
-        return _Net(model).eval()
-
-
 class DSNProvider:
     """The DSN from a dsnvo checkpoint.
 
@@ -438,6 +419,7 @@ class DSNProvider:
         import torch
 
         from .checkpoint import load_checkpoint
+        from .dsn import DepthAndUncertainty
         from .engine import make_engine
 
         _set_threads(threads)
@@ -475,7 +457,7 @@ class DSNProvider:
         # Inference engine (dsnvo.depth.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
         if _loaded is not None:
             engine = "torch"  # an in-memory model under training: no export
-        net = _InferenceNet(self.model) if self.has_sigma else self.model
+        net = DepthAndUncertainty(self.model).eval() if self.has_sigma else self.model
         self.engine = make_engine(net, self.input_size, engine, threads=threads, device=device,
                                   checkpoint=None if _loaded is not None else self.checkpoint, notes=self.notes)
         self.notes.append(f"engine {self.engine.name}: {self.engine.description}")
