@@ -668,6 +668,11 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     return head, opts
 
 
+def _check_baseline(camera) -> None:
+    if camera is not None and not camera.baseline > 0:
+        raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
+
+
 def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float:
     try:
         return float(o[key])
@@ -694,8 +699,7 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
                             sparse=o.get("sparse"))
     elif kind == "stereo" and "scale" in o and not height_scale:
-        if camera is not None and not camera.baseline > 0:
-            raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
+        _check_baseline(camera)
         return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'"))
     else:
         inner = make_provider(head, camera=camera, device=device, threads=threads)
@@ -744,19 +748,16 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     """
     spec = (spec or "").strip()
     head, _, opts = spec.partition(",")
-    numeric_stereo = head == "stereo" and re.fullmatch(r"scale=[0-9.]+", opts or "")
-    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts and not numeric_stereo:
+    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts:
         return _with_options(head, opts, spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
     kind, _, rest = spec.partition(":")
     if spec == "none":
         return NoneProvider()
     if spec == "gt":
         return GTProvider()
-    if spec.split(",")[0] == "stereo":  # stereo[,scale=S]
-        _, o = _parse_options(spec, {"scale"}, spec)
-        if camera is not None and not camera.baseline > 0:
-            raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'") if "scale" in o else 1.0)
+    if spec == "stereo":  # with options (scale=S, scale=height): _with_options
+        _check_baseline(camera)
+        return StereoProvider()
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
     if kind == "torchscript" and rest:
