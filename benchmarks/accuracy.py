@@ -53,18 +53,16 @@ def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs:
     dt = time.perf_counter() - t0
     md = [f"### {title}", "",
           f"ATE RMSE in metres after Sim(3) alignment, median of {runs} run(s) per cell, '-' = failed "
-          f"(tracked < 95% of the frames). {len(res['results'])} cells, {res['reused']} reused, {dt:.0f} s.", "",
-          res["tables"]["ate"], "", "Sim(3) scale factor (1.0 = metric):", "", res["tables"]["scale"], ""]
-    trel = res["t_rel"]
+          f"(tracked < 95% of the frames). {len(res.cells)} cells, {res.reused} reused, {dt:.0f} s.", "",
+          res.tables["ate"], "", "Sim(3) scale factor (1.0 = metric):", "", res.tables["scale"], ""]
+    trel = res.t_rel
     if any(v is not None for row in trel.values() for v in row.values()):
         md += ["KITTI t_rel (%), segment lengths that fit the sequence (see metrics.json notes):", "",
                tables.to_markdown(trel, best="min", fmt="{:.2f}"), ""]
     tracked = {}
-    for r in res["results"]:
-        c = r["cell"]
-        key = f"{c['depth']}{' + BA' if c['ba'] else ''}"
-        if r.get("tracked") is not None:
-            tracked.setdefault(c["seq"], {}).setdefault(key, []).append(r["tracked"])
+    for r in res.cells:
+        if r.tracked is not None:
+            tracked.setdefault(r.cell.seq, {}).setdefault(r.cell.method, []).append(r.tracked)
     if tracked:
         import numpy as np
 

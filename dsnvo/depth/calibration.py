@@ -64,7 +64,8 @@ def calibrate_checkpoint(ckpt, cfg, out) -> dict:
     """Fit the calibration of ``ckpt`` on the training frames of ``cfg`` (a TrainConfig; the
     validation split is left out) and write the checkpoint with ``meta["calibration"]`` to ``out``."""
     from .checkpoint import load_checkpoint, save_model
-    from .train import load_samples, predict_samples
+    from .samples import load_samples
+    from .train import predict_samples
 
     model, meta = load_checkpoint(ckpt)
     data = load_samples(cfg)

@@ -16,9 +16,8 @@ crop (or Eigen crop indoors, or none) and a 0-``cap`` m range.
 
 from __future__ import annotations
 
-import json
+from dataclasses import dataclass
 from pathlib import Path
-
 
 from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.core.types import Frame
@@ -84,6 +83,7 @@ def corner_mask(image, gt, radius: int = 2):
 
 
 def kitti_depth_items(root):
+    """``(frame, camera, gt depth (H, W) m)`` of every sample of a KITTI-Depth style folder."""
     import cv2
 
     from dsnvo.data.kitti_depth import KittiDepthSamples
@@ -120,6 +120,7 @@ def _odometry_has_gt(root, seq) -> tuple[bool, object]:
 
 
 def format_metrics(m: dict) -> str:
+    """Metric names over their values, one column each."""
     names = [k for k in METRIC_NAMES if k in m] + (["coverage"] if "coverage" in m else [])
     head = " ".join(f"{k:>9}" for k in names)
     vals = " ".join(f"{m[k]:9.4f}" for k in names)
@@ -143,46 +144,122 @@ def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None) -
     return trained_overlap(provider, root, seq, frames)
 
 
-def depth_eval_cli(args) -> str:
+def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", seq: str | None = None,
+               cap: float = 80.0, crop: str = "garg", max_frames: int | None = None, frames: str | None = None,
+               threads: int | None = None) -> "DepthEvalReport":
+    """Depth metrics of a provider against ground-truth depth (``dsnvo depth-eval``).
+
+    Parameters
+    ----------
+    data : str
+        KITTI-Depth style folder, or a KITTI Odometry / synthetic root.
+    dataset : str
+        ``kitti-depth``, ``kitti-odometry`` or ``synthetic``.
+    depth : str
+        Provider spec (``dsn[:CKPT]``, ``stereo``, ``folder:DIR``, ...).
+    seq : str, optional
+        Sequence (required for kitti-odometry / synthetic).
+    cap : float
+        Largest depth evaluated (m).
+    crop : str
+        ``garg``, ``eigen`` or ``none``.
+    max_frames : int, optional
+        At most this many frames.
+    frames : str, optional
+        Frame index range ``A:B`` (B exclusive).
+    threads : int, optional
+        Torch CPU threads.
+
+    Returns
+    -------
+    DepthEvalReport
+        Metrics (with ``bins`` and ``corner_bins``) and where they come from.
+    """
     from .providers import StereoProvider, make_provider
 
-    if args.dataset == "kitti-depth":
-        if not Path(args.data).is_dir():
-            raise ConfigError(f"--data {args.data}: no such directory")
-        first = next(iter(kitti_depth_items(args.data)))
-        provider = make_provider(args.depth, camera=first[1], threads=getattr(args, "threads", None))
-        items = kitti_depth_items(args.data)
+    if dataset == "kitti-depth":
+        if not Path(data).is_dir():
+            raise ConfigError(f"--data {data}: no such directory")
+        first = next(iter(kitti_depth_items(data)))
+        provider = make_provider(depth, camera=first[1], threads=threads)
+        items = kitti_depth_items(data)
         gt_source = "KITTI Depth annotated LiDAR depth"
     else:
-        if not args.seq:
-            raise ConfigError(f"--seq is required for --dataset {args.dataset}")
-        has_gt, cam = _odometry_has_gt(args.data, args.seq)
-        provider = make_provider(args.depth, camera=cam, threads=getattr(args, "threads", None))
+        if not seq:
+            raise ConfigError(f"--seq is required for --dataset {dataset}")
+        has_gt, cam = _odometry_has_gt(data, seq)
+        provider = make_provider(depth, camera=cam, threads=threads)
         reference = None if has_gt else StereoProvider()
         gt_source = "dataset ground-truth depth (depth_gt)" if has_gt else "SGBM stereo depth (stereo provider) as pseudo ground truth"
-        items = _odometry_items(args.data, args.seq, reference)
+        items = _odometry_items(data, seq, reference)
     rng = None
-    if getattr(args, "frames", None):
+    if frames:
         try:
-            a, b = args.frames.split(":")
+            a, b = frames.split(":")
             rng = (int(a or 0), int(b) if b else 10**9)
         except ValueError:
-            raise ConfigError(f"--frames must look like A:B, got {args.frames!r}") from None
-    m = evaluate_provider(provider, items, args.cap, args.crop, args.max_frames, rng, bins=True, corners=True)
-    seen = seen_note(provider, args.data, args.seq if args.dataset != "kitti-depth" else "kitti-depth", rng)
-    lines = [
-        f"depth-eval: provider {provider.name} on {args.dataset} {args.data}" + (f" seq {args.seq}" if args.seq else ""),
-        f"reference: {gt_source}; crop {args.crop}; cap 0-{args.cap:g} m; {m['frames']} frames"
-        + (f" (indices {args.frames})" if rng else "") + f", {m['n']} pixels",
-        f"provider: {'; '.join(provider.notes)}",
-        format_metrics(m),
-        format_bins(m["bins"], "all pixels"),
-        format_bins(m["corner_bins"], "front-end corners"),
-    ] + ([f"note: {seen}"] if seen else [])
-    if args.json:
-        out = {"provider": provider.name, "notes": list(provider.notes) + ([seen] if seen else []), "dataset": args.dataset, "data": str(args.data),
-               "seq": args.seq, "reference": gt_source, "crop": args.crop, "cap": args.cap, "metrics": m}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
-        lines.append(f"wrote {args.json}")
-    return "\n".join(lines)
+            raise ConfigError(f"--frames must look like A:B, got {frames!r}") from None
+    m = evaluate_provider(provider, items, cap, crop, max_frames, rng, bins=True, corners=True)
+    seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)
+    return DepthEvalReport(provider=provider.name, provider_notes=list(provider.notes), seen=seen, dataset=dataset,
+                           data=str(data), seq=seq, reference=gt_source, crop=crop, cap=cap, metrics=m,
+                           frames=frames if rng else None)
+
+
+@dataclass
+class DepthEvalReport:
+    """Result of :func:`depth_eval`.
+
+    Parameters
+    ----------
+    provider : str
+        Provider name.
+    provider_notes : list of str
+        What the provider says about itself (checkpoint, scaling).
+    seen : str or None
+        Warning when the network was trained on the evaluated frames.
+    dataset, data, seq : str
+        What was evaluated.
+    reference : str
+        Where the ground truth came from.
+    crop : str
+        Evaluation crop.
+    cap : float
+        Largest depth evaluated (m).
+    metrics : dict
+        Mean metrics over frames, with ``bins`` and ``corner_bins`` per range bin.
+    frames : str or None
+        Frame index range given.
+    """
+
+    provider: str
+    provider_notes: list
+    seen: str | None
+    dataset: str
+    data: str
+    seq: str | None
+    reference: str
+    crop: str
+    cap: float
+    metrics: dict
+    frames: str | None = None
+
+    def to_json(self) -> dict:
+        """What ``--json`` writes."""
+        return {"provider": self.provider, "notes": self.provider_notes + ([self.seen] if self.seen else []),
+                "dataset": self.dataset, "data": self.data, "seq": self.seq, "reference": self.reference,
+                "crop": self.crop, "cap": self.cap, "metrics": self.metrics}
+
+    def format(self) -> str:
+        """The text ``dsnvo depth-eval`` prints."""
+        m = self.metrics
+        lines = [
+            f"depth-eval: provider {self.provider} on {self.dataset} {self.data}" + (f" seq {self.seq}" if self.seq else ""),
+            f"reference: {self.reference}; crop {self.crop}; cap 0-{self.cap:g} m; {m['frames']} frames"
+            + (f" (indices {self.frames})" if self.frames else "") + f", {m['n']} pixels",
+            f"provider: {'; '.join(self.provider_notes)}",
+            format_metrics(m),
+            format_bins(m["bins"], "all pixels"),
+            format_bins(m["corner_bins"], "front-end corners"),
+        ] + ([f"note: {self.seen}"] if self.seen else [])
+        return "\n".join(lines)

@@ -2,14 +2,9 @@
 
 Separate pieces, composed by :func:`train`:
 
-* :func:`load_samples` - the data: ``(rgb uint8 (H,W,3), depth float32 (H,W) m,
-  intrinsics (fx,fy,cx,cy) px)`` at the training size, from synthetic /
-  KITTI-odometry sequences (:class:`dsnvo.data.kitti.KittiOdometry`; target
-  ``frame.depth_gt`` or SGBM stereo pseudo ground truth) or a KITTI-Depth folder;
-* :func:`augment` - online augmentation: horizontal flip (p 0.5), rotation in
-  +-1 deg outdoors / +-2.5 deg indoors, brightness [0.75, 1.25], colour
-  [0.9, 1.1] and contrast [0.9, 1.1], each with p 0.5;
-* :func:`make_batch` - batch tensors (+ sparse input, + GT normals);
+* :class:`~dsnvo.depth.train_config.TrainConfig` - the options and their defaults;
+* :mod:`dsnvo.depth.samples` - the data (:func:`load_samples`), online
+  augmentation (:func:`augment`) and batch tensors (:func:`make_batch`);
 * :func:`make_optimizer` - Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8) with
   polynomial decay ``(1 - step/total)^0.9``;
 * :func:`train_step` - one optimisation step with the chosen loss (or 2.5D loss);
@@ -30,10 +25,8 @@ from __future__ import annotations
 
 import csv
 import os
-import shlex
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,248 +38,13 @@ from .checkpoint import model_meta, read_checkpoint, save_model, save_training
 from .dsn import DSN, build_dsn
 from .losses import get_loss
 from .metrics import depth_errors
-
-
-@dataclass
-class TrainConfig:
-    """Options of ``dsnvo train`` (defaults as in the paper where it gives them)."""
-
-    data: str
-    out: str
-    dataset: str = "synthetic"
-    seqs: list = field(default_factory=list)
-    encoder: str = "model1"
-    decoder_width: int | None = None
-    loss: str = "silog+"
-    attention: bool = False
-    normals: bool = False
-    psi: float = 1.0  #: weight of the normals term of the 2.5D loss
-    sparse_input: int = 0  #: average number of sparse samples d (0 = RGB only)
-    epochs: int = 50
-    batch_size: int = 16
-    lr: float = 1e-4
-    height: int = 128
-    width: int = 416
-    max_depth: float = 80.0
-    max_steps: int | None = None
-    resume: bool = False
-    init: str | None = None
-    seed: int = 0
-    threads: int | None = None
-    target: str = "gt"  #: "gt" (frame.depth_gt), "stereo" (SGBM pseudo ground truth), "auto" (gt where present, else SGBM)
-    max_frames: int | None = None  #: per sequence
-    frame_step: int = 1
-    save_every: int = 200  #: steps between resumable checkpoints
-    half: bool = False  #: write model.pt weights as float16
-    quiet: bool = False
-    command: str = ""
-    output: str = "log"  #: DSN output mapping: "log" (log-spaced, default) or "sigmoid" (the paper's sigmoid x max_depth)
-    min_depth: float = 0.5  #: lower end of the "log" output (metres)
-    uncertainty: bool = False  #: train the log-variance head with the Laplacian NLL (weight nll_weight)
-    nll_weight: float = 1.0
-    zoom: float = 1.0  #: max zoom of the scale augmentation (>1: zoom in by U(1, zoom), crop, depth / zoom)
-    val_frac: float = 0.0  #: hold out the last fraction of every stereo-target (real) sequence for validation
-    val_every: int = 250  #: steps between validations (val.csv; best.pt = lowest validation AbsRel)
-    val_lidar: str | None = None  #: a KITTI-Depth folder (real LiDAR) also evaluated at every validation (never trained on)
-
-    @property
-    def indoor(self) -> bool:
-        return self.max_depth <= 10.0
-
-
-# --------------------------------------------------------------------------- data
-@dataclass
-class Sample:
-    rgb: np.ndarray  #: (H, W, 3) uint8
-    depth: np.ndarray  #: (H, W) float32 metres, 0 = invalid
-    K: tuple  #: (fx, fy, cx, cy) px at this size
-
-
-def _resize_pair(rgb, depth, cam, height, width):
-    import cv2
-
-    rgb_r = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
-    depth_r = cv2.resize(depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
-    c = cam.resized(width, height)
-    return Sample(rgb_r, depth_r, (c.fx, c.fy, c.cx, c.cy))
-
-
-def parse_seq_spec(spec: str) -> tuple[str, int]:
-    """``SEQ`` or ``SEQ@STEP`` (use every STEP-th frame of that sequence, times ``--frame-step``)."""
-    name, _, step = spec.partition("@")
-    try:
-        k = int(step) if step else 1
-    except ValueError:
-        raise ConfigError(f"--seqs entry {spec!r}: the stride after @ must be an integer") from None
-    if k < 1 or not name:
-        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ or SEQ@STEP with STEP >= 1")
-    return name, k
-
-
-@dataclass
-class SampleSet:
-    """What :func:`load_samples` returns."""
-
-    train: list
-    val: list
-    source: str
-    trained_on: list  #: [{"root", "seq", "frames": [a, b], "target"}] (frame indices a <= i < b, before striding)
-    kept: dict  #: per stereo sequence: mean fraction of pixels the SGBM filters keep
-
-
-def load_samples(cfg: TrainConfig) -> SampleSet:
-    """Samples at ``cfg.height x cfg.width``: training set, validation set and provenance.
-
-    Real sequences (stereo targets) lose their last ``val_frac`` of frames to the
-    validation set; synthetic sequences with ground truth are all training data.
-    """
-    from .providers import StereoProvider, frame_rgb
-
-    if cfg.dataset == "kitti-depth":
-        from dsnvo.data.kitti_depth import KittiDepthSamples
-
-        ds = KittiDepthSamples(cfg.data)
-        out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
-        return SampleSet(out, [], f"kitti-depth {cfg.data} ({len(out)} frames)",
-                         [{"root": str(Path(cfg.data).resolve()), "seq": "kitti-depth", "frames": [0, len(out)], "target": "lidar"}], {})
-    if cfg.dataset not in ("synthetic", "kitti-odometry"):
-        raise ConfigError(f"unknown dataset {cfg.dataset!r}")
-    if not cfg.seqs:
-        raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
-    from dsnvo.data.kitti import KittiOdometry
-
-    stereo = StereoProvider(max_depth=cfg.max_depth) if cfg.target in ("stereo", "auto") else None
-    train_s: list[Sample] = []
-    val_s: list[Sample] = []
-    kinds: set[str] = set()
-    trained_on, kept = [], {}
-    for spec in cfg.seqs:
-        seq, stride = parse_seq_spec(spec)
-        ds = KittiOdometry(cfg.data, seq)
-        cam = ds.camera
-        n_total = len(ds)
-        step = stride * max(1, cfg.frame_step)
-        items, kinds_seq, fracs = [], set(), []
-        for k, fr in enumerate(ds.iter_frames()):
-            if cfg.max_frames is not None and len(items) >= cfg.max_frames:
-                break
-            if k % step or not hasattr(fr, "image"):
-                continue  # skipped by stride, or a DroppedFrame
-            if cfg.target == "auto" and fr.depth_gt is not None:
-                target, kind = fr.depth_gt.depth, "ground-truth depth"
-            elif stereo is not None:
-                target, kind = stereo.predict(fr, cam).depth, "SGBM stereo depth"
-                fracs.append(stereo.last_kept)
-            elif fr.depth_gt is not None:
-                target, kind = fr.depth_gt.depth, "ground-truth depth"
-            else:
-                raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
-            kinds_seq.add(kind)
-            items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
-        kinds |= kinds_seq
-        if not items:
-            continue
-        n_val = int(round(cfg.val_frac * n_total)) if "SGBM stereo depth" in kinds_seq else 0
-        cut = n_total - n_val
-        tr = [smp for i, smp in items if i < cut]
-        val_s += [smp for i, smp in items if i >= cut]
-        train_s += tr
-        last = max(i for i, _ in items if i < cut) + 1 if tr else 0
-        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),
-                           "frames": [0, last], "stride": step,
-                           "target": " + ".join(sorted(kinds_seq))})
-        if fracs:
-            kept[seq] = float(np.mean(fracs))
-    if not train_s:
-        raise DataError(f"{cfg.data}: no frames in sequences {','.join(cfg.seqs)}")
-    tgt = " + ".join(sorted(kinds))
-    src = f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(train_s)} training + {len(val_s)} validation frames, target {tgt})"
-    return SampleSet(train_s, val_s, src, trained_on, kept)
-
-
-def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Generator):
-    """Scale augmentation consistent with a fixed-focal network.
-
-    The image is enlarged by ``z`` and cropped back to its size: it looks like the
-    scene through a ``z`` times longer lens. A network that infers depth from
-    apparent size for one focal length must then answer ``depth / z`` (an object
-    of size S at depth Z spans ``z f S / Z = f S / (Z / z)`` pixels), which is
-    also what the provider's ``f_in / f_train`` correction assumes. The crop keeps
-    the horizon row (``cy``) within +-2 % of the height, so the ground plane
-    still meets the image where a level camera sees it.
-    """
-    import cv2
-
-    h, w = depth.shape
-    fx, fy, cx, cy = K
-    W, H = int(round(w * z)), int(round(h * z))
-    big = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
-    dbig = cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST)
-    x0 = int(rng.integers(0, W - w + 1))
-    y_c = int(round(cy * z - cy))  # keeps the principal point's row
-    y0 = int(np.clip(y_c + rng.integers(-int(0.02 * h), int(0.02 * h) + 1), 0, H - h))
-    rgb = big[y0 : y0 + h, x0 : x0 + w]
-    depth = dbig[y0 : y0 + h, x0 : x0 + w] / z
-    return rgb, depth, (fx * z, fy * z, cx * z - x0, cy * z - y0)
-
-
-def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0) -> Sample:
-    """Online augmentation of the paper (flip, rotation, brightness, colour, contrast),
-    plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5)."""
-    import cv2
-
-    rgb = s.rgb.astype(np.float32) / 255.0
-    depth = s.depth
-    fx, fy, cx, cy = s.K
-    h, w = depth.shape
-    if zoom > 1.0 and rng.random() < 0.5:
-        rgb, depth, (fx, fy, cx, cy) = zoom_crop(rgb, depth, s.K, float(rng.uniform(1.0, zoom)), rng)
-    if rng.random() < 0.5:
-        rgb = rgb[:, ::-1]
-        depth = depth[:, ::-1]
-        cx = w - 1 - cx
-    lim = 2.5 if indoor else 1.0
-    angle = rng.uniform(-lim, lim)
-    M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle, 1.0)
-    rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    depth = cv2.warpAffine(np.ascontiguousarray(depth), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
-    if rng.random() < 0.5:
-        rgb = rgb * rng.uniform(0.75, 1.25)
-    if rng.random() < 0.5:
-        rgb = rgb * rng.uniform(0.9, 1.1, size=3)[None, None, :]
-    if rng.random() < 0.5:
-        mean = rgb.mean()
-        rgb = (rgb - mean) * rng.uniform(0.9, 1.1) + mean
-    return Sample(np.clip(rgb, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), (fx, fy, cx, cy))
-
-
-def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
-    """Tensors: image (B,3,H,W) [0,1], depth (B,1,H,W) m, mask, K (B,4), sparse, normals."""
-    from .normals import normals_from_depth
-    from .sparse import sample_sparse
-
-    items = [augment(s, rng, cfg.indoor, cfg.zoom) if train else s for s in samples]
-    img = np.stack([(it.rgb if it.rgb.dtype == np.float32 else it.rgb.astype(np.float32) / 255.0) for it in items])
-    dep = np.stack([it.depth for it in items])[:, None]
-    batch = {
-        "image": torch.from_numpy(np.ascontiguousarray(img)).permute(0, 3, 1, 2).contiguous(),
-        "depth": torch.from_numpy(np.ascontiguousarray(dep)),
-        "K": torch.tensor([it.K for it in items], dtype=torch.float32),
-    }
-    batch["mask"] = (batch["depth"] > 1e-3) & (batch["depth"] < cfg.max_depth)
-    if cfg.sparse_input:
-        sp = np.stack([sample_sparse(np.where(it.depth < cfg.max_depth, it.depth, 0), cfg.sparse_input, rng) for it in items])
-        batch["sparse"] = torch.from_numpy(sp[:, None])
-    if cfg.normals:
-        ns = np.stack([normals_from_depth(it.depth, *it.K) for it in items])  # (B,H,W,3)
-        nt = torch.from_numpy(np.nan_to_num(ns)).permute(0, 3, 1, 2).contiguous()
-        batch["normals"] = nt
-        batch["normals_mask"] = torch.from_numpy(np.all(np.isfinite(ns), -1))[:, None] & batch["mask"]
-    return batch
+from .samples import Sample, SampleSet, _resize_pair, augment, load_samples, make_batch, parse_seq_spec, zoom_crop  # noqa: F401
+from .train_config import TrainConfig
 
 
 # --------------------------------------------------------------------------- model / optimiser
 def make_model(cfg: TrainConfig) -> DSN:
+    """The DSN of ``cfg`` (encoder, decoder width, heads, output mapping); ``cfg.init`` loads the weights that fit."""
     model = build_dsn(cfg.encoder, cfg.decoder_width, cfg.max_depth, bool(cfg.sparse_input), cfg.normals,
                       cfg.output, cfg.min_depth, cfg.uncertainty)
     if cfg.init:
@@ -327,6 +85,7 @@ def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
 
 
 def train_step(model, optimizer, scheduler, batch: dict, cfg: TrainConfig, loss_fn) -> tuple[float, torch.Tensor]:
+    """One optimisation step; returns the loss and the predicted depth (B,1,H,W) m. A non-finite loss is a DataError."""
     model.train()
     optimizer.zero_grad(set_to_none=True)
     loss, depth = compute_loss(model, batch, cfg, loss_fn)
@@ -339,6 +98,7 @@ def train_step(model, optimizer, scheduler, batch: dict, cfg: TrainConfig, loss_
 
 
 def batch_metrics(depth: torch.Tensor, batch: dict) -> dict:
+    """SILog, AbsRel, RMSE (m) and delta1 of a batch's prediction on its valid pixels (``log.csv``)."""
     m = batch["mask"]
     p = depth[m].float().cpu().numpy()
     g = batch["depth"][m].float().cpu().numpy()
@@ -348,6 +108,7 @@ def batch_metrics(depth: torch.Tensor, batch: dict) -> dict:
 
 # --------------------------------------------------------------------------- rng state
 def rng_state() -> dict:
+    """Torch and Python random states, for a resumable checkpoint."""
     import random
 
     st = random.getstate()
@@ -355,6 +116,7 @@ def rng_state() -> dict:
 
 
 def set_rng_state(state: dict) -> None:
+    """Restore what :func:`rng_state` returned (missing parts are left alone)."""
     import random
 
     if "torch" in state:
@@ -374,6 +136,7 @@ class Progress:
         self.t0 = time.time()
 
     def update(self, step: int, text: str) -> None:
+        """Show ``step`` of the total with ``text``."""
         if not self.on:
             return
         frac = step / max(1, self.total)
@@ -383,6 +146,7 @@ class Progress:
         sys.stderr.flush()
 
     def close(self) -> None:
+        """End the bar's line."""
         if self.on:
             sys.stderr.write("\n")
 
@@ -480,6 +244,7 @@ def _dist_env():
 def train(cfg: TrainConfig) -> dict:
     """Train (or resume) a DSN; returns a summary dict. Writes into ``cfg.out``:
     ``last.pt`` (resumable), ``model.pt`` (weights + metadata), ``log.csv``."""
+    cfg.check()
     world, rank, local = _dist_env()
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
@@ -591,72 +356,3 @@ def train(cfg: TrainConfig) -> dict:
         "out": str(out),
         "device": str(device),
     }
-
-
-def config_from_args(args) -> TrainConfig:
-    seqs = [s.strip() for s in (args.seqs or "").split(",") if s.strip()]
-    return TrainConfig(
-        data=args.data,
-        out=args.out,
-        dataset=args.dataset,
-        seqs=seqs,
-        encoder=args.encoder,
-        decoder_width=args.decoder_width,
-        loss=args.loss,
-        attention=args.attention,
-        normals=args.normals,
-        sparse_input=args.sparse_input,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        height=args.height,
-        width=args.width,
-        max_depth=args.max_depth,
-        max_steps=args.max_steps,
-        resume=args.resume,
-        init=args.init,
-        seed=args.seed,
-        threads=getattr(args, "threads", None),
-        target=getattr(args, "target", "gt"),
-        max_frames=getattr(args, "max_frames", None),
-        frame_step=getattr(args, "frame_step", 1),
-        save_every=getattr(args, "save_every", 200),
-        half=getattr(args, "half", False),
-        output=getattr(args, "output", "log"),
-        min_depth=getattr(args, "min_depth", 0.5),
-        uncertainty=getattr(args, "uncertainty", False),
-        nll_weight=getattr(args, "nll_weight", 1.0),
-        zoom=getattr(args, "zoom", 1.0),
-        val_frac=getattr(args, "val_frac", 0.0),
-        val_every=getattr(args, "val_every", 250),
-        val_lidar=getattr(args, "val_lidar", None),
-        quiet=args.quiet,
-        command=command_line(args),
-    )
-
-
-def command_line(args) -> str:
-    """The ``dsnvo train`` command equivalent to the parsed ``args`` (recorded in checkpoints)."""
-    parts = ["dsnvo", "train"]
-    for k, v in sorted(vars(args).items()):
-        if k in ("func", "command") or v is None or v is False:
-            continue
-        flag = "--" + k.replace("_", "-")
-        parts += [flag] if v is True else [flag, shlex.quote(str(v))]
-    return " ".join(parts)
-
-
-def train_cli(args) -> str:
-    """``dsnvo train``: validate options, train, return a summary."""
-    cfg = config_from_args(args)
-    if cfg.height % 32 or cfg.width % 32:
-        raise ConfigError(f"--height/--width must be multiples of 32, got {cfg.height}x{cfg.width}")
-    if cfg.batch_size < 1 or cfg.epochs < 0:
-        raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
-    if cfg.target not in ("gt", "stereo", "auto"):
-        raise ConfigError(f"--target must be gt, stereo or auto, got {cfg.target!r}")
-    r = train(cfg)
-    return (
-        f"trained {r['steps']} steps on {r['device']} ({r['source']}); loss {r['first_loss']:.4f} -> "
-        f"{r['mean_last_10']:.4f} (mean of last 10); checkpoints in {r['out']}"
-    )

@@ -398,7 +398,7 @@ def _cell_table(rows: dict, methods: list[str], links: dict, fmt: str, best: str
             s = fmt.format(float(v)) if _is_num(v) else "-"
             if m in winners:
                 s = f"<b>{s}</b>"
-            runs = links.get((seq, m)) or []
+            runs = links.get(seq, {}).get(m) or []
             if runs:
                 main_link, *others = runs
                 s = f"<a href='{html.escape(main_link)}' title='report of the median run'>{s}</a>"
@@ -410,34 +410,39 @@ def _cell_table(rows: dict, methods: list[str], links: dict, fmt: str, best: str
     return _table(["Sequence"] + [html.escape(m) for m in methods], out)
 
 
+def _ordered_links(runs: list, best: str | None, out: Path) -> list[str]:
+    """Report links of one cell's runs (``[(run, link)]``) in run order, the median run's first."""
+    order = [rel for _, rel in sorted(runs)]
+    if best:
+        b = os.path.relpath(Path(best) / REPORT_NAME, out)
+        if b in order:
+            order.remove(b)
+            order.insert(0, b)
+    return order
+
+
 def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables: dict, results: list[dict],
-                         best_run: dict, gt_for=None, compress: bool = True) -> Path:
+                         median_run, gt_for=None, compress: bool = True) -> Path:
     """``OUT/report.html``: the tables with links to each cell's report, all methods overlaid per sequence.
 
     ``tables``: {"ate": rows, "scale": rows, "t_rel": rows} as built by ``pipeline.compare``;
-    ``best_run``: (seq, method) -> run directory of the median run; ``gt_for(seq)`` -> GT or None.
+    ``median_run(seq, method)`` -> run directory of the median run (None for a failed cell);
+    ``gt_for(seq)`` -> GT or None.
     """
     from dsnvo.pipeline import Cell
 
     out = Path(out)
-    links: dict = {}
+    links: dict = {}  # seq -> method -> [report links], the median run's first
     for r in results:
         rd = r.get("run_dir")
         if not rd:
             continue
         c = Cell(**r["cell"])
         rel = os.path.relpath(Path(rd) / REPORT_NAME, out)
-        links.setdefault((c.seq, c.method), []).append((c.run, rel))
-    for key, lst in links.items():
-        lst.sort()
-        best = best_run.get(key)
-        order = [rel for _, rel in lst]
-        if best:
-            b = os.path.relpath(Path(best) / REPORT_NAME, out)
-            if b in order:
-                order.remove(b)
-                order.insert(0, b)
-        links[key] = order
+        links.setdefault(c.seq, {}).setdefault(c.method, []).append((c.run, rel))
+    for seq, per_method in links.items():
+        for meth, lst in per_method.items():
+            per_method[meth] = _ordered_links(lst, median_run(seq, meth), out)
     body = ["<h1>dsnvo compare</h1>",
             f"<p class='sub'>{len(seqs)} sequences &times; {len(methods)} methods, {len(results)} runs; "
             f"each number links to the report of the run behind it (the median run; r0.. all runs).</p>",
@@ -457,7 +462,7 @@ def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables:
         gt = gt_for(s) if gt_for else None
         ests, errs, runs = {}, {}, {}
         for meth in methods:
-            rd = best_run.get((s, meth))
+            rd = median_run(s, meth)
             label = meth
             if not rd:  # a failed cell: its first run that finished, drawn as failed
                 rd = next((r["run_dir"] for r in results if r["cell"]["seq"] == s and Cell(**r["cell"]).method == meth

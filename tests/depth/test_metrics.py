@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 
 import numpy as np
 import pytest
@@ -59,15 +58,19 @@ def test_metrics_use_predicted_pixels_and_report_coverage():
 
 
 def _eval_args(data, depth, **kw):
-    ns = dict(data=str(data), dataset="kitti-depth", seq=None, depth=depth, cap=80.0, crop="garg", max_frames=None, json=None, threads=1)
-    ns.update(kw)
-    return argparse.Namespace(**ns)
+    """Parsed ``dsnvo depth-eval`` arguments (the parser's defaults), with ``kw`` set on top."""
+    from dsnvo.cli import build_parser
+
+    ns = build_parser().parse_args(["depth-eval", "--data", str(data), "--depth", depth, "--threads", "1"])
+    for k, v in kw.items():
+        setattr(ns, k, v)
+    return ns
 
 
 def test_depth_eval_on_real_kitti_depth_samples(data_root, tmp_path):
     import cv2
 
-    from dsnvo.depth.evaluate import depth_eval_cli
+    from dsnvo.cli.depth import depth_eval_cli
 
     root = data_root / "kitti_depth_samples"
     if not (root / "test_annotations.json").exists():
@@ -111,7 +114,7 @@ def _bin_rows(out: str, what: str) -> list:
 
 def test_depth_eval_on_synthetic_and_real_odometry_names_its_reference(data_root, tmp_path):
     from dsnvo.data.synthetic import synthesize_sequence
-    from dsnvo.depth.evaluate import depth_eval_cli
+    from dsnvo.cli.depth import depth_eval_cli
 
     synthesize_sequence("sim00", tmp_path / "synth", n_frames=2, size=(256, 96), seed=3)
     out = depth_eval_cli(_eval_args(tmp_path / "synth", "stereo", dataset="synthetic", seq="sim00"))

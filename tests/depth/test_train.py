@@ -65,17 +65,14 @@ def test_augmentation_keeps_geometry_consistent():
     assert 10 < flips < 30
 
 
-def _args(root, out, **kw):
-    import argparse
+def _args(root, out, resume=False):
+    """Parsed ``dsnvo train`` arguments of the resume test (defaults from the parser, i.e. TrainConfig)."""
+    from dsnvo.cli import build_parser
 
-    ns = dict(
-        data=str(root), dataset="kitti-depth", seqs=None, encoder="grasp", decoder_width=32, loss="berhu", attention=False,
-        normals=False, sparse_input=0, epochs=10, batch_size=2, lr=1e-3, height=64, width=192, max_depth=80.0, max_steps=4,
-        out=str(out), resume=False, init=None, seed=5, workers=0, threads=1, target="gt", max_frames=None, frame_step=1,
-        save_every=2, half=False, quiet=True,
-    )
-    ns.update(kw)
-    return argparse.Namespace(**ns)
+    argv = ["train", "--data", str(root), "--dataset", "kitti-depth", "--encoder", "grasp", "--decoder-width", "32",
+            "--loss", "berhu", "--epochs", "10", "--batch-size", "2", "--lr", "1e-3", "--height", "64", "--width", "192",
+            "--max-steps", "4", "--seed", "5", "--threads", "1", "--save-every", "2", "--out", str(out), "--quiet"]
+    return build_parser().parse_args(argv + (["--resume"] if resume else []))
 
 
 def test_interrupted_training_resumes_exactly_and_cli_writes_outputs(data_root, tmp_path, monkeypatch):
@@ -83,6 +80,7 @@ def test_interrupted_training_resumes_exactly_and_cli_writes_outputs(data_root, 
     if not (root / "test_annotations.json").exists():
         pytest.skip(f"KITTI depth samples not found under {root}")
     from dsnvo.cli import main
+    from dsnvo.cli.depth import train_cli
 
     # reference: 4 uninterrupted steps through the CLI
     rc = main(["train", "--data", str(root), "--dataset", "kitti-depth", "--encoder", "grasp", "--decoder-width", "32",
@@ -106,10 +104,10 @@ def test_interrupted_training_resumes_exactly_and_cli_writes_outputs(data_root, 
 
     monkeypatch.setattr(T, "train_step", interrupting)
     with pytest.raises(KeyboardInterrupt):
-        T.train_cli(_args(root, tmp_path / "b"))
+        train_cli(_args(root, tmp_path / "b"))
     monkeypatch.setattr(T, "train_step", real_step)
     assert torch.load(tmp_path / "b" / "last.pt", weights_only=True)["step"] == 2
-    T.train_cli(_args(root, tmp_path / "b", resume=True))
+    train_cli(_args(root, tmp_path / "b", resume=True))
     got, _ = load_checkpoint(tmp_path / "b" / "model.pt")
     for (k, a), (_, b) in zip(ref.state_dict().items(), got.state_dict().items()):
         assert torch.equal(a, b), k

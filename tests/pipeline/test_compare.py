@@ -29,14 +29,14 @@ def _base(root):
 
 
 def _check_table(res, names, out):
-    results = res["results"]
+    results = res.cells
     assert len(results) == 2 * 2 * 2
     for s in names:
         for meth in ("gt + BA", "none + BA"):
-            vals = [r["ate"] for r in results if r["cell"]["seq"] == s and r["cell"]["depth"] == meth.split()[0]
-                    and not r["failed"]]
-            if res["ate"][s][meth] is not None:
-                assert res["ate"][s][meth] == pytest.approx(float(np.median(vals)))
+            vals = [r.ate for r in results if r.cell.seq == s and r.cell.method == meth and not r.failed]
+            if res.ate[s][meth] is not None:
+                assert res.ate[s][meth] == pytest.approx(float(np.median(vals)))
+                assert res.median_run(s, meth) in {r.run_dir for r in results if r.cell.seq == s}
     md = (out / "table_ate.md").read_text()
     assert "gt + BA" in md and "none + BA" in md and names[0] in md
     assert (out / "table_ate.csv").exists() and (out / "table_ate.tex").exists()
@@ -48,12 +48,12 @@ def test_compare_local_then_reuse(synth_root, tmp_path):
     out = tmp_path / "cmp"
     res = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", jobs=2)
     _check_table(res, names, out)
-    assert res["reused"] == 0
+    assert res.reused == 0
     # gt-depth cells must succeed: the table cell is a number, not "-".
-    assert all(res["ate"][s]["gt + BA"] is not None for s in names)
+    assert all(res.ate[s]["gt + BA"] is not None for s in names)
     again = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", jobs=1)
-    assert again["reused"] == 8
-    assert again["ate"] == res["ate"]
+    assert again.reused == 8
+    assert again.ate == res.ate
 
 
 def test_compare_interrupted_sweep_completes_only_missing_cells(synth_root, tmp_path):
@@ -63,7 +63,7 @@ def test_compare_interrupted_sweep_completes_only_missing_cells(synth_root, tmp_
     # Simulate an interrupted sweep: one finished cell lost its metrics (killed before writing them).
     (out / names[0] / "gt-ba-r1" / "metrics.json").unlink()
     res = compare(_base(root), names[:1], ["gt"], [True], 2, str(out), frames="0:20", jobs=1)
-    assert res["reused"] == 1
+    assert res.reused == 1
 
 
 def test_compare_on_ray_local_instance(synth_root, tmp_path):

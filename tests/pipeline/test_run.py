@@ -120,13 +120,13 @@ def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
 def test_map_ply_round_trips_through_open3d_also_when_empty(tmp_path):
     import open3d as o3d
 
-    from dsnvo.pipeline import _write_map
+    from dsnvo.pipeline import write_map
 
     pts = np.random.default_rng(0).normal(size=(50, 3))
-    _write_map(tmp_path / "m.ply", pts)
+    write_map(tmp_path / "m.ply", pts)
     back = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "m.ply")).points)
     np.testing.assert_allclose(back, pts)
-    _write_map(tmp_path / "e.ply", np.zeros((0, 3)))
+    write_map(tmp_path / "e.ply", np.zeros((0, 3)))
     assert len(o3d.io.read_point_cloud(str(tmp_path / "e.ply")).points) == 0
 
 
@@ -146,7 +146,7 @@ def test_run_seed_reaches_ransac_of_none_runs(synth_root, tmp_path):
 def test_preset_paper_layers_under_flags_and_set():
     """``--preset paper``: CNN-SVO's parameters and no BA depth priors; --set still wins."""
     from dsnvo.cli import build_parser
-    from dsnvo.pipeline import config_from_args
+    from dsnvo.cli.pipeline import config_from_args
 
     args = build_parser().parse_args(["run", "--seq", "07", "--preset", "paper", "--set", "frontend.max_features=150"])
     cfg = config_from_args(args)

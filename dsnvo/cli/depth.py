@@ -1,0 +1,87 @@
+"""Adapters of ``dsnvo train``, ``depth-eval``, ``depth calibrate`` and ``depth info``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shlex
+from pathlib import Path
+
+
+def train_config_from_args(args: argparse.Namespace):
+    """The :class:`~dsnvo.depth.train_config.TrainConfig` of a parsed ``dsnvo train`` command line.
+
+    Every option of the ``train`` parser is a field of the same name (its default comes from
+    there); ``--seqs`` is split at commas and the equivalent command line is recorded.
+    """
+    from dsnvo.depth.train_config import TrainConfig
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    kw = {k: v for k, v in vars(args).items() if k in names and k not in ("seqs", "command")}
+    kw["seqs"] = [s.strip() for s in (args.seqs or "").split(",") if s.strip()]
+    return TrainConfig(**kw, command=command_line(args))
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``dsnvo train`` command equivalent to the parsed ``args`` (recorded in checkpoints)."""
+    parts = ["dsnvo", "train"]
+    for k, v in sorted(vars(args).items()):
+        if k in ("func", "command") or v is None or v is False:
+            continue
+        flag = "--" + k.replace("_", "-")
+        parts += [flag] if v is True else [flag, shlex.quote(str(v))]
+    return " ".join(parts)
+
+
+def train_cli(args: argparse.Namespace) -> str:
+    """``dsnvo train``: check the options, train, return a summary."""
+    from dsnvo.depth import train as T
+
+    cfg = train_config_from_args(args)
+    cfg.check()
+    r = T.train(cfg)
+    return (
+        f"trained {r['steps']} steps on {r['device']} ({r['source']}); loss {r['first_loss']:.4f} -> "
+        f"{r['mean_last_10']:.4f} (mean of last 10); checkpoints in {r['out']}"
+    )
+
+
+def depth_eval_cli(args: argparse.Namespace) -> str:
+    """``dsnvo depth-eval``: metrics of a provider against ground-truth depth (and ``--json``)."""
+    import json
+
+    from dsnvo.depth.evaluate import depth_eval
+
+    rep = depth_eval(args.data, dataset=args.dataset, depth=args.depth, seq=args.seq, cap=args.cap, crop=args.crop,
+                     max_frames=args.max_frames, frames=args.frames, threads=args.threads)
+    text = rep.format()
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rep.to_json(), indent=2) + "\n")
+        text += f"\nwrote {args.json}"
+    return text
+
+
+def depth_calibrate_cli(args: argparse.Namespace) -> str:
+    """``dsnvo depth calibrate``: fit a range calibration of a checkpoint on its training frames."""
+    import numpy as np
+
+    from dsnvo.depth.calibration import calibrate_checkpoint
+    from dsnvo.depth.checkpoint import read_checkpoint
+    from dsnvo.depth.train_config import TrainConfig
+
+    meta = read_checkpoint(args.ckpt)["meta"]
+    h, w = meta["input_size"]
+    cfg = TrainConfig(data=args.data, out="", dataset=args.dataset, seqs=[s for s in args.seqs.split(",") if s],
+                      target=args.target, val_frac=args.val_frac, height=int(h), width=int(w),
+                      max_depth=float(meta["max_depth"]))
+    cal = calibrate_checkpoint(args.ckpt, cfg, args.out)
+    knots = ", ".join(f"{np.exp(x):.1f}->{np.exp(y):.1f} m" for x, y in zip(cal["log_pred"], cal["log_true"]))
+    return f"calibration (prediction -> true median per range bin): {knots}\nfitted on {cal['fitted_on']}; wrote {args.out}"
+
+
+def depth_info_cli(args: argparse.Namespace) -> str:
+    """``dsnvo depth info``: parameter counts against the paper's encoder table."""
+    from dsnvo.depth.info import format_depth_info
+
+    return format_depth_info(args.encoder, decoder_width=args.decoder_width, height=args.height, width=args.width)

@@ -1,0 +1,216 @@
+"""Training data of the DSN: samples at the training size, their augmentation and batches.
+
+* :func:`load_samples` - ``(rgb uint8 (H,W,3), depth float32 (H,W) m,
+  intrinsics (fx,fy,cx,cy) px)`` at the training size, from synthetic /
+  KITTI-odometry sequences (:class:`dsnvo.data.kitti.KittiOdometry`; target
+  ``frame.depth_gt`` or SGBM stereo pseudo ground truth) or a KITTI-Depth folder;
+* :func:`augment` - online augmentation: horizontal flip (p 0.5), rotation in
+  +-1 deg outdoors / +-2.5 deg indoors, brightness [0.75, 1.25], colour
+  [0.9, 1.1] and contrast [0.9, 1.1], each with p 0.5 (+ :func:`zoom_crop`);
+* :func:`make_batch` - batch tensors (+ sparse input, + GT normals).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dsnvo.core.errors import ConfigError, DataError
+
+from .train_config import TrainConfig
+
+
+@dataclass
+class Sample:
+    """One training sample at the training size."""
+
+    rgb: np.ndarray  #: (H, W, 3) uint8
+    depth: np.ndarray  #: (H, W) float32 metres, 0 = invalid
+    K: tuple  #: (fx, fy, cx, cy) px at this size
+
+
+def _resize_pair(rgb, depth, cam, height, width):
+    """Image (area) and depth (nearest) resized to ``width x height``, with the resized intrinsics."""
+    import cv2
+
+    rgb_r = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    depth_r = cv2.resize(depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
+    c = cam.resized(width, height)
+    return Sample(rgb_r, depth_r, (c.fx, c.fy, c.cx, c.cy))
+
+
+def parse_seq_spec(spec: str) -> tuple[str, int]:
+    """``SEQ`` or ``SEQ@STEP`` (use every STEP-th frame of that sequence, times ``--frame-step``)."""
+    name, _, step = spec.partition("@")
+    try:
+        k = int(step) if step else 1
+    except ValueError:
+        raise ConfigError(f"--seqs entry {spec!r}: the stride after @ must be an integer") from None
+    if k < 1 or not name:
+        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ or SEQ@STEP with STEP >= 1")
+    return name, k
+
+
+@dataclass
+class SampleSet:
+    """What :func:`load_samples` returns."""
+
+    train: list
+    val: list
+    source: str
+    trained_on: list  #: [{"root", "seq", "frames": [a, b], "target"}] (frame indices a <= i < b, before striding)
+    kept: dict  #: per stereo sequence: mean fraction of pixels the SGBM filters keep
+
+
+def load_samples(cfg: TrainConfig) -> SampleSet:
+    """Samples at ``cfg.height x cfg.width``: training set, validation set and provenance.
+
+    Real sequences (stereo targets) lose their last ``val_frac`` of frames to the
+    validation set; synthetic sequences with ground truth are all training data.
+    """
+    from .providers import StereoProvider, frame_rgb
+
+    if cfg.dataset == "kitti-depth":
+        from dsnvo.data.kitti_depth import KittiDepthSamples
+
+        ds = KittiDepthSamples(cfg.data)
+        out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
+        return SampleSet(out, [], f"kitti-depth {cfg.data} ({len(out)} frames)",
+                         [{"root": str(Path(cfg.data).resolve()), "seq": "kitti-depth", "frames": [0, len(out)], "target": "lidar"}], {})
+    if cfg.dataset not in ("synthetic", "kitti-odometry"):
+        raise ConfigError(f"unknown dataset {cfg.dataset!r}")
+    if not cfg.seqs:
+        raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
+    from dsnvo.data.kitti import KittiOdometry
+
+    stereo = StereoProvider(max_depth=cfg.max_depth) if cfg.target in ("stereo", "auto") else None
+    train_s: list[Sample] = []
+    val_s: list[Sample] = []
+    kinds: set[str] = set()
+    trained_on, kept = [], {}
+    for spec in cfg.seqs:
+        seq, stride = parse_seq_spec(spec)
+        ds = KittiOdometry(cfg.data, seq)
+        cam = ds.camera
+        n_total = len(ds)
+        step = stride * max(1, cfg.frame_step)
+        items, kinds_seq, fracs = [], set(), []
+        for k, fr in enumerate(ds.iter_frames()):
+            if cfg.max_frames is not None and len(items) >= cfg.max_frames:
+                break
+            if k % step or not hasattr(fr, "image"):
+                continue  # skipped by stride, or a DroppedFrame
+            if cfg.target == "auto" and fr.depth_gt is not None:
+                target, kind = fr.depth_gt.depth, "ground-truth depth"
+            elif stereo is not None:
+                target, kind = stereo.predict(fr, cam).depth, "SGBM stereo depth"
+                fracs.append(stereo.last_kept)
+            elif fr.depth_gt is not None:
+                target, kind = fr.depth_gt.depth, "ground-truth depth"
+            else:
+                raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
+            kinds_seq.add(kind)
+            items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
+        kinds |= kinds_seq
+        if not items:
+            continue
+        n_val = int(round(cfg.val_frac * n_total)) if "SGBM stereo depth" in kinds_seq else 0
+        cut = n_total - n_val
+        tr = [smp for i, smp in items if i < cut]
+        val_s += [smp for i, smp in items if i >= cut]
+        train_s += tr
+        last = max(i for i, _ in items if i < cut) + 1 if tr else 0
+        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),
+                           "frames": [0, last], "stride": step,
+                           "target": " + ".join(sorted(kinds_seq))})
+        if fracs:
+            kept[seq] = float(np.mean(fracs))
+    if not train_s:
+        raise DataError(f"{cfg.data}: no frames in sequences {','.join(cfg.seqs)}")
+    tgt = " + ".join(sorted(kinds))
+    src = f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(train_s)} training + {len(val_s)} validation frames, target {tgt})"
+    return SampleSet(train_s, val_s, src, trained_on, kept)
+
+
+def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Generator):
+    """Scale augmentation consistent with a fixed-focal network.
+
+    The image is enlarged by ``z`` and cropped back to its size: it looks like the
+    scene through a ``z`` times longer lens. A network that infers depth from
+    apparent size for one focal length must then answer ``depth / z`` (an object
+    of size S at depth Z spans ``z f S / Z = f S / (Z / z)`` pixels), which is
+    also what the provider's ``f_in / f_train`` correction assumes. The crop keeps
+    the horizon row (``cy``) within +-2 % of the height, so the ground plane
+    still meets the image where a level camera sees it.
+    """
+    import cv2
+
+    h, w = depth.shape
+    fx, fy, cx, cy = K
+    W, H = int(round(w * z)), int(round(h * z))
+    big = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
+    dbig = cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST)
+    x0 = int(rng.integers(0, W - w + 1))
+    y_c = int(round(cy * z - cy))  # keeps the principal point's row
+    y0 = int(np.clip(y_c + rng.integers(-int(0.02 * h), int(0.02 * h) + 1), 0, H - h))
+    rgb = big[y0 : y0 + h, x0 : x0 + w]
+    depth = dbig[y0 : y0 + h, x0 : x0 + w] / z
+    return rgb, depth, (fx * z, fy * z, cx * z - x0, cy * z - y0)
+
+
+def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0) -> Sample:
+    """Online augmentation of the paper (flip, rotation, brightness, colour, contrast),
+    plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5)."""
+    import cv2
+
+    rgb = s.rgb.astype(np.float32) / 255.0
+    depth = s.depth
+    fx, fy, cx, cy = s.K
+    h, w = depth.shape
+    if zoom > 1.0 and rng.random() < 0.5:
+        rgb, depth, (fx, fy, cx, cy) = zoom_crop(rgb, depth, s.K, float(rng.uniform(1.0, zoom)), rng)
+    if rng.random() < 0.5:
+        rgb = rgb[:, ::-1]
+        depth = depth[:, ::-1]
+        cx = w - 1 - cx
+    lim = 2.5 if indoor else 1.0
+    angle = rng.uniform(-lim, lim)
+    M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle, 1.0)
+    rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    depth = cv2.warpAffine(np.ascontiguousarray(depth), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+    if rng.random() < 0.5:
+        rgb = rgb * rng.uniform(0.75, 1.25)
+    if rng.random() < 0.5:
+        rgb = rgb * rng.uniform(0.9, 1.1, size=3)[None, None, :]
+    if rng.random() < 0.5:
+        mean = rgb.mean()
+        rgb = (rgb - mean) * rng.uniform(0.9, 1.1) + mean
+    return Sample(np.clip(rgb, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), (fx, fy, cx, cy))
+
+
+def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
+    """Tensors: image (B,3,H,W) [0,1], depth (B,1,H,W) m, mask, K (B,4), sparse, normals."""
+    from .normals import normals_from_depth
+    from .sparse import sample_sparse
+
+    items = [augment(s, rng, cfg.indoor, cfg.zoom) if train else s for s in samples]
+    img = np.stack([(it.rgb if it.rgb.dtype == np.float32 else it.rgb.astype(np.float32) / 255.0) for it in items])
+    dep = np.stack([it.depth for it in items])[:, None]
+    batch = {
+        "image": torch.from_numpy(np.ascontiguousarray(img)).permute(0, 3, 1, 2).contiguous(),
+        "depth": torch.from_numpy(np.ascontiguousarray(dep)),
+        "K": torch.tensor([it.K for it in items], dtype=torch.float32),
+    }
+    batch["mask"] = (batch["depth"] > 1e-3) & (batch["depth"] < cfg.max_depth)
+    if cfg.sparse_input:
+        sp = np.stack([sample_sparse(np.where(it.depth < cfg.max_depth, it.depth, 0), cfg.sparse_input, rng) for it in items])
+        batch["sparse"] = torch.from_numpy(sp[:, None])
+    if cfg.normals:
+        ns = np.stack([normals_from_depth(it.depth, *it.K) for it in items])  # (B,H,W,3)
+        nt = torch.from_numpy(np.nan_to_num(ns)).permute(0, 3, 1, 2).contiguous()
+        batch["normals"] = nt
+        batch["normals_mask"] = torch.from_numpy(np.all(np.isfinite(ns), -1))[:, None] & batch["mask"]
+    return batch

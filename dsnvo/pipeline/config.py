@@ -1,0 +1,166 @@
+"""The pipeline's configuration tree: one small dataclass per part, composed in :class:`PipelineConfig`.
+
+Each field's documentation is the string literal right after it (what
+:func:`dsnvo.core.config.field_docs` reads, and ``dsnvo config show`` prints).
+Layers, lowest first: defaults <- ``preset`` (:data:`PRESETS`) <- config file <-
+``extra`` (explicit CLI flags) <- ``--set key=value`` overrides (:func:`build_config`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from dsnvo.backend.ba import BAOptions
+from dsnvo.core import config as cfgmod
+from dsnvo.core.errors import ConfigError
+from dsnvo.frontend.options import FrontendOptions
+
+
+@dataclass
+class DataConfig:
+    """Where sequences are read from."""
+
+    root: str = ""
+    """Dataset root in the KITTI Odometry layout (ROOT/sequences/NN); --data, then $DSNVO_DATA override it."""
+    cache: str = ""
+    """Directory for generated synthetic presets (default $DSNVO_CACHE or ~/.cache/dsnvo/synthetic)."""
+    color: bool = False
+    """Read the colour cameras (image_2/3) instead of the grey ones (image_0/1)."""
+
+
+@dataclass
+class DepthConfig:
+    """The depth provider of a run."""
+
+    provider: str = "dsn"
+    """Depth source: dsn[:CKPT], torchscript:FILE, folder:DIR, stereo, gt, none."""
+    device: str = "cpu"
+    """Torch device of network providers (cpu, cuda)."""
+    check_units: bool = True
+    """Stop when a provider's depth looks like millimetres or inverse depth."""
+    camera_height: float = 0.0
+    """Camera height above the road (m; KITTI 1.65). > 0 rescales network depth (dsn, torchscript, folder) so the
+    road plane fitted in it lies at this height (dsnvo.depth.height); 0 = off. Also what 'scale=height' uses."""
+
+
+@dataclass
+class BackendConfig:
+    """Keyframe bundle adjustment (GTSAM)."""
+
+    enabled: bool = True
+    """Local bundle adjustment after every new keyframe (--ba/--no-ba)."""
+    window: int = 10
+    """Keyframes in the local BA window."""
+    depth_priors: bool = True
+    """Add each point's predicted depth in its first keyframe as a factor."""
+    final_ba: bool = False
+    """Full BA over all keyframes at the end of the run (--final-ba)."""
+    async_merge_frames: int = 0
+    """0: BA inline after each keyframe (synchronous). K > 0: the keyframe's BA runs in a worker process and
+    its result is merged just before frame keyframe+K is tracked (waiting for the worker if needed), so a run
+    is identical for a given K whatever the machine speed. One BA in flight; a keyframe made meanwhile gets
+    its BA at that merge."""
+    ba: BAOptions = field(default_factory=BAOptions)
+    """Optimiser options (noise, robust kernel, outlier threshold)."""
+
+
+@dataclass
+class RunConfig:
+    """Run control: seed, output root, threads, front end, snapshots."""
+
+    seed: int = 0
+    """Seed of every random generator (OpenCV RANSAC, torch, numpy)."""
+    out: str = "runs"
+    """Output root; a run writes OUT/<seq>/<run-name>/."""
+    threads: int = 1
+    """Threads for numpy/OpenCV/torch; fixed so results are reproducible."""
+    frontend: str = "semidirect"
+    """Front end: "semidirect" (dsnvo's CNN-SVO) or "classical" (OpenCV FAST+KLT+PnP baseline, no depth prior)."""
+    snapshot_every: int = 5
+    """Keyframes between resume snapshots (0: never)."""
+    progress: bool = True
+    """Progress bar on a terminal (never when stderr is not a tty)."""
+
+
+@dataclass
+class PipelineConfig:
+    """The whole configuration of one run (written to ``config.toml`` in the run directory)."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    """Where sequences are read from."""
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    """Depth provider."""
+    frontend: FrontendOptions = field(default_factory=FrontendOptions)
+    """Semi-direct tracking and mapping."""
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    """GTSAM bundle adjustment."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """Run control."""
+
+
+#: ``--preset NAME``: a configuration layer between the defaults and the ``--config`` file.
+#: "paper": CNN-SVO as the paper ran it (rpg_svo's vo_kitti.yaml of yan99033/CNN-SVO: 30 px
+#: grid, 4 pyramid levels, 200 features, quality 50 / drop 150, keyframe distance 0.01,
+#: Shi-Tomasi score 30, 2 px thresholds, 10 iterations everywhere, BA over 5 core
+#: keyframes; CNN-SVO seed initialisation and convergence) and no depth priors in BA.
+PRESETS: dict[str, dict] = {
+    "paper": {
+        "frontend": {
+            "grid_size": 30, "n_pyr_levels": 4, "align_max_level": 3, "align_min_level": 2,
+            "max_features": 200, "quality_min_good": 50, "quality_max_drop_fts": 150, "quality_max_drop": 1.0,
+            "kf_min_dist": 0.01, "pose_outlier_px": 2.0, "align_max_iter": 10, "feature_align_max_iter": 10,
+            "structure_max_iter": 10, "reproject_n_keyframes": 20, "seed_rule": "cnn", "seed_cnn_divisor": 6.0,
+            "seed_convergence_rule": "cnn", "seed_convergence_cnn": 50.0, "weak_depth_points": False,
+            "weak_seed_convergence_rel": 0.0, "corner_score": "shi_tomasi", "corner_min_score": 30.0,
+        },
+        "backend": {"window": 5, "depth_priors": False, "ba": {"max_iterations": 10}},
+    },
+}
+
+
+def load_config(file: str | None = None, overrides: list[str] | None = None, extra: dict | None = None) -> PipelineConfig:
+    """Resolve a :class:`PipelineConfig`: defaults <- ``file`` <- ``extra`` <- ``overrides``.
+
+    Parameters
+    ----------
+    file : str, optional
+        TOML, YAML or JSON config file.
+    overrides : list of str, optional
+        ``KEY=VALUE`` items (``--set``), e.g. ``frontend.max_features=150``.
+    extra : dict, optional
+        Nested dict applied between the file and the overrides (explicit CLI flags).
+
+    Returns
+    -------
+    PipelineConfig
+        The checked configuration; :class:`~dsnvo.core.errors.ConfigError` on an unknown key or bad type.
+    """
+    return cfgmod.resolve(PipelineConfig, file, overrides, extra)
+
+
+def build_config(*, preset: str | None = None, file: str | None = None, extra: dict | None = None,
+                 overrides: list[str] | None = None) -> PipelineConfig:
+    """Resolve a :class:`PipelineConfig` with an optional preset layer under the file.
+
+    Parameters
+    ----------
+    preset : str, optional
+        Name in :data:`PRESETS` (``paper``), applied right above the defaults.
+    file, extra, overrides
+        As in :func:`load_config`.
+
+    Returns
+    -------
+    PipelineConfig
+        defaults <- preset <- file <- extra <- overrides.
+    """
+    if not preset:
+        return load_config(file, overrides, extra)
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset: unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
+    data = cfgmod.merge({}, PRESETS[preset])
+    if file:
+        data = cfgmod.merge(data, cfgmod.load_file(file))
+    data = cfgmod.merge(data, extra or {})
+    data = cfgmod.merge(data, cfgmod.parse_overrides(overrides or []))
+    return cfgmod.build(PipelineConfig, data)

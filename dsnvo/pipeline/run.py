@@ -1,0 +1,319 @@
+"""``run_sequence``: one sequence through depth provider -> front end -> bundle adjustment -> evaluation.
+
+The frames stream through :class:`~dsnvo.frontend.vo.SemiDirectVO` (or the
+classical baseline); the trajectory is appended to the run directory as it is
+computed (:mod:`dsnvo.pipeline.rundir`), a resume snapshot is written every few
+keyframes, and the run is evaluated at the end (:mod:`dsnvo.pipeline.finish`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dsnvo import __version__
+from dsnvo.core import config as cfgmod
+from dsnvo.core.errors import ConfigError, DataError, DepthError
+from dsnvo.core.fileio import atomic_write_text
+from dsnvo.core.snapshot import load_snapshot, save_snapshot
+from dsnvo.core.types import TrackStatus
+
+from .ba import AsyncBA, BAJob, ba_step
+from .config import PipelineConfig
+from .finish import FinishedRun, finish_run
+from .results import RunMetrics
+from .rundir import RunWriters
+from .sources import make_depth_provider, open_sequence, parse_frames, provider_label, run_name, set_threads
+
+
+class _Progress:
+    """tqdm bar with fps, tracking state and keyframe count; silent off a terminal."""
+
+    def __init__(self, total: int, enabled: bool, desc: str):
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, file=sys.stderr)
+
+    def update(self, status: str, n_kf: int, n_tracked: int) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{status} kf={n_kf} feat={n_tracked}", refresh=False)
+            self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class _RunState:
+    """Everything needed to continue a run after a crash (pickled in ``state/snapshot.pkl``)."""
+
+    next_index: int
+    rows_written: int
+    vo: object
+    n_keyframes: int
+    timing: dict
+    ba_job: BAJob | None = None  # asynchronous BA in flight
+
+
+class _MemoDepth:
+    """Zero-argument callable: the provider's depth of one frame, computed (and unit-checked)
+    on the first call only; ``seconds`` is the time that took (0 when never called)."""
+
+    def __init__(self, provider, item, camera, check_units: bool):
+        self.provider, self.item, self.camera, self.check_units = provider, item, camera, check_units
+        self.seconds = 0.0
+        self._done = False
+        self._value = None
+
+    def __call__(self):
+        if self._done:
+            return self._value
+        from dsnvo.depth.providers import check_depth_units
+
+        t1 = time.perf_counter()
+        depth = self.provider.predict(self.item, self.camera)
+        item = self.item
+        if depth is not None:
+            if depth.shape != item.image.shape[:2]:
+                raise DepthError(f"depth provider {self.provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
+                                 f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
+            if self.check_units:
+                check_depth_units(depth, self.provider.name)
+        self.seconds = time.perf_counter() - t1
+        self._done, self._value = True, depth
+        return depth
+
+    @property
+    def value(self):
+        """The depth if it was computed, else None (never computes)."""
+        return self._value if self._done else None
+
+
+def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | None:
+    """None for the ``none`` provider (no depth source), else a memoising callable."""
+    if getattr(provider, "name", None) == "none":
+        return None
+    return _MemoDepth(provider, item, camera, cfg.depth.check_units)
+
+
+def _make_frontend(cfg: PipelineConfig, camera):
+    """The front end named by ``run.frontend``."""
+    from dsnvo.frontend.vo import SemiDirectVO
+
+    if cfg.run.frontend == "classical":
+        from dsnvo.frontend.classical import ClassicalVO
+
+        return ClassicalVO(camera)
+    if cfg.run.frontend == "semidirect":
+        return SemiDirectVO(camera, cfg.frontend)
+    raise ConfigError(f"config key 'run.frontend': {cfg.run.frontend!r} is not one of semidirect, classical")
+
+
+def _open_data(cfg: PipelineConfig, seq: str):
+    """Open ``seq``; the reader's warnings are printed and returned as notes."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ds = open_sequence(cfg, seq)
+    data_notes = [str(w.message) for w in caught]
+    for msg in data_notes:
+        print(f"dsnvo: warning: {msg}", file=sys.stderr)
+    return ds, data_notes
+
+
+def _colour_for_provider(cfg: PipelineConfig, seq: str, ds, provider):
+    """A network trained on colour gets ``image_2`` when the sequence has it, else a warning says it does not.
+
+    Returns ``(cfg, ds, notes)``: ``cfg`` with ``data.color`` set and ``ds`` reopened when switched.
+    """
+    notes: list[str] = []
+    if getattr(provider, "grey_input", True) is False and not cfg.data.color:
+        if (Path(ds.seq_dir) / "image_2").is_dir():
+            cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, color=True))
+            ds = open_sequence(cfg, seq)
+            notes.append(f"depth network {provider.name} takes colour: reading image_2 (camera P2)")
+        else:
+            notes.append(f"depth network {provider.name} was trained on colour images but {seq} has no "
+                         "image_2: it receives the grey image copied to 3 channels")
+        print(f"dsnvo: warning: {notes[-1]}", file=sys.stderr)
+    return cfg, ds, notes
+
+
+def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
+                 resume: bool = False, command: str = "", record=False) -> RunMetrics:
+    """Run one sequence end to end.
+
+    Parameters
+    ----------
+    cfg : PipelineConfig
+        The configuration (``run.out`` is the output root).
+    seq : str
+        KITTI id or synthetic preset.
+    frames : str, optional
+        Frame range ``A:B`` (default: all).
+    name : str, optional
+        Run directory name (default :func:`~dsnvo.pipeline.sources.run_name`).
+    resume : bool
+        Continue an interrupted run from its snapshot (a finished run is returned as it is).
+    command : str
+        Command line recorded in ``meta.json``.
+    record : bool or dsnvo.viz.RecordOptions
+        Also write a Rerun ``recording.rrd``.
+
+    Returns
+    -------
+    RunMetrics
+        The metrics, also written to ``OUT/<seq>/<name>/metrics.json``.
+    """
+    from dsnvo.data.kitti import DroppedFrame
+    from dsnvo.depth.providers import trained_overlap
+    from dsnvo.frontend.vo import SemiDirectVO
+
+    set_threads(cfg.run.threads)
+    import cv2
+
+    cv2.setRNGSeed(int(cfg.run.seed))
+    np.random.seed(cfg.run.seed % 2**32)
+    # the run seed reaches the two-view initialisation's RANSAC (it reseeds OpenCV per attempt)
+    cfg = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, rng_seed=int(cfg.run.seed)))
+
+    ds, data_notes = _open_data(cfg, seq)
+    start, stop = parse_frames(frames, ds.num_frames)
+    run_dir = Path(cfg.run.out) / seq / (name or run_name(cfg))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    state_path = run_dir / "state" / "snapshot.pkl"
+    metrics_path = run_dir / "metrics.json"
+
+    provider = make_depth_provider(cfg, ds.camera)
+    cfg, ds, colour_notes = _colour_for_provider(cfg, seq, ds, provider)
+    camera = ds.camera
+
+    state: _RunState | None = None
+    if resume and metrics_path.exists() and not state_path.exists():
+        return RunMetrics.from_json(json.loads(metrics_path.read_text()))
+    if resume and state_path.exists():
+        state = load_snapshot(state_path)
+        if not isinstance(state, _RunState):
+            raise DataError(f"{state_path}: not a dsnvo run snapshot")
+    if not resume and state_path.exists():
+        state_path.unlink()
+    metrics_path.unlink(missing_ok=True)
+
+    atomic_write_text(run_dir / "config.toml", cfgmod.dump_toml(cfg))
+    meta = {"dsnvo_version": __version__, "sequence": seq, "frames": [start, stop], "command": command,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state)}
+    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
+
+    if state is None:
+        state = _RunState(next_index=start, rows_written=0, vo=_make_frontend(cfg, camera), n_keyframes=0,
+                          timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
+    vo = state.vo
+    # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
+    lazy_ok = isinstance(vo, SemiDirectVO)
+    writers = RunWriters(run_dir, truncate_to=state.rows_written)
+    from dsnvo import viz
+
+    rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
+    notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
+    seen = trained_overlap(provider, ds.root, seq, (start, stop))
+    if seen:
+        notes.append(seen)
+    ba_log: list[dict] = []
+    progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
+    if cfg.backend.async_merge_frames < 0:
+        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {cfg.backend.async_merge_frames}")
+    async_ba = None
+    if cfg.backend.enabled and cfg.backend.async_merge_frames > 0:
+        async_ba = AsyncBA(cfg.backend.async_merge_frames)
+        async_ba.restore(state, cfg)
+    t_wall = time.perf_counter()
+    try:
+        it = ds.iter_frames(state.next_index, stop)
+        while True:
+            t0 = time.perf_counter()
+            try:
+                item = next(it)
+            except StopIteration:
+                break
+            t_read = time.perf_counter() - t0
+            t_depth = t_ba = 0.0
+            depth = info = None
+            if async_ba is not None:  # merge a BA result due at this frame, before the frame is tracked
+                t2 = time.perf_counter()
+                ba_log += async_ba.step(vo, cfg, state, item.index, None)
+                t_ba += time.perf_counter() - t2
+            if isinstance(item, DroppedFrame):
+                res = vo.process_dropped(item.index, item.timestamp)
+                notes.append(f"frame {item.index} dropped: {item.reason}")
+            else:
+                lazy = _lazy_depth(provider, item, camera, cfg)
+                res = vo.process(item, lazy if lazy is not None and lazy_ok else
+                                 (None if lazy is None else lazy()))
+                t_depth = 0.0 if lazy is None else lazy.seconds
+                depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
+                if res.is_keyframe:
+                    state.n_keyframes += 1
+                    if async_ba is not None:
+                        t2 = time.perf_counter()
+                        async_ba.step(vo, cfg, state, item.index, True)
+                        t_ba += time.perf_counter() - t2
+                    elif cfg.backend.enabled:
+                        t2 = time.perf_counter()
+                        info = ba_step(vo, cfg)
+                        t_ba = time.perf_counter() - t2
+                        if info:
+                            ba_log.append(info)
+            t_front = float(sum(res.timings.values())) if res.timings else 0.0
+            if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
+                t_front = max(t_front - t_depth, 0.0)
+            writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
+                                                      res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
+                                                      f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"])
+            rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
+            state.rows_written += 1
+            state.next_index = res.index + 1
+            tm = state.timing
+            tm["read"] += t_read
+            tm["depth"] += t_depth
+            tm["frontend"] += t_front
+            tm["ba"] += t_ba
+            tm["frames"] += 1
+            progress.update(TrackStatus(res.status).name, state.n_keyframes, res.n_tracked)
+            if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0):
+                save_snapshot(state_path, state)
+        if async_ba is not None:  # the BA still in flight is merged (and timed) before the end
+            t2 = time.perf_counter()
+            ba_log += async_ba.finish(vo, cfg, state)
+            state.timing["ba"] += time.perf_counter() - t2
+    finally:
+        progress.close()
+        writers.close()
+        if async_ba is not None:
+            async_ba.close()
+
+    if cfg.backend.final_ba:
+        info = ba_step(vo, cfg, full=True)
+        if info:
+            info["final"] = True
+            ba_log.append(info)
+    wall = time.perf_counter() - t_wall
+    metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg, frame_range=(start, stop),
+                                     timing=state.timing, notes=notes, ba_log=ba_log, wall_s=wall))
+    if hasattr(provider, "summary"):
+        metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
+    doc = metrics.to_json()
+    viz.after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
+    atomic_write_text(metrics_path, json.dumps(doc, indent=2, default=float))
+    state_path.unlink(missing_ok=True)
+    meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
+    return RunMetrics.from_json(doc)

@@ -1,0 +1,157 @@
+"""Run-directory I/O: the append-only per-frame outputs, truncation on resume, readers, the map.
+
+Layout of ``OUT/<seq>/<run-name>/``: see :mod:`dsnvo.pipeline`.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dsnvo.core.errors import DataError
+from dsnvo.core.fileio import atomic_write_text
+from dsnvo.core.types import TrackStatus, Trajectory
+
+#: Columns of ``frames.csv`` (times in seconds).
+FRAME_FIELDS = ["index", "timestamp", "status", "n_tracked", "keyframe", "t_read", "t_depth", "t_frontend", "t_ba"]
+
+
+class RunWriters:
+    """Append-only outputs of a running sequence (``trajectory.kitti.txt``, ``trajectory.tum.txt``,
+    ``frames.csv``); each line is flushed to disk.
+
+    Parameters
+    ----------
+    run_dir : Path
+        The run directory.
+    truncate_to : int or None
+        Rows already written by the interrupted run being resumed: every file is cut back to
+        that many complete lines (plus the csv header); None or 0 starts them empty.
+    """
+
+    def __init__(self, run_dir: Path, truncate_to: int | None):
+        from dsnvo.data.trajio import TrajectoryAppender
+
+        self.paths = {
+            "kitti": run_dir / "trajectory.kitti.txt",
+            "tum": run_dir / "trajectory.tum.txt",
+            "csv": run_dir / "frames.csv",
+        }
+        for key, p in self.paths.items():
+            keep = truncate_to if truncate_to is not None else 0
+            truncate_lines(p, keep + (1 if key == "csv" else 0))
+        self.kitti = TrajectoryAppender(self.paths["kitti"], "kitti", append=True)
+        self.tum = TrajectoryAppender(self.paths["tum"], "tum", append=True)
+        new_csv = not self.paths["csv"].exists() or self.paths["csv"].stat().st_size == 0
+        self.csv_f = open(self.paths["csv"], "a", newline="")
+        self.csv = csv.writer(self.csv_f)
+        if new_csv:
+            self.csv.writerow(FRAME_FIELDS)
+            self.csv_f.flush()
+
+    def append(self, timestamp: float, T_w_c: np.ndarray, row: list) -> None:
+        """Append one frame: its pose ``T_w_c`` (4x4, camera to world) and its ``frames.csv`` row."""
+        self.kitti.append(timestamp, T_w_c)
+        self.tum.append(timestamp, T_w_c)
+        self.csv.writerow(row)
+        self.csv_f.flush()
+        os.fsync(self.csv_f.fileno())
+
+    def close(self) -> None:
+        """Close every file."""
+        self.kitti.close()
+        self.tum.close()
+        self.csv_f.close()
+
+
+def truncate_lines(path: Path, n_lines: int) -> None:
+    """Keep the first ``n_lines`` complete lines of ``path`` (drops a torn last line)."""
+    if not path.exists():
+        return
+    with open(path, "rb") as f:
+        data = f.read()
+    lines = data.split(b"\n")
+    complete = lines[:-1]  # everything after the last newline is a torn write
+    keep = b"".join(l + b"\n" for l in complete[:n_lines])
+    if keep != data:
+        with open(path, "wb") as f:
+            f.write(keep)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def read_run_trajectory(run_dir: Path) -> tuple[Trajectory, list[dict]]:
+    """All-frame trajectory of a run directory.
+
+    Returns
+    -------
+    est : Trajectory
+        Poses of ``trajectory.kitti.txt`` with the timestamps, statuses and keyframe flags of ``frames.csv``.
+    rows : list of dict
+        The ``frames.csv`` rows (strings, columns :data:`FRAME_FIELDS`).
+    """
+    from dsnvo.data.trajio import read_kitti_poses
+
+    with open(run_dir / "frames.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    est = read_kitti_poses(run_dir / "trajectory.kitti.txt", timestamps=np.array([float(r["timestamp"]) for r in rows]))
+    est.status = np.array([int(TrackStatus[r["status"]]) for r in rows], np.int8)
+    est.keyframe = np.array([r["keyframe"] == "1" for r in rows])
+    return est, rows
+
+
+def keyframe_trajectory(rows: list[dict], kf_poses: dict) -> Trajectory:
+    """Keyframe poses after BA (``{frame index: T_w_c}``) as a trajectory with the frames' timestamps."""
+    kf_idx = sorted(kf_poses)
+    ts_by_index = {int(r["index"]): float(r["timestamp"]) for r in rows}
+    return Trajectory(np.array([ts_by_index.get(i, i * 0.1) for i in kf_idx]),
+                      np.stack([kf_poses[i] for i in kf_idx]) if kf_idx else np.zeros((0, 4, 4)),
+                      keyframe=np.ones(len(kf_idx), bool))
+
+
+def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict) -> Trajectory:
+    """The all-frame trajectory after bundle adjustment.
+
+    Every frame keeps its online pose relative to its reference keyframe (the last
+    keyframe at or before it) and follows that keyframe's BA-corrected pose,
+    ``T_i' = T_kf_ba T_kf_online^-1 T_i``; frames before the first keyframe (and
+    every keyframe without a BA pose) are unchanged.
+    """
+    import dataclasses
+
+    poses = np.array(est.poses, dtype=float).copy()
+    D = None
+    for k, r in enumerate(rows):
+        i = int(r["index"])
+        if r["keyframe"] == "1" and i in kf_poses:
+            D = kf_poses[i] @ np.linalg.inv(poses[k])
+        if D is not None:
+            poses[k] = D @ poses[k]
+    return dataclasses.replace(est, poses=poses)
+
+
+def write_trajectory_pair(run_dir: Path, stem: str, traj: Trajectory) -> None:
+    """``<stem>.kitti.txt`` and ``<stem>.tum.txt`` of ``traj`` in ``run_dir``."""
+    from dsnvo.data.trajio import write_kitti_poses, write_tum
+
+    write_kitti_poses(run_dir / f"{stem}.kitti.txt", traj)
+    write_tum(run_dir / f"{stem}.tum.txt", traj)
+
+
+def write_map(path: Path, points: np.ndarray) -> None:
+    """Binary PLY of the map points ``(N, 3)`` (Open3D); an empty map is a valid empty PLY."""
+    import open3d as o3d
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:  # Open3D refuses to write an empty cloud; an empty map is still a valid PLY
+        atomic_write_text(path, "ply\nformat ascii 1.0\nelement vertex 0\nproperty double x\n"
+                                "property double y\nproperty double z\nend_header\n")
+        return
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    tmp = path.with_name(path.stem + ".tmp.ply")
+    if not o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False):
+        raise DataError(f"{path}: Open3D could not write the map")
+    os.replace(tmp, path)

@@ -1,0 +1,138 @@
+"""What a run reads from: the sequence (dataset root, frame range), the depth provider, run names."""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+from pathlib import Path
+
+from dsnvo.core.errors import ConfigError, DataError
+
+from .config import PipelineConfig
+
+
+def set_threads(n: int) -> None:
+    """Fix the thread count of OpenCV and of the BLAS/OpenMP pools (threadpoolctl) to ``n``."""
+    import cv2
+
+    cv2.setNumThreads(int(n))
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(int(n))
+    except Exception:  # pragma: no cover - threadpoolctl missing
+        pass
+
+
+def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
+    """Frame range of ``--frames``.
+
+    Parameters
+    ----------
+    spec : str or None
+        ``"A:B"`` (either end may be empty); empty or None means the whole sequence.
+    n : int
+        Number of frames of the sequence.
+
+    Returns
+    -------
+    tuple of int
+        ``(start, stop)`` clipped to ``[0, n]``; :class:`ConfigError` when malformed or empty.
+    """
+    if not spec:
+        return 0, n
+    m = re.fullmatch(r"\s*(\d*)\s*:\s*(\d*)\s*", str(spec))
+    if not m:
+        raise ConfigError(f"--frames must look like A:B (e.g. 0:200), got {spec!r}")
+    a = int(m.group(1)) if m.group(1) else 0
+    b = int(m.group(2)) if m.group(2) else n
+    b = min(b, n)
+    if a >= b:
+        raise ConfigError(f"--frames {spec}: empty range for a sequence of {n} frames")
+    return a, b
+
+
+def provider_label(spec: str) -> str:
+    """File-system friendly short name of a provider spec.
+
+    Examples: ``dsn:/x/m.pt`` -> ``dsn-m``, ``dsn,scale=height`` -> ``dsn-scale_height``.
+    """
+    head, _, opts = spec.partition(",")
+    kind, _, arg = head.partition(":")
+    label = kind if not arg else f"{kind}-{Path(arg).stem or 'x'}"
+    if opts:
+        label += "-" + opts.replace("=", "_").replace(",", "-")
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", label)
+
+
+def run_name(cfg: PipelineConfig) -> str:
+    """Default run directory name: ``<provider label>-<ba|noba>-s<seed>``."""
+    return f"{provider_label(cfg.depth.provider)}-{'ba' if cfg.backend.enabled else 'noba'}-s{cfg.run.seed}"
+
+
+def make_depth_provider(cfg: PipelineConfig, camera):
+    """The run's depth provider.
+
+    ``depth.provider``, wrapped in the camera-height scale adapter when
+    ``depth.camera_height`` > 0 and the source is a network or a folder of maps
+    (stereo and gt are metric by construction).
+    """
+    from dsnvo.depth.height import CameraHeightScale
+    from dsnvo.depth.providers import make_provider
+
+    h = float(cfg.depth.camera_height or 0.0)
+    p = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads,
+                      camera_height=h if h > 0 else None)
+    kind = cfg.depth.provider.split(",")[0].split(":")[0]
+    if h > 0 and not isinstance(p, CameraHeightScale) and kind in ("dsn", "torchscript", "folder"):
+        p = CameraHeightScale(p, h)
+    return p
+
+
+def validate_provider_spec(spec: str) -> None:
+    """:class:`ConfigError` when the kind of provider ``spec`` is unknown."""
+    from dsnvo.depth.providers import PROVIDER_KINDS
+
+    kind = re.split("[:,]", spec)[0]
+    if kind not in PROVIDER_KINDS:
+        raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(PROVIDER_KINDS)})")
+
+
+def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
+    """Dataset root that holds ``seq``.
+
+    A sequence found under ``data.root`` (or ``$DSNVO_DATA``) wins; a synthetic
+    preset not found there is generated (and cached) on first use.
+    """
+    from dsnvo.data import synthetic
+
+    root = cfg.data.root or os.environ.get("DSNVO_DATA", "")
+    if seq in synthetic.PRESETS:
+        if root and (Path(root) / "sequences" / seq).is_dir():
+            # a sequence written under --data (e.g. a longer drive) wins over the cached preset
+            warnings.warn(f"sequence {seq}: using {Path(root) / 'sequences' / seq} (found under the data root), not the cached preset")
+            return Path(root)
+        return Path(synthetic.ensure_preset(seq, cache_dir=cfg.data.cache or None))
+    if not root:
+        raise DataError(
+            f"sequence {seq!r}: no dataset root given; pass --data ROOT (KITTI layout ROOT/sequences/{seq}/image_0) "
+            f"or set $DSNVO_DATA, or run a synthetic preset instead (e.g. --seq sim00; presets: {', '.join(synthetic.PRESETS)})"
+        )
+    seq_dir = Path(root) / "sequences" / seq
+    if not seq_dir.is_dir():
+        raise DataError(
+            f"no sequence at {seq_dir}: download KITTI Odometry (grey images, calibration, poses) into {root} "
+            f"as sequences/{seq}/image_0, or run a synthetic preset (--seq sim00; presets: {', '.join(synthetic.PRESETS)})"
+        )
+    return Path(root)
+
+
+def open_sequence(cfg: PipelineConfig, seq: str):
+    """The :class:`~dsnvo.data.kitti.KittiOdometry` reader of ``seq`` (right images only for stereo depth)."""
+    from dsnvo.data.kitti import KittiOdometry
+
+    root = dataset_root(cfg, seq)
+    # Mono providers never read the right images (faster, and unaffected by a broken right camera).
+    stereo = "stereo" in cfg.depth.provider
+    return KittiOdometry(root, seq, color=cfg.data.color, stereo=stereo)
