@@ -49,7 +49,8 @@ def _cpu_model() -> str:
 def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs: int, frames=None,
            ba_modes=(False, True)) -> list[str]:
     t0 = time.perf_counter()
-    res = compare(cfg, seqs, depths, list(ba_modes), runs, str(out), frames=frames, jobs=jobs)
+    res = compare(cfg, seqs=seqs, depths=depths, out=str(out), ba_modes=list(ba_modes), runs=runs, frames=frames,
+                  jobs=jobs)
     dt = time.perf_counter() - t0
     md = [f"### {title}", "",
           f"ATE RMSE in metres after Sim(3) alignment, median of {runs} run(s) per cell, '-' = failed "

@@ -83,8 +83,8 @@ def compare_cli(args: argparse.Namespace) -> str:
     depths = split_depth_specs(args.depth)
     ba_modes = {"on": [True], "off": [False], "both": [False, True]}[args.ba_mode]
     out = str(Path(cfg.run.out) / "compare")
-    res = compare(cfg, parse_seqs(args.seqs), depths, ba_modes, args.runs, out, frames=args.frames,
-                  executor=args.executor, jobs=args.jobs, address=args.address)
+    res = compare(cfg, seqs=parse_seqs(args.seqs), depths=depths, out=out, ba_modes=ba_modes, runs=args.runs,
+                  frames=args.frames, executor=args.executor, jobs=args.jobs, address=args.address)
     return (f"ATE RMSE (m, Sim(3) aligned, median of {args.runs} runs)\n\n{res.tables['ate']}\n"
             f"scale factors\n\n{res.tables['scale']}\n"
             f"{len(res.cells)} cells ({res.reused} reused); tables and plots in {res.out}\n"

@@ -25,7 +25,7 @@ from dsnvo.core.types import Frame
 from .metrics import METRIC_NAMES, aggregate, compute_metrics, pool_range_bins, range_bins
 
 
-def evaluate_provider(provider, items, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None,
+def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None,
                       frames: tuple[int, int] | None = None, bins: bool = False, corners: bool = False) -> dict:
     """Mean metrics over ``items`` = iterable of ``(frame, camera, gt (H, W) m)``.
 
@@ -199,7 +199,7 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
             rng = (int(a or 0), int(b) if b else 10**9)
         except ValueError:
             raise ConfigError(f"--frames must look like A:B, got {frames!r}") from None
-    m = evaluate_provider(provider, items, cap, crop, max_frames, rng, bins=True, corners=True)
+    m = evaluate_provider(provider, items, cap=cap, crop=crop, max_frames=max_frames, frames=rng, bins=True, corners=True)
     seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)
     return DepthEvalReport(provider=provider.name, provider_notes=list(provider.notes), seen=seen, dataset=dataset,
                            data=str(data), seq=seq, reference=gt_source, crop=crop, cap=cap, metrics=m,

@@ -135,8 +135,8 @@ def _summarise(seq: str, method: str, results: list[CellResult]) -> MethodSummar
                          median_run=ok[int(np.argsort(ates)[len(ates) // 2])].run_dir)
 
 
-def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_modes: list[bool], runs: int, out: str,
-            *, frames: str | None = None, executor: str = "local", jobs: int | None = None,
+def compare(base_cfg: PipelineConfig, *, seqs: list[str], depths: list[str], out: str, ba_modes: list[bool] = (True,),
+            runs: int = 1, frames: str | None = None, executor: str = "local", jobs: int | None = None,
             address: str | None = None) -> CompareResult:
     """Run every cell, take the median over runs, write tables and plots into ``out``.
 
@@ -148,12 +148,12 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
         Sequences (table rows).
     depths : list of str
         Depth provider specs, or ``classical`` (the OpenCV baseline, BA off).
-    ba_modes : list of bool
-        BA off / on per depth source.
-    runs : int
-        Seeded runs per cell (seeds ``run.seed + 0 .. runs-1``).
     out : str
         Output directory: ``table_{ate,scale,t_rel}.{md,csv,tex}``, ``cells.json``, plots, ``report.html``.
+    ba_modes : list of bool
+        BA off / on per depth source (default on only).
+    runs : int
+        Seeded runs per cell (seeds ``run.seed + 0 .. runs-1``).
     frames : str, optional
         Frame range ``A:B`` of every sequence.
     executor : str
@@ -176,7 +176,7 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
         if d != CLASSICAL:
             validate_provider_spec(d)
     # The classical baseline has no bundle adjustment: one BA-off cell per run.
-    cells = [Cell(s, d, b, r) for s in seqs for d in depths for b in (ba_modes if d != CLASSICAL else [False])
+    cells = [Cell(s, d, b, r) for s in seqs for d in depths for b in (list(ba_modes) if d != CLASSICAL else [False])
              for r in range(runs)]
     base = cfgmod.to_dict(base_cfg)
     jobs = jobs or max(1, min(len(cells), os.cpu_count() or 1))
@@ -188,7 +188,7 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
         results = _run_local(cells, base, str(out_p), frames, jobs)
 
     methods = list(dict.fromkeys(Cell("", d, b, 0).method for d in depths
-                                 for b in (ba_modes if d != CLASSICAL else [False])))
+                                 for b in (list(ba_modes) if d != CLASSICAL else [False])))
     res = CompareResult(seqs=list(seqs), methods=methods, cells=results, out=str(out_p),
                         summaries=[_summarise(s, meth, results) for s in seqs for meth in methods])
     for kind, fmt in (("ate", "{:.4f}"), ("scale", "{:.3f}"), ("t_rel", "{:.2f}")):
@@ -204,8 +204,9 @@ def compare(base_cfg: PipelineConfig, seqs: list[str], depths: list[str], ba_mod
     _compare_plots(res, base_cfg)
     from dsnvo.viz import after_compare
 
-    res.report = after_compare(out_p, base_cfg, seqs, methods, {"ate": res.ate, "scale": res.scale, "t_rel": res.t_rel},
-                               cells_json, res.median_run)
+    res.report = after_compare(out_p, base_cfg, seqs=seqs, methods=methods,
+                               tables={"ate": res.ate, "scale": res.scale, "t_rel": res.t_rel},
+                               results=cells_json, median_run=res.median_run)
     return res
 
 

@@ -31,4 +31,5 @@ def demo(out: str = "runs/demo", frames: int | None = None, progress: bool = Tru
     base.run.out = out
     base.run.progress = progress
     fr = f"0:{frames}" if frames else None
-    return compare(base, [DEMO_SEQ], ["dsn", "none", "gt"], [True], 1, out, frames=fr, jobs=1)
+    return compare(base, seqs=[DEMO_SEQ], depths=["dsn", "none", "gt"], out=out, ba_modes=[True], runs=1, frames=fr,
+                   jobs=1)

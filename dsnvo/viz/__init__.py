@@ -41,7 +41,7 @@ def after_run(ds, vo, run_dir: Path, metrics: dict, recorder=None) -> None:
     metrics["viz"] = info
 
 
-def after_compare(out: Path, base_cfg, seqs, methods, tables: dict, results: list[dict], median_run) -> str | None:
+def after_compare(out: Path, base_cfg, *, seqs, methods, tables: dict, results: list[dict], median_run) -> str | None:
     """End of ``compare``: ``OUT/report.html`` (cells' missing reports written first); returns its path.
 
     ``results``: the ``cells.json`` entries; ``median_run(seq, method)``: run directory of the median run or None.
@@ -70,7 +70,8 @@ def after_compare(out: Path, base_cfg, seqs, methods, tables: dict, results: lis
             rd = r.get("run_dir")
             if rd and (Path(rd) / "metrics.json").exists() and not (Path(rd) / "report.html").exists():
                 write_run_report(Path(rd), gt=gt_for(r["cell"]["seq"]))
-        return str(write_compare_report(Path(out), seqs, methods, tables, results, median_run, gt_for=gt_for))
+        return str(write_compare_report(Path(out), seqs=seqs, methods=methods, tables=tables, results=results,
+                                        median_run=median_run, gt_for=gt_for))
     except Exception as e:  # the report never kills a finished comparison
         print(f"dsnvo: warning: compare report failed: {type(e).__name__}: {e}", file=sys.stderr)
         return None

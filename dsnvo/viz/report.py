@@ -421,7 +421,7 @@ def _ordered_links(runs: list, best: str | None, out: Path) -> list[str]:
     return order
 
 
-def write_compare_report(out: Path, seqs: list[str], methods: list[str], tables: dict, results: list[dict],
+def write_compare_report(out: Path, *, seqs: list[str], methods: list[str], tables: dict, results: list[dict],
                          median_run, gt_for=None, compress: bool = True) -> Path:
     """``OUT/report.html``: the tables with links to each cell's report, all methods overlaid per sequence.
 

@@ -46,12 +46,12 @@ def _check_table(res, names, out):
 def test_compare_local_then_reuse(synth_root, tmp_path):
     root, names = synth_root
     out = tmp_path / "cmp"
-    res = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", jobs=2)
+    res = compare(_base(root), seqs=names, depths=["gt", "none"], out=str(out), runs=2, frames="0:25", jobs=2)
     _check_table(res, names, out)
     assert res.reused == 0
     # gt-depth cells must succeed: the table cell is a number, not "-".
     assert all(res.ate[s]["gt + BA"] is not None for s in names)
-    again = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", jobs=1)
+    again = compare(_base(root), seqs=names, depths=["gt", "none"], out=str(out), runs=2, frames="0:25", jobs=1)
     assert again.reused == 8
     assert again.ate == res.ate
 
@@ -59,10 +59,10 @@ def test_compare_local_then_reuse(synth_root, tmp_path):
 def test_compare_interrupted_sweep_completes_only_missing_cells(synth_root, tmp_path):
     root, names = synth_root
     out = tmp_path / "cmp"
-    compare(_base(root), names[:1], ["gt"], [True], 2, str(out), frames="0:20", jobs=1)
+    compare(_base(root), seqs=names[:1], depths=["gt"], out=str(out), runs=2, frames="0:20", jobs=1)
     # Simulate an interrupted sweep: one finished cell lost its metrics (killed before writing them).
     (out / names[0] / "gt-ba-r1" / "metrics.json").unlink()
-    res = compare(_base(root), names[:1], ["gt"], [True], 2, str(out), frames="0:20", jobs=1)
+    res = compare(_base(root), seqs=names[:1], depths=["gt"], out=str(out), runs=2, frames="0:20", jobs=1)
     assert res.reused == 1
 
 
@@ -71,7 +71,7 @@ def test_compare_on_ray_local_instance(synth_root, tmp_path):
     root, names = synth_root
     out = tmp_path / "cmp_ray"
     try:
-        res = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", executor="ray", jobs=2)
+        res = compare(_base(root), seqs=names, depths=["gt", "none"], out=str(out), runs=2, frames="0:25", executor="ray", jobs=2)
     except Exception as e:  # pragma: no cover - environment without a working Ray
         if "ray" in type(e).__module__.lower():
             pytest.skip(f"Ray could not start a local instance: {e}")
