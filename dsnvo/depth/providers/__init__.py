@@ -1,0 +1,79 @@
+"""Depth providers: one interface, many sources of per-frame depth.
+
+``make_provider(spec)`` parses the ``--depth`` option:
+
+=====================================================  ===========================================
+``dsn[:CHECKPOINT][,engine=E]``                         the DSN (default: the shipped checkpoint
+                                                        ``dsnvo/depth/weights/dsn_default.pt``);
+                                                        E = auto|torch|channels_last|bf16|onnx|
+                                                        onnx-int8|openvino|openvino-bf16
+                                                        (``dsnvo.depth.engine``; auto: ONNX Runtime)
+``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
+``        [,scale=S][,size=HxW][,ref=stereo|gt]``
+``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
+                                                        float) or ``DIR/NNNNNN.png`` (uint16, m*256)
+``stereo[,scale=S]``                                    OpenCV StereoSGBM on the right image
+                                                        (S < 1: on images downscaled by S)
+``gt``                                                  the dataset's ground-truth depth
+``none``                                                no depth prior (returns ``None``)
+=====================================================  ===========================================
+
+Every provider returns a :class:`~dsnvo.core.types.DepthMap` in metres at the
+frame's resolution. NaN, inf and negative pixels are set to 0 (invalid), never an
+error. A map of the wrong size, or one whose values look like millimetres or
+inverse depth (:func:`check_depth_units`), raises :class:`DepthError` naming the
+provider.
+
+Scale: a provider is ``metric`` when its output is in metres by construction
+(``dsn``, ``stereo``, ``gt``, ``torchscript`` with ``output=depth`` or an explicit
+``scale``). Inverse depth or disparity with no ``scale`` and no camera baseline
+has an unknown scale: with ``ref=stereo|gt`` it is wrapped in an explicit
+:class:`ScaleAdapter` (per-frame median ratio against the metric reference);
+without a reference it is reported ``metric=False`` and its ``notes`` say the
+scale is unknown. The chosen treatment is always written to ``.notes``.
+
+Modules: :mod:`.base` (the :class:`DepthProvider` protocol, the checks and image
+helpers every provider shares), :mod:`.simple` (``none``, ``gt``, ``folder`` and
+:class:`ScaleAdapter`), :mod:`.stereo` (``stereo``), :mod:`.network` (``dsn``,
+``torchscript``), :mod:`.factory` (:func:`make_provider`,
+:func:`split_depth_specs`), :mod:`.provenance` (:func:`trained_overlap`).
+"""
+
+from __future__ import annotations
+
+from .base import (
+    DEFAULT_CHECKPOINT,
+    PROVIDER_KINDS,
+    PROVIDER_NAMES,
+    DepthProvider,
+    _to_tensor,
+    check_depth_units,
+    frame_rgb,
+    sanitize_depth,
+)
+from .factory import make_provider, split_depth_specs
+from .network import DSNProvider, TorchScriptProvider
+from .provenance import trained_overlap
+from .simple import FolderProvider, GTProvider, NoneProvider, ScaleAdapter
+from .stereo import StereoProvider
+
+__all__ = [
+    "DEFAULT_CHECKPOINT",
+    "PROVIDER_KINDS",
+    "PROVIDER_NAMES",
+    "DepthProvider",
+    "DSNProvider",
+    "FolderProvider",
+    "GTProvider",
+    "NoneProvider",
+    "ScaleAdapter",
+    "StereoProvider",
+    "TorchScriptProvider",
+    "check_depth_units",
+    "frame_rgb",
+    "make_provider",
+    "sanitize_depth",
+    "split_depth_specs",
+    "trained_overlap",
+    "_to_tensor",
+]

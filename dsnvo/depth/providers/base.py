@@ -1,0 +1,144 @@
+"""The :class:`DepthProvider` protocol and what every provider shares.
+
+The protocol, the names of the provider kinds, the checks every map goes
+through (:func:`sanitize_depth`, :func:`check_depth_units`, the size check) and
+the image helpers of the network providers (RGB / grey conversion, resizing to
+the network input and back).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import DepthError
+from dsnvo.core.types import DepthMap, Frame
+
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "weights" / "dsn_default.pt"
+PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "folder:DIR", "stereo", "gt", "none")
+#: the ``KIND`` part of ``KIND[:ARG]`` specs
+PROVIDER_KINDS = ("dsn", "torchscript", "folder", "stereo", "gt", "none")
+
+
+@runtime_checkable
+class DepthProvider(Protocol):
+    """Per-frame depth source.
+
+    Attributes: ``name`` (str, as on the command line), ``metric`` (output in
+    metres with a known scale), ``has_sigma`` (DepthMap.sigma is filled),
+    ``notes`` (list of one-line strings on scale / intrinsics treatment, shown in
+    run logs and depth-eval output).
+    """
+
+    name: str
+    metric: bool
+    has_sigma: bool
+    notes: list[str]
+
+    def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
+        """Depth of ``frame`` (metres, the frame's resolution), or None for ``none``."""
+        ...
+
+
+# --------------------------------------------------------------------------- checks
+def sanitize_depth(depth: np.ndarray) -> np.ndarray:
+    """float32 copy with NaN / inf / negative pixels set to 0 (invalid)."""
+    d = np.array(depth, dtype=np.float32, copy=True)
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    return d
+
+
+def check_depth_units(depth, provider_name: str, row_trend: bool = True) -> None:
+    """Raise DepthError when ``depth`` ((H, W) array or DepthMap) does not look like metres.
+
+    * median of valid pixels > 500: probably millimetres (or m*256 PNG units read raw);
+    * median < 0.2: probably inverse depth (1/m) or normalised disparity;
+    * ``row_trend``: for a forward-looking camera, depth decreases towards the
+      bottom rows (the ground comes closer). If the median of the bottom fifth is
+      more than twice that of the band at 40-60 % height, the values *grow* with
+      the row the way inverse depth / disparity do.
+    """
+    d = np.asarray(depth.depth if isinstance(depth, DepthMap) else depth)
+    v = d[np.isfinite(d) & (d > 0)]
+    if v.size < 16:
+        return
+    med = float(np.median(v))
+    if med > 500:
+        raise DepthError(f"depth provider {provider_name}: median depth {med:.1f} looks like millimetres, not metres")
+    if med < 0.2:
+        raise DepthError(f"depth provider {provider_name}: median depth {med:.3f} looks like inverse depth, not metres")
+    if row_trend and d.ndim == 2 and d.shape[0] >= 10:
+        h = d.shape[0]
+
+        def band(a, b):
+            x = d[int(a * h) : int(b * h)]
+            x = x[np.isfinite(x) & (x > 0)]
+            return float(np.median(x)) if x.size >= 8 else float("nan")
+
+        mid, bottom = band(0.4, 0.6), band(0.8, 1.0)
+        if np.isfinite(mid) and np.isfinite(bottom) and bottom > 2.0 * mid:
+            raise DepthError(
+                f"depth provider {provider_name}: values grow towards the bottom rows (median {mid:.2f} at mid height, "
+                f"{bottom:.2f} at the bottom), like inverse depth or disparity, not metric depth"
+            )
+
+
+def _check_size(depth: np.ndarray, frame: Frame, provider_name: str) -> None:
+    if depth.shape != tuple(frame.shape):
+        raise DepthError(
+            f"depth provider {provider_name}: depth map is {depth.shape[1]}x{depth.shape[0]}, frame {frame.index} is "
+            f"{frame.shape[1]}x{frame.shape[0]}"
+        )
+
+
+def frame_rgb(frame: Frame) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a frame: ``frame.color`` or the grey image replicated."""
+    if frame.color is not None:
+        return np.asarray(frame.color)
+    g = np.asarray(frame.image)
+    return np.repeat(g[..., None], 3, axis=2)
+
+
+def _set_threads(threads):
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img)
+    if img.ndim == 3:
+        import cv2
+
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    return img
+
+
+
+def _round32(x: int) -> int:
+    return max(32, int(x) // 32 * 32)
+
+
+def _to_tensor(rgb: np.ndarray, size_hw):
+    import cv2
+    import torch
+
+    h, w = size_hw
+    if rgb.shape[:2] != (h, w):
+        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+
+
+def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
+    import cv2
+
+    if d.shape == (height, width):
+        return d
+    return cv2.resize(d, (width, height), interpolation=cv2.INTER_LINEAR)

@@ -1,0 +1,146 @@
+"""``--depth`` specs to providers: :func:`make_provider`, :func:`split_depth_specs` and option parsing.
+
+The spec grammar is in :mod:`dsnvo.depth.providers`.
+"""
+
+from __future__ import annotations
+
+import re
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError, DepthError
+
+from .base import PROVIDER_NAMES, DepthProvider
+from .network import DSNProvider, TorchScriptProvider
+from .simple import FolderProvider, GTProvider, NoneProvider, ScaleAdapter
+from .stereo import StereoProvider
+
+
+# --------------------------------------------------------------------------- factory
+def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
+    parts = text.split(",")
+    head, opts = parts[0], {}
+    for p in parts[1:]:
+        if "=" not in p:
+            raise ConfigError(f"depth provider {spec!r}: option {p!r} must be KEY=VALUE")
+        k, v = p.split("=", 1)
+        if k not in allowed:
+            raise ConfigError(f"depth provider {spec!r}: unknown option {k!r}; valid: {', '.join(sorted(allowed))}")
+        opts[k] = v
+    return head, opts
+
+
+def _check_baseline(camera) -> None:
+    if camera is not None and not camera.baseline > 0:
+        raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
+
+
+def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float:
+    try:
+        return float(o[key])
+    except ValueError:
+        raise ConfigError(f"depth provider {spec!r}: {key} must be {what}, got {o[key]!r}") from None
+
+
+def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
+    """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...``. Options:
+
+    * ``scale=height`` (+ ``height=H``): the camera-height scale adapter (any of the three);
+    * ``scale=S`` (a number, stereo only): SGBM on images downscaled by S;
+    * ``engine=E`` and ``sparse=DIR|none``: dsn only.
+    """
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine"}, spec)
+    kind, _, rest = head.partition(":")
+    for key in ("sparse", "engine"):
+        if key in o and kind != "dsn":
+            raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
+    height_scale = o.get("scale") == "height"
+    if "height" in o and not height_scale:
+        raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
+    if kind == "dsn":
+        inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
+                            sparse=o.get("sparse"))
+    elif kind == "stereo" and "scale" in o and not height_scale:
+        _check_baseline(camera)
+        return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'"))
+    else:
+        inner = make_provider(head, camera=camera, device=device, threads=threads)
+    if "scale" not in o:
+        return inner
+    if not height_scale:
+        raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
+    h = _float_option(o, "height", spec, "a number of metres") if "height" in o else camera_height
+    if h is None:
+        raise ConfigError(f"depth provider {spec!r}: scale=height needs depth.camera_height (or height=H in the spec)")
+    from ..height import CameraHeightScale
+
+    return CameraHeightScale(inner, h)
+
+
+def split_depth_specs(text: str) -> list[str]:
+    """``"dsn,scale=height,none,stereo"`` -> ``["dsn,scale=height", "none", "stereo"]``:
+    comma-separated provider specs, where ``KEY=VALUE`` parts belong to the spec before them."""
+    out: list[str] = []
+    for part in (p.strip() for p in (text or "").split(",")):
+        if not part:
+            continue
+        if "=" in part and out:
+            out[-1] += "," + part
+        else:
+            out.append(part)
+    return out
+
+
+def _reference(name: str | None, spec: str):
+    if name is None:
+        return None
+    if name == "stereo":
+        return StereoProvider()
+    if name == "gt":
+        return GTProvider()
+    raise ConfigError(f"depth provider {spec!r}: ref must be stereo or gt, got {name!r}")
+
+
+def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str = "cpu", threads=None,
+                  camera_height: float | None = None) -> DepthProvider:
+    """Build the provider named by ``spec`` (see the module docstring).
+
+    ``camera_height`` (m, config ``depth.camera_height``) is what ``scale=height``
+    rescales to; ``height=H`` in the spec overrides it.
+    """
+    spec = (spec or "").strip()
+    head, _, opts = spec.partition(",")
+    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts:
+        return _with_options(head, opts, spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
+    kind, _, rest = spec.partition(":")
+    if spec == "none":
+        return NoneProvider()
+    if spec == "gt":
+        return GTProvider()
+    if spec == "stereo":  # with options (scale=S, scale=height): _with_options
+        _check_baseline(camera)
+        return StereoProvider()
+    if kind == "dsn":
+        return DSNProvider(rest or None, device=device, threads=threads)
+    if kind == "torchscript" and rest:
+        path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
+        scale = _float_option(o, "scale", spec) if "scale" in o else None
+        size = None
+        if "size" in o:
+            m = re.fullmatch(r"(\d+)x(\d+)", o["size"])
+            if not m:
+                raise ConfigError(f"depth provider {spec!r}: size must be HxW, got {o['size']!r}")
+            size = (int(m.group(1)), int(m.group(2)))
+        p = TorchScriptProvider(path, o.get("output", "depth"), scale, size, device, threads)
+        ref = _reference(o.get("ref"), spec)
+        if ref is not None:
+            return ScaleAdapter(p, ref)
+        if not p.metric:
+            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
+        return p
+    if kind == "folder" and rest:
+        path, o = _parse_options(rest, {"ref"}, spec)
+        ref = _reference(o.get("ref"), spec)
+        p = FolderProvider(path, metric=ref is None)
+        return ScaleAdapter(p, ref) if ref is not None else p
+    raise ConfigError(f"unknown depth provider {spec!r}; valid: {', '.join(PROVIDER_NAMES)}")

@@ -1,0 +1,237 @@
+"""Depth providers around a network: the DSN from a dsnvo checkpoint, any TorchScript module."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError, DepthError
+from dsnvo.core.types import DepthMap, Frame
+
+from ..calibration import apply_range_calibration
+from .base import (
+    DEFAULT_CHECKPOINT,
+    _grey,
+    _resize_depth,
+    _round32,
+    _set_threads,
+    _to_tensor,
+    check_depth_units,
+    frame_rgb,
+    sanitize_depth,
+)
+from .simple import FolderProvider
+
+
+class DSNProvider:
+    """The DSN from a dsnvo checkpoint.
+
+    Input: the frame's RGB (or grey replicated; always grey when the checkpoint's
+    ``input_mode`` is ``grey``) resized to the checkpoint's ``input_size``
+    (INTER_AREA); output resized back to the frame (bilinear).
+
+    Intrinsics: a monocular network infers depth from apparent size, so for a
+    camera whose focal length (in pixels of the *network input*) ``f_in`` differs
+    from the training camera's ``f_train`` (checkpoint ``meta["fx_px"]``) the
+    predicted depth is multiplied by ``f_in / f_train`` (an object of size ``S``
+    at depth ``Z`` spans ``f S / Z`` pixels). ``f_in = sqrt(fx' fy')`` of the
+    camera resized to the input size. Without ``fx_px`` in the checkpoint no
+    correction is applied and ``notes`` says so.
+
+    Uncertainty: a checkpoint with an uncertainty head (``meta["uncertainty"]``)
+    fills ``DepthMap.sigma = sqrt(2) b depth`` (the standard deviation of a
+    Laplace log-depth error of scale ``b``, to first order) and ``has_sigma``.
+
+    Sparse input (depth completion, ``meta["sparse_input"]``): such a model needs
+    sparse depth at inference. ``sparse=DIR`` reads one map per frame from a
+    folder (as :class:`FolderProvider`; 0 = no sample); ``sparse=none`` runs it
+    on an all-zero sparse channel on purpose. Without either, building the
+    provider raises :class:`DepthError` instead of feeding zeros silently.
+    """
+
+    metric = True
+
+    def __init__(self, checkpoint=None, device: str = "cpu", threads=None, engine: str = "auto", sparse: str | None = None,
+                 _loaded=None):
+        import torch
+
+        from ..checkpoint import load_checkpoint
+        from ..dsn import DepthAndUncertainty
+        from ..engine import make_engine
+
+        _set_threads(threads)
+        self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        self.model, self.meta = _loaded if _loaded is not None else load_checkpoint(self.checkpoint, device)
+        self.device = device
+        self.input_size = tuple(int(x) for x in self.meta["input_size"])
+        self.f_train = self.meta.get("fx_px")
+        self.grey_input = self.meta.get("input_mode") == "grey"
+        self.has_sigma = bool(self.meta.get("uncertainty", False))
+        self.name = "dsn" if checkpoint is None else f"dsn:{self.checkpoint}"
+        self.sparse_dir = None
+        if self.meta.get("sparse_input"):
+            if sparse is None:
+                raise DepthError(
+                    f"depth provider {self.name}: {self.checkpoint.name} was trained with sparse depth input; "
+                    "give it sparse maps (dsn:CKPT,sparse=DIR) or run it without on purpose (sparse=none)")
+            self.sparse_dir = None if sparse == "none" else FolderProvider(sparse)
+        elif sparse not in (None, "none"):
+            raise DepthError(f"depth provider {self.name}: {self.checkpoint.name} takes no sparse input (sparse={sparse})")
+        fl = (
+            f"depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length"
+            if self.f_train
+            else "no focal-length correction (checkpoint has no fx_px)"
+        )
+        self.notes = [
+            f"DSN {self.meta['encoder']} (decoder {self.meta['decoder_width']}) from {self.checkpoint.name}, "
+            f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
+            + ("; per-pixel sigma from the uncertainty head" if self.has_sigma else "")
+            + ("; range calibration from its training frames" if self.meta.get("calibration") else "")
+            + ("" if not self.meta.get("sparse_input") else
+               f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
+        ]
+        self._torch = torch
+        # Inference engine (dsnvo.depth.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
+        if _loaded is not None:
+            engine = "torch"  # an in-memory model under training: no export
+        net = DepthAndUncertainty(self.model).eval() if self.has_sigma else self.model
+        self.engine = make_engine(net, self.input_size, engine, threads=threads, device=device,
+                                  checkpoint=None if _loaded is not None else self.checkpoint, notes=self.notes)
+        self.notes.append(f"engine {self.engine.name}: {self.engine.description}")
+
+    @classmethod
+    def from_model(cls, model, meta: dict, name: str = "dsn(training)") -> "DSNProvider":
+        """A provider around an in-memory model (validation during training)."""
+        p = cls(None, device=str(next(model.parameters()).device), engine="torch", sparse="none", _loaded=(model, dict(meta)))
+        p.name = name
+        return p
+
+    def focal_factor(self, camera: PinholeCamera | None) -> float:
+        if not self.f_train or camera is None:
+            return 1.0
+        c = camera.resized(self.input_size[1], self.input_size[0])
+        return float(np.sqrt(c.fx * c.fy) / self.f_train)
+
+    def _sparse(self, frame: Frame):
+        if self.sparse_dir is None:
+            return None
+        import cv2
+
+        d = self.sparse_dir.predict(frame, None).depth
+        h, w = self.input_size
+        # nearest-neighbour keeps samples as samples (no interpolation between them)
+        return self._torch.from_numpy(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST))[None, None].to(self.device)
+
+    def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        rgb = frame_rgb(frame)
+        if self.grey_input and frame.color is not None:
+            rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
+        x = _to_tensor(rgb, self.input_size)
+        if self.meta.get("sparse_input"):  # two inputs: eager torch (the engines take the image only)
+            with self._torch.no_grad():
+                o = self.model(x.to(self.device), self._sparse(frame), return_all=True)
+            raw = o["depth"][0, 0].float().cpu().numpy()
+            log_b = None if o["log_b"] is None else o["log_b"][0, 0].float().cpu().numpy()
+        else:
+            outs = self.engine(x)
+            raw = outs[0][0, 0]
+            log_b = outs[1][0, 0] if self.has_sigma else None
+        f = self.focal_factor(camera)
+        d = apply_range_calibration(raw, self.meta.get("calibration")) * f
+        h, w = frame.shape
+        depth = sanitize_depth(_resize_depth(d, w, h))
+        sigma = None
+        if log_b is not None:
+            b = np.exp(log_b)
+            sigma = sanitize_depth(np.sqrt(2.0) * _resize_depth(b, w, h) * depth)
+        return DepthMap(depth, sigma)
+
+
+class TorchScriptProvider:
+    """Any network exported with ``torch.jit.trace``/``script``: ``net(image) -> map``.
+
+    The network gets (1, 3, h, w) float RGB in [0, 1], ``(h, w)`` = ``size`` or the
+    frame size rounded down to a multiple of 32, and must return a map of that
+    same ``h x w`` ((1,1,h,w), (1,h,w) or (h,w); a tuple's first item is used).
+    Conversion to metres by ``output``:
+
+    * ``depth``: ``z = scale * out`` (``scale`` default 1);
+    * ``inverse``: ``z = scale / out`` (scale required for metric output);
+    * ``disparity``: ``z = scale / out``, ``scale`` default ``fx_in * baseline``
+      (disparity in pixels of the network input, ``fx_in`` the focal length of the
+      camera resized to ``w``) when the camera has a baseline.
+
+    Missing scale -> unknown scale (see the module docstring).
+    """
+
+    has_sigma = False
+
+    def __init__(self, path, output: str = "depth", scale: float | None = None, size=None, device="cpu", threads=None):
+        import torch
+
+        from dsnvo.core.errors import CheckpointError
+
+        _set_threads(threads)
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CheckpointError(f"{self.path}: TorchScript file not found")
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript is deprecated upstream, still supported
+                self.net = torch.jit.load(str(self.path), map_location=device).eval()
+        except Exception as exc:
+            first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+            raise CheckpointError(f"{self.path}: not a loadable TorchScript module ({first})") from None
+        if output not in ("depth", "inverse", "disparity"):
+            raise ConfigError(f"torchscript output must be depth, inverse or disparity, got {output!r}")
+        self.output = output
+        self.scale = scale
+        self.size = size
+        self.device = device
+        self.name = f"torchscript:{self.path}"
+        self.metric = output == "depth" or scale is not None or output == "disparity"
+        how = {"depth": "z = scale*out", "inverse": "z = scale/out", "disparity": "z = scale/out"}[output]
+        sc = f"scale={scale:g}" if scale is not None else ("scale=fx_in*baseline" if output == "disparity" else ("scale=1" if output == "depth" else "scale unknown"))
+        self.notes = [f"TorchScript {self.path.name}, output={output} ({how}, {sc})"]
+        self._torch = torch
+
+    def _scale(self, camera, w_in) -> float | None:
+        if self.scale is not None:
+            return float(self.scale)
+        if self.output == "depth":
+            return 1.0
+        if self.output == "disparity":
+            if camera is None or not camera.baseline > 0:
+                raise DepthError(f"depth provider {self.name}: disparity output needs scale=fx*baseline or a stereo camera")
+            return camera.fx * (w_in / camera.width) * camera.baseline
+        return None
+
+    def raw(self, frame: Frame):
+        h, w = frame.shape
+        size = self.size or (_round32(h), _round32(w))
+        x = _to_tensor(frame_rgb(frame), size).to(self.device)
+        with self._torch.no_grad():
+            out = self.net(x)
+        if isinstance(out, (tuple, list)):
+            out = out[0]
+        out = out.float().cpu().numpy()
+        out = np.squeeze(out)
+        if out.shape != tuple(size):
+            raise DepthError(f"depth provider {self.name}: network output shape {out.shape} != input size {tuple(size)}")
+        return out, size
+
+    def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        out, size = self.raw(frame)
+        scale = self._scale(camera, size[1])
+        s = 1.0 if scale is None else scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = s * out if self.output == "depth" else np.where(out > 0, s / out, 0.0)
+        d = sanitize_depth(d)
+        h, w = frame.shape
+        d = sanitize_depth(_resize_depth(d, w, h))
+        if scale is not None:
+            check_depth_units(d, self.name)
+        return DepthMap(d)

@@ -1,0 +1,32 @@
+"""Provenance of a provider's network: was it trained on the frames being evaluated?"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
+    """Warning text when ``provider`` (or the network inside an adapter) was trained
+    on frames of sequence ``seq``: the checkpoint's ``meta["trained_on"]`` names the
+    sequence directory (resolved) and frame range. Same directory -> "trained on";
+    same sequence name elsewhere -> "possibly the same recording"."""
+    inner = provider
+    while hasattr(inner, "inner"):
+        inner = inner.inner
+    meta = getattr(inner, "meta", None)
+    if not meta or not meta.get("trained_on"):
+        return None
+    here = (Path(root) / "sequences" / seq).resolve() if seq != "kitti-depth" else Path(root).resolve()
+    for t in meta["trained_on"]:
+        a, b = t.get("frames", [0, 0])
+        lo, hi = frames if frames else (0, 10**9)
+        if max(a, lo) >= min(b, hi):
+            continue
+        where = Path(t["seq_dir"]) if t.get("seq_dir") else (
+            Path(t["root"]) / "sequences" / t["seq"] if t.get("seq") != "kitti-depth" else Path(t["root"]))
+        if where.resolve() == here:
+            return f"the network was trained on frames {a}-{b - 1} of {here}: these results are not held-out"
+        if t.get("seq") == seq:
+            return (f"the network was trained on frames {a}-{b - 1} of a sequence named {seq} ({where}): "
+                    "if it is the same recording, these results are not held-out")
+    return None
