@@ -58,6 +58,37 @@ def test_recovers_perturbed_window(scene):
     assert res.iterations >= 2 and res.time_s > 0
 
 
+
+def test_dogleg_recovers_perturbed_window(scene):
+    """``solver="dogleg"`` from the same wrong start as the LM test reaches the same optimum.
+
+    Measured (seed 3 scene, seed 11 start): mean free-pose error 0.432 m -> 0.0108 m
+    (LM 0.0106 m) in 7 iterations (LM 4), final RMS 0.900 px (= LM), largest pose
+    difference to LM 2.9e-4. Bounds: the LM test's 10x reduction and residual band,
+    and LM agreement within 2e-3 (7x the measured difference).
+    """
+    keep = np.zeros(10, bool)
+    keep[:2] = True
+    start = perturb(scene, seed=11, pose_m=0.3, pose_deg=2.0, point_m=0.5, keep=keep)
+    res = optimize(start, BAOptions(use_depth_priors=False, solver="dogleg"))
+    lm = optimize(start, BAOptions(use_depth_priors=False))
+    dt0, dr0 = pose_errors(start.kf_poses[2:], scene.poses_gt[2:])
+    dt1, dr1 = pose_errors(res.kf_poses[2:], scene.poses_gt[2:])
+    assert dt0.mean() > 0.2 and dr0.mean() > np.deg2rad(1.5)  # really started away
+    assert dt1.mean() * 10 <= dt0.mean()
+    assert dr1.mean() * 10 <= dr0.mean()
+    assert np.array_equal(res.kf_poses[:2], start.kf_poses[:2])  # gauge keyframes bit for bit
+    assert 0.7 < res.final_error < 1.1
+    assert np.abs(res.kf_poses - lm.kf_poses).max() < 2e-3
+    assert res.obs_inlier.mean() > 0.99 and res.iterations >= 2
+
+
+def test_unknown_solver_is_an_error(scene):
+    from dsnvo.core.errors import BackendError
+
+    with pytest.raises(BackendError, match="solver"):
+        optimize(perturb(scene, seed=1), BAOptions(solver="gauss-newton"))
+
 def test_outliers_detected_and_removed(scene):
     rng = np.random.default_rng(5)
     keep = np.zeros(10, bool)

@@ -1,0 +1,139 @@
+"""The BA entry points :func:`optimize` and :func:`full_ba`: build, solve, judge outliers, solve again."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+
+from dsnvo.core.bundle import BAProblem, BAResult
+from dsnvo.core.errors import BackendError
+
+from .budget import _move_with_anchor, _refine_points
+from .graph import _build_graph, _extract, _remove_observations
+from .options import BAOptions
+from .problem import reprojection_errors, validate_problem
+
+
+def _first_line(e: Exception) -> str:
+    """First non-empty line of an exception's message (GTSAM's are multi-line)."""
+    lines = [ln for ln in str(e).splitlines() if ln.strip()]
+    return lines[0] if lines else type(e).__name__
+
+
+def _rms(e: np.ndarray) -> float:
+    """Root mean square of ``e`` (0 for an empty array)."""
+    return float(np.sqrt(np.mean(e**2))) if e.size else 0.0
+
+
+#: ``BAOptions.solver`` -> GTSAM parameter class and optimizer
+_SOLVERS = {
+    "lm": (gtsam.LevenbergMarquardtParams, gtsam.LevenbergMarquardtOptimizer),
+    "dogleg": (gtsam.DoglegParams, gtsam.DoglegOptimizer),
+}
+
+
+def _solve(graph, values, iterations: int, options: BAOptions, ordering=None):
+    """Run ``options.solver`` on ``graph`` from ``values`` for at most ``iterations``.
+
+    Stops on ``options.relative_error_tol`` (no absolute tolerance), eliminates in
+    ``ordering`` with ``options.linear_solver``; returns ``(values, iterations)``.
+    """
+    param_cls, optimizer_cls = _SOLVERS[options.solver]
+    params = param_cls()
+    params.setLinearSolverType(options.linear_solver)
+    if ordering is not None:
+        params.setOrdering(ordering)
+    params.setMaxIterations(int(iterations))
+    params.setRelativeErrorTol(options.relative_error_tol)
+    params.setAbsoluteErrorTol(0.0)
+    opt = optimizer_cls(graph, values, params)
+    result = opt.optimize()
+    return result, int(opt.iterations())
+
+
+# --------------------------------------------------------------------------- main entry
+def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
+    """Robust bundle adjustment of ``problem`` (``options.solver``: LM or Dogleg); see the package docstring.
+
+    Returns a :class:`BAResult` whose fixed keyframes / points are the input
+    arrays bit for bit; ``initial_error`` / ``final_error`` are RMS of the 2-D
+    reprojection residual norm (level-0 pixels) over the final inlier
+    observations at the initial / final estimate; ``obs_inlier`` is False for
+    observations that took part and ended beyond ``outlier_px * 2**level`` or
+    behind the camera (observations left out of the graph, see below, are not
+    judged and stay True); ``point_valid`` is False for free points with
+    < ``min_obs`` judged inlier observations (their coordinates are still the
+    optimised ones). ``time_s`` covers graph
+    construction and optimisation.
+
+    A free point with a single observation and no depth prior has an
+    unobservable depth; it is left out of the graph (unchanged) and, with the
+    default ``min_obs=2``, reported invalid.
+    """
+    options = options or BAOptions()
+    options.validate()
+    validate_problem(problem)
+    t0 = time.perf_counter()
+    graph, values, book = _build_graph(problem, options)
+    try:
+        result, iters = _solve(graph, values, options.max_iterations, options, book.ordering)
+    except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
+        raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
+    poses, pts = _extract(problem, result, book)
+    err, front = reprojection_errors(problem, poses, pts)
+    thresh = options.outlier_px * 2.0 ** problem.obs_level
+    judged = book.in_graph.copy()  # observations that took part in the optimisation
+    inlier = ~judged | (front & (err <= thresh))
+    n_out = int(np.count_nonzero(judged & ~inlier))
+    if options.reoptimize_iterations > 0 and n_out > options.reoptimize_min_fraction * max(int(judged.sum()), 1):
+        _remove_observations(graph, book, ~inlier, problem, options)
+        try:
+            result2, it2 = _solve(graph, result, options.reoptimize_iterations, options, book.ordering)
+            iters += it2
+            poses, pts = _extract(problem, result2, book)
+            err, front = reprojection_errors(problem, poses, pts)
+            inlier = inlier & (~judged | (front & (err <= thresh)))
+        except RuntimeError:
+            pass  # e.g. a point lost all its inliers: keep the first pass
+    if book.skipped.any():
+        # points over the max_points budget: moved with their anchor keyframe, refined with the
+        # optimised poses fixed (structure-only Gauss-Newton), then judged like the others
+        _move_with_anchor(problem, poses, pts, book.skipped)
+        sk = book.skipped[problem.obs_point]
+        for _ in range(2):  # refine, reject, refine on the inliers, reject (like the LM passes)
+            _refine_points(problem, poses, pts, book.skipped, inlier)
+            err, front = reprojection_errors(problem, poses, pts)
+            inlier = np.where(sk, front & (err <= thresh), inlier)
+        judged = judged | sk
+    kf_fixed, pt_fixed = book.kf_fixed, book.pt_fixed
+    poses[kf_fixed] = problem.kf_poses[kf_fixed]
+    pts[pt_fixed] = problem.points[pt_fixed]
+    n_in = np.bincount(problem.obs_point[inlier & judged], minlength=problem.num_points)
+    point_valid = pt_fixed | (n_in >= options.min_obs)
+    err0, _ = reprojection_errors(problem, problem.kf_poses, problem.points)
+    return BAResult(
+        kf_poses=poses,
+        points=pts,
+        obs_inlier=inlier,
+        point_valid=point_valid,
+        initial_error=_rms(err0[inlier & judged]),
+        final_error=_rms(err[inlier & judged]),
+        iterations=iters,
+        time_s=time.perf_counter() - t0,
+    )
+
+
+def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
+    """Full BA over all keyframes (``--final-ba``): only the oldest keyframe is the pose gauge.
+
+    Equivalent to :func:`optimize` with ``n_gauge_kfs=1`` and the problem's own
+    ``kf_fixed`` flags ignored; the scale is held by the depth priors when
+    present and enabled, else by the range gauge between the first two
+    keyframes (module docstring).
+    """
+    opts = replace(options or BAOptions(), n_gauge_kfs=1)
+    p = replace(problem, kf_fixed=np.zeros(problem.num_keyframes, bool))
+    return optimize(p, opts)
