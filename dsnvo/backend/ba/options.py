@@ -43,7 +43,7 @@ class BAOptions:
         The oldest ``n_gauge_kfs`` keyframes (smallest ``kf_ids``) are held
         fixed in addition to ``kf_fixed``. 2 (default, SVO-style local BA)
         fixes pose and scale; 1 fixes the pose only and leaves the scale to
-        depth priors or the range gauge (see module docstring). 0 is allowed
+        depth priors or the range gauge (see :mod:`dsnvo.backend.ba`). 0 is allowed
         only when the problem itself fixes a keyframe.
     scale_gauge_sigma : float
         Metres; sigma of the range factor that fixes the scale when nothing

@@ -15,7 +15,18 @@ def _check_index(name: str, idx: np.ndarray, n: int) -> None:
 
 
 def validate_problem(problem: BAProblem) -> None:
-    """Raise :class:`BackendError` naming the first malformed field."""
+    """Check shapes, finiteness, rigidity, ids and indices of a BA problem.
+
+    Parameters
+    ----------
+    problem : BAProblem
+        The problem to check.
+
+    Raises
+    ------
+    BackendError
+        Naming the first malformed field.
+    """
     K, P, M = problem.num_keyframes, problem.num_points, problem.num_observations
     cam = problem.camera
     if not all(np.isfinite(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy)) or cam.fx <= 0 or cam.fy <= 0:
@@ -64,7 +75,23 @@ def validate_problem(problem: BAProblem) -> None:
 
 # --------------------------------------------------------------------------- helpers
 def reprojection_errors(problem: BAProblem, kf_poses: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per observation: residual norm in level-0 pixels (M,) and in-front flag (M,) bool."""
+    """Reprojection error of every observation at the given estimate.
+
+    Parameters
+    ----------
+    problem : BAProblem
+        Camera and observations (``obs_kf``, ``obs_point``, ``obs_uv``).
+    kf_poses : ndarray
+        (K, 4, 4) ``T_w_c``.
+    points : ndarray
+        (P, 3) world points, metres.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Residual norm (M,) in level-0 pixels and in-front flag (M,) bool (the
+        residual of a point behind the camera is not meaningful).
+    """
     T = kf_poses[problem.obs_kf]
     p_w = points[problem.obs_point]
     p_c = np.einsum("mji,mj->mi", T[:, :3, :3], p_w - T[:, :3, 3])
@@ -82,15 +109,30 @@ _KF0 = 1 << 40
 
 
 def X(k: int) -> int:
+    """GTSAM key of keyframe row ``k``."""
     return _KF0 + int(k)
 
 
 def L(j: int) -> int:
+    """GTSAM key of point row ``j``."""
     return int(j)
 
 
 def gauge_keyframes(problem: BAProblem, n_gauge_kfs: int) -> np.ndarray:
-    """(K,) bool: ``kf_fixed`` or among the ``n_gauge_kfs`` smallest ``kf_ids``."""
+    """Keyframes held fixed: flagged ``kf_fixed`` or among the ``n_gauge_kfs`` oldest.
+
+    Parameters
+    ----------
+    problem : BAProblem
+        Supplies ``kf_fixed`` and ``kf_ids``.
+    n_gauge_kfs : int
+        How many of the smallest ``kf_ids`` are fixed in addition.
+
+    Returns
+    -------
+    ndarray
+        (K,) bool.
+    """
     fixed = problem.kf_fixed.astype(bool).copy()
     order = np.argsort(problem.kf_ids, kind="stable")
     fixed[order[:n_gauge_kfs]] = True

@@ -58,6 +58,27 @@ def _solve(graph, values, iterations: int, options: BAOptions, ordering=None):
 def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     """Robust bundle adjustment of ``problem`` (``options.solver``: LM or Dogleg); see the package docstring.
 
+    Parameters
+    ----------
+    problem : BAProblem
+        Keyframes, points, observations and depth priors (checked by
+        :func:`validate_problem`).
+    options : BAOptions, optional
+        Settings (default ``BAOptions()``).
+
+    Returns
+    -------
+    BAResult
+        See below.
+
+    Raises
+    ------
+    BackendError
+        For bad options or a malformed problem, an undefined gauge, or when
+        GTSAM fails on the first pass.
+
+    Notes
+    -----
     Returns a :class:`BAResult` whose fixed keyframes / points are the input
     arrays bit for bit; ``initial_error`` / ``final_error`` are RMS of the 2-D
     reprojection residual norm (level-0 pixels) over the final inlier
@@ -66,8 +87,7 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     behind the camera (observations left out of the graph, see below, are not
     judged and stay True); ``point_valid`` is False for free points with
     < ``min_obs`` judged inlier observations (their coordinates are still the
-    optimised ones). ``time_s`` covers graph
-    construction and optimisation.
+    optimised ones). ``time_s`` covers graph construction and optimisation.
 
     A free point with a single observation and no depth prior has an
     unobservable depth; it is left out of the graph (unchanged) and, with the
@@ -132,7 +152,19 @@ def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     Equivalent to :func:`optimize` with ``n_gauge_kfs=1`` and the problem's own
     ``kf_fixed`` flags ignored; the scale is held by the depth priors when
     present and enabled, else by the range gauge between the first two
-    keyframes (module docstring).
+    keyframes (package docstring).
+
+    Parameters
+    ----------
+    problem : BAProblem
+        The whole map; its ``kf_fixed`` flags are ignored.
+    options : BAOptions, optional
+        Settings; ``n_gauge_kfs`` is replaced by 1.
+
+    Returns
+    -------
+    BAResult
+        As :func:`optimize`.
     """
     opts = replace(options or BAOptions(), n_gauge_kfs=1)
     p = replace(problem, kf_fixed=np.zeros(problem.num_keyframes, bool))

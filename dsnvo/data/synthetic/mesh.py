@@ -25,6 +25,7 @@ class _MeshBuilder:
         self.nv = 0
 
     def add(self, verts, tris, uv, mat: int, obj: int):
+        """Append vertices (V, 3) m, triangles (T, 3) local indices, texture coords (V, 2) m, one material/object."""
         verts = np.asarray(verts, np.float64).reshape(-1, 3)
         tris = np.asarray(tris, np.int64).reshape(-1, 3)
         self.v.append(verts)
@@ -58,6 +59,7 @@ class _MeshBuilder:
         self.quad(*top, [[p[0], p[2]] for p in top], mat_top, obj)
 
     def prism(self, centre, radius, y_top, y_bot, sides, mat, obj):
+        """Vertical ``sides``-gon prism (no caps) of ``radius`` m around ``centre`` (x, z) from ``y_top`` to ``y_bot``."""
         ang = np.linspace(0, 2 * np.pi, sides + 1)
         for k in range(sides):
             a0, a1 = ang[k], ang[k + 1]
@@ -71,6 +73,7 @@ class _MeshBuilder:
             )
 
     def arrays(self):
+        """Vertices (N, 3), triangles (T, 3), texture coords (N, 2), materials (T,), objects (T,)."""
         return (
             np.concatenate(self.v),
             np.concatenate(self.t),

@@ -87,6 +87,16 @@ def camera_path(config: SynthConfig) -> list[SE3]:
     variation, clipped to [0.5, 1.5] m/frame unless ``speed`` itself is
     outside), heading along the road tangent, with a smooth pitch/roll/yaw
     wobble of ``wobble_deg`` and a 1 cm height bump, all zero at frame 0.
+
+    Parameters
+    ----------
+    config : SynthConfig
+        Path shape, ``n_frames``, speed, lane offset, height, wobble and seed.
+
+    Returns
+    -------
+    list of SE3
+        ``n_frames`` camera-to-world poses; ``[0]`` is the identity.
     """
     rng = np.random.default_rng([config.seed, 101])
     n = config.n_frames

@@ -153,7 +153,18 @@ PRESETS: dict[str, SynthConfig] = {
 
 
 def synth_camera(config: SynthConfig) -> PinholeCamera:
-    """KITTI intrinsics (1241x376) resized to ``config``'s size, with its baseline."""
+    """KITTI intrinsics (1241x376) resized to ``config``'s size, with its baseline.
+
+    Parameters
+    ----------
+    config : SynthConfig
+        Supplies ``width``, ``height`` (px) and ``baseline`` (m).
+
+    Returns
+    -------
+    PinholeCamera
+        The camera the sequence is rendered with.
+    """
     full = PinholeCamera(KITTI_FX, KITTI_FY, KITTI_CX, KITTI_CY, KITTI_W, KITTI_H, config.baseline)
     if (config.width, config.height) == (KITTI_W, KITTI_H):
         return full
@@ -161,6 +172,30 @@ def synth_camera(config: SynthConfig) -> PinholeCamera:
 
 
 def resolve(name_or_config, n_frames=None, size=None, seed=None) -> tuple[str, SynthConfig]:
+    """Sequence name and configuration of a preset name or a config, with overrides applied.
+
+    Parameters
+    ----------
+    name_or_config : str or SynthConfig
+        A key of :data:`PRESETS`, or a config (named ``synth_<path>_<seed>``).
+    n_frames : int, optional
+        Overrides ``n_frames``.
+    size : (int, int), optional
+        ``(width, height)`` in pixels, overrides the image size.
+    seed : int, optional
+        Overrides ``seed``.
+
+    Returns
+    -------
+    (str, SynthConfig)
+        The sequence name and the resolved config (the preset object itself when
+        nothing is overridden).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown preset name.
+    """
     if isinstance(name_or_config, SynthConfig):
         name, cfg = f"synth_{name_or_config.path}_{name_or_config.seed}", name_or_config
     else:

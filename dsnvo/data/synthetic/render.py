@@ -48,11 +48,19 @@ def _photometric(img: np.ndarray, index: int, faults: PhotometricFaults | None, 
 
 
 def render_frames(config: SynthConfig | str) -> Iterator[tuple[int, SE3, np.ndarray, np.ndarray, np.ndarray]]:
-    """Render a sequence in memory: yields ``(index, T_w_c, left, right, depth)``.
+    """Render a sequence in memory, frame by frame.
 
-    ``left``/``right`` are (H, W) uint8 grey images (photometric faults
-    applied), ``depth`` the left z-depth (H, W) float32 metres, 0 = sky. A
-    preset name is accepted too.
+    Parameters
+    ----------
+    config : SynthConfig or str
+        The sequence, or a preset name.
+
+    Yields
+    ------
+    (int, SE3, ndarray, ndarray, ndarray)
+        ``(index, T_w_c, left, right, depth)``: ``left``/``right`` are (H, W)
+        uint8 grey images (photometric faults applied), ``depth`` the left
+        z-depth (H, W) float32 metres, 0 = sky.
     """
     if not isinstance(config, SynthConfig):
         config = resolve(config)[1]

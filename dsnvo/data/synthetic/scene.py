@@ -300,17 +300,48 @@ class StreetWorld:
         return rays[:, 3:], ans
 
     def render(self, T_w_c: SE3, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
-        """Grey image (H, W) uint8 and z-depth (H, W) float32 metres (0 = sky) seen from ``T_w_c``.
+        """Grey image and z-depth seen from ``T_w_c`` (no photometric faults).
 
         The ray of pixel (u, v) has direction ``R_w_c @ ((u-cx)/fx, (v-cy)/fy, 1)``,
         so Embree's hit distance is the z-depth directly.
+
+        Parameters
+        ----------
+        T_w_c : SE3
+            Camera-to-world pose.
+        camera : PinholeCamera
+            Intrinsics and image size.
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            Image (H, W) uint8 and depth (H, W) float32 metres, 0 = sky.
         """
         lin, depth = self._render_linear(T_w_c, camera)
         img = np.clip(np.rint(lin), 0, 255).astype(np.uint8)
         return img, depth
 
     def render_stereo(self, T_w_c: SE3, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Left image, right image (camera ``baseline`` m along +x) and left depth."""
+        """Left image, right image (camera ``baseline`` m along +x) and left depth.
+
+        Parameters
+        ----------
+        T_w_c : SE3
+            Left camera-to-world pose.
+        camera : PinholeCamera
+            Intrinsics, image size and ``baseline`` (m, > 0).
+
+        Returns
+        -------
+        (ndarray, ndarray, ndarray)
+            Left and right (H, W) uint8 images and the left depth (H, W) float32
+            metres, 0 = sky.
+
+        Raises
+        ------
+        ConfigError
+            When the camera has no positive baseline.
+        """
         if camera.baseline <= 0:
             raise ConfigError("render_stereo needs a camera with a positive baseline")
         left, depth = self.render(T_w_c, camera)

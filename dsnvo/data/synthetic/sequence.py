@@ -45,6 +45,25 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
     A preset name, or a :class:`SynthConfig` (named ``synth_<path>_<seed>``), is
     accepted; ``n_frames``/``size`` ``(W, H)``/``seed`` override it. Depths beyond
     255.99 m (KITTI-depth range) are stored as 0. Same config -> byte-identical files.
+
+    Parameters
+    ----------
+    name_or_config : str or SynthConfig
+        Preset name or config (see :func:`~.presets.resolve`).
+    root : str or Path
+        Dataset root to write into.
+    n_frames, size, seed : optional
+        Overrides of the config (``size`` = ``(W, H)`` px).
+
+    Returns
+    -------
+    Path
+        ``ROOT/sequences/<name>``.
+
+    Raises
+    ------
+    DataError
+        When an image cannot be written.
     """
     from ..kitti_depth import write_depth_png
     from ..trajio import atomic_write_text, write_kitti_poses
@@ -93,7 +112,13 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
 
 
 def default_cache_dir() -> Path:
-    """``$DSNVO_CACHE`` or ``~/.cache/dsnvo/synthetic``."""
+    """Where rendered presets are cached.
+
+    Returns
+    -------
+    Path
+        ``$DSNVO_CACHE`` when set, else ``~/.cache/dsnvo/synthetic``.
+    """
     env = os.environ.get("DSNVO_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "dsnvo" / "synthetic"
 
@@ -103,6 +128,18 @@ def ensure_preset(name: str, cache_dir=None) -> Path:
 
     An existing sequence is reused only when its completion marker exists and
     records the same configuration; otherwise it is (re)rendered.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`~.presets.PRESETS`.
+    cache_dir : str or Path, optional
+        Dataset root of the cache (default :func:`default_cache_dir`).
+
+    Returns
+    -------
+    Path
+        The dataset root holding ``sequences/<name>``.
     """
     _, cfg = resolve(name)
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()

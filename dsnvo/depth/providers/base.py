@@ -28,10 +28,17 @@ PROVIDER_KINDS = ("dsn", "torchscript", "folder", "stereo", "gt", "none")
 class DepthProvider(Protocol):
     """Per-frame depth source.
 
-    Attributes: ``name`` (str, as on the command line), ``metric`` (output in
-    metres with a known scale), ``has_sigma`` (DepthMap.sigma is filled),
-    ``notes`` (list of one-line strings on scale / intrinsics treatment, shown in
-    run logs and depth-eval output).
+    Attributes
+    ----------
+    name : str
+        The provider as on the command line.
+    metric : bool
+        Output in metres with a known scale.
+    has_sigma : bool
+        ``DepthMap.sigma`` is filled.
+    notes : list of str
+        One-line notes on scale / intrinsics treatment, shown in run logs and
+        depth-eval output.
     """
 
     name: str
@@ -40,13 +47,38 @@ class DepthProvider(Protocol):
     notes: list[str]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
-        """Depth of ``frame`` (metres, the frame's resolution), or None for ``none``."""
+        """Depth of ``frame`` (metres, the frame's resolution), or None for ``none``.
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame (image, optional right image, color and ground truth).
+        camera : PinholeCamera
+            The frame's camera (focal length and baseline; may be None for
+            providers that do not use it).
+
+        Returns
+        -------
+        DepthMap or None
+            (H, W) depth in metres, 0 = invalid, optional sigma.
+        """
         ...
 
 
 # --------------------------------------------------------------------------- checks
 def sanitize_depth(depth: np.ndarray) -> np.ndarray:
-    """float32 copy with NaN / inf / negative pixels set to 0 (invalid)."""
+    """float32 copy with NaN / inf / negative pixels set to 0 (invalid).
+
+    Parameters
+    ----------
+    depth : array_like
+        Depth map, metres.
+
+    Returns
+    -------
+    ndarray
+        float32 copy of ``depth``, invalid pixels 0.
+    """
     d = np.array(depth, dtype=np.float32, copy=True)
     d[~np.isfinite(d) | (d < 0)] = 0.0
     return d
@@ -61,6 +93,21 @@ def check_depth_units(depth, provider_name: str, row_trend: bool = True) -> None
       bottom rows (the ground comes closer). If the median of the bottom fifth is
       more than twice that of the band at 40-60 % height, the values *grow* with
       the row the way inverse depth / disparity do.
+
+    Parameters
+    ----------
+    depth : ndarray or DepthMap
+        (H, W) depth map to check.
+    provider_name : str
+        Named in the error message.
+    row_trend : bool
+        Also run the row-trend test (off for maps that are not from a
+        forward-looking camera).
+
+    Raises
+    ------
+    DepthError
+        When one of the tests fails (fewer than 16 valid pixels: no test).
     """
     d = np.asarray(depth.depth if isinstance(depth, DepthMap) else depth)
     v = d[np.isfinite(d) & (d > 0)]
@@ -96,7 +143,18 @@ def _check_size(depth: np.ndarray, frame: Frame, provider_name: str) -> None:
 
 
 def frame_rgb(frame: Frame) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of a frame: ``frame.color`` or the grey image replicated."""
+    """(H, W, 3) uint8 RGB of a frame: ``frame.color`` or the grey image replicated.
+
+    Parameters
+    ----------
+    frame : Frame
+        The frame.
+
+    Returns
+    -------
+    ndarray
+        (H, W, 3) uint8.
+    """
     if frame.color is not None:
         return np.asarray(frame.color)
     g = np.asarray(frame.image)
@@ -104,6 +162,7 @@ def frame_rgb(frame: Frame) -> np.ndarray:
 
 
 def _set_threads(threads):
+    """``torch.set_num_threads(threads)`` when ``threads`` is given."""
     if threads:
         import torch
 
@@ -111,6 +170,7 @@ def _set_threads(threads):
 
 
 def _grey(img: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey image of an RGB or grey image of any dtype (clipped to 0-255)."""
     img = np.asarray(img)
     if img.ndim == 3:
         import cv2
@@ -123,10 +183,12 @@ def _grey(img: np.ndarray) -> np.ndarray:
 
 
 def _round32(x: int) -> int:
+    """``x`` rounded down to a multiple of 32, at least 32 (network input sizes)."""
     return max(32, int(x) // 32 * 32)
 
 
 def _to_tensor(rgb: np.ndarray, size_hw):
+    """(1, 3, h, w) float tensor in [0, 1] of an (H, W, 3) uint8 image resized to ``size_hw`` (INTER_AREA)."""
     import cv2
     import torch
 
@@ -137,6 +199,7 @@ def _to_tensor(rgb: np.ndarray, size_hw):
 
 
 def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Depth map resized to ``width`` x ``height`` (bilinear; unchanged when it already fits)."""
     import cv2
 
     if d.shape == (height, width):

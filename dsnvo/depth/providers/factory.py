@@ -18,6 +18,7 @@ from .stereo import StereoProvider
 
 # --------------------------------------------------------------------------- factory
 def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
+    """``"HEAD,K=V,..."`` -> ``(HEAD, {K: V})``; ConfigError for a part without ``=`` or a key not in ``allowed``."""
     parts = text.split(",")
     head, opts = parts[0], {}
     for p in parts[1:]:
@@ -31,11 +32,13 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
 
 
 def _check_baseline(camera) -> None:
+    """DepthError when a known camera has no stereo baseline (None: not known yet, no check)."""
     if camera is not None and not camera.baseline > 0:
         raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
 
 
 def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float:
+    """``float(o[key])``; ConfigError naming ``spec`` and ``what`` was expected otherwise."""
     try:
         return float(o[key])
     except ValueError:
@@ -78,8 +81,21 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
 
 
 def split_depth_specs(text: str) -> list[str]:
-    """``"dsn,scale=height,none,stereo"`` -> ``["dsn,scale=height", "none", "stereo"]``:
-    comma-separated provider specs, where ``KEY=VALUE`` parts belong to the spec before them."""
+    """Split a comma-separated list of provider specs.
+
+    ``KEY=VALUE`` parts belong to the spec before them:
+    ``"dsn,scale=height,none,stereo"`` -> ``["dsn,scale=height", "none", "stereo"]``.
+
+    Parameters
+    ----------
+    text : str
+        The ``--depth`` value (empty parts are ignored).
+
+    Returns
+    -------
+    list of str
+        One spec per provider.
+    """
     out: list[str] = []
     for part in (p.strip() for p in (text or "").split(",")):
         if not part:
@@ -92,6 +108,7 @@ def split_depth_specs(text: str) -> list[str]:
 
 
 def _reference(name: str | None, spec: str):
+    """The metric reference provider of ``ref=stereo|gt`` (None for no ``ref``)."""
     if name is None:
         return None
     if name == "stereo":
@@ -103,10 +120,35 @@ def _reference(name: str | None, spec: str):
 
 def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str = "cpu", threads=None,
                   camera_height: float | None = None) -> DepthProvider:
-    """Build the provider named by ``spec`` (see the module docstring).
+    """Build the provider named by ``spec`` (grammar in :mod:`dsnvo.depth.providers`).
 
-    ``camera_height`` (m, config ``depth.camera_height``) is what ``scale=height``
-    rescales to; ``height=H`` in the spec overrides it.
+    Parameters
+    ----------
+    spec : str
+        One provider spec, e.g. ``"dsn"``, ``"stereo,scale=0.5"``,
+        ``"torchscript:net.pt,output=inverse,ref=stereo"``.
+    camera : PinholeCamera, optional
+        The sequence's camera; ``stereo`` checks its baseline here when given.
+    device : str
+        Torch device of network providers.
+    threads : int, optional
+        Torch CPU threads of network providers.
+    camera_height : float, optional
+        Metres (config ``depth.camera_height``): what ``scale=height`` rescales
+        to; ``height=H`` in the spec overrides it.
+
+    Returns
+    -------
+    DepthProvider
+        The provider, possibly wrapped (:class:`ScaleAdapter`,
+        :class:`~dsnvo.depth.height.CameraHeightScale`).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown provider or option, or a malformed value.
+    DepthError
+        For a stereo provider on a camera without baseline, a missing folder.
     """
     spec = (spec or "").strip()
     head, _, opts = spec.partition(",")

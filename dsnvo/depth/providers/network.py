@@ -50,6 +50,20 @@ class DSNProvider:
     folder (as :class:`FolderProvider`; 0 = no sample); ``sparse=none`` runs it
     on an all-zero sparse channel on purpose. Without either, building the
     provider raises :class:`DepthError` instead of feeding zeros silently.
+
+    Parameters
+    ----------
+    checkpoint : str or Path, optional
+        dsnvo checkpoint (default: the shipped ``DEFAULT_CHECKPOINT``).
+    device : str
+        Torch device.
+    threads : int, optional
+        Torch CPU threads.
+    engine : str
+        Inference engine (:func:`dsnvo.depth.engine.make_engine`: auto, torch,
+        channels_last, bf16, onnx, onnx-int8, openvino, openvino-bf16).
+    sparse : str, optional
+        ``DIR`` of sparse maps or ``"none"``, for sparse-input checkpoints only.
     """
 
     metric = True
@@ -110,6 +124,7 @@ class DSNProvider:
         return p
 
     def focal_factor(self, camera: PinholeCamera | None) -> float:
+        """``f_in / f_train`` for ``camera`` (see the class docstring); 1 without ``fx_px`` or camera."""
         if not self.f_train or camera is None:
             return 1.0
         c = camera.resized(self.input_size[1], self.input_size[0])
@@ -126,6 +141,21 @@ class DSNProvider:
         return self._torch.from_numpy(cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST))[None, None].to(self.device)
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (the network's prediction at the frame's resolution).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame; its RGB (or grey) image is the input.
+        camera : PinholeCamera
+            Its focal length corrects the depth (class docstring); may be None.
+
+        Returns
+        -------
+        DepthMap
+            Depth, metres (range-calibrated when the checkpoint says so), and
+            sigma when the checkpoint has an uncertainty head.
+        """
         rgb = frame_rgb(frame)
         if self.grey_input and frame.color is not None:
             rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
@@ -164,7 +194,22 @@ class TorchScriptProvider:
       (disparity in pixels of the network input, ``fx_in`` the focal length of the
       camera resized to ``w``) when the camera has a baseline.
 
-    Missing scale -> unknown scale (see the module docstring).
+    Missing scale -> unknown scale (see :mod:`dsnvo.depth.providers`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The TorchScript file.
+    output : str
+        ``"depth"``, ``"inverse"`` or ``"disparity"``.
+    scale : float, optional
+        See above.
+    size : (int, int), optional
+        Network input ``(h, w)``, pixels.
+    device : str
+        Torch device.
+    threads : int, optional
+        Torch CPU threads.
     """
 
     has_sigma = False
@@ -210,6 +255,13 @@ class TorchScriptProvider:
         return None
 
     def raw(self, frame: Frame):
+        """The network's output on ``frame`` before conversion: ``(map (h, w), (h, w))``.
+
+        Raises
+        ------
+        DepthError
+            When the output's shape differs from the input size.
+        """
         h, w = frame.shape
         size = self.size or (_round32(h), _round32(w))
         x = _to_tensor(frame_rgb(frame), size).to(self.device)
@@ -224,6 +276,21 @@ class TorchScriptProvider:
         return out, size
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (the network's output converted by ``output`` and ``scale``).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame.
+        camera : PinholeCamera
+            Needed for ``output=disparity`` without ``scale`` (``fx``, ``baseline``).
+
+        Returns
+        -------
+        DepthMap
+            Depth at the frame's resolution: metres, or relative when the scale
+            is unknown (``metric=False``).
+        """
         out, size = self.raw(frame)
         scale = self._scale(camera, size[1])
         s = 1.0 if scale is None else scale

@@ -6,10 +6,28 @@ from pathlib import Path
 
 
 def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
-    """Warning text when ``provider`` (or the network inside an adapter) was trained
-    on frames of sequence ``seq``: the checkpoint's ``meta["trained_on"]`` names the
-    sequence directory (resolved) and frame range. Same directory -> "trained on";
-    same sequence name elsewhere -> "possibly the same recording"."""
+    """Warning text when ``provider``'s network was trained on frames of sequence ``seq``.
+
+    The checkpoint's ``meta["trained_on"]`` names the sequence directory
+    (resolved) and frame range. Same directory -> "trained on"; same sequence
+    name elsewhere -> "possibly the same recording".
+
+    Parameters
+    ----------
+    provider : DepthProvider
+        The provider; adapters (objects with ``.inner``) are unwrapped.
+    root : str or Path
+        Dataset root of the evaluated sequence.
+    seq : str
+        Sequence name (``"kitti-depth"``: ``root`` itself).
+    frames : (int, int), optional
+        Evaluated frame range ``[start, stop)``; default all frames.
+
+    Returns
+    -------
+    str or None
+        The warning, or None when there is no overlap (or no record).
+    """
     inner = provider
     while hasattr(inner, "inner"):
         inner = inner.inner

@@ -24,6 +24,7 @@ class NoneProvider:
     notes = ["no depth prior"]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> None:
+        """No depth: always None (``frame`` and ``camera`` are not used)."""
         return None
 
 
@@ -36,6 +37,25 @@ class GTProvider:
     notes = ["ground-truth depth of the dataset"]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (the dataset's ground truth).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame; ``frame.depth_gt`` is used.
+        camera : PinholeCamera
+            Not used.
+
+        Returns
+        -------
+        DepthMap
+            Sanitised copy of ``frame.depth_gt`` (and its sigma, if any).
+
+        Raises
+        ------
+        DepthError
+            When the dataset has no ground-truth depth or its size differs.
+        """
         if frame.depth_gt is None:
             raise DepthError(f"depth provider gt: the dataset has no ground-truth depth (frame {frame.index})")
         d = sanitize_depth(frame.depth_gt.depth)
@@ -50,6 +70,14 @@ class FolderProvider:
     ``NNNNNN`` is the zero-padded frame index; ``.npy`` is preferred when both
     exist. This is how Monodepth2 or any other network's outputs come in: save
     metric depth per frame (or set ``ref=`` for maps of unknown scale).
+
+    Parameters
+    ----------
+    directory : str or Path
+        The folder of maps.
+    metric : bool
+        The maps are in metres (checked by :func:`check_depth_units`); False for
+        maps of unknown scale, to be wrapped in a :class:`ScaleAdapter`.
     """
 
     has_sigma = False
@@ -63,6 +91,7 @@ class FolderProvider:
         self.notes = [f"precomputed depth maps from {self.dir} (.npy metres or 16-bit PNG m*256)"]
 
     def path_for(self, index: int) -> Path | None:
+        """``DIR/NNNNNN.npy`` or else ``DIR/NNNNNN.png`` of frame ``index``; None when neither exists."""
         for ext in (".npy", ".png"):
             p = self.dir / f"{index:06d}{ext}"
             if p.is_file():
@@ -70,6 +99,26 @@ class FolderProvider:
         return None
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (the map stored for ``frame.index``).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame; only its index and size are used.
+        camera : PinholeCamera
+            Not used.
+
+        Returns
+        -------
+        DepthMap
+            The stored map, metres (PNG: uint16 / 256), invalid pixels 0.
+
+        Raises
+        ------
+        DepthError
+            When the file is missing, unreadable, not 2-D, of the wrong size, or
+            (``metric``) not in metres.
+        """
         p = self.path_for(frame.index)
         if p is None:
             raise DepthError(f"depth provider folder: {self.dir / f'{frame.index:06d}.npy'} (or .png) not found")
@@ -101,6 +150,15 @@ class ScaleAdapter:
     ``s = median(ref / pred)`` over pixels valid in both maps (the reference must
     be metric, e.g. ``stereo`` or ``gt``); the output is ``s * pred``. The last
     scale is in ``.last_scale``; ``notes`` states the adaptation.
+
+    Parameters
+    ----------
+    inner : DepthProvider
+        The provider of unknown scale.
+    reference : DepthProvider
+        A metric provider (``stereo``, ``gt``).
+    min_pixels : int
+        Fewest pixels valid in both maps to fit the scale on.
     """
 
     has_sigma = False
@@ -115,6 +173,25 @@ class ScaleAdapter:
         self.last_scale: float | None = None
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (``inner``'s map times this frame's median ratio to ``reference``).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame.
+        camera : PinholeCamera
+            Passed to both providers.
+
+        Returns
+        -------
+        DepthMap
+            ``s * inner`` depth, metres (no sigma).
+
+        Raises
+        ------
+        DepthError
+            When fewer than ``min_pixels`` pixels are valid in both maps.
+        """
         d = self.inner.predict(frame, camera)
         r = self.reference.predict(frame, camera)
         ok = d.valid() & r.valid()

@@ -29,6 +29,29 @@ class StereoProvider:
     ``sigma_disp`` px disparity error, so far points weigh less. SGBM's
     disparity is sub-pixel (1/16 px, parabolic fit of the matching cost).
     ``last_kept`` is the fraction of pixels kept on the last frame.
+
+    Parameters
+    ----------
+    num_disparities : int
+        SGBM search range, pixels (a multiple of 16; scaled with ``downscale``).
+    block_size : int
+        SGBM block size, pixels (odd).
+    sigma_disp : float
+        Disparity noise, pixels, for ``sigma``.
+    min_disparity_px : float
+        Smallest disparity kept, pixels.
+    lr_check : bool
+        Run the left-right consistency check.
+    max_lr_diff : float
+        Largest left-right disagreement kept, pixels.
+    min_texture : float
+        Smallest mean absolute horizontal gradient over the block, grey levels.
+    uniqueness : int
+        SGBM ``uniquenessRatio``, percent.
+    max_depth : float, optional
+        Largest depth kept, metres.
+    downscale : float
+        Run SGBM on images resized by this factor (0.1-1; ``stereo,scale=S``).
     """
 
     name = "stereo"
@@ -119,6 +142,26 @@ class StereoProvider:
         return np.where(ok, disp, 0.0).astype(np.float32)
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
+        """Depth of ``frame`` (confident pixels only, 0 elsewhere).
+
+        Parameters
+        ----------
+        frame : Frame
+            The frame; needs ``frame.right``.
+        camera : PinholeCamera
+            Needs ``fx`` and a positive ``baseline`` (m).
+
+        Returns
+        -------
+        DepthMap
+            Depth ``fx b / disparity`` (metres) and sigma (metres).
+
+        Raises
+        ------
+        DepthError
+            Without a baseline or a right image, or when the two images differ
+            in size.
+        """
         if camera is None or not camera.baseline > 0:
             raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
         if frame.right is None:
