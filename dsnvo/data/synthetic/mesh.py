@@ -12,7 +12,6 @@ import math
 import numpy as np
 
 
-# ------------------------------------------------------------------------------- meshes
 class _MeshBuilder:
     """Accumulates triangles with per-vertex texture coords (metres) and per-triangle material/object."""
 

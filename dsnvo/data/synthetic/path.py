@@ -18,7 +18,6 @@ from dsnvo.core.lie import SE3
 from .presets import SynthConfig
 
 
-# ------------------------------------------------------------------------------- paths
 def _heading_profile(kind: str, length: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
     """Arc length grid ``s`` (m) and heading ``theta(s)`` (rad, 0 = +z, + = right turn)."""
     s = np.arange(0.0, length + ds, ds)

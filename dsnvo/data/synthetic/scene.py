@@ -40,7 +40,7 @@ from .shading import (
     _shade_kernel,
 )
 
-# ------------------------------------------------------------------------------- world
+
 class StreetWorld:
     """Procedural street around a camera path, renderable by ray casting.
 

@@ -16,7 +16,6 @@ from .simple import FolderProvider, GTProvider, NoneProvider, ScaleAdapter
 from .stereo import StereoProvider
 
 
-# --------------------------------------------------------------------------- factory
 def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     """``"HEAD,K=V,..."`` -> ``(HEAD, {K: V})``; ConfigError for a part without ``=`` or a key not in ``allowed``."""
     parts = text.split(",")

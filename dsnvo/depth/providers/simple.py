@@ -14,7 +14,6 @@ from dsnvo.core.types import DepthMap, Frame
 from .base import DepthProvider, _check_size, check_depth_units, sanitize_depth
 
 
-# --------------------------------------------------------------------------- simple providers
 class NoneProvider:
     """No depth prior: the front end initialises seeds with its default range."""
 
