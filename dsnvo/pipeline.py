@@ -525,15 +525,13 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     ``record``: True (or a :class:`dsnvo.viz.RecordOptions`) also writes a Rerun ``recording.rrd``."""
     from dsnvo.data.kitti import DroppedFrame
     from dsnvo.depth.providers import trained_overlap
-    from dsnvo.frontend.vo import SemiDirectVO
+    from dsnvo.frontend import make_frontend
 
     _set_threads(cfg.run.threads)
     import cv2
 
     cv2.setRNGSeed(int(cfg.run.seed))
     np.random.seed(cfg.run.seed % 2**32)
-    # the run seed reaches the two-view initialisation's RANSAC (it reseeds OpenCV per attempt)
-    cfg = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, rng_seed=int(cfg.run.seed)))
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -579,19 +577,13 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
 
     if state is None:
-        if cfg.run.frontend == "classical":
-            from dsnvo.frontend.classical import ClassicalVO
-
-            vo = ClassicalVO(camera)
-        elif cfg.run.frontend == "semidirect":
-            vo = SemiDirectVO(camera, cfg.frontend)
-        else:
-            raise ConfigError(f"config key 'run.frontend': {cfg.run.frontend!r} is not one of semidirect, classical")
+        # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
+        vo = make_frontend(cfg.run.frontend, camera, cfg.frontend, seed=int(cfg.run.seed))
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
     # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
-    lazy_ok = isinstance(vo, SemiDirectVO)
+    lazy_ok = vo.lazy_depth
     writers = _Writers(run_dir, truncate_to=state.rows_written)
     from dsnvo import viz
 

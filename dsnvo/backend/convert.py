@@ -11,20 +11,18 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from dsnvo.core.lie import orthonormalize
+
 
 def pose_to_gtsam(T_w_c: np.ndarray) -> gtsam.Pose3:
     """(4, 4) float64 ``T_w_c`` -> ``gtsam.Pose3``.
 
-    The rotation block is projected onto SO(3) (polar decomposition via SVD),
+    The rotation block is projected onto SO(3) (:func:`dsnvo.core.lie.orthonormalize`),
     so a matrix that drifted from orthonormality by round-off is safe to hand
     to GTSAM; an orthonormal input is unchanged to ~1e-16.
     """
     T = np.asarray(T_w_c, dtype=np.float64)
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1.0
-        R = U @ Vt
+    R = orthonormalize(T[:3, :3])
     return gtsam.Pose3(gtsam.Rot3(R), T[:3, 3].copy())
 
 

@@ -30,7 +30,23 @@ from .errors import ConfigError
 
 # ----------------------------------------------------------------------------- docs
 def field_docs(cls) -> dict[str, str]:
-    """Field name -> one-line documentation taken from the class source."""
+    """Field name -> one-line documentation taken from the class source.
+
+    A dataclass composed from other dataclasses by inheritance (e.g. the front
+    end's ``FrontendOptions``, the union of its per-stage option classes) gets
+    the documentation of each field from the class that declares it; a
+    subclass's own documentation of a field wins.
+    """
+    docs: dict[str, str] = {}
+    for base in reversed(cls.__mro__):
+        if base is not cls and dataclasses.is_dataclass(base):
+            docs.update(_own_field_docs(base))
+    docs.update(_own_field_docs(cls))
+    return docs
+
+
+def _own_field_docs(cls) -> dict[str, str]:
+    """Documentation of the fields that the body of ``cls`` declares (and of its ``metadata`` docs)."""
     docs: dict[str, str] = {}
     for f in dataclasses.fields(cls):
         if f.metadata.get("doc"):

@@ -77,13 +77,32 @@ def so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
     )
 
 
-def _orthonormalize(R: np.ndarray) -> np.ndarray:
+def orthonormalize(R: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix to a 3x3 matrix (polar decomposition by SVD, ``det = +1``).
+
+    The one re-orthonormalisation of dsnvo: poses composed frame after frame
+    (constant-velocity prediction, alignment increments) drift from ``R^T R = I``
+    by round-off, which every composition with an inverse that assumes
+    orthonormality amplifies; an orthonormal input is unchanged to ~1e-16.
+
+    Parameters
+    ----------
+    R : (3, 3) array, a rotation up to round-off.
+
+    Returns
+    -------
+    (3, 3) float64 rotation ``U V^T`` (last column of ``U`` flipped if the
+    determinant would be -1).
+    """
     U, _, Vt = np.linalg.svd(R)
     Rn = U @ Vt
     if np.linalg.det(Rn) < 0:
         U[:, -1] *= -1
         Rn = U @ Vt
     return Rn
+
+
+_orthonormalize = orthonormalize  # ``SE3.from_matrix``'s argument of the same name shadows it
 
 
 class SE3:
@@ -177,6 +196,49 @@ class SE3:
 
     def allclose(self, other: "SE3", atol: float = 1e-9) -> bool:
         return bool(np.allclose(self.R, other.R, atol=atol) and np.allclose(self.t, other.t, atol=atol))
+
+
+def inverse_matrix(T: np.ndarray) -> np.ndarray:
+    """Inverse of a (4, 4) rigid transform, through :class:`SE3` (``R^T, -R^T t``).
+
+    Parameters
+    ----------
+    T : (4, 4) array ``T_a_b``.
+
+    Returns
+    -------
+    (4, 4) float64 ``T_b_a``.
+    """
+    return SE3.from_matrix(T).inverse().matrix()
+
+
+def nearest_rigid(T: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid transform with the rotation block of ``T`` re-orthonormalised (:func:`orthonormalize`).
+
+    Parameters
+    ----------
+    T : (4, 4) or (3, 4) array, a rigid transform up to round-off.
+
+    Returns
+    -------
+    (4, 4) float64 matrix of ``SE3.from_matrix(T, orthonormalize=True)``.
+    """
+    return SE3.from_matrix(T, orthonormalize=True).matrix()
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) rigid transform ``T_a_b`` to points (N, 3) or (3,) of frame ``b`` (:meth:`SE3.act`).
+
+    Parameters
+    ----------
+    T : (4, 4) array ``T_a_b``.
+    points : (N, 3) or (3,) array in frame ``b``.
+
+    Returns
+    -------
+    Points in frame ``a``, same shape.
+    """
+    return SE3.from_matrix(T).act(points)
 
 
 class Sim3:

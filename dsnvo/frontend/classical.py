@@ -8,9 +8,10 @@ pyramidal Lucas-Kanade, a two-view essential-matrix initialisation
 triangulated (``cv2.triangulatePoints``) between keyframes. It uses no depth
 prior, so its scale is arbitrary (evaluate it with Sim(3) alignment).
 
-It exposes the same ``process`` / ``process_dropped`` / ``keyframe_poses`` /
-``map_points`` surface as :class:`dsnvo.frontend.vo.SemiDirectVO`, and has no
-bundle adjustment (``ba_problem`` returns ``None``).
+It implements the :class:`dsnvo.frontend.base.FrontEnd` protocol like
+:class:`dsnvo.frontend.vo.SemiDirectVO` (``run.frontend = "classical"``,
+:func:`dsnvo.frontend.base.make_frontend`), and has no bundle adjustment
+(``ba_problem`` returns ``None``).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.types import DepthMap, Frame, TrackStatus
+
+from .base import FrameResult
 
 
 @dataclass
@@ -62,11 +65,23 @@ class ClassicalOptions:
 
 
 class ClassicalVO:
-    """FAST + KLT + essential matrix + PnP monocular VO (no depth prior)."""
+    """FAST + KLT + essential matrix + PnP monocular VO (no depth prior), a :class:`~dsnvo.frontend.base.FrontEnd`.
 
-    def __init__(self, camera: PinholeCamera, options: ClassicalOptions | None = None):
+    Parameters
+    ----------
+    camera : the pinhole camera of the frames.
+    options : :class:`ClassicalOptions` (defaults when None).
+    seed : the caller's run seed, kept as ``self.seed``. OpenCV's RANSAC
+        (``findEssentialMat``, ``solvePnPRansac``) has a fixed internal sampler
+        here, so the baseline's result does not depend on it.
+    """
+
+    lazy_depth = False
+
+    def __init__(self, camera: PinholeCamera, options: ClassicalOptions | None = None, seed: int = 0):
         self.camera = camera
         self.opt = options or ClassicalOptions()
+        self.seed = int(seed)
         self.K = camera.K
         self.prev_img: np.ndarray | None = None
         self.pts = np.zeros((0, 2), np.float32)  # tracked pixels in the previous frame
@@ -164,8 +179,6 @@ class ClassicalVO:
                 self.points.append(X_i)
 
     def _result(self, frame_index, ts, status, n, is_kf, timings):
-        from dsnvo.frontend.vo import FrameResult
-
         return FrameResult(index=frame_index, timestamp=ts, T_w_c=self.T_w_c.copy(), status=status,
                            n_tracked=int(n), is_keyframe=is_kf, timings=timings)
 
@@ -296,17 +309,22 @@ class ClassicalVO:
         return TrackStatus.GOOD if len(inl) >= 3 * self.opt.min_pnp_inliers else TrackStatus.WEAK
 
     def process_dropped(self, index: int, timestamp: float):
+        """A frame that could not be read: constant-velocity pose, status DROPPED."""
         self.T_w_c = self.T_w_c @ self.velocity
         return self._result(index, timestamp, TrackStatus.DROPPED, 0, False, {})
 
     def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True):
+        """None: the baseline has no bundle adjustment."""
         return None
 
-    def apply_ba(self, problem, result) -> None:  # pragma: no cover - no BA in the baseline
+    def apply_ba(self, problem, result, snapshot_next_pid: int | None = None) -> None:  # pragma: no cover - no BA
+        """Nothing to do: the baseline has no bundle adjustment."""
         return None
 
     def keyframe_poses(self) -> dict[int, np.ndarray]:
+        """Frame index -> (4, 4) ``T_w_c`` of every keyframe."""
         return {i: p.copy() for i, p in zip(self.kf_index, self.kf_pose)}
 
     def map_points(self) -> np.ndarray:
+        """(N, 3) triangulated points (world)."""
         return np.array(self.points).reshape(-1, 3)

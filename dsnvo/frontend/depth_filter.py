@@ -31,14 +31,111 @@ an invalid pixel) as in SVO, ``sigma < z_range / seed_convergence`` (200) with
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
+from dsnvo.core.lie import inverse_matrix
 
-from .map import inv_T
 from .matcher import epipolar_match
-from .options import FrontendOptions
+
+if TYPE_CHECKING:  # the filter reads the patch / pyramid and BA-prior fields of other stages too
+    from .options import FrontendOptions
+
+#: ``seed_rule`` values.
+SEED_RULES = ("cnn", "provider", "none")
+
+
+@dataclass
+class SeedOptions:
+    """Depth filter and seeds (Vogiatzis & Hernandez 2011 as in SVO; CNN-SVO seeds).
+
+    seed_rule : "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO), "provider"
+        (the provider's depth sigma propagated, sigma_rho = sigma_d / d**2;
+        falls back to "cnn" where the provider has no sigma) or "none" (SVO's
+        default: mu = 1 / median scene depth, sigma = z_range / 6, depth ignored).
+    seed_cnn_divisor : divisor of the CNN-SVO rule (6).
+    none_seed_neighbours : without depth, a new seed's mean is the median depth
+        of this many nearest tracked features of the keyframe (within 3 grid
+        cells) with sigma_rho = mu / none_seed_divisor; 0 = SVO's default seed
+        (median scene depth) everywhere. Not a depth prior for BA.
+    none_seed_divisor : see ``none_seed_neighbours``.
+    seeds_without_depth : when depth is given, also start seeds (with SVO's
+        default prior) at corners where it is invalid (sky, no stereo match);
+        off by default: their long epipolar searches cost time and rarely converge.
+    seed_a0, seed_b0 : initial Beta parameters (inlier / outlier evidence).
+    seed_convergence_rule : "cnn" (default) or "svo". With "cnn", seeds started
+        from a predicted depth (rules "cnn"/"provider") converge as in CNN-SVO:
+        sigma_rho < z_range / ``seed_convergence_cnn`` with z_range = 1 / (0.5 *
+        minimum scene depth) (CNN-SVO's ``addKeyframe(..., 0.5 * depth_min)``);
+        seeds without a predicted depth (``--depth none``, invalid pixels) always
+        use SVO's rule below. "svo" applies SVO's rule to every seed.
+    seed_convergence_cnn : divisor of the CNN-SVO rule (CNN-SVO: 50).
+    seed_convergence : SVO's rule: a seed converges when sigma_rho < z_range /
+        this (SVO: 200), z_range = 1 / minimum scene depth ...
+    seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
+        uncertainty; SVO's absolute rule alone is too strict for the short
+        baselines of forward motion, where near points rarely reach it).
+    depth_sample_radius : the predicted depth of a corner is the minimum over a
+        (2r+1)^2 window (px): corners lie on occluding contours and belong to
+        the nearer surface.
+    seed_max_kf_age : seeds of keyframes older than this many keyframes are dropped.
+    seed_px_noise : measurement noise of the epipolar match (px, level 0).
+    seed_zmssd_thresh : best ZMSSD per pixel of the epipolar search above which
+        the search fails (grey levels squared).
+    seed_search_sigmas : the epipolar segment covers mu +- this many sigma (inverse depth).
+    seed_match_ratio : the best ZMSSD along the segment must be below this
+        fraction of the best score more than 2 px away (a distinctiveness test
+        against repeated texture; 1 disables it).
+    seed_max_epi_length : longest epipolar segment searched (px at the search level).
+    seed_epi_step : step along the epipolar segment (px at the search level).
+    n_backward_keyframes : a new keyframe's seeds are also updated from this
+        many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
+    weak_depth_points : on a keyframe taken while tracking is WEAK and depth is
+        given, new corners with valid depth become map points at once (as at
+        initialisation) instead of seeds. Off by default: CNN-SVO puts
+        unfiltered network depths into the map only at (re)initialisation.
+    weak_seed_convergence_rel : relative convergence threshold used instead
+        of ``seed_convergence_rel`` while tracking is WEAK (0 = no relaxation,
+        the default).
+    seed_max_per_frame : at most this many seeds are updated per frame.
+    """
+
+    seed_rule: str = "cnn"
+    seed_cnn_divisor: float = 6.0
+    none_seed_neighbours: int = 3
+    none_seed_divisor: float = 2.0
+    seeds_without_depth: bool = False
+    seed_a0: float = 10.0
+    seed_b0: float = 10.0
+    seed_convergence_rule: str = "cnn"
+    seed_convergence_cnn: float = 50.0
+    seed_convergence: float = 200.0
+    seed_convergence_rel: float = 0.03
+    depth_sample_radius: int = 0
+    seed_max_kf_age: int = 5
+    seed_px_noise: float = 1.0
+    seed_zmssd_thresh: float = 2000.0
+    seed_search_sigmas: float = 2.0
+    seed_match_ratio: float = 0.8
+    seed_max_epi_length: float = 200.0
+    seed_epi_step: float = 0.7
+    n_backward_keyframes: int = 2
+    weak_depth_points: bool = False
+    weak_seed_convergence_rel: float = 0.0
+    seed_max_per_frame: int = 400
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.seed_rule not in SEED_RULES:
+            raise ConfigError(f"frontend.seed_rule must be one of {SEED_RULES}, got {self.seed_rule!r}")
+        if self.seed_convergence_rule not in ("cnn", "svo"):
+            raise ConfigError(f"frontend.seed_convergence_rule must be 'cnn' or 'svo', got {self.seed_convergence_rule!r}")
 
 
 def init_seeds(
@@ -77,7 +174,7 @@ def init_seeds(
     return mu, sigma2, z_range
 
 
-def prior_sigma_from_range(d: np.ndarray, options: FrontendOptions) -> np.ndarray:
+def prior_sigma_from_range(d: np.ndarray, options: "FrontendOptions") -> np.ndarray:
     """One-sigma (metres) of a BA depth prior without a provider sigma: ``d / seed_cnn_divisor``
     (CNN-SVO's mu/6 to first order), times ``max(1, d / ba_prior_range_ref)`` so that far
     points, where learned depth is least reliable, weigh less (``ba_prior_range_ref`` 0: off)."""
@@ -178,7 +275,7 @@ class DepthFilter:
     _FIELDS = ("kf_id", "kf_seq", "uv", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma",
                "conv_div", "conv_rel")
 
-    def __init__(self, camera: PinholeCamera, options: FrontendOptions):
+    def __init__(self, camera: PinholeCamera, options: "FrontendOptions"):
         self.camera = camera
         self.o = options
         self.px_error_angle = 2.0 * np.arctan(options.seed_px_noise / (2.0 * camera.fx))
@@ -279,7 +376,7 @@ class DepthFilter:
             rule (relaxation while tracking is weak; None or 0: none).
         """
         o = self.o
-        T_c_w = inv_T(T_w_c)
+        T_c_w = inverse_matrix(T_w_c)
         sel = np.ones(len(self), bool)
         if only_kf is not None:
             sel &= self.kf_id == only_kf
@@ -322,7 +419,7 @@ class DepthFilter:
                 m, z = m[okz], z[okz]
                 if len(m):
                     gi = idx[m]
-                    tau = compute_tau(inv_T(T_cur_ref), self.f[gi], z, self.px_error_angle)
+                    tau = compute_tau(inverse_matrix(T_cur_ref), self.f[gi], z, self.px_error_angle)
                     tau_inv = 0.5 * (1.0 / np.maximum(z - tau, 1e-7) - 1.0 / (z + tau))
                     good = np.isfinite(tau_inv) & (tau_inv > 0)
                     gi, z, tau_inv = gi[good], z[good], tau_inv[good]

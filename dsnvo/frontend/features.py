@@ -4,8 +4,58 @@ tracked feature yet)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
+
+from dsnvo.core.errors import ConfigError
+
+#: ``corner_score`` values.
+CORNER_SCORES = ("shi_tomasi", "fast")
+
+
+@dataclass
+class FeatureOptions:
+    """Feature grid, patches and corner detection (Forster et al. 2014, sec. IV-B and V).
+
+    grid_size : cell side in px; one feature per cell is matched (reprojection)
+        and detected (new seeds, map points).
+    feature_patch_size : side of the patch of 2-D feature alignment (SVO: 8);
+        also the image border kept free of new features.
+    fast_threshold : FAST-9 intensity threshold (grey levels).
+    corner_score : how new features are chosen per grid cell: "fast" (default:
+        the strongest FAST response on level 0) or "shi_tomasi" (SVO: FAST
+        corners on the ``corner_n_levels`` finest pyramid levels, the best
+        Shi-Tomasi score per cell, kept above ``corner_min_score``; rejects
+        edge-like corners along which 2-D alignment slides; used by ``--preset
+        paper``). Not the default because it measured worse here (docs/benchmarks/frontend_issue12.md:
+        KITTI 06 stereo 0.025 -> 0.058 m, 07 none 0.170 -> 0.329 m).
+    corner_n_levels : pyramid levels searched for corners ("shi_tomasi").
+    corner_min_score : Shi-Tomasi threshold (SVO ``triang_min_corner_score``: 20;
+        CNN-SVO's vo_kitti.yaml: 30), grey levels squared scale of SVO.
+    """
+
+    grid_size: int = 30
+    feature_patch_size: int = 8
+    fast_threshold: int = 15
+    corner_score: str = "fast"
+    corner_n_levels: int = 3
+    corner_min_score: float = 20.0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.feature_patch_size < 4 or self.feature_patch_size % 2:
+            raise ConfigError("frontend.feature_patch_size must be even and >= 4")
+        if self.corner_score not in CORNER_SCORES:
+            raise ConfigError(f"frontend.corner_score must be 'shi_tomasi' or 'fast', got {self.corner_score!r}")
+        if self.grid_size < 1:
+            raise ConfigError("frontend.grid_size must be >= 1")
+        if self.corner_n_levels < 1:
+            raise ConfigError("frontend.corner_n_levels must be in [1, n_pyr_levels]")
 
 
 def grid_shape(width: int, height: int, cell: int) -> tuple[int, int]:
@@ -100,8 +150,8 @@ def shi_tomasi_map(image: np.ndarray, half: int = 4) -> np.ndarray:
     return score
 
 
-def detect_corners(pyr, options, occupied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """New features for a keyframe / map, as configured by ``options`` (a FrontendOptions).
+def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """New features for a keyframe / map, as configured by ``options`` (a :class:`FeatureOptions`).
 
     ``corner_score = "shi_tomasi"`` (SVO ``FastDetector``; ``--preset paper``): FAST corners on each of the
     ``corner_n_levels`` finest pyramid levels, scored by their Shi-Tomasi score at their level;

@@ -8,13 +8,15 @@
   KLT until their median disparity exceeds a threshold, then the relative pose
   comes from the essential matrix (or a homography when the scene is planar or
   the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
-  and the map is scaled to a median depth of 1 (arbitrary scale). The run seed
-  (``rng_seed``) orders the correspondences given to RANSAC: reproducible per seed.
+  and the map is scaled to a median depth of 1 (arbitrary scale). The seed the
+  caller passes (``TwoViewInitializer(..., seed=)``, the pipeline's ``run.seed``)
+  orders the correspondences given to RANSAC: reproducible per seed.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -23,7 +25,39 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.types import DepthMap
 
 from .features import detect_corners, detect_features
-from .options import FrontendOptions
+
+if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other stages too
+    from .options import FrontendOptions
+
+@dataclass
+class InitOptions:
+    """Map initialisation without depth (two-view) and the monocular standby initialisation.
+
+    mono_standby_init : without depth, start a two-view initialisation as soon
+        as fewer than ``mono_standby_below`` features are tracked and switch to
+        its map (scaled to the old map's measured motion) when it succeeds
+        while tracking is still that weak, before the map is lost.
+    mono_standby_below : see ``mono_standby_init``.
+    init_min_disparity : two-view initialisation (no depth) waits for this median
+        feature disparity (px, level 0).
+    init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
+    init_ransac_thresh : RANSAC threshold of the essential matrix (px).
+    init_max_frames : give up a two-view attempt after this many frames and
+        restart it from the current frame.
+    """
+
+    mono_standby_init: bool = True
+    mono_standby_below: int = 60
+    init_min_disparity: float = 20.0
+    init_min_inliers: int = 50
+    init_ransac_thresh: float = 1.0
+    init_max_frames: int = 30
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Nothing to check: every value is usable (kept for the common option interface)."""
 
 
 def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -46,7 +80,7 @@ def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarr
     return z, s
 
 
-def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: FrontendOptions):
+def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: "FrontendOptions"):
     """Corners (``image``: level-0 image or pyramid) with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
     uv, _ = detect_corners(image, options)
     if len(uv) == 0:
@@ -72,11 +106,20 @@ class TwoViewResult:
 
 
 class TwoViewInitializer:
-    """Tracks the first frame's corners until the baseline suffices, then triangulates."""
+    """Tracks the first frame's corners until the baseline suffices, then triangulates.
 
-    def __init__(self, camera: PinholeCamera, options: FrontendOptions):
+    Parameters
+    ----------
+    camera : the pinhole camera of the images.
+    options : the front end's options (feature, seed and :class:`InitOptions` fields).
+    seed : seed of the RANSAC order of the correspondences (0 = detection order);
+        the caller's run seed, never an option.
+    """
+
+    def __init__(self, camera: PinholeCamera, options: "FrontendOptions", seed: int = 0):
         self.camera = camera
         self.o = options
+        self.seed = int(seed)
         self.reset()
 
     def reset(self) -> None:
@@ -132,7 +175,7 @@ class TwoViewInitializer:
         # the run seed enters as a seeded permutation of the correspondences, which changes the
         # minimal samples drawn (seed 0 keeps the detection order, i.e. the pre-issue-12 result).
         n = len(self.uv0)
-        seed = int(self.o.rng_seed)
+        seed = self.seed
         perm = np.arange(n) if seed == 0 else np.random.default_rng([seed, 0x5EED]).permutation(n)
         u0, u1 = self.uv0[perm], self.uv_cur[perm]
         E, mask = cv2.findEssentialMat(u0, u1, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh)

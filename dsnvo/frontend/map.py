@@ -18,38 +18,6 @@ import numpy as np
 from dsnvo.core.types import DepthMap
 
 
-def inv_T(T: np.ndarray) -> np.ndarray:
-    """Inverse of a 4x4 rigid transform."""
-    Ti = np.eye(4)
-    R = T[:3, :3]
-    Ti[:3, :3] = R.T
-    Ti[:3, 3] = -R.T @ T[:3, 3]
-    return Ti
-
-
-def rigid(T: np.ndarray) -> np.ndarray:
-    """Nearest rigid transform (rotation block re-orthonormalised by SVD).
-
-    Poses are composed frame after frame (constant-velocity prediction,
-    alignment increments); without this, round-off in the rotation block is
-    amplified by every composition with an inverse that assumes R^T R = I.
-    """
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    out = np.eye(4)
-    out[:3, :3] = R
-    out[:3, 3] = T[:3, 3]
-    return out
-
-
-def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to points (N, 3)."""
-    return p @ T[:3, :3].T + T[:3, 3]
-
-
 @dataclass
 class DepthPrior:
     """Predicted z-depth of a point in its first keyframe (metres, one-sigma metres)."""

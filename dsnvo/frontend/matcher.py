@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.lie import inverse_matrix, transform_points
 
 from ._kernels import align2d_batch, epipolar_search, warp_patches
-from .map import inv_T, transform
 from .pyramid import from_level, to_level
 
 _HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO: halfpatch_size + 1)
@@ -37,9 +37,9 @@ def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray
     z = p0[:, 2]
     pu = camera.backproject(ref_uv + np.array([_HALF, 0.0]), z)
     pv = camera.backproject(ref_uv + np.array([0.0, _HALF]), z)
-    c0 = camera.project(transform(T_cur_ref, p0))
-    cu = camera.project(transform(T_cur_ref, pu))
-    cv = camera.project(transform(T_cur_ref, pv))
+    c0 = camera.project(transform_points(T_cur_ref, p0))
+    cu = camera.project(transform_points(T_cur_ref, pu))
+    cv = camera.project(transform_points(T_cur_ref, pv))
     A = np.empty((len(z), 2, 2))
     A[:, :, 0] = (cu - c0) / _HALF
     A[:, :, 1] = (cv - c0) / _HALF
@@ -91,7 +91,7 @@ def align_features(
     ok = np.zeros(n, bool)
     if n == 0:
         return uv, lev, ok
-    pc = transform(T_cur_w, points_w)
+    pc = transform_points(T_cur_w, points_w)
     front = pc[:, 2] > 1e-3
     pred = np.where(front[:, None], camera.project(np.where(front[:, None], pc, 1.0)), np.nan)
     patches = np.zeros((n, patch_size + 2, patch_size + 2), np.float32)
@@ -100,9 +100,9 @@ def align_features(
         m = np.flatnonzero((ref_index == r) & front)
         if len(m) == 0:
             continue
-        T_r_w = inv_T(ref_T_w_c[r])
+        T_r_w = inverse_matrix(ref_T_w_c[r])
         T_c_r = T_cur_w @ ref_T_w_c[r]
-        p_ref = transform(T_r_w, points_w[m])
+        p_ref = transform_points(T_r_w, points_w[m])
         good = p_ref[:, 2] > 1e-6
         m, p_ref = m[good], p_ref[good]
         A = affine_warp(camera, T_c_r, ref_uv[m], p_ref)
@@ -178,9 +178,9 @@ def epipolar_match(
     if n == 0:
         return uv, found, searched
     p_mu = f_ref * r_mu[:, None]
-    pc_mu = transform(T_cur_ref, p_mu)
-    pc_a = transform(T_cur_ref, f_ref * r_near[:, None])
-    pc_b = transform(T_cur_ref, f_ref * r_far[:, None])
+    pc_mu = transform_points(T_cur_ref, p_mu)
+    pc_a = transform_points(T_cur_ref, f_ref * r_near[:, None])
+    pc_b = transform_points(T_cur_ref, f_ref * r_far[:, None])
     front = (pc_mu[:, 2] > 1e-3) & (pc_a[:, 2] > 1e-3) & (pc_b[:, 2] > 1e-3)
     idx = np.flatnonzero(front)
     if len(idx) == 0:

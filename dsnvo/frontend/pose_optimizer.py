@@ -17,9 +17,53 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import SE3
 
 from ._kernels import pose_normal_equations
+
+#: ``robust_kernel`` values.
+ROBUST_KERNELS = ("tukey", "huber")
+
+
+@dataclass
+class PoseOptions:
+    """Pose and structure optimisation (Forster et al. 2014, sec. IV-C).
+
+    pose_max_iter : Gauss-Newton iterations of motion-only optimisation.
+    robust_kernel : "tukey" or "huber" weights on reprojection errors,
+        scale from the median absolute deviation (MAD).
+    pose_outlier_px : reprojection error (px at level 0, times 2**level of the
+        measurement) above which a match is an outlier after optimisation.
+    pose_scale_rule : "svo" (default): the robust scale is the MAD of the initial
+        errors, kept fixed, forced to 0.85 px after 5 iterations, and a step that
+        raises the robust cost is rolled back (SVO ``pose_optimizer``); "irls":
+        the MAD scale re-estimated every iteration, no rollback (dsnvo before issue 12).
+    pose_fix_scale_iter : with "svo", the iteration from which the scale is 0.85 px.
+    structure_n_points : points whose position is refined from all their
+        observations after each frame (SVO: 20).
+    structure_max_iter : Gauss-Newton iterations per refined point.
+    """
+
+    pose_max_iter: int = 10
+    robust_kernel: str = "tukey"
+    pose_outlier_px: float = 2.0
+    pose_scale_rule: str = "svo"
+    pose_fix_scale_iter: int = 5
+    structure_n_points: int = 20
+    structure_max_iter: int = 5
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.pose_scale_rule not in ("svo", "irls"):
+            raise ConfigError(f"frontend.pose_scale_rule must be 'svo' or 'irls', got {self.pose_scale_rule!r}")
+        if self.robust_kernel not in ROBUST_KERNELS:
+            raise ConfigError(f"frontend.robust_kernel must be one of {ROBUST_KERNELS}, got {self.robust_kernel!r}")
+        if self.pose_max_iter < 1:
+            raise ConfigError("frontend.pose_max_iter must be >= 1")
 
 
 @dataclass
@@ -92,48 +136,6 @@ def optimize_pose(
     return PoseResult(T, inl, rms, it)
 
 
-def optimize_point(
-    p_w: np.ndarray,
-    T_c_w: np.ndarray,
-    uv: np.ndarray,
-    level: np.ndarray,
-    camera: PinholeCamera,
-    max_iter: int = 5,
-) -> np.ndarray:
-    """Refine one world point (3,) from K observations: camera poses (K, 4, 4) ``T_c_w``, pixels (K, 2)."""
-    p = np.array(p_w, dtype=float)
-    s = 1.0 / (2.0 ** np.asarray(level, float))
-    R = T_c_w[:, :3, :3]
-    t = T_c_w[:, :3, 3]
-    last = np.inf
-    for _ in range(max_iter):
-        pc = np.einsum("kij,j->ki", R, p) + t
-        if np.any(pc[:, 2] <= 1e-6):
-            return np.array(p_w, dtype=float)
-        e = (uv - camera.project(pc)) * s[:, None]
-        chi2 = float(np.sum(e * e))
-        if chi2 > last:
-            break
-        last = chi2
-        x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
-        Jpi = np.zeros((len(pc), 2, 3))
-        Jpi[:, 0, 0] = camera.fx / z
-        Jpi[:, 0, 2] = -camera.fx * x / z**2
-        Jpi[:, 1, 1] = camera.fy / z
-        Jpi[:, 1, 2] = -camera.fy * y / z**2
-        J = -np.einsum("kij,kjl->kil", Jpi, R) * s[:, None, None]
-        H = np.einsum("kij,kil->jl", J, J)
-        g = np.einsum("kij,ki->j", J, e)
-        try:
-            d = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
-        except np.linalg.LinAlgError:
-            break
-        p = p + d
-        if float(np.linalg.norm(d)) < 1e-9:
-            break
-    return p
-
-
 def optimize_points(
     points: np.ndarray,
     obs_point: np.ndarray,
@@ -143,9 +145,24 @@ def optimize_points(
     camera: PinholeCamera,
     max_iter: int = 5,
 ) -> np.ndarray:
-    """Batched :func:`optimize_point`: P points (P, 3), M observations with point index (M,),
-    camera poses (M, 4, 4) ``T_c_w``, pixels (M, 2) and levels (M,). Gauss-Newton per point
-    (3x3 normal equations solved together); a point whose error grows keeps its previous estimate."""
+    """Structure-only refinement of P points (SVO ``optimizeStructure``), all at once.
+
+    Gauss-Newton per point on ``sum_k || (u_k - pi(R_k p + t_k)) / 2**l_k ||^2`` over its
+    observations (the 3x3 normal equations of all points solved together); a point whose
+    error grows keeps its previous estimate, a point behind a camera stops.
+
+    Parameters
+    ----------
+    points : (P, 3) world points.
+    obs_point : (M,) point index of each observation.
+    T_c_w : (M, 4, 4) world-to-camera pose of each observation.
+    uv : (M, 2) level-0 pixels. level : (M,) pyramid level of each measurement.
+    camera : the pinhole camera. max_iter : Gauss-Newton iterations.
+
+    Returns
+    -------
+    (P, 3) refined points.
+    """
     p = np.array(points, dtype=float)
     P = len(p)
     if P == 0:

@@ -11,15 +11,51 @@ cell), so at most one feature per cell and ``max_features`` in total are matched
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
+from dsnvo.core.lie import inverse_matrix, transform_points
 
 from .features import cell_index
-from .map import Map, inv_T, transform
+from .map import Map
 from .matcher import align_features
-from .options import FrontendOptions
+
+if TYPE_CHECKING:  # the stage reads the grid, patch and pyramid fields of other stages too
+    from .options import FrontendOptions
+
+@dataclass
+class ReprojectOptions:
+    """Map reprojection and feature alignment (Forster et al. 2014, sec. IV-B).
+
+    The grid and the patch side are :class:`~dsnvo.frontend.features.FeatureOptions`'
+    ``grid_size`` and ``feature_patch_size``.
+
+    max_features : maximum number of matched features per frame.
+    reproject_n_keyframes : candidates come from the map points of this many
+        nearest active keyframes only.
+    feature_align_max_iter : iterations of the 2-D inverse-compositional alignment.
+    feature_align_max_shift : a match that moved farther than this from its
+        prediction (px at level 0) is rejected.
+    point_max_failures : a map point that failed to match this many times more
+        often than it succeeded is deleted.
+    """
+
+    max_features: int = 200
+    reproject_n_keyframes: int = 5
+    feature_align_max_iter: int = 10
+    feature_align_max_shift: float = 6.0
+    point_max_failures: int = 12
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.max_features < 1:
+            raise ConfigError("frontend.max_features must be >= 1")
 
 
 @dataclass
@@ -35,7 +71,7 @@ def _empty(n: int = 0) -> Matches:
 
 
 def reproject_and_match(
-    cur_pyr: list[np.ndarray], camera: PinholeCamera, T_w_cur: np.ndarray, map_: Map, options: FrontendOptions
+    cur_pyr: list[np.ndarray], camera: PinholeCamera, T_w_cur: np.ndarray, map_: Map, options: "FrontendOptions"
 ) -> Matches:
     """Match map points in the current frame (pose ``T_w_cur`` (4, 4) from sparse alignment)."""
     o = options
@@ -47,8 +83,8 @@ def reproject_and_match(
     if len(pids) == 0:
         return _empty()
     pos = map_.positions(pids)
-    T_cur_w = inv_T(T_w_cur)
-    pc = transform(T_cur_w, pos)
+    T_cur_w = inverse_matrix(T_w_cur)
+    pc = transform_points(T_cur_w, pos)
     front = pc[:, 2] > 1e-6
     uv = camera.project(np.where(front[:, None], pc, 1.0))
     vis = front & camera.in_image(uv, border=o.feature_patch_size)

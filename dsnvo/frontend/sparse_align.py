@@ -19,11 +19,55 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import SE3
 
 from ._kernels import align_normal_equations, sample_bilinear
-from .options import FrontendOptions
 from .pyramid import to_level
+
+@dataclass
+class AlignOptions:
+    """Pyramid and sparse image alignment (Forster et al. 2014, sec. IV-A).
+
+    n_pyr_levels : pyramid levels (level 0 = full image), each a 2x2 box
+        half-sampling of the previous one.
+    align_max_level, align_min_level : coarsest / finest level of sparse
+        image alignment (coarse to fine, both inclusive).
+    align_patch_size : side of the square patch (px at the level) whose
+        photometric error sparse alignment minimises (SVO: 4).
+    align_max_iter : Gauss-Newton iterations per level.
+    align_eps : stop a level when the update norm (xi, 6-vector) is below this.
+    align_max_points : at most this many reference features are used (evenly
+        subsampled), bounding the cost per frame.
+    align_affine_brightness : estimate gain and bias (I_cur = g I_ref + b) so
+        exposure changes do not break tracking.
+    """
+
+    n_pyr_levels: int = 5
+    align_max_level: int = 4
+    align_min_level: int = 2
+    align_patch_size: int = 4
+    align_max_iter: int = 30
+    align_eps: float = 1e-6
+    align_max_points: int = 300
+    align_affine_brightness: bool = True
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.n_pyr_levels < 1:
+            raise ConfigError("frontend.n_pyr_levels must be >= 1")
+        if not (0 <= self.align_min_level <= self.align_max_level < self.n_pyr_levels):
+            raise ConfigError(
+                "frontend: need 0 <= align_min_level <= align_max_level < n_pyr_levels, got "
+                f"{self.align_min_level}, {self.align_max_level}, {self.n_pyr_levels}"
+            )
+        if self.align_patch_size < 2 or self.align_patch_size % 2:
+            raise ConfigError("frontend.align_patch_size must be even and >= 2")
+        if self.align_max_iter < 1:
+            raise ConfigError("frontend.align_max_iter must be >= 1")
 
 
 @dataclass
@@ -81,7 +125,7 @@ def sparse_align(
     ref_uv: np.ndarray,
     ref_points: np.ndarray,
     T_cur_ref: np.ndarray,
-    options: FrontendOptions,
+    options: AlignOptions,
 ) -> AlignResult:
     """Align the current image to the reference features.
 

@@ -57,7 +57,8 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
     from dsnvo.frontend.initializer import sample_depth
-    from dsnvo.frontend.map import Keyframe, inv_T
+    from dsnvo.core.lie import inverse_matrix as inv_T
+    from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid
 

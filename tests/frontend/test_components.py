@@ -12,7 +12,7 @@ from dsnvo.core.lie import SE3
 from dsnvo.frontend._kernels import align2d_batch, warp_patches
 from dsnvo.frontend.depth_filter import converged, init_seeds, update_seeds
 from dsnvo.frontend.features import detect_features
-from dsnvo.frontend.map import inv_T, transform
+from dsnvo.core.lie import inverse_matrix as inv_T, transform_points as transform
 from dsnvo.frontend.matcher import affine_warp, clip_segments
 from dsnvo.frontend.options import FrontendOptions
 from dsnvo.frontend.pose_optimizer import optimize_pose

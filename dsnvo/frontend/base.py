@@ -1,0 +1,160 @@
+"""What every front end offers the pipeline: :class:`FrontEnd`, :class:`FrameResult`, :func:`make_frontend`.
+
+Two front ends implement :class:`FrontEnd`: the semi-direct CNN-SVO
+(:class:`dsnvo.frontend.vo.SemiDirectVO`, ``run.frontend = "semidirect"``) and
+the OpenCV baseline (:class:`dsnvo.frontend.classical.ClassicalVO`,
+``"classical"``, no depth prior, no bundle adjustment). The pipeline builds
+one with :func:`make_frontend` and only calls the protocol's methods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, Union, runtime_checkable
+
+import numpy as np
+
+from dsnvo.core.bundle import BAProblem, BAResult
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError, DataError
+from dsnvo.core.types import DepthMap, Frame, TrackStatus
+
+#: ``run.frontend`` values understood by :func:`make_frontend`.
+FRONTENDS = ("semidirect", "classical")
+
+#: What ``process`` accepts as depth: a map, None (no depth source) or a zero-argument callable.
+DepthInput = Union[DepthMap, None, Callable[[], Union[DepthMap, None]]]
+
+
+@dataclass
+class FrameResult:
+    """Output of one frame.
+
+    index : frame index. timestamp : seconds.
+    T_w_c : (4, 4) camera-to-world pose (metres with depth, map units without).
+    status : the frame's :class:`~dsnvo.core.types.TrackStatus`.
+    n_tracked : inlier features after pose optimisation.
+    is_keyframe : the frame became a keyframe.
+    timings : seconds per stage that ran: ``pyramid``, ``align`` (sparse image
+        alignment), ``reproject+pose`` (reprojection, feature alignment, pose
+        optimisation), ``reloc``, ``standby`` (monocular standby initialisation),
+        ``structure``, ``mapping`` (keyframe, seeds, depth filter), ``init``
+        (``classical`` for the baseline).
+    """
+
+    index: int
+    timestamp: float
+    T_w_c: np.ndarray
+    status: TrackStatus
+    n_tracked: int
+    is_keyframe: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class LazyDepth:
+    """The depth of one frame, computed on first use (``process`` may be given a callable).
+
+    The front end asks for the depth only where it consumes it: a new keyframe's
+    seeds (and their BA depth priors), a new map, the initialisation. Whether a
+    depth source exists at all (``depth is None`` or not) decides the mode
+    (monocular standby initialisation, new maps from depth) without computing it.
+
+    Parameters
+    ----------
+    src : a :class:`DepthMap`, or a zero-argument callable returning ``DepthMap | None``.
+    shape : (H, W) the map must have. index : frame index, for the error message.
+    """
+
+    __slots__ = ("_src", "_value", "_done", "_shape", "_index")
+
+    def __init__(self, src, shape, index):
+        self._src, self._shape, self._index = src, shape, index
+        self._done = not callable(src)
+        self._value = None if callable(src) else src
+
+    @property
+    def is_callable(self) -> bool:
+        """True when the depth is computed on first use."""
+        return callable(self._src)
+
+    def get(self) -> DepthMap | None:
+        """The depth (computed once); raises :class:`DataError` when its shape is not the image's."""
+        if not self._done:
+            self._value = self._src()
+            self._done = True
+        d = self._value
+        if d is not None and d.shape != self._shape:
+            raise DataError(f"frame {self._index}: depth shape {d.shape} does not match the image {self._shape}")
+        return d
+
+
+def resolve_depth(depth) -> DepthMap | None:
+    """The value of a :class:`LazyDepth` (computed now), or ``depth`` itself."""
+    return depth.get() if isinstance(depth, LazyDepth) else depth
+
+
+@runtime_checkable
+class FrontEnd(Protocol):
+    """A monocular front end: frames in, poses and a map out.
+
+    Attributes
+    ----------
+    camera : the :class:`PinholeCamera` of the frames.
+    lazy_depth : True when ``process`` accepts a callable depth and calls it only
+        where the depth is consumed; False when it must be given the value.
+    """
+
+    camera: PinholeCamera
+    lazy_depth: bool
+
+    def process(self, frame: Frame, depth: DepthInput) -> FrameResult:
+        """Track one frame (in order); never raises on a hard frame, only on malformed input."""
+        ...
+
+    def process_dropped(self, index: int, timestamp: float) -> FrameResult:
+        """A frame that could not be read: a predicted pose, status DROPPED."""
+        ...
+
+    def keyframe_poses(self) -> dict[int, np.ndarray]:
+        """Frame index -> (4, 4) ``T_w_c`` of every keyframe of the run."""
+        ...
+
+    def map_points(self) -> np.ndarray:
+        """(N, 3) map points (world) of the run."""
+        ...
+
+    def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True) -> BAProblem | None:
+        """The local bundle-adjustment window of the current map, or None (no BA)."""
+        ...
+
+    def apply_ba(self, problem: BAProblem, result: BAResult, snapshot_next_pid: int | None = None) -> None:
+        """Write a bundle-adjustment result back into the map."""
+        ...
+
+
+def make_frontend(name: str, camera: PinholeCamera, options=None, *, seed: int = 0) -> FrontEnd:
+    """The front end named by ``run.frontend``.
+
+    Parameters
+    ----------
+    name : "semidirect" (:class:`~dsnvo.frontend.vo.SemiDirectVO`) or "classical"
+        (:class:`~dsnvo.frontend.classical.ClassicalVO`).
+    camera : the camera of the sequence.
+    options : the ``frontend`` section (:class:`~dsnvo.frontend.options.FrontendOptions`)
+        for "semidirect"; the baseline has its own defaults and ignores it.
+    seed : the run seed (``run.seed``): the only seed of the front end's random choices.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name.
+    """
+    if name == "semidirect":
+        from .vo import SemiDirectVO
+
+        return SemiDirectVO(camera, options, seed=seed)
+    if name == "classical":
+        from .classical import ClassicalVO
+
+        return ClassicalVO(camera, seed=seed)
+    raise ConfigError(f"config key 'run.frontend': {name!r} is not one of {', '.join(FRONTENDS)}")

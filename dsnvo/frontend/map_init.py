@@ -1,0 +1,128 @@
+"""(Re)initialisation: a new map from the depth or from a two-view initialisation.
+
+* From depth (CNN-SVO, Loo et al. 2019): the frame's corners with a valid
+  predicted depth become map points at once, so the map is metric
+  (:meth:`MapInitialiser.from_depth`).
+* Without depth (SVO two-view initialisation, :class:`~.initializer.TwoViewInitializer`):
+  corners tracked by KLT until their disparity suffices, an essential matrix,
+  triangulation (:meth:`MapInitialiser.two_view_map`). A re-initialised map is
+  scaled so its baseline equals the motion coasted (or, in the monocular
+  standby, measured) meanwhile, keeping the scale of the run.
+
+Which of these runs, and when, is the state machine's business
+(:mod:`dsnvo.frontend.state`, :class:`dsnvo.frontend.vo.SemiDirectVO`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.lie import inverse_matrix, transform_points
+from dsnvo.core.types import DepthMap
+
+from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth
+from .map import Keyframe, Map
+from .mapping import Mapper, scene_depth
+from .tracking import LastFrame, Tracker
+
+if TYPE_CHECKING:
+    from .options import FrontendOptions
+
+
+class MapInitialiser:
+    """Builds new maps; holds the pending two-view attempt.
+
+    Parameters
+    ----------
+    camera : the pinhole camera.
+    options : the front end's options.
+    mapper : the :class:`Mapper` that adds the new map's points and seeds.
+    tracker : the :class:`Tracker` whose pose optimisation places the second view.
+    seed : RANSAC seed of the two-view initialisation (the caller's run seed).
+
+    Attributes
+    ----------
+    two_view : the :class:`TwoViewInitializer` (``two_view.started``: an attempt is pending).
+    anchor : (4, 4) world pose given to the first frame of the pending attempt.
+    step : map units per frame to give a re-initialised monocular map (0: the first map, unscaled).
+    standby : the pending attempt runs alongside weak tracking (monocular standby).
+    """
+
+    def __init__(self, camera: PinholeCamera, options: "FrontendOptions", mapper: Mapper, tracker: Tracker,
+                 seed: int = 0):
+        self.camera = camera
+        self.o = options
+        self.mapper = mapper
+        self.tracker = tracker
+        self.two_view = TwoViewInitializer(camera, options, seed=seed)
+        self.anchor = np.eye(4)
+        self.step = 0.0
+        self.standby = False
+        self._pyr0: list | None = None
+
+    def start(self, index: int, pyr) -> bool:
+        """Start a two-view attempt at this frame; False when it has too few corners."""
+        ok = self.two_view.add_first(index, pyr[0])
+        if ok:
+            self._pyr0 = pyr
+        return ok
+
+    def from_depth(self, map_: Map, index: int, T_w_c, pyr, depth: DepthMap | None) -> LastFrame | None:
+        """Metric map at this frame from the depth, written into the empty ``map_``.
+
+        Returns
+        -------
+        The new map's first frame as the tracking reference, or None (no depth, too few
+        corners with a valid depth).
+        """
+        o = self.o
+        if depth is None:
+            return None
+        uv, d, s = init_from_depth(pyr, depth, self.camera, o)
+        if len(uv) < o.quality_min_good:
+            return None
+        d_med, d_min = float(np.median(d)), float(np.min(d))
+        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        map_.add_keyframe(kf)
+        pids = self.mapper.add_depth_points(map_, kf, pyr, depth, None)
+        uv = np.array([map_.points[p].obs[kf.id][0] for p in pids]).reshape(-1, 2)
+        self.mapper.add_seeds(map_, kf, pyr, depth, uv)
+        return LastFrame(index, T_w_c.copy(), pyr, uv, np.array(pids, np.int64))
+
+    def two_view_map(self, map_: Map, res: TwoViewResult, index: int, pyr, T_w0, baseline) -> tuple[LastFrame, int]:
+        """Build a map in the empty ``map_`` from a two-view result anchored at ``T_w0`` (4, 4).
+
+        ``baseline`` (or None) rescales it so the distance between its two keyframes is that many
+        map units. Returns the second frame as the tracking reference and the pose
+        optimisation's inlier count there; the attempt is over.
+        """
+        T_1_0 = res.T_1_0.copy()
+        pts0 = res.points0.copy()
+        if baseline is not None and baseline > 0:
+            s = baseline / max(float(np.linalg.norm(T_1_0[:3, 3])), 1e-9)
+            T_1_0[:3, 3] *= s
+            pts0 *= s
+        T_w1 = T_w0 @ inverse_matrix(T_1_0)
+        kf0 = Keyframe(self.two_view.first_index, T_w0.copy(), self._pyr0, None, set(),
+                       float(np.median(pts0[:, 2])), float(np.min(pts0[:, 2])))
+        map_.add_keyframe(kf0)
+        pids = []
+        for pw, u0 in zip(transform_points(T_w0, pts0), res.uv0):
+            pt = map_.new_point(pw)
+            map_.add_observation(pt.id, kf0.id, u0, 0)
+            pids.append(pt.id)
+        pids = np.array(pids, np.int64)
+        pr = self.tracker.optimise_pose(T_w1, map_.positions(pids), res.uv1, np.zeros(len(pids), np.int64))
+        d_med, d_min = scene_depth(map_, T_w1, pids)
+        kf1 = Keyframe(index, T_w1.copy(), pyr, None, set(), d_med, d_min)
+        map_.add_keyframe(kf1)
+        for p, u1 in zip(pids, res.uv1):
+            map_.add_observation(int(p), kf1.id, u1, 0)
+        self.mapper.add_seeds(map_, kf0, self._pyr0, None, res.uv0, pids)
+        self.mapper.add_seeds(map_, kf1, pyr, None, res.uv1, pids)
+        self._pyr0 = None
+        self.two_view.reset()
+        return LastFrame(index, T_w1.copy(), pyr, res.uv1, pids), int(pr.inliers.sum())

@@ -1,0 +1,202 @@
+"""Mapping: keyframe selection, seeds, depth-filter updates and new map points (Forster et al. 2014, sec. V).
+
+SVO's mapping thread, run in line after each tracked frame: a frame far from
+every nearby keyframe (relative to the scene depth) or with few features
+becomes a keyframe; its new corners start depth-filter seeds, from the
+predicted depth (CNN-SVO, Loo et al. 2019) or SVO's default prior; every
+frame updates the seeds of the active keyframes, and converged seeds become
+map points (:meth:`Mapper.absorb`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
+from dsnvo.core.lie import inverse_matrix, transform_points
+from dsnvo.core.types import DepthMap, TrackStatus
+
+from .depth_filter import DepthFilter, prior_sigma_from_range
+from .features import detect_corners
+from .initializer import sample_depth
+from .map import DepthPrior, Keyframe, Map
+
+if TYPE_CHECKING:  # mapping reads the feature, seed and keyframe fields
+    from .options import FrontendOptions
+
+
+@dataclass
+class KeyframeOptions:
+    """Keyframe selection and the active window (SVO ``needNewKf``).
+
+    kf_min_dist : a new keyframe is taken when the camera is farther than this
+        fraction of the mean scene depth from every nearby keyframe (SVO
+        ``kfselect_mindist``).
+    kf_min_tracked : ... or when fewer features than this are tracked.
+    kf_window : active keyframes kept in the map (older ones and their points
+        are retired), so the cost per frame stays flat on long runs.
+    """
+
+    kf_min_dist: float = 0.12
+    kf_min_tracked: int = 50
+    kf_window: int = 10
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if self.kf_window < 1:
+            raise ConfigError("frontend.kf_window must be >= 1")
+        if self.kf_window < 3:
+            raise ConfigError("frontend.kf_window must be >= 3")
+
+
+def scene_depth(map_: Map, T_w_c: np.ndarray, pid) -> tuple[float, float]:
+    """(median, minimum) z-depth of the points ``pid`` seen from ``T_w_c`` (the last keyframe's without points)."""
+    if len(pid) == 0:
+        kf = map_.last_keyframe
+        return (kf.depth_median, kf.depth_min) if kf else (1.0, 0.5)
+    z = transform_points(inverse_matrix(T_w_c), map_.positions(pid))[:, 2]
+    z = z[z > 0]
+    if len(z) == 0:
+        return 1.0, 0.5
+    return float(np.median(z)), float(np.min(z))
+
+
+class Mapper:
+    """Keyframes, seeds and new points of the current map; owns the depth filter.
+
+    Parameters
+    ----------
+    camera : the pinhole camera.
+    options : the front end's options (feature, seed and keyframe fields).
+    """
+
+    def __init__(self, camera: PinholeCamera, options: "FrontendOptions"):
+        self.camera = camera
+        self.o = options
+        self.df = DepthFilter(camera, options)
+
+    def need_keyframe(self, map_: Map, last_index: int | None, T_w_cur, pid, n_inl: int) -> bool:
+        """SVO ``needNewKf``: far (relative to the scene depth) from every nearby keyframe, or few features.
+
+        ``last_index`` is the index of the last tracked frame (None without one).
+        """
+        o = self.o
+        kf_last = map_.last_keyframe
+        if kf_last is None:
+            return True
+        if n_inl < o.kf_min_tracked and last_index is not None and last_index != kf_last.id:
+            return True
+        d_med, _ = scene_depth(map_, T_w_cur, pid)
+        T_cur_w = inverse_matrix(T_w_cur)
+        for kf in map_.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes):
+            rel = np.abs(transform_points(T_cur_w, kf.centre[None])[0]) / max(d_med, 1e-6)
+            if rel[0] < o.kf_min_dist and rel[1] < o.kf_min_dist * 0.8 and rel[2] < o.kf_min_dist * 1.3:
+                return False
+        return True
+
+    def update_seeds(self, map_: Map, pyr, T_w_c, status: TrackStatus | None) -> None:
+        """A frame that is not a keyframe updates the seeds of the active keyframes."""
+        self.absorb(map_, self.df.update(pyr, T_w_c, map_.keyframes, rel=self._seed_rel(status)))
+
+    def add_keyframe(self, map_: Map, index, T_w_c, pyr, depth: DepthMap | None, pid, uv, lev,
+                     direct: bool = False, status: TrackStatus = TrackStatus.GOOD) -> Keyframe:
+        """New keyframe: observations of the tracked points, seeds (or, ``direct``, points) at new
+        corners, backward filtering of the new seeds from the previous keyframes."""
+        o = self.o
+        direct = direct and depth is not None
+        d_med, d_min = scene_depth(map_, T_w_c, pid)
+        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        # the previous frames' seeds see this frame too
+        self.absorb(map_, self.df.update(pyr, T_w_c, map_.keyframes, rel=self._seed_rel(status)))
+        map_.add_keyframe(kf)
+        self.df.remove_old(kf.seq)
+        for p, u, l in zip(pid, uv, lev):
+            map_.add_observation(int(p), kf.id, u, int(l))
+        if direct:
+            self.add_depth_points(map_, kf, pyr, depth, uv)
+        else:
+            self.add_seeds(map_, kf, pyr, depth, uv, pid)
+        # backward filtering: update the new seeds from the previous keyframes
+        prev = [k for k in map_.keyframes.values() if k.id != kf.id and k.pyr is not None]
+        for k in prev[-o.n_backward_keyframes:][::-1] if o.n_backward_keyframes > 0 else []:
+            self.absorb(map_, self.df.update(k.pyr, k.T_w_c, map_.keyframes, only_kf=kf.id))
+        return kf
+
+    def _seed_rel(self, status) -> float:
+        """Extra relative convergence threshold while tracking is weak (0 = none, the default)."""
+        if status is not None and status != TrackStatus.GOOD:
+            return self.o.weak_seed_convergence_rel
+        return 0.0
+
+    def _depth_sigma(self, d, s):
+        o = self.o
+        if s is not None and o.seed_rule == "provider":
+            return np.where(np.isfinite(s) & (s > 0), s, prior_sigma_from_range(d, o))
+        return prior_sigma_from_range(d, o)
+
+    def add_depth_points(self, map_: Map, kf: Keyframe, pyr, depth: DepthMap, occupied_uv) -> list[int]:
+        """Corners of free cells with valid depth become map points of ``kf`` at once; returns their ids."""
+        o = self.o
+        uv, _ = detect_corners(pyr, o, occupied=occupied_uv)
+        if len(uv) == 0:
+            return []
+        d, s = sample_depth(depth, uv, o.depth_sample_radius)
+        ok = np.isfinite(d) & (d > 0)
+        uv, d = uv[ok], d[ok]
+        s = None if s is None else s[ok]
+        pts_w = transform_points(kf.T_w_c, self.camera.backproject(uv, d))
+        pids = []
+        for pw, u, dd, ss in zip(pts_w, uv, d, self._depth_sigma(d, s)):
+            pt = map_.new_point(pw, DepthPrior(kf.id, float(dd), float(ss)))
+            map_.add_observation(pt.id, kf.id, u, 0)
+            pids.append(pt.id)
+        return pids
+
+    def add_seeds(self, map_: Map, kf: Keyframe, pyr, depth: DepthMap | None, occupied_uv, occupied_pid=None) -> None:
+        """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,
+        optionally narrowed to the depth of the nearest tracked features (``none_seed_neighbours``)."""
+        o = self.o
+        uv_new, _ = detect_corners(pyr, o, occupied=occupied_uv)
+        if len(uv_new) == 0:
+            return
+        if depth is not None:
+            d, s = sample_depth(depth, uv_new, o.depth_sample_radius)
+            if not o.seeds_without_depth:
+                ok = np.isfinite(d)
+                uv_new, d, s = uv_new[ok], d[ok], (None if s is None else s[ok])
+            self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, o.seed_rule)
+            return
+        d = None
+        k = o.none_seed_neighbours
+        if k > 0 and occupied_pid is not None and len(occupied_pid) >= k:
+            keep = np.array([int(p) in map_.points for p in occupied_pid], bool)
+            if keep.sum() >= k:
+                z_occ = transform_points(inverse_matrix(kf.T_w_c), map_.positions(np.asarray(occupied_pid)[keep]))[:, 2]
+                uv_occ = np.asarray(occupied_uv)[keep]
+                dist = np.linalg.norm(uv_new[:, None, :] - uv_occ[None], axis=2)
+                nn = np.argsort(dist, axis=1)[:, :k]
+                d = np.median(z_occ[nn], axis=1)
+                near = np.take_along_axis(dist, nn, axis=1).max(axis=1) < 3 * o.grid_size
+                d = np.where(near & (d > 0), d, np.nan)
+        if d is None:
+            self.df.add_seeds(kf.id, kf.seq, uv_new, None, None, kf.depth_median, kf.depth_min, "none")
+        else:
+            self.df.add_seeds(kf.id, kf.seq, uv_new, d, None, kf.depth_median, kf.depth_min, "cnn",
+                              divisor=o.none_seed_divisor, is_prediction=False)
+
+    def absorb(self, map_: Map, conv) -> None:
+        """Converged seeds become map points observed by their keyframe."""
+        for kid, u, p_ref, pd, ps in zip(conv.kf_id, conv.uv, conv.p_ref, conv.prior_depth, conv.prior_sigma):
+            kf = map_.keyframes.get(int(kid))
+            if kf is None:
+                continue
+            prior = DepthPrior(kf.id, float(pd), float(ps)) if np.isfinite(pd) and np.isfinite(ps) else None
+            pt = map_.new_point(transform_points(kf.T_w_c, p_ref[None])[0], prior)
+            map_.add_observation(pt.id, kf.id, u, 0)
