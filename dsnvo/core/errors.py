@@ -43,7 +43,9 @@ class EvalError(DsnvoError):
 
 
 class TrackingError(DsnvoError):
-    """Front-end failure that cannot be recovered inside the front end."""
+    """The front end cannot proceed: its state machine got an event with no transition
+    from the current state (:func:`dsnvo.frontend.state.next_state`). A hard frame is never
+    this error: it is a LOST / NEW_MAP status."""
 
     exit_code = 6
 

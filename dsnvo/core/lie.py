@@ -117,6 +117,7 @@ class SE3:
     # construction -------------------------------------------------------
     @classmethod
     def identity(cls) -> "SE3":
+        """The identity transform."""
         return cls()
 
     @classmethod
@@ -148,6 +149,7 @@ class SE3:
         return M
 
     def matrix3x4(self) -> np.ndarray:
+        """3x4 matrix ``[R | t]``."""
         return self.matrix()[:3]
 
     def log(self) -> np.ndarray:
@@ -167,6 +169,7 @@ class SE3:
     __mul__ = __matmul__
 
     def inverse(self) -> "SE3":
+        """The inverse transform ``(R^T, -R^T t)``."""
         Rt = self.R.T
         return SE3(Rt, -Rt @ self.t)
 
@@ -189,12 +192,14 @@ class SE3:
         return float(np.linalg.norm(so3_log(self.R)))
 
     def copy(self) -> "SE3":
+        """A copy with its own arrays."""
         return SE3(self.R.copy(), self.t.copy())
 
     def __repr__(self) -> str:
         return f"SE3(t={np.round(self.t, 4).tolist()}, angle={np.degrees(self.rotation_angle()):.3f} deg)"
 
     def allclose(self, other: "SE3", atol: float = 1e-9) -> bool:
+        """True when rotation and translation agree within ``atol``."""
         return bool(np.allclose(self.R, other.R, atol=atol) and np.allclose(self.t, other.t, atol=atol))
 
 
@@ -255,10 +260,12 @@ class Sim3:
 
     @classmethod
     def identity(cls) -> "Sim3":
+        """The identity similarity."""
         return cls()
 
     @classmethod
     def from_se3(cls, T: SE3, s: float = 1.0) -> "Sim3":
+        """The similarity of a rigid transform with scale ``s``."""
         return cls(T.R, T.t, s)
 
     @classmethod
@@ -285,18 +292,21 @@ class Sim3:
         return cls(R, W @ rho, np.exp(sigma))
 
     def log(self) -> np.ndarray:
+        """Tangent vector ``(rho, phi, sigma)`` with ``Sim3.exp(log) == self``."""
         phi = so3_log(self.R)
         sigma = np.log(self.s)
         rho = np.linalg.solve(_sim3_W(phi, sigma), self.t)
         return np.concatenate([rho, phi, [sigma]])
 
     def matrix(self) -> np.ndarray:
+        """4x4 homogeneous matrix with ``s R`` as its 3x3 block."""
         M = np.eye(4)
         M[:3, :3] = self.s * self.R
         M[:3, 3] = self.t
         return M
 
     def matrix3x4(self) -> np.ndarray:
+        """3x4 matrix ``[s R | t]``."""
         return self.matrix()[:3]
 
     def __matmul__(self, other):
@@ -309,10 +319,12 @@ class Sim3:
     __mul__ = __matmul__
 
     def inverse(self) -> "Sim3":
+        """The inverse similarity."""
         Rt = self.R.T
         return Sim3(Rt, -(Rt @ self.t) / self.s, 1.0 / self.s)
 
     def act(self, points: np.ndarray) -> np.ndarray:
+        """Transform points of shape (3,) or (N, 3): ``s R p + t``."""
         p = np.asarray(points, dtype=float)
         return self.s * (p @ self.R.T) + self.t
 

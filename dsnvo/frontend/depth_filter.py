@@ -284,6 +284,7 @@ class DepthFilter:
         self.clear()
 
     def clear(self) -> None:
+        """Drop every seed (a new map starts)."""
         self.kf_id = np.zeros(0, np.int64)
         self.kf_seq = np.zeros(0, np.int64)
         self.uv = np.zeros((0, 2))
@@ -363,6 +364,7 @@ class DepthFilter:
         self._keep(current_kf_seq - self.kf_seq <= self.o.seed_max_kf_age)
 
     def remove_keyframe(self, kf_id: int) -> None:
+        """Drop the seeds of keyframe ``kf_id``."""
         self._keep(self.kf_id != kf_id)
 
     def update(self, pyr: list[np.ndarray], T_w_c: np.ndarray, keyframes: dict, only_kf: int | None = None,

@@ -123,6 +123,7 @@ class TwoViewInitializer:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the pending attempt (no first frame)."""
         self.first_index: int | None = None
         self.uv0 = np.zeros((0, 2))
         self.uv_cur = np.zeros((0, 2))
@@ -131,6 +132,7 @@ class TwoViewInitializer:
 
     @property
     def started(self) -> bool:
+        """True while an attempt is pending (a first frame was accepted)."""
         return self.first_index is not None
 
     def add_first(self, index: int, image: np.ndarray) -> bool:

@@ -66,6 +66,7 @@ class Keyframe:
 
     @property
     def centre(self) -> np.ndarray:
+        """(3,) camera centre in the world frame."""
         return self.T_w_c[:3, 3]
 
 
@@ -83,6 +84,7 @@ class Map:
 
     # keyframes ----------------------------------------------------------------
     def add_keyframe(self, kf: Keyframe) -> None:
+        """Add an active keyframe (numbered in ``seq`` order); the oldest ones beyond the window retire."""
         kf.seq = self._kf_seq
         self._kf_seq += 1
         self.keyframes[kf.id] = kf
@@ -103,9 +105,11 @@ class Map:
 
     @property
     def last_keyframe(self) -> Keyframe | None:
+        """The newest active keyframe, or None."""
         return next(reversed(self.keyframes.values())) if self.keyframes else None
 
     def nearest_keyframes(self, centre: np.ndarray, n: int) -> list[Keyframe]:
+        """The ``n`` active keyframes whose centres are closest to ``centre`` (3,), nearest first."""
         kfs = list(self.keyframes.values())
         d = [float(np.linalg.norm(k.centre - centre)) for k in kfs]
         order = np.argsort(d, kind="stable")
@@ -113,12 +117,14 @@ class Map:
 
     # points -------------------------------------------------------------------
     def new_point(self, pos: np.ndarray, prior: DepthPrior | None = None) -> MapPoint:
+        """A new active point at world position ``pos`` (3,) with an optional depth prior."""
         p = MapPoint(self._next_pid, pos, prior)
         self._next_pid += 1
         self.points[p.id] = p
         return p
 
     def add_observation(self, pid: int, kf_id: int, uv: np.ndarray, level: int = 0) -> None:
+        """Record that keyframe ``kf_id`` observes point ``pid`` at level-0 pixel ``uv`` (2,) measured at ``level``."""
         p = self.points.get(pid)
         kf = self.keyframes.get(kf_id)
         if p is None or kf is None:
@@ -127,6 +133,7 @@ class Map:
         kf.point_ids.add(pid)
 
     def remove_observation(self, pid: int, kf_id: int) -> None:
+        """Forget one observation; a point no active keyframe observes any more is removed."""
         p = self.points.get(pid)
         if p is None:
             return
@@ -138,6 +145,7 @@ class Map:
             self.remove_point(pid)
 
     def remove_point(self, pid: int) -> None:
+        """Remove an active point and its keyframes' references to it."""
         p = self.points.pop(pid, None)
         if p is None:
             return
@@ -158,6 +166,7 @@ class Map:
         return np.array(pts) if pts else np.zeros((0, 3))
 
     def all_keyframe_poses(self) -> dict[int, np.ndarray]:
+        """Keyframe id -> (4, 4) ``T_w_c`` of every keyframe of this map, active and retired."""
         out = {k: v.copy() for k, v in self.retired_kfs.items()}
         out.update({k: kf.T_w_c.copy() for k, kf in self.keyframes.items()})
         return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
-from dsnvo.core.lie import SE3
+from dsnvo.core.lie import SE3, transform_points
 
 from ._kernels import pose_normal_equations
 
@@ -68,6 +68,8 @@ class PoseOptions:
 
 @dataclass
 class PoseResult:
+    """Outcome of :func:`optimize_pose`."""
+
     T_c_w: np.ndarray  #: (4, 4) world-to-camera
     inliers: np.ndarray  #: (N,) bool
     rms_px: float  #: RMS level-normalised error of the inliers (px)
@@ -127,7 +129,7 @@ def optimize_pose(
         T = SE3.exp(delta).matrix() @ T
         if float(np.linalg.norm(delta)) < 1e-9:
             break
-    pc = points_w @ T[:3, :3].T + T[:3, 3]
+    pc = transform_points(T, points_w)
     front = pc[:, 2] > 1e-6
     pcs = np.where(front[:, None], pc, np.array([0.0, 0.0, 1.0]))
     err = np.linalg.norm((uv - camera.project(pcs)) * s[:, None], axis=1)

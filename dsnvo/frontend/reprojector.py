@@ -60,6 +60,8 @@ class ReprojectOptions:
 
 @dataclass
 class Matches:
+    """Map points matched in the current frame by :func:`reproject_and_match`."""
+
     pid: np.ndarray  #: (K,) point ids
     uv: np.ndarray  #: (K, 2) level-0 pixels in the current frame
     level: np.ndarray  #: (K,) pyramid level the match was made at

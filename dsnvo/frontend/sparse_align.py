@@ -72,6 +72,8 @@ class AlignOptions:
 
 @dataclass
 class AlignResult:
+    """Outcome of :func:`sparse_align`."""
+
     T_cur_ref: np.ndarray  #: (4, 4)
     gain: float
     bias: float
