@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from dsnvo.core import config as cfgmod
@@ -79,3 +80,17 @@ def test_make_frontend_and_the_protocol():
     assert isinstance(base, ClassicalVO) and isinstance(base, FrontEnd) and not base.lazy_depth
     with pytest.raises(ConfigError, match="run.frontend"):
         make_frontend("orb", cam)
+
+
+def test_the_callers_seed_reaches_the_two_view_initialisation(street):
+    """Without depth the seed orders RANSAC's correspondences: another seed gives another
+    trajectory, the same seed the same bytes (issue 14 item 3, at the front end)."""
+    from dsnvo.core.types import Frame
+
+    def poses(seed):
+        vo = SemiDirectVO(street.camera, FrontendOptions(grid_size=20), seed=seed)
+        return np.stack([vo.process(Frame(i, 0.1 * i, street.images[i]), None).T_w_c for i in range(30)])
+
+    a, b, c = poses(0), poses(0), poses(5)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
