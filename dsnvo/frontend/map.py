@@ -18,38 +18,6 @@ import numpy as np
 from dsnvo.core.types import DepthMap
 
 
-def inv_T(T: np.ndarray) -> np.ndarray:
-    """Inverse of a 4x4 rigid transform."""
-    Ti = np.eye(4)
-    R = T[:3, :3]
-    Ti[:3, :3] = R.T
-    Ti[:3, 3] = -R.T @ T[:3, 3]
-    return Ti
-
-
-def rigid(T: np.ndarray) -> np.ndarray:
-    """Nearest rigid transform (rotation block re-orthonormalised by SVD).
-
-    Poses are composed frame after frame (constant-velocity prediction,
-    alignment increments); without this, round-off in the rotation block is
-    amplified by every composition with an inverse that assumes R^T R = I.
-    """
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    out = np.eye(4)
-    out[:3, :3] = R
-    out[:3, 3] = T[:3, 3]
-    return out
-
-
-def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to points (N, 3)."""
-    return p @ T[:3, :3].T + T[:3, 3]
-
-
 @dataclass
 class DepthPrior:
     """Predicted z-depth of a point in its first keyframe (metres, one-sigma metres)."""
@@ -98,6 +66,7 @@ class Keyframe:
 
     @property
     def centre(self) -> np.ndarray:
+        """(3,) camera centre in the world frame."""
         return self.T_w_c[:3, 3]
 
 
@@ -115,6 +84,7 @@ class Map:
 
     # keyframes ----------------------------------------------------------------
     def add_keyframe(self, kf: Keyframe) -> None:
+        """Add an active keyframe (numbered in ``seq`` order); the oldest ones beyond the window retire."""
         kf.seq = self._kf_seq
         self._kf_seq += 1
         self.keyframes[kf.id] = kf
@@ -135,9 +105,11 @@ class Map:
 
     @property
     def last_keyframe(self) -> Keyframe | None:
+        """The newest active keyframe, or None."""
         return next(reversed(self.keyframes.values())) if self.keyframes else None
 
     def nearest_keyframes(self, centre: np.ndarray, n: int) -> list[Keyframe]:
+        """The ``n`` active keyframes whose centres are closest to ``centre`` (3,), nearest first."""
         kfs = list(self.keyframes.values())
         d = [float(np.linalg.norm(k.centre - centre)) for k in kfs]
         order = np.argsort(d, kind="stable")
@@ -145,12 +117,14 @@ class Map:
 
     # points -------------------------------------------------------------------
     def new_point(self, pos: np.ndarray, prior: DepthPrior | None = None) -> MapPoint:
+        """A new active point at world position ``pos`` (3,) with an optional depth prior."""
         p = MapPoint(self._next_pid, pos, prior)
         self._next_pid += 1
         self.points[p.id] = p
         return p
 
     def add_observation(self, pid: int, kf_id: int, uv: np.ndarray, level: int = 0) -> None:
+        """Record that keyframe ``kf_id`` observes point ``pid`` at level-0 pixel ``uv`` (2,) measured at ``level``."""
         p = self.points.get(pid)
         kf = self.keyframes.get(kf_id)
         if p is None or kf is None:
@@ -159,6 +133,7 @@ class Map:
         kf.point_ids.add(pid)
 
     def remove_observation(self, pid: int, kf_id: int) -> None:
+        """Forget one observation; a point no active keyframe observes any more is removed."""
         p = self.points.get(pid)
         if p is None:
             return
@@ -170,6 +145,7 @@ class Map:
             self.remove_point(pid)
 
     def remove_point(self, pid: int) -> None:
+        """Remove an active point and its keyframes' references to it."""
         p = self.points.pop(pid, None)
         if p is None:
             return
@@ -190,6 +166,7 @@ class Map:
         return np.array(pts) if pts else np.zeros((0, 3))
 
     def all_keyframe_poses(self) -> dict[int, np.ndarray]:
+        """Keyframe id -> (4, 4) ``T_w_c`` of every keyframe of this map, active and retired."""
         out = {k: v.copy() for k, v in self.retired_kfs.items()}
         out.update({k: kf.T_w_c.copy() for k, kf in self.keyframes.items()})
         return out

@@ -106,19 +106,6 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
     return _MemoDepth(provider, item, camera, cfg.depth.check_units)
 
 
-def _make_frontend(cfg: PipelineConfig, camera):
-    """The front end named by ``run.frontend``."""
-    from dsnvo.frontend.vo import SemiDirectVO
-
-    if cfg.run.frontend == "classical":
-        from dsnvo.frontend.classical import ClassicalVO
-
-        return ClassicalVO(camera)
-    if cfg.run.frontend == "semidirect":
-        return SemiDirectVO(camera, cfg.frontend)
-    raise ConfigError(f"config key 'run.frontend': {cfg.run.frontend!r} is not one of semidirect, classical")
-
-
 def _open_data(cfg: PipelineConfig, seq: str):
     """Open ``seq``; the reader's warnings are printed and returned as notes."""
     with warnings.catch_warnings(record=True) as caught:
@@ -176,15 +163,13 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     """
     from dsnvo.data.kitti import DroppedFrame
     from dsnvo.depth.providers import trained_overlap
-    from dsnvo.frontend.vo import SemiDirectVO
+    from dsnvo.frontend import make_frontend
 
     set_threads(cfg.run.threads)
     import cv2
 
     cv2.setRNGSeed(int(cfg.run.seed))
     np.random.seed(cfg.run.seed % 2**32)
-    # the run seed reaches the two-view initialisation's RANSAC (it reseeds OpenCV per attempt)
-    cfg = dataclasses.replace(cfg, frontend=dataclasses.replace(cfg.frontend, rng_seed=int(cfg.run.seed)))
 
     ds, data_notes = _open_data(cfg, seq)
     start, stop = parse_frames(frames, ds.num_frames)
@@ -214,11 +199,13 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
 
     if state is None:
-        state = _RunState(next_index=start, rows_written=0, vo=_make_frontend(cfg, camera), n_keyframes=0,
+        # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
+        vo = make_frontend(cfg.run.frontend, camera, cfg.frontend, seed=int(cfg.run.seed))
+        state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
     # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
-    lazy_ok = isinstance(vo, SemiDirectVO)
+    lazy_ok = vo.lazy_depth
     writers = RunWriters(run_dir, truncate_to=state.rows_written)
     from dsnvo import viz
 
