@@ -229,15 +229,36 @@ def test_shipped_default_checkpoint_is_the_dsn_default(synth_frames):
     assert d.shape == frames[0].shape and np.all(np.isfinite(d)) and np.all(d > 0)
 
 
+def test_shipped_dsn_depth_quality_on_real_kitti_lidar(data_root):
+    """The shipped DSN against annotated LiDAR (the 3 KITTI-Depth samples), through the library
+    behind ``dsnvo depth-eval --dataset kitti-depth --depth dsn`` (Garg crop, 0-80 m).
+    Measured at de806b1: AbsRel 0.1828, delta1 0.6540, RMSE 7.525 m, coverage 1.0 over 264220 px.
+    Bounds: measured + 0.015 AbsRel, - 0.03 delta1, + 0.75 m RMSE (about 10 % of each; the
+    ONNX and torch engines differ by < 1e-4 m, so only a changed network or preprocessing moves these)."""
+    from dsnvo.depth.evaluate import evaluate_provider, kitti_depth_items
+
+    root = data_root / "kitti_depth_samples"
+    if not (root / "test_annotations.json").exists():
+        pytest.skip(f"KITTI depth samples (real LiDAR) not found under {root} (set DSNVO_SHARED_DATA)")
+    if not DEFAULT_CHECKPOINT.exists():
+        pytest.fail(f"shipped checkpoint missing: {DEFAULT_CHECKPOINT}")
+    cam = next(iter(kitti_depth_items(root)))[1]
+    m = evaluate_provider(make_provider("dsn", camera=cam, threads=1), kitti_depth_items(root), cap=80.0, crop="garg")
+    assert m["frames"] == 3 and m["coverage"] == pytest.approx(1.0)
+    assert m["abs_rel"] <= 0.1828 + 0.015, m
+    assert m["d1"] >= 0.6540 - 0.03, m
+    assert m["rmse"] <= 7.525 + 0.75, m
+
+
 # --------------------------------------------------------------------------- real KITTI 06
 def test_every_provider_on_real_kitti06(kitti06, tiny_ckpt, tmp_path):
     frames, cam = kitti06
     fr = frames[0]
     stereo = make_provider("stereo", camera=cam).predict(fr, cam)
     v = stereo.valid()
-    assert v.mean() > 0.5
+    assert v.mean() >= 0.602 - 0.05  # measured 0.602 of the pixels at de806b1; bound -0.05
     med = float(np.median(stereo.depth[v]))
-    assert 5.0 < med < 40.0  # a street seen from a car roof
+    assert abs(med - 12.82) <= 1.0, med  # measured median 12.82 m at de806b1; bound +-1 m
     check_depth_units(stereo.depth, "stereo")
     # folder: the stereo map written as a 16-bit PNG and read back
     cv2.imwrite(str(tmp_path / "000000.png"), np.rint(np.clip(stereo.depth, 0, 255) * 256).astype(np.uint16))
@@ -249,6 +270,8 @@ def test_every_provider_on_real_kitti06(kitti06, tiny_ckpt, tmp_path):
     if DEFAULT_CHECKPOINT.exists():
         d = make_provider("dsn", camera=cam).predict(fr, cam)
         assert d.shape == fr.shape and np.isfinite(d.depth).all()
+        # measured median 17.07 m over all pixels at de806b1; bound +-1.5 m
+        assert abs(float(np.median(d.depth)) - 17.07) <= 1.5
     assert make_provider("none").predict(fr, cam) is None
     with pytest.raises(DepthError, match="no ground-truth depth"):
         make_provider("gt").predict(fr, cam)

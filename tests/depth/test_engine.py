@@ -37,10 +37,13 @@ def test_onnx_provider_equals_torch_on_the_shipped_checkpoint_real_frame(cache, 
         pa, pb = pt.predict(fr, cam), ox.predict(fr, cam)
         a, b = pa.depth, pb.depth
         assert a.shape == b.shape == fr.shape
+        # measured at de806b1: max |torch - onnx| 4.0e-5 / 5.7e-5 m (depth), 2.9e-5 / 3.4e-5 m (sigma)
+        # on frames 0 / 1; the engine's stated contract is 1e-3 m, asserted here; the measured
+        # value gives 17x headroom for other CPUs' fp32 kernels
         assert float(np.abs(a - b).max()) <= 1e-3
         if pt.has_sigma:  # the uncertainty head goes through the engine too
             assert float(np.abs(pa.sigma - pb.sigma).max()) <= 1e-3
-        assert 3.0 < float(np.median(a)) < 60.0
+        assert abs(float(np.median(a)) - 17.0) <= 1.5  # measured 17.07 / 16.78 m at de806b1; bound +-1.5 m
     # a second provider reuses the cached file (no new export)
     mtime = exported[0].stat().st_mtime_ns
     DSNProvider(None, threads=1, engine="onnx")

@@ -21,8 +21,8 @@ def test_classical_vo_tracks_kitti06_with_small_sim3_error(kitti_root):
     gt = ds.gt_trajectory()
     cv2.setNumThreads(threads)
     tracked = np.mean([TrackStatus(s).tracked for s in est.status])
-    assert tracked >= 0.9
+    assert tracked >= 49 / 51  # measured 51/51 at de806b1; bound: at most 2 frames lost
     a = ate(gt, est, "sim3")
-    assert a["rmse"] < 0.03 * gt.path_length()
+    assert a["rmse"] <= 2 * 0.195, a["rmse"]  # measured 0.195 m (Sim3, 59.9 m path) at de806b1; bound 2x
     assert vo.map_points().shape[1] == 3 and len(vo.keyframe_poses()) >= 2
     assert vo.ba_problem() is None

@@ -182,6 +182,17 @@ def _run_kitti(ds, provider, n=None, **kw):
     return vo, results
 
 
+# Measured at de806b1 (idle machine, OMP_NUM_THREADS=1) on the 51-frame, 59.9 m clip, front end alone:
+#   rule      ATE SE3   ATE Sim3   Sim3 scale
+#   cnn       0.222 m   0.042 m    0.988
+#   provider  0.166 m   0.022 m    0.991
+# Bounds: 2x each measured error (scale: 2x its measured distance from 1).
+KITTI06_STEREO_BOUNDS = {  # rule: (SE3 rmse m, Sim3 rmse m, |scale - 1|)
+    "cnn": (2 * 0.222, 2 * 0.042, 2 * 0.012),
+    "provider": (2 * 0.166, 2 * 0.022, 2 * 0.009),
+}
+
+
 @pytest.mark.parametrize("rule", ["cnn", "provider"])
 def test_kitti06_stereo_depth(rule):
     """Stereo SGBM depth; seeds with the CNN-SVO rule or the provider's own (disparity-propagated) sigma."""
@@ -197,23 +208,27 @@ def test_kitti06_stereo_depth(rule):
     length = gt.path_length()
     print(f"KITTI 06 stereo ({rule}): ATE SE3 {e3['rmse']:.3f} m ({100 * e3['rmse'] / length:.2f} %), Sim3 {s3['rmse']:.3f} m, "
           f"scale {s3['scale']:.3f}, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
-    assert e3["rmse"] < 0.05 * length
-    assert abs(s3["scale"] - 1.0) < 0.1
+    se3_max, sim3_max, scale_max = KITTI06_STEREO_BOUNDS[rule]
+    assert e3["rmse"] <= se3_max, (e3["rmse"], se3_max)
+    assert s3["rmse"] <= sim3_max, (s3["rmse"], sim3_max)
+    assert abs(s3["scale"] - 1.0) <= scale_max, (s3["scale"], scale_max)
 
 
 def test_kitti07_monocular_none():
+    """Measured at de806b1: 157/160 frames tracked (3 INITIALIZING at the start, no loss later),
+    ATE Sim3 0.710 m over 90.6 m. Bounds: 2x the startup frames, 2x the error."""
     ds = _kitti("07")
     vo, results = _run_kitti(ds, None)
     statuses = [r.status for r in results]
     n_tracked = sum(s.tracked for s in statuses)
-    ok = _assert_tracked_after_startup(statuses)
+    ok = _assert_tracked_after_startup(statuses, max_startup=2 * 3)
     gt = ds.gt_trajectory().subset(np.arange(len(results))).subset(ok)
     est = trajectory(results).subset(ok)
     s3 = ate(gt, est, align="sim3")
     length = gt.path_length()
     print(f"KITTI 07 none: ATE Sim3 {s3['rmse']:.3f} m ({100 * s3['rmse'] / length:.2f} %), "
           f"{n_tracked}/{len(results)} tracked, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
-    assert s3["rmse"] < 0.05 * length
+    assert s3["rmse"] <= 2 * 0.710, s3["rmse"]  # measured 0.710 m at de806b1; bound 2x
 
 
 def test_black_frame_and_exposure_change(street):

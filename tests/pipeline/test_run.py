@@ -104,6 +104,9 @@ def test_resume_after_sigkill_equals_uninterrupted_run(gt_run, tmp_path):
 
 
 def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
+    """``dsnvo run --depth stereo`` (BA on) on the 51-frame, 59.9 m real clip. Measured at de806b1
+    (idle machine): 51/51 tracked, no new map; ATE Sim3 0.0234 m, scale 0.9844, ATE SE3 0.280 m,
+    t_rel 0.714 %; after BA Sim3 0.0233 m. Bounds: 2x each error (scale: 2x its distance from 1)."""
     code = main(["run", "--seq", "06", "--data", str(kitti_root), "--depth", "stereo", "--out", str(tmp_path),
                  "--quiet"])
     assert code == 0
@@ -112,7 +115,14 @@ def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
         assert (rd / f).is_file(), f
     m = json.loads((rd / "metrics.json").read_text())
     assert m["frames"] == 51
-    assert "ate" in m["eval"]
+    assert m["tracked_fraction"] == 1.0 and m["new_maps"] == 0  # measured 51/51, 0 new maps
+    ev = m["eval"]
+    assert ev["ate"]["align"] == "sim3" and ev["ate"]["n"] == 51
+    assert ev["ate"]["rmse"] <= 2 * 0.0234, ev["ate"]["rmse"]  # measured 0.0234 m; bound 2x
+    assert abs(ev["ate"]["scale"] - 1.0) <= 2 * 0.0156, ev["ate"]["scale"]  # measured 0.9844; bound 2x |1 - s|
+    assert m["ate_se3"]["rmse"] <= 2 * 0.280, m["ate_se3"]["rmse"]  # measured 0.280 m; bound 2x
+    assert ev["kitti"]["t_rel"] <= 2 * 0.714, ev["kitti"]["t_rel"]  # measured 0.714 %; bound 2x
+    assert m["eval_ba"]["ate"]["rmse"] <= 2 * 0.0233, m["eval_ba"]["ate"]["rmse"]  # measured 0.0233 m; bound 2x
     est = np.loadtxt(rd / "trajectory.kitti.txt")
     assert est.shape == (51, 12) and np.isfinite(est).all()
 
