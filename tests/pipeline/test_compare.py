@@ -43,10 +43,22 @@ def _check_table(res, names, out):
     assert (out / f"trajectories_{names[0]}.png").exists()
 
 
-def test_compare_local_then_reuse(synth_root, tmp_path):
+COMPARE_ARGS = dict(depths=["gt", "none"], ba_modes=[True], runs=2, frames="0:25")
+
+
+@pytest.fixture(scope="module")
+def local_cmp(synth_root, tmp_path_factory):
+    """The local-executor sweep (a pool of 2 processes), shared with the Ray test as its reference."""
     root, names = synth_root
-    out = tmp_path / "cmp"
-    res = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", jobs=2)
+    out = tmp_path_factory.mktemp("cmp_local")
+    a = COMPARE_ARGS
+    res = compare(_base(root), names, a["depths"], a["ba_modes"], a["runs"], str(out), frames=a["frames"], jobs=2)
+    return res, out
+
+
+def test_compare_local_then_reuse(synth_root, local_cmp):
+    root, names = synth_root
+    res, out = local_cmp
     _check_table(res, names, out)
     assert res["reused"] == 0
     # gt-depth cells must succeed: the table cell is a number, not "-".
@@ -66,15 +78,40 @@ def test_compare_interrupted_sweep_completes_only_missing_cells(synth_root, tmp_
     assert res["reused"] == 1
 
 
-def test_compare_on_ray_local_instance(synth_root, tmp_path):
+def _cell_values(res) -> dict:
+    """Per cell, everything compare reports except where it was written and whether it was reused."""
+    return {tuple(sorted(r["cell"].items())): {k: v for k, v in r.items() if k not in ("run_dir", "reused")}
+            for r in res["results"]}
+
+
+def test_compare_on_ray_local_instance(synth_root, local_cmp, tmp_path):
+    """The same sweep on a local Ray instance gives exactly the local executor's values (same cells,
+    same seeds: every metric and every trajectory byte-identical). Skipped only when Ray cannot start
+    here; any error of the sweep itself fails the test."""
     ray = pytest.importorskip("ray", reason="ray not installed")
     root, names = synth_root
     out = tmp_path / "cmp_ray"
+    a = COMPARE_ARGS
     try:
-        res = compare(_base(root), names, ["gt", "none"], [True], 2, str(out), frames="0:25", executor="ray", jobs=2)
-    except Exception as e:  # pragma: no cover - environment without a working Ray
-        if "ray" in type(e).__module__.lower():
-            pytest.skip(f"Ray could not start a local instance: {e}")
-        raise
+        res = compare(_base(root), names, a["depths"], a["ba_modes"], a["runs"], str(out), frames=a["frames"],
+                      executor="ray", jobs=2)
+    except Exception as err:
+        # was it Ray that could not start? the same init compare does, on its own
+        if ray.is_initialized():
+            ray.shutdown()
+        try:
+            ray.init(num_cpus=1, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+        except Exception as e:
+            pytest.skip(f"Ray could not start a local instance here: {type(e).__name__}: {e}")
+        ray.shutdown()
+        raise err
+    assert not ray.is_initialized()  # compare shut down the instance it started
     _check_table(res, names, out)
-    assert not ray.is_initialized()
+    ref, ref_out = local_cmp
+    assert _cell_values(res) == _cell_values(ref)
+    assert res["ate"] == ref["ate"] and res["scale"] == ref["scale"] and res["t_rel"] == ref["t_rel"]
+    for r in res["results"]:
+        rd = tmp_path / "cmp_ray" / r["cell"]["seq"]
+        name = f"{r['cell']['depth']}-ba-r{r['cell']['run']}"
+        assert (rd / name / "trajectory.kitti.txt").read_bytes() == \
+            (ref_out / r["cell"]["seq"] / name / "trajectory.kitti.txt").read_bytes(), name
