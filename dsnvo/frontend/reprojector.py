@@ -35,9 +35,13 @@ def _empty(n: int = 0) -> Matches:
 
 
 def reproject_and_match(
-    cur_pyr: list[np.ndarray], camera: PinholeCamera, T_w_cur: np.ndarray, map_: Map, options: FrontendOptions
+    cur_pyr: list[np.ndarray], camera: PinholeCamera, T_w_cur: np.ndarray, map_: Map, options: FrontendOptions,
+    count_failures: bool = True,
 ) -> Matches:
-    """Match map points in the current frame (pose ``T_w_cur`` (4, 4) from sparse alignment)."""
+    """Match map points in the current frame (pose ``T_w_cur`` (4, 4) from sparse alignment).
+
+    ``count_failures=False``: a failed match does not count against the point (relocalisation
+    retries the same frame from several priors; only the frame's first attempt counts)."""
     o = options
     kfs = [k for k in map_.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes) if k.pyr is not None]
     if not kfs:
@@ -117,7 +121,7 @@ def reproject_and_match(
     pid_m = np.concatenate(out_pid) if out_pid else np.zeros(0, np.int64)
     uv_m = np.concatenate(out_uv) if out_uv else np.zeros((0, 2))
     lev_m = np.concatenate(out_lev) if out_lev else np.zeros(0, np.int64)
-    for pid in np.concatenate(failed) if failed else []:
+    for pid in np.concatenate(failed) if failed and count_failures else []:
         p = map_.points.get(int(pid))
         if p is not None:
             p.n_failed += 1

@@ -200,8 +200,8 @@ class SemiDirectVO:
             return None
         return rigid(ref_T_w_c @ inv_T(rigid(al.T_cur_ref)))
 
-    def _match_and_optimise(self, pyr, T_w_cur):
-        m = reproject_and_match(pyr, self.camera, T_w_cur, self.map, self.o)
+    def _match_and_optimise(self, pyr, T_w_cur, count_failures: bool = True):
+        m = reproject_and_match(pyr, self.camera, T_w_cur, self.map, self.o, count_failures)
         if len(m.pid) < 6:
             return None, m, None
         pos = self.map.positions(m.pid)
@@ -313,7 +313,7 @@ class SemiDirectVO:
                 T_w = self._align_to(kf.T_w_c, kf.pyr, uv, pids, pyr, T0)
                 if T_w is None:
                     continue
-                T_opt, m, pr = self._match_and_optimise(pyr, T_w)
+                T_opt, m, pr = self._match_and_optimise(pyr, T_w, count_failures=False)
                 if pr is not None and pr.inliers.sum() >= o.quality_min_good:
                     return T_opt, m, pr
         return None, None, None
