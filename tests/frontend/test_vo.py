@@ -171,15 +171,29 @@ def _kitti(seq):
     return KittiOdometry(KITTI, seq)
 
 
-def _run_kitti(ds, provider, n=None, **kw):
+def _run_kitti(ds, provider, n=None, depths=None, **kw):
+    """``depths``: precomputed depth maps, one per frame, instead of ``provider``."""
     vo = SemiDirectVO(ds.camera, FrontendOptions(**kw))
     results = []
     for k, fr in enumerate(ds.iter_frames()):
         if n is not None and k >= n:
             break
-        depth = provider.predict(fr, ds.camera) if provider is not None else None
+        if depths is not None:
+            depth = depths[k]
+        else:
+            depth = provider.predict(fr, ds.camera) if provider is not None else None
         results.append(vo.process(fr, depth))
     return vo, results
+
+
+@pytest.fixture(scope="module")
+def kitti06_stereo():
+    """KITTI 06 and its SGBM depth maps, computed once for both seed rules (10 s of CPU each time)."""
+    ds = _kitti("06")
+    from dsnvo.depth.providers import make_provider
+
+    p = make_provider("stereo", camera=ds.camera)
+    return ds, [p.predict(fr, ds.camera) for fr in ds.iter_frames()]
 
 
 # Measured at de806b1 (idle machine, OMP_NUM_THREADS=1) on the 51-frame, 59.9 m clip, front end alone:
@@ -194,12 +208,10 @@ KITTI06_STEREO_BOUNDS = {  # rule: (SE3 rmse m, Sim3 rmse m, |scale - 1|)
 
 
 @pytest.mark.parametrize("rule", ["cnn", "provider"])
-def test_kitti06_stereo_depth(rule):
+def test_kitti06_stereo_depth(kitti06_stereo, rule):
     """Stereo SGBM depth; seeds with the CNN-SVO rule or the provider's own (disparity-propagated) sigma."""
-    ds = _kitti("06")
-    from dsnvo.depth.providers import make_provider
-
-    vo, results = _run_kitti(ds, make_provider("stereo", camera=ds.camera), seed_rule=rule)
+    ds, depths = kitti06_stereo
+    vo, results = _run_kitti(ds, None, depths=depths, seed_rule=rule)
     statuses = [r.status for r in results]
     assert all(s.tracked for s in statuses), {s.name: statuses.count(s) for s in set(statuses)}
     gt = ds.gt_trajectory()
