@@ -66,6 +66,10 @@ def test_two_black_frames_keep_the_map_and_tracking_resumes(synth_root, tmp_path
 
 
 def test_black_frames_then_a_jump_back_relocalise_against_the_map(synth_root, tmp_path):
+    """Scanned at de806b1 + the fix on this sequence (black 18, 19; frame 20 = original frame J):
+    J = 4..7 come back RELOCALIZED within 0.02 m; J = 8 is tracked WEAK at a pose 4 m off (a false
+    track: neither LOST nor relocalised) and J = 3 starts a new map 13 m off. J = 5 sits inside
+    the band; a change that moves it out fails here and should be looked at, not re-tuned."""
     root, names = synth_root
     name = names[0]
     gt = _spliced_copy(root, name, tmp_path / "data")
