@@ -62,9 +62,11 @@ def test_metrics_agree_with_dsnvo_eval_on_the_written_trajectory(gt_run, capsys)
 def test_gt_depth_run_has_metric_scale(gt_run):
     root, seq, out, rd = gt_run
     m = json.loads((rd / "metrics.json").read_text())
-    path_len = 40 * 1.0
-    assert m["ate_se3"]["rmse"] < 0.05 * path_len
-    assert abs(m["eval"]["ate"]["scale"] - 1.0) < 0.1
+    # measured at de806b1 on this 40-frame, 32.1 m sequence: ATE SE3 0.272 m, Sim3 scale 0.9718
+    # (ground-truth depth, yet 2.8 % short); bounds 2x the error and 2x |1 - scale|
+    # (was: SE3 < 5 % of an assumed 40 m path, scale +-0.1)
+    assert m["ate_se3"]["rmse"] <= 2 * 0.272, m["ate_se3"]["rmse"]
+    assert abs(m["eval"]["ate"]["scale"] - 1.0) <= 2 * 0.0282, m["eval"]["ate"]["scale"]
 
 
 def test_same_config_and_seed_give_byte_identical_trajectory(gt_run, tmp_path):
