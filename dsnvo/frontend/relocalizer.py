@@ -66,7 +66,7 @@ def relocalise(tracker: Tracker, map_: Map, pyr, T_pred: np.ndarray, T_w_last: n
             T_w = tracker.align_to(map_, kf.T_w_c, kf.pyr, uv, pids, pyr, T0)
             if T_w is None:
                 continue
-            T_opt, m, pr = tracker.match_and_optimise(map_, pyr, T_w)
+            T_opt, m, pr = tracker.match_and_optimise(map_, pyr, T_w, count_failures=False)  # retries: not the point's fault
             if pr is not None and pr.inliers.sum() >= o.quality_min_good:
                 return T_opt, m, pr
     return None, None, None

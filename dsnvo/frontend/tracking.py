@@ -120,7 +120,7 @@ class Tracker:
         return optimize_pose(inverse_matrix(T_w_c), points_w, uv, level, self.camera, o.robust_kernel,
                              o.pose_max_iter, o.pose_outlier_px, o.pose_scale_rule, o.pose_fix_scale_iter)
 
-    def match_and_optimise(self, map_: Map, pyr, T_w_cur):
+    def match_and_optimise(self, map_: Map, pyr, T_w_cur, count_failures: bool = True):
         """Reproject the map, align the features and optimise the pose.
 
         Returns
@@ -128,7 +128,7 @@ class Tracker:
         ``(T_w_c or None, matches, pose result or None)``; None when fewer than 6
         features matched or the optimisation diverged.
         """
-        m = reproject_and_match(pyr, self.camera, T_w_cur, map_, self.o)
+        m = reproject_and_match(pyr, self.camera, T_w_cur, map_, self.o, count_failures)
         if len(m.pid) < 6:
             return None, m, None
         pr = self.optimise_pose(T_w_cur, map_.positions(m.pid), m.uv, m.level)

@@ -62,9 +62,11 @@ def test_metrics_agree_with_dsnvo_eval_on_the_written_trajectory(gt_run, capsys)
 def test_gt_depth_run_has_metric_scale(gt_run):
     root, seq, out, rd = gt_run
     m = json.loads((rd / "metrics.json").read_text())
-    path_len = 40 * 1.0
-    assert m["ate_se3"]["rmse"] < 0.05 * path_len
-    assert abs(m["eval"]["ate"]["scale"] - 1.0) < 0.1
+    # measured at de806b1 on this 40-frame, 32.1 m sequence: ATE SE3 0.272 m, Sim3 scale 0.9718
+    # (ground-truth depth, yet 2.8 % short); bounds 2x the error and 2x |1 - scale|
+    # (was: SE3 < 5 % of an assumed 40 m path, scale +-0.1)
+    assert m["ate_se3"]["rmse"] <= 2 * 0.272, m["ate_se3"]["rmse"]
+    assert abs(m["eval"]["ate"]["scale"] - 1.0) <= 2 * 0.0282, m["eval"]["ate"]["scale"]
 
 
 def test_same_config_and_seed_give_byte_identical_trajectory(gt_run, tmp_path):
@@ -104,6 +106,9 @@ def test_resume_after_sigkill_equals_uninterrupted_run(gt_run, tmp_path):
 
 
 def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
+    """``dsnvo run --depth stereo`` (BA on) on the 51-frame, 59.9 m real clip. Measured at de806b1
+    (idle machine): 51/51 tracked, no new map; ATE Sim3 0.0234 m, scale 0.9844, ATE SE3 0.280 m,
+    t_rel 0.714 %; after BA Sim3 0.0233 m. Bounds: 2x each error (scale: 2x its distance from 1)."""
     code = main(["run", "--seq", "06", "--data", str(kitti_root), "--depth", "stereo", "--out", str(tmp_path),
                  "--quiet"])
     assert code == 0
@@ -112,7 +117,14 @@ def test_kitti06_clip_with_stereo_depth(kitti_root, tmp_path):
         assert (rd / f).is_file(), f
     m = json.loads((rd / "metrics.json").read_text())
     assert m["frames"] == 51
-    assert "ate" in m["eval"]
+    assert m["tracked_fraction"] == 1.0 and m["new_maps"] == 0  # measured 51/51, 0 new maps
+    ev = m["eval"]
+    assert ev["ate"]["align"] == "sim3" and ev["ate"]["n"] == 51
+    assert ev["ate"]["rmse"] <= 2 * 0.0234, ev["ate"]["rmse"]  # measured 0.0234 m; bound 2x
+    assert abs(ev["ate"]["scale"] - 1.0) <= 2 * 0.0156, ev["ate"]["scale"]  # measured 0.9844; bound 2x |1 - s|
+    assert m["ate_se3"]["rmse"] <= 2 * 0.280, m["ate_se3"]["rmse"]  # measured 0.280 m; bound 2x
+    assert ev["kitti"]["t_rel"] <= 2 * 0.714, ev["kitti"]["t_rel"]  # measured 0.714 %; bound 2x
+    assert m["eval_ba"]["ate"]["rmse"] <= 2 * 0.0233, m["eval_ba"]["ate"]["rmse"]  # measured 0.0233 m; bound 2x
     est = np.loadtxt(rd / "trajectory.kitti.txt")
     assert est.shape == (51, 12) and np.isfinite(est).all()
 
