@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
 from dsnvo.core.types import DepthMap
 
 from .features import detect_corners, detect_features
@@ -29,15 +30,38 @@ from .features import detect_corners, detect_features
 if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other stages too
     from .options import FrontendOptions
 
+STANDBY_WITH_DEPTH = ("learned", "always", "never")
+LEARNED_PROVIDERS = ("dsn", "torchscript", "folder")
+
+
 @dataclass
 class InitOptions:
-    """Map initialisation without depth (two-view) and the monocular standby initialisation.
+    """Map initialisation without depth (two-view) and the standby initialisation.
 
-    mono_standby_init : without depth, start a two-view initialisation as soon
+    mono_standby_init : start a two-view initialisation as soon
         as fewer than ``mono_standby_below`` features are tracked and switch to
         its map (scaled to the old map's measured motion) when it succeeds
         while tracking is still that weak, before the map is lost.
     mono_standby_below : see ``mono_standby_init``.
+    standby_with_depth : "always": run the standby two-view initialisation with a depth
+        source too (the new map's shape from two-view geometry, its scale from the
+        tracked motion, checked against the depth below, its keyframes' seeds from the
+        depth); "never": only without depth; "learned" (default): the pipeline turns it
+        on ("always") for network depth (providers dsn, torchscript, folder) and off for metric
+        sensors (stereo, gt), where the depth map beats any two-view map (a front end
+        built without the pipeline reads "learned" as "never"). Measured with the shipped
+        DSN, BA on, seeds 0-4, median Sim(3) ATE: KITTI 06 0.080 m (never: 0.459 m;
+        ``none``: 0.103 m), 07 0.425 m (never: 0.381 m; ``none``: 0.477 m); with gt
+        depth on the synthetic street it doubles the SE(3) error (0.27 -> 0.58 m).
+    standby_max_scale_ratio : with depth, when the standby map's scale from the
+        tracked motion and the depth's scale (median ratio of predicted to
+        triangulated depth) differ by more than this factor, the depth's scale is
+        taken if the two-view structure agrees with the depth in shape (below),
+        else the swap is off (0 = always the tracked motion).
+    standby_max_depth_mad : the largest median absolute deviation of log(predicted /
+        triangulated depth) for which the depth's scale is taken (see above).
+    standby_depth_max_range : metres; the depth's scale uses points predicted
+        nearer than this, where learned depth is most reliable (0 = all).
     init_min_disparity : two-view initialisation (no depth) waits for this median
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
@@ -48,6 +72,10 @@ class InitOptions:
 
     mono_standby_init: bool = True
     mono_standby_below: int = 60
+    standby_with_depth: str = "learned"
+    standby_max_scale_ratio: float = 1.5
+    standby_depth_max_range: float = 20.0
+    standby_max_depth_mad: float = 0.35
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
@@ -57,7 +85,10 @@ class InitOptions:
         self.validate()
 
     def validate(self) -> None:
-        """Nothing to check: every value is usable (kept for the common option interface)."""
+        """Raise :class:`ConfigError` on an unknown ``standby_with_depth``."""
+        if self.standby_with_depth not in STANDBY_WITH_DEPTH:
+            raise ConfigError(f"frontend.standby_with_depth must be one of {STANDBY_WITH_DEPTH}, "
+                              f"got {self.standby_with_depth!r}")
 
 
 def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray | None]:

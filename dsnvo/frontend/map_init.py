@@ -23,7 +23,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import inverse_matrix, transform_points
 from dsnvo.core.types import DepthMap
 
-from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth
+from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth
 from .map import Keyframe, Map
 from .mapping import Mapper, scene_depth
 from .tracking import LastFrame, Tracker
@@ -62,13 +62,56 @@ class MapInitialiser:
         self.step = 0.0
         self.standby = False
         self._pyr0: list | None = None
+        self._depth0: DepthMap | None = None
 
-    def start(self, index: int, pyr) -> bool:
-        """Start a two-view attempt at this frame; False when it has too few corners."""
+    def start(self, index: int, pyr, depth: DepthMap | None = None) -> bool:
+        """Start a two-view attempt at this frame (``depth``: its predicted depth, for the
+        new map's seeds and scale check); False when it has too few corners."""
         ok = self.two_view.add_first(index, pyr[0])
         if ok:
             self._pyr0 = pyr
+            self._depth0 = depth
         return ok
+
+    def depth_scale(self, depth: DepthMap, uv: np.ndarray, z: np.ndarray) -> tuple[float, float] | None:
+        """Metres per map unit of two-view points at level-0 pixels ``uv`` (N, 2) with z-depth
+        ``z`` (N,, map units): ``(scale, mad)``, the median ratio of predicted to triangulated
+        depth over the points predicted nearer than ``standby_depth_max_range`` and the median
+        absolute deviation of its log (how well the two-view structure and the depth agree in
+        shape); None when fewer than 20 points qualify."""
+        d, _ = sample_depth(depth, uv, self.o.depth_sample_radius)
+        ok = np.isfinite(d) & (d > 0) & (z > 0)
+        if self.o.standby_depth_max_range > 0:
+            ok &= d <= self.o.standby_depth_max_range
+        if ok.sum() < 20:
+            return None
+        lr = np.log(d[ok] / z[ok])
+        m = float(np.median(lr))
+        return float(np.exp(m)), float(np.median(np.abs(lr - m)))
+
+    def standby_baseline(self, res: TwoViewResult, T_w_cur: np.ndarray) -> float | None:
+        """Map units to scale the pending standby map's baseline to, or None: the swap is off.
+
+        The motion tracked since the anchor, unless there is a depth at the first frame and the
+        two scales (tracked map units per two-view unit; :meth:`depth_scale`) differ by more
+        than ``standby_max_scale_ratio``. Then either the track drifted in scale (KITTI 07 with
+        the shipped DSN: x0.47 while the car slowed) and the depth's scale is taken, provided
+        the two-view structure agrees with the depth in shape (log-ratio MAD at most
+        ``standby_max_depth_mad``), or the two-view solution is poor (low parallax in fast
+        forward motion: MAD 0.7-0.9 on the synthetic highway) and the swap is off. Without
+        depth: always the tracked motion (the monocular standby, unchanged)."""
+        baseline = float(np.linalg.norm((inverse_matrix(self.anchor) @ T_w_cur)[:3, 3]))
+        o = self.o
+        if self._depth0 is None or o.standby_max_scale_ratio <= 0:
+            return baseline
+        unit = float(np.linalg.norm(res.T_1_0[:3, 3]))
+        fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2])
+        if fit is None or unit < 1e-9:
+            return baseline
+        s_d, mad = fit
+        if abs(np.log(baseline / unit / s_d)) <= np.log(o.standby_max_scale_ratio):
+            return baseline
+        return s_d * unit if mad <= o.standby_max_depth_mad else None
 
     def from_depth(self, map_: Map, index: int, T_w_c, pyr, depth: DepthMap | None) -> LastFrame | None:
         """Metric map at this frame from the depth, written into the empty ``map_``.
@@ -92,11 +135,13 @@ class MapInitialiser:
         self.mapper.add_seeds(map_, kf, pyr, depth, uv)
         return LastFrame(index, T_w_c.copy(), pyr, uv, np.array(pids, np.int64))
 
-    def two_view_map(self, map_: Map, res: TwoViewResult, index: int, pyr, T_w0, baseline) -> tuple[LastFrame, int]:
+    def two_view_map(self, map_: Map, res: TwoViewResult, index: int, pyr, T_w0, baseline,
+                     depth1: DepthMap | None = None) -> tuple[LastFrame, int]:
         """Build a map in the empty ``map_`` from a two-view result anchored at ``T_w0`` (4, 4).
 
         ``baseline`` (or None) rescales it so the distance between its two keyframes is that many
-        map units. Returns the second frame as the tracking reference and the pose
+        map units. With a depth at the first frame (:meth:`start`) the keyframes' seeds start from
+        the depth (``depth1``: the second frame's). Returns the second frame as the tracking reference and the pose
         optimisation's inlier count there; the attempt is over.
         """
         T_1_0 = res.T_1_0.copy()
@@ -121,8 +166,15 @@ class MapInitialiser:
         map_.add_keyframe(kf1)
         for p, u1 in zip(pids, res.uv1):
             map_.add_observation(int(p), kf1.id, u1, 0)
-        self.mapper.add_seeds(map_, kf0, self._pyr0, None, res.uv0, pids)
-        self.mapper.add_seeds(map_, kf1, pyr, None, res.uv1, pids)
+        if self._depth0 is not None:
+            kf0.depth, kf1.depth = self._depth0, depth1
+            self.mapper.add_seeds(map_, kf0, self._pyr0, self._depth0, res.uv0, pids)
+            if depth1 is not None:
+                self.mapper.add_seeds(map_, kf1, pyr, depth1, res.uv1, pids)
+        else:
+            self.mapper.add_seeds(map_, kf0, self._pyr0, None, res.uv0, pids)
+            self.mapper.add_seeds(map_, kf1, pyr, None, res.uv1, pids)
         self._pyr0 = None
+        self._depth0 = None
         self.two_view.reset()
         return LastFrame(index, T_w1.copy(), pyr, res.uv1, pids), int(pr.inliers.sum())

@@ -15,9 +15,10 @@ constant-velocity prior; when that fails it starts a new map
 (:mod:`.map_init`: at once from the depth, or by a new two-view
 initialisation without depth) while the trajectory continues from the
 predicted pose; an unusable frame (black, saturated) is LOST without
-dropping the map. Without depth, a two-view initialisation runs in standby
-while tracking is weak, and its map replaces the weak one (scaled to the
-motion measured meanwhile) before the old one is lost. It never raises on bad
+dropping the map. A two-view initialisation runs in standby while tracking
+is weak, and its map replaces the weak one (scaled to the motion measured
+meanwhile, checked against the depth when there is one) before the old one
+is lost. It never raises on bad
 tracking; only malformed input raises :class:`DataError`.
 """
 
@@ -184,7 +185,19 @@ class SemiDirectVO:
         T_opt, m, pr = self.tracker.track(self.map, self.last, pyr, T_pred, tm)
         n_inl = 0 if pr is None else int(pr.inliers.sum())
         event = Event.TRACKED
-        if n_inl < o.quality_min_tracked:
+        # After a loss the coasted prediction may be far off (the camera jumped, or stood still):
+        # a weak track from it may be a false one on a few chance matches, so relocalisation
+        # is tried as well and the one with more inliers wins.
+        if self.machine.state is VOState.RELOCALIZING and o.quality_min_tracked <= n_inl < o.quality_min_good:
+            t = time.perf_counter()
+            T_rel, m_rel, pr_rel = relocalise(self.tracker, self.map, pyr, T_pred, self.T_w_last)
+            tm["reloc"] = time.perf_counter() - t
+            if T_rel is not None and int(pr_rel.inliers.sum()) > n_inl:
+                T_opt, m, pr, n_inl = T_rel, m_rel, pr_rel, int(pr_rel.inliers.sum())
+                event = Event.RELOCALIZED
+        if event is Event.RELOCALIZED:
+            status = TrackStatus.RELOCALIZED
+        elif n_inl < o.quality_min_tracked:
             t = time.perf_counter()
             T_rel, m, pr = relocalise(self.tracker, self.map, pyr, T_pred, self.T_w_last)
             tm["reloc"] = time.perf_counter() - t
@@ -194,8 +207,8 @@ class SemiDirectVO:
         else:
             status = self.tracker.quality(n_inl, self.n_last_inliers)
         T_w_cur = T_opt
-        if depth is None and o.mono_standby_init:
-            swapped = self._standby(frame, pyr, T_w_cur, n_inl, tm, status)
+        if o.mono_standby_init and (depth is None or o.standby_with_depth == "always"):
+            swapped = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth)
             if swapped is not None:
                 return swapped, Event.MAP_REPLACED
         inl = pr.inliers
@@ -218,17 +231,19 @@ class SemiDirectVO:
         self.n_last_inliers = n_inl
         return FrameResult(frame.index, frame.timestamp, T_w_cur, status, n_inl, is_kf, tm), event
 
-    def _standby(self, frame, pyr, T_w_cur, n_inl, tm, status) -> FrameResult | None:
-        """Without depth: once fewer than ``mono_standby_below`` features are tracked, a two-view
+    def _standby(self, frame, pyr, T_w_cur, n_inl, tm, status, depth=None) -> FrameResult | None:
+        """Once fewer than ``mono_standby_below`` features are tracked, a two-view
         initialisation runs alongside; when it succeeds while tracking is still weak, the map is
         replaced by the new one, scaled so that its baseline equals the motion the old map measured
         over the same frames (no frame is lost). A success while tracking is good is discarded.
+        With a depth source (``standby_with_depth``) the new map's seeds start from the depth
+        and its scale is checked against the depth (:meth:`MapInitialiser.standby_baseline`).
         Returns the frame's result when the map was replaced, else None."""
         t = time.perf_counter()
         ini, tv = self.initialiser, self.initialiser.two_view
         out = None
         if not tv.started:
-            if n_inl < self.o.mono_standby_below and ini.start(frame.index, pyr):
+            if n_inl < self.o.mono_standby_below and ini.start(frame.index, pyr, resolve_depth(depth)):
                 ini.anchor = T_w_cur.copy()
                 ini.standby = True
         elif ini.standby:
@@ -237,14 +252,14 @@ class SemiDirectVO:
                 if not tv.started or tv.n_frames > self.o.init_max_frames:
                     tv.reset()
                     ini.standby = False
-            elif n_inl >= self.o.mono_standby_below:
+            elif n_inl >= self.o.mono_standby_below or (baseline := ini.standby_baseline(res, T_w_cur)) is None:
                 tv.reset()
                 ini.standby = False
             else:
-                baseline = float(np.linalg.norm((inverse_matrix(ini.anchor) @ T_w_cur)[:3, 3]))
                 anchor = ini.anchor
                 self._retire_map()
-                last, n_inl1 = ini.two_view_map(self.map, res, frame.index, pyr, anchor, baseline)
+                last, n_inl1 = ini.two_view_map(self.map, res, frame.index, pyr, anchor, baseline,
+                                                resolve_depth(depth))
                 self._new_map(last, n_inl1)
                 ini.standby = False
                 tm["init"] = time.perf_counter() - t

@@ -9,6 +9,7 @@ keyframes, and the run is evaluated at the end (:mod:`dsnvo.pipeline.finish`).
 from __future__ import annotations
 
 import dataclasses
+import re
 import json
 import sys
 import time
@@ -106,6 +107,18 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
     return _MemoDepth(provider, item, camera, cfg.depth.check_units)
 
 
+def _frontend_options(cfg: PipelineConfig):
+    """``cfg.frontend`` with ``standby_with_depth = "learned"`` resolved for this run's provider:
+    "always" for network depth (:data:`~dsnvo.frontend.initializer.LEARNED_PROVIDERS`), else "never"."""
+    from dsnvo.frontend.initializer import LEARNED_PROVIDERS
+
+    o = cfg.frontend
+    if o.standby_with_depth != "learned":
+        return o
+    kind = re.split("[:,]", cfg.depth.provider)[0]
+    return dataclasses.replace(o, standby_with_depth="always" if kind in LEARNED_PROVIDERS else "never")
+
+
 def _open_data(cfg: PipelineConfig, seq: str):
     """Open ``seq``; the reader's warnings are printed and returned as notes."""
     with warnings.catch_warnings(record=True) as caught:
@@ -200,7 +213,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     if state is None:
         # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
-        vo = make_frontend(cfg.run.frontend, camera, cfg.frontend, seed=int(cfg.run.seed))
+        vo = make_frontend(cfg.run.frontend, camera, _frontend_options(cfg), seed=int(cfg.run.seed))
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
