@@ -9,8 +9,9 @@ Runs ``dsnvo.pipeline.compare`` (median of seeded runs per cell) for
 - synthetic presets (straight, S-curve, 90-degree turns, the >= 1 km loop, and
   photometric faults) with dsn, gt, none, and the classical baseline;
 each with the back end on and off. Writes, under ``--out``, the compare
-folders (tables, overlay plots, scale bars) and ``accuracy.md`` (the tables
-quoted in BENCHMARKS.md), and prints them.
+folders (tables, overlay plots, scale bars) and ``accuracy.md``, prints them,
+and writes them into the ``accuracy`` block of BENCHMARKS.md with the commit
+(not with ``--quick`` or ``--no-write``).
 
 Runs of the deterministic providers (dsn, gt, stereo) with different seeds are
 identical by design (dsnvo has no random draws; only OpenCV's RANSAC in the
@@ -32,6 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from benchmarks._doc import commit, write_block  # noqa: E402
 from dsnvo.eval import tables  # noqa: E402
 from dsnvo.pipeline import PipelineConfig, compare  # noqa: E402
 
@@ -106,12 +108,13 @@ def main(argv=None) -> int:
     ap.add_argument("--runs-synth", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="first 60 frames of each synthetic preset, 1 run (smoke test)")
+    ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's accuracy block")
     args = ap.parse_args(argv)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"## Accuracy ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores, {_cpu_model()})", "",
-             f"Command: `python benchmarks/accuracy.py {' '.join(argv if argv is not None else sys.argv[1:])}`", ""]
+    lines = [f"Measured at commit `{commit()}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores, {_cpu_model()}), "
+             f"`python benchmarks/accuracy.py {' '.join(argv if argv is not None else sys.argv[1:])}`.", ""]
     t0 = time.perf_counter()
     kitti = Path(args.kitti)
     if (kitti / "sequences").is_dir():
@@ -157,6 +160,8 @@ def main(argv=None) -> int:
     text = "\n".join(lines)
     (out / "accuracy.md").write_text(text)
     print(text)
+    if not (args.quick or args.no_write):
+        write_block("accuracy", "benchmarks/accuracy.py", text)
     return 0
 
 

@@ -1,7 +1,10 @@
 """Depth quality of a DSN checkpoint on real frames: metrics, bias per range, uncertainty calibration.
 
     python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared ../shared/data]
-        [--json out.json]
+        [--json out.json] [--no-write]
+
+Rewrites the ``depth_quality`` block of BENCHMARKS.md (with the commit; not with
+``--ckpt`` or ``--no-write``).
 
 Evaluation sets (all real, none trained on by the shipped checkpoint):
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +74,9 @@ def main() -> None:
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's depth_quality block")
     args = ap.parse_args()
+    t0 = time.perf_counter()
 
     from dsnvo.depth.evaluate import _odometry_items, kitti_depth_items
     from dsnvo.depth.providers import StereoProvider, make_provider
@@ -102,6 +109,28 @@ def main() -> None:
                   + " | oracle " + " ".join(f"{v:.3f}" for v in sp["oracle"]))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
+    if not args.no_write and not args.ckpt:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        from benchmarks._doc import commit, write_block
+
+        write_block("depth_quality", "benchmarks/depth_quality.py",
+                    markdown(res, commit(), prov.notes[0], time.perf_counter() - t0))
+
+
+def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
+    """The depth-quality table of BENCHMARKS.md: one row per evaluation set."""
+    lines = [f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')}, `python benchmarks/depth_quality.py` "
+             f"({wall:.0f} s); {checkpoint}. pred/true = median predicted / true depth per range bin "
+             "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners.", "",
+             "| set | AbsRel | delta1 | pred/true (all) | pred/true (corners) | NLL | AUSE |",
+             "|---|---|---|---|---|---|---|"]
+    for r in res:
+        bins = " / ".join(f"{b['ratio']:.2f}" for b in r["bins"])
+        cb = " / ".join(f"{b['ratio']:.2f}" for b in r["corner_bins"])
+        nll = f"{r['nll']:.3f}" if "nll" in r else "-"
+        ause = f"{r['sparsification']['ause']:.4f}" if "sparsification" in r else "-"
+        lines.append(f"| {r['set']} | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {nll} | {ause} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

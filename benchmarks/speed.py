@@ -19,7 +19,8 @@ Collects, in one run on this machine:
 - peak resident memory of a long synthetic run (``dsnvo run --seq sim03``, the
   >= 1 km loop) sampled over time, and time per frame first vs last 200 frames;
 - peak memory of DSN training at batch 8 on the CPU (a few steps).
-Writes ``speed.md`` under ``--out`` and prints it.
+Writes ``speed.md`` under ``--out``, prints it and rewrites the ``speed`` block of
+BENCHMARKS.md (with the commit; not with ``--no-write``).
 """
 
 from __future__ import annotations
@@ -173,6 +174,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "kitti"), help="KITTI root (06, 07)")
     ap.add_argument("--e2e-only", action="store_true", help="only the end-to-end ratio table")
     ap.add_argument("--before", help="another source tree (e.g. an export of the previous commit) to run side by side")
+    ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's speed block")
     ap.add_argument("--classical-only", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--frames", type=int, default=150, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -181,8 +183,11 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env1 = {"OMP_NUM_THREADS": "1"}
-    lines = [f"## Speed ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores)", "",
-             f"Command: `python benchmarks/speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`", ""]
+    sys.path.insert(0, str(REPO))
+    from benchmarks._doc import commit
+
+    lines = [f"Measured at commit `{commit()}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+             f"`python benchmarks/speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`.", ""]
     if Path(args.data, "sequences", "07").is_dir():
         t0 = time.perf_counter()
         body = _e2e(args.data, out, 1 if args.quick else args.repeats, args.before)
@@ -191,9 +196,7 @@ def main(argv=None) -> int:
     else:
         lines += [f"End-to-end table skipped: no KITTI 07 under {args.data}.", ""]
     if args.e2e_only:
-        text = "\n".join(lines)
-        (out / "speed.md").write_text(text)
-        print(text)
+        _finish(lines, out, args.no_write)
         return 0
 
     fe = REPO / "benchmarks" / "frontend_speed.py"
@@ -268,10 +271,19 @@ def main(argv=None) -> int:
     lines += _section("DSN training memory (model1, batch 8, 352x704, CPU)",
                       f"peak RSS {mem['peak_mib']:.0f} MiB over {mem['wall_s']:.0f} s"
                       + (f"\n[exit {mem['returncode']}] {mem['stderr']}" if mem["returncode"] else ""), mem["wall_s"])
+    _finish(lines, out, args.no_write)
+    return 0
+
+
+def _finish(lines: list[str], out: Path, no_write: bool) -> None:
+    """Write ``speed.md`` under ``out``, print it, and (unless ``no_write``) rewrite BENCHMARKS.md's speed block."""
+    from benchmarks._doc import write_block
+
     text = "\n".join(lines)
     (out / "speed.md").write_text(text)
     print(text)
-    return 0
+    if not no_write:
+        write_block("speed", "benchmarks/speed.py", text)
 
 
 if __name__ == "__main__":

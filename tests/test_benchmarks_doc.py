@@ -30,19 +30,31 @@ def test_every_generated_block_names_its_commit_and_generator():
                 pytest.fail(f"block {name}: commit {sha} is not in this repository's history")
 
 
-def test_write_section_replaces_only_the_block(tmp_path):
+def _load(name: str):
     import importlib.util
+    import sys
 
-    spec = importlib.util.spec_from_file_location("real_clips", REPO / "benchmarks" / "real_clips.py")
+    sys.path.insert(0, str(REPO))
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_write_block_replaces_only_its_block(tmp_path):
+    doc_mod = _load("_doc")
     doc = tmp_path / "B.md"
     doc.write_text("# title\n\nbefore\n")
-    mod.write_section(doc, "first")
-    mod.write_section(doc, "second")
+    doc_mod.write_block("a", "benchmarks/x.py", "first", doc)
+    doc_mod.write_block("b", "benchmarks/y.py", "other", doc)
+    doc_mod.write_block("a", "benchmarks/x.py", "second", doc)
     text = doc.read_text()
-    assert text.startswith("# title\n\nbefore\n") and text.count(mod.BEGIN) == 1
-    assert "second" in text and "first" not in text
+    assert text.startswith("# title\n\nbefore\n") and text.count("<!-- BEGIN a:") == 1
+    assert "second" in text and "first" not in text and "other" in text
+
+
+def test_real_clips_table_median_and_range():
+    mod = _load("real_clips")
     rows = [("06", "none", [{"ate": 0.1, "scale": 20.0, "weak": 0.05, "new_maps": 0},
                             {"ate": 0.3, "scale": 22.0, "weak": 0.07, "new_maps": 1},
                             {"ate": 0.2, "scale": 21.0, "weak": 0.06, "new_maps": 0}])]

@@ -109,7 +109,7 @@ class MapInitialiser:
         if fit is None or unit < 1e-9:
             return baseline
         s_d, mad = fit
-        if abs(np.log(baseline / unit / s_d)) <= np.log(o.standby_max_scale_ratio):
+        if baseline > 1e-9 and abs(np.log(baseline / unit / s_d)) <= np.log(o.standby_max_scale_ratio):
             return baseline
         return s_d * unit if mad <= o.standby_max_depth_mad else None
 
