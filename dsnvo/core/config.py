@@ -5,21 +5,17 @@ pipeline composes them into one tree. This module loads such a tree from TOML
 or YAML, applies ``--set a.b=value`` overrides, checks every key and type, and
 prints the resolved tree with each field's documentation. Nothing is global.
 
-Documentation of a field is, in order of preference: ``field(metadata={"doc": ...})``,
-the string literal right after the field in the class body, the comment on
-the field's line, or a numpy-style ``name : text`` (or ``a, b : text``) entry
-of the class docstring.
+A field is documented in one way only: a numpy-style ``name : text`` (or
+``a, b : text``) entry of the docstring of the dataclass that declares it
+(:func:`field_docs`).
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import inspect
-import io
 import json
-import textwrap
-import tokenize
+import re
 import types
 import typing
 from pathlib import Path
@@ -29,79 +25,75 @@ from .errors import ConfigError
 
 
 # ----------------------------------------------------------------------------- docs
+#: A field entry of a class docstring: ``name : text`` or ``a, b : text`` at the docstring's
+#: left margin, the text starting on the same line (continuation lines indented).
+_ENTRY = re.compile(r"^([A-Za-z_]\w*(?:\s*,\s*[A-Za-z_]\w*)*)\s+:\s+(\S.*)$")
+
+
 def field_docs(cls) -> dict[str, str]:
-    """Field name -> one-line documentation taken from the class source.
+    """Field name -> one-line documentation, from the class docstrings.
+
+    The one convention: each field is documented by a numpy-style entry of the
+    docstring of the dataclass that declares it, ``name : text`` (or
+    ``a, b : text`` for several fields that share the text), the text starting
+    on the entry's line and continued on more deeply indented lines; a section
+    heading underlined with dashes may stand between entries. Nothing else is
+    read: a string literal after a field, a comment, or ``field(metadata=...)``
+    leaves the field undocumented.
 
     A dataclass composed from other dataclasses by inheritance (e.g. the front
     end's ``FrontendOptions``, the union of its per-stage option classes) gets
     the documentation of each field from the class that declares it; a
-    subclass's own documentation of a field wins.
+    subclass's own entry for a field wins.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass.
+
+    Returns
+    -------
+    dict of str to str
+        Documented field names (of ``cls`` and its dataclass bases) mapped to
+        their text, whitespace collapsed to single spaces.
     """
     docs: dict[str, str] = {}
     for base in reversed(cls.__mro__):
-        if base is not cls and dataclasses.is_dataclass(base):
+        if dataclasses.is_dataclass(base):
             docs.update(_own_field_docs(base))
-    docs.update(_own_field_docs(cls))
     return docs
 
 
 def _own_field_docs(cls) -> dict[str, str]:
-    """Documentation of the fields that the body of ``cls`` declares (and of its ``metadata`` docs)."""
-    docs: dict[str, str] = {}
-    for f in dataclasses.fields(cls):
-        if f.metadata.get("doc"):
-            docs[f.name] = str(f.metadata["doc"])
-    docs_from_docstring = _docstring_entries(cls.__doc__ or "")
-    try:
-        src = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {**docs_from_docstring, **docs}
-    tree = ast.parse(src)
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    comments: dict[int, str] = {}
-    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-        if tok.type == tokenize.COMMENT:
-            comments[tok.start[0]] = tok.string.lstrip("#: ").strip()
-    for i, node in enumerate(body):
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            name = node.target.id
-            if name in docs:
-                continue
-            nxt = body[i + 1] if i + 1 < len(body) else None
-            if isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant) and isinstance(nxt.value.value, str):
-                docs[name] = " ".join(nxt.value.value.split())
-            elif node.lineno in comments:
-                docs[name] = comments[node.lineno]
-            elif name in docs_from_docstring:
-                docs[name] = docs_from_docstring[name]
-    return docs
+    """Entries of ``cls``'s own docstring for the fields it declares (not inherited text)."""
+    own = cls.__dict__.get("__annotations__", {})
+    entries = _docstring_entries(cls.__dict__.get("__doc__") or "")
+    return {name: text for name, text in entries.items() if name in own}
 
 
 def _docstring_entries(doc: str) -> dict[str, str]:
-    """``name : text`` entries (numpy style, continuation lines indented) of a docstring."""
-    import re
-
+    """``name : text`` / ``a, b : text`` entries of a docstring (see :func:`field_docs`)."""
     out: dict[str, str] = {}
-    current: list[str] = []
-    text_lines: list[str] = []
+    names: list[str] = []
+    text: list[str] = []
 
     def flush():
-        if current and text_lines:
-            txt = " ".join(" ".join(text_lines).split())
-            for n in current:
-                out.setdefault(n, txt)
+        if names:
+            joined = " ".join(" ".join(text).split())
+            for n in names:
+                out.setdefault(n, joined)
 
-    for line in textwrap.dedent(doc).splitlines():
-        m = re.match(r"^\s{0,4}([A-Za-z_][\w]*(?:\s*,\s*[A-Za-z_][\w]*)*)\s+:\s+(.*)$", line)
+    for line in inspect.cleandoc(doc).splitlines():
+        m = _ENTRY.match(line)
         if m:
             flush()
-            current = [n.strip() for n in m.group(1).split(",")]
-            text_lines = [m.group(2)]
-        elif current and line.strip() and line.startswith((" ", "\t")) and not set(line.strip()) <= set("-="):
-            text_lines.append(line.strip())
-        else:
+            names = [n.strip() for n in m.group(1).split(",")]
+            text = [m.group(2)]
+        elif names and line[:1] in (" ", "\t") and line.strip():
+            text.append(line.strip())
+        else:  # a blank line, prose, a section heading or its underline ends an entry
             flush()
-            current, text_lines = [], []
+            names, text = [], []
     flush()
     return out
 

@@ -1,6 +1,6 @@
 """The pipeline's configuration tree: one small dataclass per part, composed in :class:`PipelineConfig`.
 
-Each field's documentation is the string literal right after it (what
+Each field is documented by a ``name : text`` entry of its class's docstring (what
 :func:`dsnvo.core.config.field_docs` reads, and ``dsnvo config show`` prints).
 Layers, lowest first: defaults <- ``preset`` (:data:`PRESETS`) <- config file <-
 ``extra`` (explicit CLI flags) <- ``--set key=value`` overrides (:func:`build_config`).
@@ -18,84 +18,96 @@ from dsnvo.frontend.options import FrontendOptions
 
 @dataclass
 class DataConfig:
-    """Where sequences are read from."""
+    """Where sequences are read from.
+
+    root : Dataset root in the KITTI Odometry layout (ROOT/sequences/NN); --data, then $DSNVO_DATA override it.
+    cache : Directory for generated synthetic presets (default $DSNVO_CACHE or ~/.cache/dsnvo/synthetic).
+    color : Read the colour cameras (image_2/3) instead of the grey ones (image_0/1).
+    """
 
     root: str = ""
-    """Dataset root in the KITTI Odometry layout (ROOT/sequences/NN); --data, then $DSNVO_DATA override it."""
     cache: str = ""
-    """Directory for generated synthetic presets (default $DSNVO_CACHE or ~/.cache/dsnvo/synthetic)."""
     color: bool = False
-    """Read the colour cameras (image_2/3) instead of the grey ones (image_0/1)."""
 
 
 @dataclass
 class DepthConfig:
-    """The depth provider of a run."""
+    """The depth provider of a run.
+
+    provider : Depth source: dsn[:CKPT], torchscript:FILE, folder:DIR, stereo, gt, none.
+    device : Torch device of network providers (cpu, cuda).
+    check_units : Stop when a provider's depth looks like millimetres or inverse depth.
+    camera_height : Camera height above the road (m; KITTI 1.65). > 0 rescales network depth (dsn, torchscript,
+        folder) so the road plane fitted in it lies at this height (dsnvo.depth.height); 0 = off. Also what
+        'scale=height' uses.
+    """
 
     provider: str = "dsn"
-    """Depth source: dsn[:CKPT], torchscript:FILE, folder:DIR, stereo, gt, none."""
     device: str = "cpu"
-    """Torch device of network providers (cpu, cuda)."""
     check_units: bool = True
-    """Stop when a provider's depth looks like millimetres or inverse depth."""
     camera_height: float = 0.0
-    """Camera height above the road (m; KITTI 1.65). > 0 rescales network depth (dsn, torchscript, folder) so the
-    road plane fitted in it lies at this height (dsnvo.depth.height); 0 = off. Also what 'scale=height' uses."""
 
 
 @dataclass
 class BackendConfig:
-    """Keyframe bundle adjustment (GTSAM)."""
+    """Keyframe bundle adjustment (GTSAM).
+
+    enabled : Local bundle adjustment after every new keyframe (--ba/--no-ba).
+    window : Keyframes in the local BA window.
+    depth_priors : Add each point's predicted depth in its first keyframe as a factor.
+    final_ba : Full BA over all keyframes at the end of the run (--final-ba).
+    async_merge_frames : 0: BA inline after each keyframe (synchronous). K > 0: the keyframe's BA runs in a
+        worker process and its result is merged just before frame keyframe+K is tracked (waiting for the worker
+        if needed), so a run is identical for a given K whatever the machine speed. One BA in flight; a keyframe
+        made meanwhile gets its BA at that merge.
+    ba : Optimiser options (noise, robust kernel, outlier threshold).
+    """
 
     enabled: bool = True
-    """Local bundle adjustment after every new keyframe (--ba/--no-ba)."""
     window: int = 10
-    """Keyframes in the local BA window."""
     depth_priors: bool = True
-    """Add each point's predicted depth in its first keyframe as a factor."""
     final_ba: bool = False
-    """Full BA over all keyframes at the end of the run (--final-ba)."""
     async_merge_frames: int = 0
-    """0: BA inline after each keyframe (synchronous). K > 0: the keyframe's BA runs in a worker process and
-    its result is merged just before frame keyframe+K is tracked (waiting for the worker if needed), so a run
-    is identical for a given K whatever the machine speed. One BA in flight; a keyframe made meanwhile gets
-    its BA at that merge."""
     ba: BAOptions = field(default_factory=BAOptions)
-    """Optimiser options (noise, robust kernel, outlier threshold)."""
 
 
 @dataclass
 class RunConfig:
-    """Run control: seed, output root, threads, front end, snapshots."""
+    """Run control: seed, output root, threads, front end, snapshots.
+
+    seed : Seed of every random generator (OpenCV RANSAC, torch, numpy).
+    out : Output root; a run writes OUT/<seq>/<run-name>/.
+    threads : Threads for numpy/OpenCV/torch; fixed so results are reproducible.
+    frontend : Front end: "semidirect" (dsnvo's CNN-SVO) or "classical" (OpenCV FAST+KLT+PnP baseline, no depth
+        prior).
+    snapshot_every : Keyframes between resume snapshots (0: never).
+    progress : Progress bar on a terminal (never when stderr is not a tty).
+    """
 
     seed: int = 0
-    """Seed of every random generator (OpenCV RANSAC, torch, numpy)."""
     out: str = "runs"
-    """Output root; a run writes OUT/<seq>/<run-name>/."""
     threads: int = 1
-    """Threads for numpy/OpenCV/torch; fixed so results are reproducible."""
     frontend: str = "semidirect"
-    """Front end: "semidirect" (dsnvo's CNN-SVO) or "classical" (OpenCV FAST+KLT+PnP baseline, no depth prior)."""
     snapshot_every: int = 5
-    """Keyframes between resume snapshots (0: never)."""
     progress: bool = True
-    """Progress bar on a terminal (never when stderr is not a tty)."""
 
 
 @dataclass
 class PipelineConfig:
-    """The whole configuration of one run (written to ``config.toml`` in the run directory)."""
+    """The whole configuration of one run (written to ``config.toml`` in the run directory).
+
+    data : Where sequences are read from.
+    depth : Depth provider.
+    frontend : Semi-direct tracking and mapping.
+    backend : GTSAM bundle adjustment.
+    run : Run control.
+    """
 
     data: DataConfig = field(default_factory=DataConfig)
-    """Where sequences are read from."""
     depth: DepthConfig = field(default_factory=DepthConfig)
-    """Depth provider."""
     frontend: FrontendOptions = field(default_factory=FrontendOptions)
-    """Semi-direct tracking and mapping."""
     backend: BackendConfig = field(default_factory=BackendConfig)
-    """GTSAM bundle adjustment."""
     run: RunConfig = field(default_factory=RunConfig)
-    """Run control."""
 
 
 #: ``--preset NAME``: a configuration layer between the defaults and the ``--config`` file.

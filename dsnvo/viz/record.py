@@ -64,17 +64,22 @@ COLORS = {
 
 @dataclass
 class RecordOptions:
+    """What a :class:`Recorder` logs and how often.
+
+    image_every : Log the camera image and its features every N frames (JPEG; 0: never).
+    jpeg_quality : JPEG quality (0-100) of the logged camera images.
+    depth_every : Log the depth map every N frames where the provider computed one (0: never).
+    map_every : Log the map points every N keyframes (and at the end).
+    path_every : Log the estimated path every N frames (and at the end).
+    flush_every : Frames of pose and scalar series sent together as columns.
+    """
+
     image_every: int = 5
-    """Log the camera image and its features every N frames (JPEG; 0: never)."""
     jpeg_quality: int = 60
     depth_every: int = 10
-    """Log the depth map every N frames where the provider computed one (0: never)."""
     map_every: int = 5
-    """Log the map points every N keyframes (and at the end)."""
     path_every: int = 10
-    """Log the estimated path every N frames (and at the end)."""
     flush_every: int = 50
-    """Frames of pose and scalar series sent together as columns."""
 
 
 def _import_rerun():

@@ -8,16 +8,25 @@ from dsnvo.core.errors import ConfigError
 
 @dataclass
 class Inner:
+    """Inner options.
+
+    max_features : Features tracked per frame.
+    kernel : robust kernel
+    """
+
     max_features: int = 200
-    """Features tracked per frame."""
-    kernel: str = "tukey"  # robust kernel
+    kernel: str = "tukey"
     ratio: float = 0.5
 
 
 @dataclass
 class Outer:
+    """Outer options.
+
+    inner : Inner options.
+    """
+
     inner: Inner = field(default_factory=Inner)
-    """Inner options."""
     name: str = "x"
     enabled: bool = True
     levels: tuple[int, int] = (4, 2)
@@ -65,10 +74,12 @@ def test_toml_and_yaml_files_round_trip(tmp_path):
         C.resolve(Outer, bad)
 
 
-def test_describe_shows_docs_from_strings_and_comments():
+def test_describe_shows_the_docstring_entries():
     text = C.describe(Outer())
+    assert "[inner]  # Inner options." in text
     assert "inner.max_features = 200  # Features tracked per frame." in text
     assert "inner.kernel = \"tukey\"  # robust kernel" in text
+    assert "inner.ratio = 0.5\n" in text  # undocumented: no comment
 
 
 @dataclass
@@ -89,3 +100,75 @@ def test_docs_from_numpy_style_class_docstring():
     d = C.field_docs(Documented)
     assert d["alpha"] == "first option, in metres continued here."
     assert d["beta"] == d["gamma"] == "shared text."
+
+
+@dataclass
+class Sectioned:
+    """Options with section headings between the entries.
+
+    Alignment
+    ---------
+    levels : pyramid levels,
+        coarse to fine.
+    lo, hi : shared bounds (px).
+
+    Tracking
+    --------
+    kernel : robust kernel.
+    """
+
+    levels: int = 3
+    lo: int = 1
+    hi: int = 2
+    kernel: str = "tukey"
+
+
+def test_section_headings_end_an_entry_and_are_not_read():
+    assert C.field_docs(Sectioned) == {"levels": "pyramid levels, coarse to fine.", "lo": "shared bounds (px).",
+                                       "hi": "shared bounds (px).", "kernel": "robust kernel."}
+
+
+@dataclass
+class OtherConventions:
+    """Fields documented in the ways core.config no longer reads."""
+
+    literal: int = 1
+    """A string literal after the field."""
+    comment: int = 2  # a trailing comment
+    #: a Sphinx comment
+    sphinx: int = 3
+    meta: int = field(default=4, metadata={"doc": "metadata doc"})
+
+
+def test_one_convention_only_other_documentation_is_undocumented():
+    """A string literal after the field, a comment or ``metadata`` does not document a
+    field: only ``name : text`` entries of the class docstring do."""
+    assert C.field_docs(OtherConventions) == {}
+    assert C.describe(OtherConventions()).splitlines() == ["literal = 1", "comment = 2", "sphinx = 3", "meta = 4"]
+
+
+@dataclass
+class Base:
+    """Base options.
+
+    a : from the base.
+    b : the base's text.
+    """
+
+    a: int = 1
+    b: int = 2
+
+
+@dataclass
+class Derived(Base):
+    """Derived options.
+
+    a : not read (``a`` is declared by ``Base``).
+    c : from the derived class.
+    """
+
+    c: int = 3
+
+
+def test_docs_come_from_the_class_that_declares_the_field():
+    assert C.field_docs(Derived) == {"a": "from the base.", "b": "the base's text.", "c": "from the derived class."}

@@ -13,71 +13,53 @@ from dsnvo.core.errors import BackendError
 class BAOptions:
     """Bundle-adjustment settings (pixels at pyramid level 0 unless stated).
 
-    sigma_px : float
-        One-sigma pixel noise of a level-0 measurement; level ``L`` uses
+    sigma_px : One-sigma pixel noise of a level-0 measurement; level ``L`` uses
         ``sigma_px * 2**L``.
-    huber_k : float
-        Huber threshold in sigmas of the whitened reprojection residual (1.345
+    huber_k : Huber threshold in sigmas of the whitened reprojection residual (1.345
         = 95 % efficiency under Gaussian noise).
-    huber_px : float | None
-        If given, overrides ``huber_k`` with a threshold in level-0 pixels
+    huber_px : If given, overrides ``huber_k`` with a threshold in level-0 pixels
         (``huber_k = huber_px / sigma_px``).
-    outlier_px : float
-        After optimisation an observation at level ``L`` is an outlier when its
+    outlier_px : After optimisation an observation at level ``L`` is an outlier when its
         reprojection error norm exceeds ``outlier_px * 2**L`` pixels (or the
         point is behind the camera).
-    min_obs : int
-        Non-fixed points with fewer inlier observations are dropped
+    min_obs : Non-fixed points with fewer inlier observations are dropped
         (``point_valid = False``).
-    max_iterations : int
-        Iterations of the main solver pass.
-    reoptimize_iterations : int
-        If outliers were rejected, a second solver pass without them runs for this
+    max_iterations : Iterations of the main solver pass.
+    reoptimize_iterations : If outliers were rejected, a second solver pass without them runs for this
         many iterations (0 disables it).
-    reoptimize_min_fraction : float
-        ... and only when more than this fraction of the judged observations
+    reoptimize_min_fraction : ... and only when more than this fraction of the judged observations
         were rejected (a handful of outliers among thousands barely moves the
         optimum; the second pass would cost as much as the first). 0: whenever
         any observation was rejected.
-    n_gauge_kfs : int
-        The oldest ``n_gauge_kfs`` keyframes (smallest ``kf_ids``) are held
+    n_gauge_kfs : The oldest ``n_gauge_kfs`` keyframes (smallest ``kf_ids``) are held
         fixed in addition to ``kf_fixed``. 2 (default, SVO-style local BA)
         fixes pose and scale; 1 fixes the pose only and leaves the scale to
         depth priors or the range gauge (see :mod:`dsnvo.backend.ba`). 0 is allowed
         only when the problem itself fixes a keyframe.
-    scale_gauge_sigma : float
-        Metres; sigma of the range factor that fixes the scale when nothing
+    scale_gauge_sigma : Metres; sigma of the range factor that fixes the scale when nothing
         else does.
-    use_depth_priors : bool
-        Add the problem's depth priors as factors.
-    depth_prior_huber : float | None
-        Huber threshold of the depth priors in sigmas (None: Gaussian).
-    depth_prior_factor : str
-        ``"range"`` (C++ ``RangeFactor3D`` on the observed ray, fast) or
+    use_depth_priors : Add the problem's depth priors as factors.
+    depth_prior_huber : Huber threshold of the depth priors in sigmas (None: Gaussian).
+    depth_prior_factor : ``"range"`` (C++ ``RangeFactor3D`` on the observed ray, fast) or
         ``"custom"`` (Python ``CustomFactor`` with the exact z-residual); see
         :mod:`dsnvo.backend.depth_prior`.
-    factor : str
-        ``"generic"``: one ``GenericProjectionFactorCal3_S2`` per observation,
+    factor : ``"generic"``: one ``GenericProjectionFactorCal3_S2`` per observation,
         points are variables. ``"smart"``: ``SmartProjectionPoseFactorCal3_S2``
         per free point without depth prior (the point is eliminated and
         re-triangulated; one isotropic noise per point, set by its finest
         observation level, and no Huber: GTSAM's smart factors take a plain
         Gaussian); fixed points and points with depth priors stay generic.
-    solver : str
-        Nonlinear optimiser: ``"lm"`` (``gtsam.LevenbergMarquardtOptimizer``,
+    solver : Nonlinear optimiser: ``"lm"`` (``gtsam.LevenbergMarquardtOptimizer``,
         default) or ``"dogleg"`` (``gtsam.DoglegOptimizer``, Powell's dog leg
         with a trust region); GTSAM defaults otherwise. Both use the same
         iterations, tolerance, linear solver and points-first ordering.
-    relative_error_tol : float
-        The solver stops when the relative decrease of the error is below this (early
+    relative_error_tol : The solver stops when the relative decrease of the error is below this (early
         stop; 1e-3 saves 1-2 iterations of a warm window for < 0.1 % of error).
-    linear_solver : str
-        GTSAM ``NonlinearOptimizerParams.setLinearSolverType`` (the points-first
+    linear_solver : GTSAM ``NonlinearOptimizerParams.setLinearSolverType`` (the points-first
         Schur ordering is always used; measured in ``benchmarks/ba_speed.py``:
         MULTIFRONTAL_CHOLESKY ~ SEQUENTIAL_CHOLESKY, QR ~3x slower, COLAMD ordering
         no faster, METIS crashed GTSAM 4.3's Python build).
-    max_points : int | None
-        Point budget of a window (speed): when more free points than this have
+    max_points : Point budget of a window (speed): when more free points than this have
         observations, the best observed point of each image cell (``grid`` cells
         of the point's oldest observing keyframe; most observations, then depth
         prior, then lowest index) is taken, then the second best per cell, and so
@@ -91,8 +73,7 @@ class BAOptions:
         of 500 / 700 gave 3x the pose error of every point (300: +15 %) while
         making the window 2.5-5x faster; the selection needs more work before
         it can be a default (issue 13).
-    grid : tuple[int, int]
-        Columns x rows of the cells of ``max_points``.
+    grid : Columns x rows of the cells of ``max_points``.
     """
 
     sigma_px: float = 1.0
