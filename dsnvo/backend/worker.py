@@ -18,6 +18,7 @@ def init_worker() -> None:
 
 
 def ping() -> bool:
+    """Do nothing in the worker and return True: submitted once so the process starts (and imports) early."""
     return True
 
 

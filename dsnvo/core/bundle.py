@@ -81,14 +81,17 @@ class BAProblem:
 
     @property
     def num_keyframes(self) -> int:
+        """Number of keyframes ``K`` (length of ``kf_ids``)."""
         return len(self.kf_ids)
 
     @property
     def num_points(self) -> int:
+        """Number of points ``P`` (length of ``point_ids``)."""
         return len(self.point_ids)
 
     @property
     def num_observations(self) -> int:
+        """Number of observations ``M`` (length of ``obs_kf``)."""
         return len(self.obs_kf)
 
 

@@ -47,6 +47,7 @@ class PinholeCamera:
 
     @property
     def K(self) -> np.ndarray:
+        """(3, 3) intrinsic matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (px)."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @property

@@ -218,6 +218,18 @@ def to_dict(obj) -> dict:
 
 
 def merge(base: dict, over: dict) -> dict:
+    """Recursive merge of nested dicts: ``over`` wins; tables present in both are merged key by key.
+
+    Parameters
+    ----------
+    base, over : dict
+        Nested config dicts; neither is modified.
+
+    Returns
+    -------
+    dict
+        A new dict (nested tables of ``base`` that ``over`` touches are copied).
+    """
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):

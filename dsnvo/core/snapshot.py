@@ -34,6 +34,7 @@ _NUMPY_DTYPES = ("numpy.dtypes",)
 
 class _RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
+        """Resolve a pickled global only for dsnvo classes and an allow-list of builtins / numpy; else ``UnpicklingError``."""
         if module.startswith(_ALLOWED_MODULE_PREFIXES) or (module, name) in _ALLOWED or module in _NUMPY_DTYPES:
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"forbidden global {module}.{name}")

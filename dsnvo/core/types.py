@@ -24,6 +24,7 @@ class TrackStatus(enum.IntEnum):
 
     @property
     def tracked(self) -> bool:
+        """True for statuses with an estimated pose (INIT, GOOD, WEAK, RELOCALIZED)."""
         return self in (TrackStatus.INIT, TrackStatus.GOOD, TrackStatus.WEAK, TrackStatus.RELOCALIZED)
 
 
@@ -53,6 +54,7 @@ class DepthMap:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the depth image."""
         return self.depth.shape  # type: ignore[return-value]
 
     def valid(self) -> np.ndarray:
@@ -95,6 +97,7 @@ class Frame:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the image."""
         return self.image.shape[:2]  # type: ignore[return-value]
 
 
@@ -146,9 +149,17 @@ class Trajectory:
         return self.poses[:, :3, 3]
 
     def pose(self, i: int) -> SE3:
+        """Pose ``T_w_c`` of entry ``i`` as an :class:`SE3`."""
         return SE3.from_matrix(self.poses[i])
 
     def subset(self, mask_or_idx) -> "Trajectory":
+        """The entries selected by a boolean mask or an index array (timestamps, poses, keyframe flags, status).
+
+        Parameters
+        ----------
+        mask_or_idx : array_like
+            (N,) bool mask or integer indices into this trajectory.
+        """
         idx = np.asarray(mask_or_idx)
         return Trajectory(self.timestamps[idx], self.poses[idx], self.keyframe[idx], self.status[idx])
 
@@ -157,12 +168,25 @@ class Trajectory:
         return np.isin(self.status, [int(s) for s in TrackStatus if s.tracked])
 
     def keyframes(self) -> "Trajectory":
+        """The keyframe entries only (``subset(keyframe)``)."""
         return self.subset(self.keyframe)
 
     def path_length(self) -> float:
+        """Length of the path through the camera centres (sum of consecutive distances, world units); 0 below two poses."""
         p = self.positions
         return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
     @classmethod
     def from_se3(cls, timestamps, poses: list[SE3], **kw) -> "Trajectory":
+        """Trajectory from timestamps and a list of :class:`SE3` poses ``T_w_c``.
+
+        Parameters
+        ----------
+        timestamps : array_like
+            (N,) seconds.
+        poses : list of SE3
+            N camera-to-world poses (an empty list gives a (0, 4, 4) array).
+        **kw
+            ``keyframe`` / ``status`` arrays, passed to the constructor.
+        """
         return cls(np.asarray(timestamps), np.stack([p.matrix() for p in poses]) if poses else np.zeros((0, 4, 4)), **kw)

@@ -192,6 +192,7 @@ class KittiOdometry:
         return f"KittiOdometry({self.seq_dir}, frames={self.num_frames}, stereo={self.has_right}, color={self.color})"
 
     def image_path(self, i: int, right: bool = False) -> Path:
+        """Path of frame ``i``'s PNG in the left (or, with ``right``, the right) image folder."""
         return (self.right_dir if right else self.left_dir) / f"{i:06d}.png"
 
     def gt_trajectory(self) -> Trajectory | None:

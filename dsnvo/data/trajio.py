@@ -157,6 +157,13 @@ def read_trajectory(path, fmt: str = "kitti", timestamps=None) -> Trajectory:
 
 
 def write_trajectory(path, traj: Trajectory, fmt: str = "kitti") -> None:
+    """Write ``traj`` in ``fmt`` = "kitti" (12 numbers per line, no timestamps) or "tum", atomically.
+
+    Raises
+    ------
+    ConfigError
+        For another format name.
+    """
     if fmt == "kitti":
         return write_kitti_poses(path, traj)
     if fmt == "tum":
@@ -182,6 +189,15 @@ class TrajectoryAppender:
         self.count = 0
 
     def append(self, timestamp: float, T_w_c) -> None:
+        """Append one pose and flush it to disk (fsync), so a crashed run keeps every written line.
+
+        Parameters
+        ----------
+        timestamp : float
+            Seconds (written in the TUM format only).
+        T_w_c : SE3 or array_like
+            Camera-to-world pose, an :class:`SE3` or a (4, 4) / (3, 4) matrix.
+        """
         M = T_w_c.matrix() if isinstance(T_w_c, SE3) else np.asarray(T_w_c, float)
         if M.shape == (3, 4):
             M = np.vstack([M, [0, 0, 0, 1]])
@@ -195,6 +211,7 @@ class TrajectoryAppender:
         self.count += 1
 
     def close(self) -> None:
+        """Close the file (idempotent)."""
         if not self._f.closed:
             self._f.close()
 

@@ -35,6 +35,27 @@ META_KEYS = ("encoder", "decoder_width", "max_depth", "input_size")
 
 
 def model_meta(model, input_size, command: str = "", seed: int | None = None, **extra) -> dict:
+    """Checkpoint metadata of ``model``: its :meth:`~dsnvo.depth.dsn.DSN.config` plus the training input size,
+    input normalisation, dsnvo version, command line and seed.
+
+    Parameters
+    ----------
+    model : DSN
+        The network (anything with a ``config()`` dict).
+    input_size : tuple of int
+        ``(height, width)`` of the training images, px.
+    command : str
+        The command line that trained it.
+    seed : int, optional
+        The training seed.
+    **extra
+        More keys, added last (they override).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable metadata stored beside the weights (:func:`save_model`, :func:`save_training`).
+    """
     from dsnvo import __version__
 
     meta = dict(model.config())
@@ -116,6 +137,27 @@ def load_checkpoint(path, device: str = "cpu"):
 
 
 def save_training(path, model, optimizer, scheduler, epoch: int, step: int, rng: dict, meta: dict) -> Path:
+    """Write a resumable training checkpoint atomically: weights (float32), metadata, optimiser and
+    scheduler state, epoch, step and the random-generator states.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination (e.g. ``OUT/last.pt``); its folder is created.
+    model, optimizer, scheduler
+        The torch module, optimiser and learning-rate scheduler being trained.
+    epoch, step : int
+        Progress at the time of saving.
+    rng : dict
+        States of the random generators (restored on resume).
+    meta : dict
+        :func:`model_meta` of the model.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     obj = {
         "format": FORMAT,
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},

@@ -48,6 +48,7 @@ class UpConv(nn.Module):
         self.bn = nn.BatchNorm2d(cout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, cin, H, W) -> (B, cout, 2H, 2W)."""
         x = F.interpolate(x, scale_factor=2.0, mode="nearest")
         return F.elu(self.bn(self.conv(x)))
 
@@ -79,6 +80,7 @@ class DenseASPP(nn.Module):
         self.fuse = _conv_elu(c, width)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, cin, H, W) -> (B, width, H, W): each dilated layer sees the input and all previous layers' outputs."""
         feats = x
         for layer in self.layers:
             feats = torch.cat([feats, layer(feats)], 1)
@@ -106,6 +108,13 @@ class Decoder(nn.Module):
         self.out_channels = w // 16
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        """Encoder features at strides 2, 4, 8, 16, 32 -> (B, width / 16, H, W) decoder features at full resolution.
+
+        Parameters
+        ----------
+        feats : list of torch.Tensor
+            Five (B, C_s, H / s, W / s) maps with the channels ``skips`` given to the constructor.
+        """
         s2, s4, s8, s16, s32 = feats
         x = self.conv5(torch.cat([self.up5(s32), s16], 1))
         x = self.conv4(torch.cat([self.up4(x), s8], 1))
@@ -158,6 +167,7 @@ class DSN(nn.Module):
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
     def config(self) -> dict:
+        """Constructor arguments (encoder, decoder width, depth range, heads, output mapping) as the dict stored in checkpoints."""
         return {
             "encoder": self.encoder_name,
             "decoder_width": self.decoder_width,
@@ -177,6 +187,24 @@ class DSN(nn.Module):
         return torch.sigmoid(logits) * self.max_depth
 
     def forward_all(self, image: torch.Tensor, sparse: torch.Tensor | None = None, intrinsics: torch.Tensor | None = None) -> dict:
+        """Every output of the network.
+
+        Parameters
+        ----------
+        image : torch.Tensor
+            (B, 3, H, W) float RGB in [0, 1], H and W multiples of 32.
+        sparse : torch.Tensor, optional
+            (B, 1, H, W) sparse depth in metres (0 = no sample); zeros when the network takes sparse input and
+            none is given, ignored otherwise.
+        intrinsics : torch.Tensor, optional
+            (B, 4) ``fx, fy, cx, cy`` in px of the normals head (default: KITTI-like).
+
+        Returns
+        -------
+        dict
+            ``depth`` (B, 1, H, W) metres; ``log_b`` (B, 1, H, W) log Laplace scale of the log-depth error or None
+            without an uncertainty head; ``normals`` (B, 3, H, W) unit normals or None without a normals head.
+        """
         x = (image - self.mean) / self.std
         if self.sparse_input:
             if sparse is None:
@@ -191,6 +219,14 @@ class DSN(nn.Module):
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor | None = None, intrinsics: torch.Tensor | None = None,
                 return_all: bool = False):
+        """Depth (and normals) of a batch; arguments as :meth:`forward_all`.
+
+        Returns
+        -------
+        torch.Tensor or tuple or dict
+            (B, 1, H, W) depth in metres; ``(depth, normals)`` with a normals head; the dict of
+            :meth:`forward_all` with ``return_all``.
+        """
         out = self.forward_all(image, sparse, intrinsics)
         if return_all:
             return out
@@ -208,6 +244,7 @@ class DepthAndUncertainty(nn.Module):
         self.dsn = dsn
 
     def forward(self, image: torch.Tensor):
+        """(B, 3, H, W) RGB in [0, 1] -> ``(depth, log_b)``, each (B, 1, H, W): metres and log Laplace scale."""
         out = self.dsn(image, return_all=True)
         return out["depth"], out["log_b"]
 

@@ -63,6 +63,7 @@ class GraspEncoder(nn.Module):
         self.channels = (f1, f2, f3, f4, f4)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """(B, C_in, H, W) -> features at strides 2, 4, 8, 16, 32 with ``self.channels`` channels."""
         s2 = self.conv1(x)
         s4 = self.conv2(F.max_pool2d(s2, 2))
         s8 = self.conv3(F.max_pool2d(s4, 2))
@@ -87,6 +88,7 @@ class _DensePair(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C + k, H, W): the input with the pair's ``k`` new channels appended."""
         return torch.cat([x, self.body(x)], 1)
 
 
@@ -116,6 +118,7 @@ class DenseModelEncoder(nn.Module):
         self.channels = (init, transition, transition, transition, c)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """(B, C_in, H, W) -> features at strides 2, 4, 8, 16, 32 with ``self.channels`` channels."""
         s2 = self.stem(x)
         s4 = self.trans1(self.block1(F.max_pool2d(s2, 3, stride=2, padding=1)))
         s8 = self.trans2(self.block2(F.max_pool2d(s4, 2)))
@@ -150,6 +153,7 @@ class _InvertedResidual(nn.Module):
         self.residual = stride == 1 and cin == cout
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Expand, depthwise conv, project; plus the input when shapes match (stride 1, cin == cout)."""
         y = self.body(x)
         return x + y if self.residual else y
 
@@ -183,6 +187,7 @@ class MobileNetV2Encoder(nn.Module):
         self.channels = (chans[0], chans[1], chans[2], chans[4], last)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """(B, C_in, H, W) -> features at strides 2, 4, 8, 16, 32 with ``self.channels`` channels."""
         x = self.stem(x)
         feats = []
         for i, st in enumerate(self.stages):
@@ -207,6 +212,7 @@ class _Bottleneck(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C + k, H, W): the input with the bottleneck's ``k`` new channels appended."""
         return torch.cat([x, self.body(x)], 1)
 
 
@@ -236,6 +242,7 @@ class DenseNet121Encoder(nn.Module):
         self.channels = (init, init, chans[1], chans[2], c)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """(B, C_in, H, W) -> features at strides 2, 4, 8, 16, 32 with ``self.channels`` channels."""
         s2 = self.stem(x)
         x = F.max_pool2d(s2, 3, 2, 1)
         s4 = x

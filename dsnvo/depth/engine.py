@@ -74,6 +74,7 @@ def onnx_cache_dir() -> Path:
 
 
 def file_sha256(path) -> str:
+    """Hex SHA-256 of the file at ``path`` (read in 1 MiB blocks)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -93,6 +94,7 @@ def state_sha256(model) -> str:
 
 
 def onnxruntime_available() -> bool:
+    """True when ``onnxruntime`` can be imported."""
     try:
         import onnxruntime  # noqa: F401
     except Exception:

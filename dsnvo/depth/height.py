@@ -134,6 +134,7 @@ class CameraHeightScale:
         return True
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
+        """The inner provider's depth (and sigma) times the running camera-height scale, updated from this frame first; None when the inner provider gives none."""
         dm = self.inner.predict(frame, camera)
         if dm is None:
             return None

@@ -146,6 +146,7 @@ def l2_plus(pred, target, mask):
 
 
 def charbonnier_pixels(h, a: float = 0.45, alpha: float = 1e-3):
+    """Per-pixel Charbonnier penalty ``(h^2 + alpha^2)^a`` of residuals ``h`` (any shape, same shape out)."""
     return (h**2 + alpha**2) ** a
 
 
@@ -156,6 +157,7 @@ def charbonnier(pred, target, mask, a: float = 0.45, alpha: float = 1e-3):
 
 def logcosh_pixels(h):
     # log(cosh(h)) = |h| + log1p(exp(-2|h|)) - log 2, stable for large |h|
+    """Per-pixel ``log(cosh(h))`` of residuals ``h`` (any shape, same shape out), stable for large ``|h|``."""
     a = h.abs()
     return a + torch.log1p(torch.exp(-2 * a)) - torch.log(torch.tensor(2.0, dtype=h.dtype, device=h.device))
 

@@ -88,6 +88,24 @@ class NormalsHead(nn.Module):
         )
 
     def forward(self, feats: torch.Tensor, depth: torch.Tensor, image: torch.Tensor, intrinsics: torch.Tensor | None = None) -> torch.Tensor:
+        """Unit surface normals from decoder features, depth, image edges and the back-projected points.
+
+        Parameters
+        ----------
+        feats : torch.Tensor
+            (B, C, H, W) decoder features (``feat_channels`` of the constructor).
+        depth : torch.Tensor
+            (B, 1, H, W) predicted depth, metres.
+        image : torch.Tensor
+            (B, 3, H, W) RGB in [0, 1] (Sobel edges are taken of it).
+        intrinsics : torch.Tensor, optional
+            (B, 4) ``fx, fy, cx, cy`` in px (default: :func:`default_intrinsics`).
+
+        Returns
+        -------
+        torch.Tensor
+            (B, 3, H, W) unit normals in camera coordinates.
+        """
         b, _, h, w = depth.shape
         if intrinsics is None:
             intrinsics = default_intrinsics(b, h, w, depth.device, depth.dtype)

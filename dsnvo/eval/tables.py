@@ -131,18 +131,23 @@ class ResultsTable:
         self.fmt = fmt
 
     def add(self, seq: str, method: str, value: float | None) -> None:
+        """Set the cell ``(seq, method)`` to ``value`` (None: a failed run)."""
         self.rows.setdefault(str(seq), {})[str(method)] = None if value is None else float(value)
 
     def add_result(self, seq: str, method: str, result: dict | None, key: str = "rmse") -> None:
+        """Set the cell ``(seq, method)`` from an :func:`dsnvo.eval.metrics.evaluate` result's ``key`` (None when failed)."""
         from .metrics import table_value
 
         self.add(seq, method, table_value(result, key))
 
     def markdown(self) -> str:
+        """The table as Markdown, the best value per row marked (see :func:`to_markdown`)."""
         return to_markdown(self.rows, self.best, self.fmt)
 
     def csv(self) -> str:
+        """The table as CSV (see :func:`to_csv`)."""
         return to_csv(self.rows, self.fmt)
 
     def latex(self, **kw) -> str:
+        """The table as a LaTeX tabular; keyword arguments go to :func:`to_latex`."""
         return to_latex(self.rows, self.best, self.fmt, **kw)

@@ -45,11 +45,13 @@ class _Progress:
             self.bar = tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, file=sys.stderr)
 
     def update(self, status: str, n_kf: int, n_tracked: int) -> None:
+        """Advance the bar by one frame and show the tracking status, keyframe and feature counts."""
         if self.bar is not None:
             self.bar.set_postfix_str(f"{status} kf={n_kf} feat={n_tracked}", refresh=False)
             self.bar.update(1)
 
     def close(self):
+        """Close the bar (no-op off a terminal)."""
         if self.bar is not None:
             self.bar.close()
 

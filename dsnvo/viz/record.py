@@ -196,9 +196,11 @@ class NullRecorder:
     enabled = False
 
     def frame(self, *a, **k) -> None:
+        """Ignore a frame (no recording)."""
         pass
 
     def finish(self, *a, **k) -> dict:
+        """Nothing to finish: an empty summary."""
         return {}
 
 

@@ -62,6 +62,7 @@ ERROR_TRAP = ("<script>window.__dsnvoErrors=[];function __dsnvoErr(m){window.__d
 # ============================================================================ page
 @functools.lru_cache(maxsize=1)
 def plotly_js() -> str:
+    """The plotly.js bundle shipped with the installed plotly (cached), to inline in a report page."""
     from plotly.offline import get_plotlyjs
 
     return get_plotlyjs()
