@@ -25,11 +25,16 @@ from .train_config import TrainConfig
 
 @dataclass
 class Sample:
-    """One training sample at the training size."""
+    """One training sample at the training size.
 
-    rgb: np.ndarray  #: (H, W, 3) uint8
-    depth: np.ndarray  #: (H, W) float32 metres, 0 = invalid
-    K: tuple  #: (fx, fy, cx, cy) px at this size
+    rgb : (H, W, 3) uint8 image.
+    depth : (H, W) float32 target depth, metres, 0 = invalid.
+    K : ``(fx, fy, cx, cy)`` intrinsics in px at this size.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: tuple
 
 
 def _resize_pair(rgb, depth, cam, height, width):
@@ -56,13 +61,20 @@ def parse_seq_spec(spec: str) -> tuple[str, int]:
 
 @dataclass
 class SampleSet:
-    """What :func:`load_samples` returns."""
+    """What :func:`load_samples` returns.
+
+    train, val : lists of :class:`Sample` (training set, validation set).
+    source : one line describing the data (dataset, root, sequences, frame counts, target).
+    trained_on : ``[{"root", "seq", "frames": [a, b], "target", ...}]`` per sequence (frame indices
+        a <= i < b, before striding).
+    kept : per stereo sequence: mean fraction of pixels the SGBM filters keep.
+    """
 
     train: list
     val: list
     source: str
-    trained_on: list  #: [{"root", "seq", "frames": [a, b], "target"}] (frame indices a <= i < b, before striding)
-    kept: dict  #: per stereo sequence: mean fraction of pixels the SGBM filters keep
+    trained_on: list
+    kept: dict
 
 
 def load_samples(cfg: TrainConfig) -> SampleSet:

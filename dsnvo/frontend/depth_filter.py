@@ -260,13 +260,20 @@ def converged(sigma2: np.ndarray, z_range: np.ndarray, threshold: float, mu: np.
 
 @dataclass
 class ConvergedSeeds:
-    """Seeds that became map points in one update."""
+    """Seeds that became map points in one update.
 
-    kf_id: np.ndarray  #: (M,) keyframe id of each seed
-    uv: np.ndarray  #: (M, 2) level-0 pixel in that keyframe
-    p_ref: np.ndarray  #: (M, 3) point in the keyframe's camera frame
-    prior_depth: np.ndarray  #: (M,) predicted z-depth (NaN when none)
-    prior_sigma: np.ndarray  #: (M,) its one-sigma (metres, NaN when none)
+    kf_id : (M,) keyframe id of each seed.
+    uv : (M, 2) level-0 pixel in that keyframe.
+    p_ref : (M, 3) point in the keyframe's camera frame (metres, or map units without depth).
+    prior_depth : (M,) predicted z-depth (NaN when none).
+    prior_sigma : (M,) its one-sigma (metres, NaN when none).
+    """
+
+    kf_id: np.ndarray
+    uv: np.ndarray
+    p_ref: np.ndarray
+    prior_depth: np.ndarray
+    prior_sigma: np.ndarray
 
 
 class DepthFilter:

@@ -53,6 +53,7 @@ class Keyframe:
     T_w_c : (4, 4) camera-to-world. depth : the provider's depth at this frame or None.
     depth_median / depth_min : scene depth statistics (metres, or map units
     without depth) used by keyframe selection and seed initialisation.
+    seq : keyframe sequence number (0, 1, 2, ...).
     """
 
     id: int
@@ -62,7 +63,7 @@ class Keyframe:
     point_ids: set = field(default_factory=set)
     depth_median: float = 1.0
     depth_min: float = 0.5
-    seq: int = 0  #: keyframe sequence number (0, 1, 2, ...)
+    seq: int = 0
 
     @property
     def centre(self) -> np.ndarray:

@@ -68,11 +68,17 @@ class PoseOptions:
 
 @dataclass
 class PoseResult:
-    """Outcome of :func:`optimize_pose`."""
+    """Outcome of :func:`optimize_pose`.
 
-    T_c_w: np.ndarray  #: (4, 4) world-to-camera
-    inliers: np.ndarray  #: (N,) bool
-    rms_px: float  #: RMS level-normalised error of the inliers (px)
+    T_c_w : (4, 4) world-to-camera pose.
+    inliers : (N,) bool, the matches whose final error is below the outlier threshold.
+    rms_px : RMS level-normalised reprojection error of the inliers (px; inf without inliers).
+    iterations : Gauss-Newton iterations run.
+    """
+
+    T_c_w: np.ndarray
+    inliers: np.ndarray
+    rms_px: float
     iterations: int
 
 

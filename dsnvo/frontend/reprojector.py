@@ -60,11 +60,18 @@ class ReprojectOptions:
 
 @dataclass
 class Matches:
-    """Map points matched in the current frame by :func:`reproject_and_match`."""
+    """Map points matched in the current frame by :func:`reproject_and_match`.
 
-    pid: np.ndarray  #: (K,) point ids
-    uv: np.ndarray  #: (K, 2) level-0 pixels in the current frame
-    level: np.ndarray  #: (K,) pyramid level the match was made at
+    pid : (K,) point ids.
+    uv : (K, 2) level-0 pixels in the current frame.
+    level : (K,) pyramid level the match was made at.
+    n_candidates : map points of the nearest keyframes that project into the frame (in front of the camera,
+        inside the patch border), before matching.
+    """
+
+    pid: np.ndarray
+    uv: np.ndarray
+    level: np.ndarray
     n_candidates: int
 
 

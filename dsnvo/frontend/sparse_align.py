@@ -72,13 +72,20 @@ class AlignOptions:
 
 @dataclass
 class AlignResult:
-    """Outcome of :func:`sparse_align`."""
+    """Outcome of :func:`sparse_align`.
 
-    T_cur_ref: np.ndarray  #: (4, 4)
+    T_cur_ref : (4, 4) pose of the reference frame in the current camera frame.
+    gain, bias : affine brightness ``I_cur = gain * I_ref + bias`` (1 and 0 when not estimated).
+    n_used : reference features used at the finest level.
+    chi2 : mean weighted squared residual (grey levels^2) at the finest level.
+    iterations : Gauss-Newton iterations over all levels.
+    """
+
+    T_cur_ref: np.ndarray
     gain: float
     bias: float
-    n_used: int  #: reference features used at the finest level
-    chi2: float  #: mean weighted squared residual (grey levels^2) at the finest level
+    n_used: int
+    chi2: float
     iterations: int
 
 
