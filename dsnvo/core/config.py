@@ -66,7 +66,7 @@ def field_docs(cls) -> dict[str, str]:
 
 def _own_field_docs(cls) -> dict[str, str]:
     """Entries of ``cls``'s own docstring for the fields it declares (not inherited text)."""
-    own = cls.__dict__.get("__annotations__", {})
+    own = set(cls.__dict__.get("__annotations__", {})) & {f.name for f in dataclasses.fields(cls)}
     entries = _docstring_entries(cls.__dict__.get("__doc__") or "")
     return {name: text for name, text in entries.items() if name in own}
 
