@@ -21,12 +21,15 @@ BENCHMARKS = REPO / "BENCHMARKS.md"
 
 
 def commit() -> str:
-    """HEAD's short hash, with ``+dirty`` when tracked files differ from it ("unknown" outside git)."""
+    """HEAD's short hash, with ``+dirty`` when tracked files other than BENCHMARKS.md differ from it
+    ("unknown" outside git)."""
     try:
         h = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
                            check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        # BENCHMARKS.md itself is what the benchmarks rewrite: its own changes do not make the code dirty
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude)BENCHMARKS.md"], cwd=REPO, capture_output=True, text=True,
+                               check=True).stdout.strip()
         return h + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
