@@ -4,9 +4,10 @@
         [--benchmarks BENCHMARKS.md | --no-write]
 
 Runs ``dsnvo.pipeline.run_sequence`` (BA on) on every clip of the KITTI tree with
-``none`` and ``dsn`` (seeds 0..N-1: both depend on the seed through the two-view
-RANSAC of the (standby) initialisation) and ``stereo`` where the clip has right
-images (seed 0), and reports per cell the median Sim(3) ATE with its range over
+``none``, ``dsn`` and ``dsn`` with standby two-view maps (seeds 0..N-1: ``none`` and
+the standby depend on the seed through the two-view RANSAC; plain ``dsn`` does not,
+its runs are identical) and ``stereo`` where the clip has right images (seed 0), and
+reports per cell the median Sim(3) ATE with its range over
 seeds, the median scale, WEAK frames and new maps. The table replaces the
 ``real_clips`` block of BENCHMARKS.md (:mod:`benchmarks._doc`) and names the commit
 it was measured at (``+dirty`` when the tree had uncommitted changes), so the file
@@ -37,7 +38,17 @@ def _weak_fraction(run_dir: Path) -> float:
     return sum(r["status"] == "WEAK" for r in rows) / max(len(rows), 1)
 
 
-def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path) -> dict:
+# (label, provider, frontend overrides): the rows of the table
+CELLS = (
+    ("none", "none", {}),
+    ("dsn", "dsn", {}),
+    ("dsn, standby_with_depth=always", "dsn", {"standby_with_depth": "always"}),
+    ("stereo", "stereo", {}),
+)
+
+
+def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path, frontend: dict | None = None,
+             label: str | None = None) -> dict:
     """One BA-on run; its Sim(3) ATE (m), scale, WEAK fraction and new maps."""
     cfg = PipelineConfig()
     cfg.data.root = str(kitti)
@@ -45,7 +56,9 @@ def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path) -> dict:
     cfg.run.seed = seed
     cfg.run.progress = False
     cfg.depth.provider = depth
-    name = f"{depth}-s{seed}"
+    for k, v in (frontend or {}).items():
+        setattr(cfg.frontend, k, v)
+    name = f"{(label or depth).replace(', ', '-').replace('=', '-')}-s{seed}"
     m = run_sequence(cfg, seq, name=name)
     ev = m.eval
     return {"ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
@@ -84,17 +97,19 @@ def main(argv=None) -> int:
     rows = []
     for seq in sorted(p.name for p in (kitti / "sequences").iterdir() if p.is_dir()):
         stereo = (kitti / "sequences" / seq / "image_1").is_dir()
-        for depth, seeds in (("none", args.seeds), ("dsn", args.seeds), ("stereo", 1 if stereo else 0)):
-            runs = [run_cell(kitti, seq, depth, s, Path(args.out)) for s in range(seeds)]
+        for label, depth, fe in CELLS:
+            seeds = (1 if stereo else 0) if depth == "stereo" else args.seeds
+            runs = [run_cell(kitti, seq, depth, s, Path(args.out), fe, label) for s in range(seeds)]
             if runs:
-                rows.append((seq, depth, runs))
-                print(f"{seq} {depth}: " + " ".join(f"{r['ate']:.3f}" for r in runs if r["ate"] is not None),
+                rows.append((seq, label, runs))
+                print(f"{seq} {label}: " + " ".join(f"{r['ate']:.3f}" for r in runs if r["ate"] is not None),
                       flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
         f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
         f"`python benchmarks/real_clips.py --seeds {args.seeds}` ({wall:.0f} s). BA on; "
-        "`none` and `dsn` over seeds 0..N-1 (the seed reaches the two-view RANSAC), `stereo` seed 0.",
+        "`none` and `dsn` rows over seeds 0..N-1 (the seed reaches the two-view RANSAC of `none` and of the "
+        "standby; plain `dsn` is seed-independent), `stereo` seed 0.",
         "",
         table(rows),
     ])

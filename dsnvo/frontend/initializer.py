@@ -43,16 +43,16 @@ class InitOptions:
         its map (scaled to the old map's measured motion) when it succeeds
         while tracking is still that weak, before the map is lost.
     mono_standby_below : see ``mono_standby_init``.
-    standby_with_depth : "always": run the standby two-view initialisation with a depth
-        source too (the new map's shape from two-view geometry, its scale from the
-        tracked motion, checked against the depth below, its keyframes' seeds from the
-        depth); "never": only without depth; "learned" (default): the pipeline turns it
-        on ("always") for network depth (providers dsn, torchscript, folder) and off for metric
-        sensors (stereo, gt), where the depth map beats any two-view map (a front end
-        built without the pipeline reads "learned" as "never"). Measured with the shipped
-        DSN, BA on, seeds 0-4, median Sim(3) ATE: KITTI 06 0.080 m (never: 0.459 m;
-        ``none``: 0.103 m), 07 0.425 m (never: 0.381 m; ``none``: 0.477 m); with gt
-        depth on the synthetic street it doubles the SE(3) error (0.27 -> 0.58 m).
+    standby_with_depth : "never" (default): the standby runs without depth only;
+        "always": also with a depth source (the new map's shape from two-view geometry,
+        its scale from the tracked motion, checked against the depth below, its
+        keyframes' seeds from the depth); "learned": the pipeline turns it on for
+        network depth (providers dsn, torchscript, folder) and off for metric sensors
+        (stereo, gt). Measured with the shipped DSN, BA on, median Sim(3) ATE over seeds
+        0-4 (docs/benchmarks/frontend_issue12.md): it repairs the fragile first map on
+        KITTI 06 (0.459 -> 0.080 m; ``none`` 0.103 m) but is worse on 07 (0.381 ->
+        0.425 m) and on a 4,000-frame synthetic drive (17.4 -> 84.7 m: the two-view
+        rotation of each swap adds heading error), hence off by default.
     standby_max_scale_ratio : with depth, when the standby map's scale from the
         tracked motion and the depth's scale (median ratio of predicted to
         triangulated depth) differ by more than this factor, the depth's scale is
@@ -72,7 +72,7 @@ class InitOptions:
 
     mono_standby_init: bool = True
     mono_standby_below: int = 60
-    standby_with_depth: str = "learned"
+    standby_with_depth: str = "never"
     standby_max_scale_ratio: float = 1.5
     standby_depth_max_range: float = 20.0
     standby_max_depth_mad: float = 0.35

@@ -37,9 +37,9 @@ def _spliced_copy(root, name, dst, jump_to=JUMP_TO):
 
 def _run(data, out, name):
     # a 20 px grid at 480x144 (as the compare tests): the default 30 px grid leaves ~35 features
-    # and every frame WEAK at this size. (gt depth: no standby two-view maps, standby_with_depth
-    # "learned" is off for it; a standby map would replace the map before the drop-out, and its
-    # keyframes could not relocalise a jump back to frame 5.)
+    # and every frame WEAK at this size. (With depth there are no standby two-view maps by default,
+    # frontend.standby_with_depth: one would replace the map before the drop-out, and its keyframes
+    # could not relocalise a jump back to frame 5.)
     assert main(["run", "--seq", name, "--data", str(data), "--depth", "gt", "--out", str(out), "--quiet",
                  "--set", "frontend.grid_size=20"]) == 0
     rd = out / name / "gt-ba-s0"
