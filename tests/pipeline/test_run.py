@@ -168,3 +168,21 @@ def test_preset_paper_layers_under_flags_and_set():
     assert cfg.frontend.max_features == 150  # --set over the preset
     plain = config_from_args(build_parser().parse_args(["run", "--seq", "07"]))
     assert plain.backend.depth_priors is True and plain.frontend.kf_min_dist != 0.01
+
+
+def test_standby_with_depth_learned_is_resolved_per_provider():
+    """``frontend.standby_with_depth = "learned"``: on for network depth, off for metric sensors;
+    explicit values pass through unchanged."""
+    from dsnvo.pipeline import PipelineConfig
+    from dsnvo.pipeline.run import _frontend_options
+
+    cfg = PipelineConfig()
+    assert cfg.frontend.standby_with_depth == "never"  # the default: measured worse on 07 and a 4 km drive
+    cfg.frontend.standby_with_depth = "learned"
+    for spec, want in (("dsn", "always"), ("dsn:/x/model.pt,engine=torch", "always"), ("torchscript:/x.pt", "always"),
+                       ("folder:/d", "always"), ("stereo,scale=0.5", "never"), ("gt", "never"), ("none", "never")):
+        cfg.depth.provider = spec
+        assert _frontend_options(cfg).standby_with_depth == want, spec
+    cfg.frontend.standby_with_depth = "always"
+    cfg.depth.provider = "stereo"
+    assert _frontend_options(cfg).standby_with_depth == "always"
