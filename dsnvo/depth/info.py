@@ -23,8 +23,8 @@ three halving upconv stages) is one reasonable reading. The decoder dominates th
 small encoders: Model 1 (1.16 M encoder, paper t = 1 M) and MobileNetV2-50
 (0.69 M encoder) carry a ~2.5 M / ~2 M decoder, hence the 1.22 and 1.33 ratios;
 for the larger encoders the encoder dominates and we are within 10 %. The tests
-assert ``0.75 <= ours / paper <= 1.40`` for every row, and the encoder-only
-counts of Models 1-3 within 25 % of the paper's t (1 / 3 / 9 M).
+(``tests/depth/test_network.py``) pin every total and the encoder-only counts of
+Models 1-3 exactly, with the paper's figures beside them.
 
 ``height``/``width`` only affect the printed feature-map sizes: parameter counts
 do not depend on the input size.
@@ -36,8 +36,6 @@ from dsnvo.core.errors import ConfigError
 
 from .dsn import build_dsn, count_parameters
 from .encoders import ENCODERS, PAPER_ENCODER_PARAMS
-
-RATIO_TOLERANCE = (0.75, 1.40)
 
 
 def depth_info_rows(encoder: str = "all", decoder_width: int | None = None) -> list[dict]:
