@@ -80,6 +80,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="output directory (default ./runs)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--strict", action="store_true", default=None,
+                   help="turn input-mismatch warnings into errors (e.g. a colour-trained network on a grey-only sequence)")
 
 
 def build_parser() -> argparse.ArgumentParser:

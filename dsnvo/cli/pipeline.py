@@ -42,6 +42,8 @@ def pipeline_overrides(args: argparse.Namespace) -> dict:
         extra.setdefault("run", {})["seed"] = args.seed
     if ns.get("quiet"):
         extra.setdefault("run", {})["progress"] = False
+    if ns.get("strict"):
+        extra.setdefault("run", {})["strict"] = True
     return extra
 
 

@@ -82,6 +82,8 @@ class RunConfig:
         prior).
     snapshot_every : Keyframes between resume snapshots (0: never).
     progress : Progress bar on a terminal (never when stderr is not a tty).
+    strict : Input mismatches that are otherwise a warning in the run's notes are errors (a
+        colour-trained network on a sequence without image_2).
     """
 
     seed: int = 0
@@ -90,6 +92,7 @@ class RunConfig:
     frontend: str = "semidirect"
     snapshot_every: int = 5
     progress: bool = True
+    strict: bool = False
 
 
 @dataclass

@@ -144,8 +144,11 @@ def _colour_for_provider(cfg: PipelineConfig, seq: str, ds, provider):
             ds = open_sequence(cfg, seq)
             notes.append(f"depth network {provider.name} takes colour: reading image_2 (camera P2)")
         else:
-            notes.append(f"depth network {provider.name} was trained on colour images but {seq} has no "
-                         "image_2: it receives the grey image copied to 3 channels")
+            msg = (f"depth network {provider.name} was trained on colour images but {seq} has no "
+                   "image_2: it receives the grey image copied to 3 channels")
+            if cfg.run.strict:
+                raise DataError(f"{Path(ds.seq_dir) / 'image_2'}: missing; {msg} (--strict)")
+            notes.append(msg)
         print(f"dsnvo: warning: {notes[-1]}", file=sys.stderr)
     return cfg, ds, notes
 

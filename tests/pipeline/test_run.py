@@ -186,3 +186,21 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     cfg.frontend.standby_with_depth = "always"
     cfg.depth.provider = "stereo"
     assert _frontend_options(cfg).standby_with_depth == "always"
+
+
+def test_strict_refuses_a_colour_network_on_a_grey_only_sequence(kitti_root, tmp_path, capsys):
+    """A colour-trained checkpoint on KITTI 06 (no image_2): a warning in the notes by default,
+    a one-line error naming the missing folder with ``--strict`` (exit code of a data error)."""
+    from dsnvo.depth.checkpoint import model_meta, save_model
+    from dsnvo.depth.dsn import build_dsn
+
+    net = build_dsn("model1", 16)
+    ckpt = save_model(tmp_path / "rgb.pt", net, model_meta(net, (64, 160), input_mode="rgb"))
+    args = ["run", "--seq", "06", "--data", str(kitti_root), "--depth", f"dsn:{ckpt}", "--frames", "0:3",
+            "--no-ba", "--out", str(tmp_path / "runs"), "--quiet"]
+    assert main(args + ["--strict"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "image_2" in err and "missing" in err and "--strict" in err, err
+    assert main(args) == 0
+    notes = json.loads(next((tmp_path / "runs" / "06").glob("*/metrics.json")).read_text())["notes"]
+    assert any("no image_2" in n for n in notes), notes
