@@ -31,7 +31,6 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
     from .options import FrontendOptions
 
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
-LEARNED_PROVIDERS = ("dsn", "torchscript", "folder")
 
 
 @dataclass

@@ -185,25 +185,22 @@ class SemiDirectVO:
         T_opt, m, pr = self.tracker.track(self.map, self.last, pyr, T_pred, tm)
         n_inl = 0 if pr is None else int(pr.inliers.sum())
         event = Event.TRACKED
+        failed = n_inl < o.quality_min_tracked
         # After a loss the coasted prediction may be far off (the camera jumped, or stood still):
         # a weak track from it may be a false one on a few chance matches, so relocalisation
         # is tried as well and the one with more inliers wins.
-        if self.machine.state is VOState.RELOCALIZING and o.quality_min_tracked <= n_inl < o.quality_min_good:
+        doubtful = self.machine.state is VOState.RELOCALIZING and n_inl < o.quality_min_good
+        if failed or doubtful:
             t = time.perf_counter()
             T_rel, m_rel, pr_rel = relocalise(self.tracker, self.map, pyr, T_pred, self.T_w_last)
             tm["reloc"] = time.perf_counter() - t
-            if T_rel is not None and int(pr_rel.inliers.sum()) > n_inl:
+            if T_rel is not None and (failed or int(pr_rel.inliers.sum()) > n_inl):
                 T_opt, m, pr, n_inl = T_rel, m_rel, pr_rel, int(pr_rel.inliers.sum())
                 event = Event.RELOCALIZED
+            elif failed:
+                return self._lost(frame, pyr, depth, T_pred, tm)
         if event is Event.RELOCALIZED:
             status = TrackStatus.RELOCALIZED
-        elif n_inl < o.quality_min_tracked:
-            t = time.perf_counter()
-            T_rel, m, pr = relocalise(self.tracker, self.map, pyr, T_pred, self.T_w_last)
-            tm["reloc"] = time.perf_counter() - t
-            if T_rel is None:
-                return self._lost(frame, pyr, depth, T_pred, tm)
-            T_opt, n_inl, status, event = T_rel, int(pr.inliers.sum()), TrackStatus.RELOCALIZED, Event.RELOCALIZED
         else:
             status = self.tracker.quality(n_inl, self.n_last_inliers)
         T_w_cur = T_opt

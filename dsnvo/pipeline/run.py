@@ -9,7 +9,6 @@ keyframes, and the run is evaluated at the end (:mod:`dsnvo.pipeline.finish`).
 from __future__ import annotations
 
 import dataclasses
-import re
 import json
 import sys
 import time
@@ -31,7 +30,8 @@ from .config import PipelineConfig
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
 from .rundir import RunWriters
-from .sources import make_depth_provider, open_sequence, parse_frames, provider_label, run_name, set_threads
+from .sources import (make_depth_provider, open_sequence, parse_frames, provider_kind, provider_label, run_name,
+                      set_threads)
 
 
 class _Progress:
@@ -111,14 +111,14 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
 
 def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with ``standby_with_depth = "learned"`` resolved for this run's provider:
-    "always" for network depth (:data:`~dsnvo.frontend.initializer.LEARNED_PROVIDERS`), else "never"."""
-    from dsnvo.frontend.initializer import LEARNED_PROVIDERS
+    "always" for network depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`), else "never"."""
+    from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
     if o.standby_with_depth != "learned":
         return o
-    kind = re.split("[:,]", cfg.depth.provider)[0]
-    return dataclasses.replace(o, standby_with_depth="always" if kind in LEARNED_PROVIDERS else "never")
+    learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS
+    return dataclasses.replace(o, standby_with_depth="always" if learned else "never")
 
 
 def _open_data(cfg: PipelineConfig, seq: str):

@@ -53,6 +53,11 @@ def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
     return a, b
 
 
+def provider_kind(spec: str) -> str:
+    """The ``KIND`` of a provider spec ``KIND[:ARG][,OPTIONS]`` (``dsn:/x.pt,engine=onnx`` -> ``dsn``)."""
+    return re.split("[:,]", spec, maxsplit=1)[0]
+
+
 def provider_label(spec: str) -> str:
     """File-system friendly short name of a provider spec.
 
@@ -79,13 +84,12 @@ def make_depth_provider(cfg: PipelineConfig, camera):
     (stereo and gt are metric by construction).
     """
     from dsnvo.depth.height import CameraHeightScale
-    from dsnvo.depth.providers import make_provider
+    from dsnvo.depth.providers import NETWORK_KINDS, make_provider
 
     h = float(cfg.depth.camera_height or 0.0)
     p = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads,
                       camera_height=h if h > 0 else None)
-    kind = cfg.depth.provider.split(",")[0].split(":")[0]
-    if h > 0 and not isinstance(p, CameraHeightScale) and kind in ("dsn", "torchscript", "folder"):
+    if h > 0 and not isinstance(p, CameraHeightScale) and provider_kind(cfg.depth.provider) in NETWORK_KINDS:
         p = CameraHeightScale(p, h)
     return p
 
@@ -94,8 +98,7 @@ def validate_provider_spec(spec: str) -> None:
     """:class:`ConfigError` when the kind of provider ``spec`` is unknown."""
     from dsnvo.depth.providers import PROVIDER_KINDS
 
-    kind = re.split("[:,]", spec)[0]
-    if kind not in PROVIDER_KINDS:
+    if provider_kind(spec) not in PROVIDER_KINDS:
         raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(PROVIDER_KINDS)})")
 
 

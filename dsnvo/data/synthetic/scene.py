@@ -1,12 +1,8 @@
 """The procedural street world (:class:`StreetWorld`): geometry, textures, ray-cast rendering.
 
-A seeded generator lays a road ribbon (asphalt, lane markings) along a camera
-path, with kerbs, sidewalks, building facades with windows on both sides,
-poles, parked cars (boxes), trees (prism trunk + jittered sphere crown) and a
-sky. Each frame is rendered by casting one ray per pixel with
-``open3d.t.geometry.RaycastingScene``; the hit's texture coordinates (metres,
-interpolated from per-vertex attributes with Embree's barycentric ``(u, v)``)
-drive the shading kernel of :mod:`dsnvo.data.synthetic.shading`.
+The world and how a frame is rendered are described in the package docstring
+(:mod:`dsnvo.data.synthetic`); the per-pixel shading kernel is in
+:mod:`dsnvo.data.synthetic.shading`.
 """
 
 from __future__ import annotations

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from .base import (
     DEFAULT_CHECKPOINT,
+    NETWORK_KINDS,
     PROVIDER_KINDS,
     PROVIDER_NAMES,
     DepthProvider,
@@ -59,6 +60,7 @@ from .stereo import StereoProvider
 
 __all__ = [
     "DEFAULT_CHECKPOINT",
+    "NETWORK_KINDS",
     "PROVIDER_KINDS",
     "PROVIDER_NAMES",
     "DepthProvider",

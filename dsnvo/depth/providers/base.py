@@ -22,6 +22,9 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "weights" / "dsn_d
 PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "folder:DIR", "stereo", "gt", "none")
 #: the ``KIND`` part of ``KIND[:ARG]`` specs
 PROVIDER_KINDS = ("dsn", "torchscript", "folder", "stereo", "gt", "none")
+#: kinds whose depth is a network's estimate (not a metric sensor): the camera-height adapter
+#: applies to them, and ``frontend.standby_with_depth = "learned"`` turns the standby maps on for them
+NETWORK_KINDS = ("dsn", "torchscript", "folder")
 
 
 @runtime_checkable
