@@ -41,10 +41,11 @@ browser:
 test: setup browser
 	OMP_NUM_THREADS=2 $(PY) -m pytest -q tests
 
-# Regenerates the generated blocks of BENCHMARKS.md at HEAD (each names its commit), then
-# prints the accuracy and speed sweeps (their figures are quoted in BENCHMARKS.md by hand).
+# Regenerates every block of BENCHMARKS.md at HEAD; each benchmark writes its own block with
+# the commit it measured (benchmarks/_doc.py).
 bench: setup
 	OMP_NUM_THREADS=1 $(PY) benchmarks/real_clips.py
+	$(PY) benchmarks/depth_quality.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/accuracy.py
 	$(PY) benchmarks/speed.py
 
