@@ -63,6 +63,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     opt("val-frac", type=float)
     opt("val-every", type=int)
     opt("val-lidar")
+    opt("right-images", action="store_true")
     opt("quiet", action="store_true")
 
 

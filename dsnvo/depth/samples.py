@@ -30,11 +30,13 @@ class Sample:
     rgb : (H, W, 3) uint8 image.
     depth : (H, W) float32 target depth, metres, 0 = invalid.
     K : ``(fx, fy, cx, cy)`` intrinsics in px at this size.
+    right_view : The right image of a stereo pair (:func:`right_view_sample`; never a validation sample).
     """
 
     rgb: np.ndarray
     depth: np.ndarray
     K: tuple
+    right_view: bool = False
 
 
 def _resize_pair(rgb, depth, cam, height, width):
@@ -111,7 +113,7 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         step = stride * max(1, cfg.frame_step)
         items, kinds_seq, fracs = [], set(), []
         for k, fr in enumerate(ds.iter_frames()):
-            if cfg.max_frames is not None and len(items) >= cfg.max_frames:
+            if cfg.max_frames is not None and sum(not smp.right_view for _, smp in items) >= cfg.max_frames:
                 break
             if k % step or not hasattr(fr, "image"):
                 continue  # skipped by stride, or a DroppedFrame
@@ -126,18 +128,22 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
             kinds_seq.add(kind)
             items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
+            if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None:
+                items.append((fr.index, right_view_sample(fr, cam, stereo, cfg)))
+                fracs.append(stereo.last_kept)
         kinds |= kinds_seq
         if not items:
             continue
         n_val = int(round(cfg.val_frac * n_total)) if "SGBM stereo depth" in kinds_seq else 0
         cut = n_total - n_val
         tr = [smp for i, smp in items if i < cut]
-        val_s += [smp for i, smp in items if i >= cut]
+        val_s += [smp for i, smp in items if i >= cut and not smp.right_view]
         train_s += tr
         last = max(i for i, _ in items if i < cut) + 1 if tr else 0
         trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),
                            "frames": [0, last], "stride": step,
-                           "target": " + ".join(sorted(kinds_seq))})
+                           "target": " + ".join(sorted(kinds_seq)),
+                           "views": "left + right" if any(smp.right_view for smp in tr) else "left"})
         if fracs:
             kept[seq] = float(np.mean(fracs))
     if not train_s:
@@ -145,6 +151,25 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     tgt = " + ".join(sorted(kinds))
     src = f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(train_s)} training + {len(val_s)} validation frames, target {tgt})"
     return SampleSet(train_s, val_s, src, trained_on, kept)
+
+
+def right_view_sample(fr, cam, stereo, cfg: TrainConfig) -> Sample:
+    """The right image of ``fr`` as a training sample, with its SGBM depth.
+
+    Mirroring both images and swapping them turns the right view into the left
+    view of a rectified pair with the same baseline, so the same
+    :class:`StereoProvider` (left-right check included) gives the right image's
+    depth; both are mirrored back. The rectified right camera has the left one's
+    intrinsics (KITTI's P1 differs from P0 only in its translation).
+    """
+    from dsnvo.core.types import Frame
+
+    right, left = np.ascontiguousarray(fr.right[:, ::-1]), np.ascontiguousarray(fr.image[:, ::-1])
+    depth = stereo.predict(Frame(fr.index, fr.timestamp, right, right=left), cam).depth[:, ::-1]
+    grey = np.ascontiguousarray(fr.right)
+    rgb = np.repeat(grey[..., None], 3, axis=2) if grey.ndim == 2 else grey
+    smp = _resize_pair(rgb, np.ascontiguousarray(depth), cam, cfg.height, cfg.width)
+    return Sample(smp.rgb, smp.depth, smp.K, right_view=True)
 
 
 def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Generator):

@@ -58,6 +58,8 @@ class TrainConfig:
     val_frac : Hold out the last fraction of every stereo-target (real) sequence for validation.
     val_every : Steps between validations (val.csv; best.pt = lowest validation AbsRel).
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
+    right_images : Also train on the right image of every stereo-target training frame (its SGBM depth from
+        the mirrored pair): twice the real views.
     """
 
     data: str
@@ -97,6 +99,7 @@ class TrainConfig:
     val_frac: float = 0.0
     val_every: int = 250
     val_lidar: str | None = None
+    right_images: bool = False
 
     @property
     def indoor(self) -> bool:

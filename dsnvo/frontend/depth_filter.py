@@ -97,6 +97,11 @@ class SeedOptions:
         given, new corners with valid depth become map points at once (as at
         initialisation) instead of seeds. Off by default: CNN-SVO puts
         unfiltered network depths into the map only at (re)initialisation.
+    depth_point_max_rel_sigma : map points placed at their predicted depth at once (a
+        map from depth, ``weak_depth_points``) only where the provider's sigma / depth is at
+        most this; the other corners become seeds (0 = every corner with a depth; providers
+        without a sigma: every corner). See :func:`dsnvo.frontend.mapping.confident_depth`.
+    depth_point_min_count : ... topped up with the most confident others to this many points.
     weak_seed_convergence_rel : relative convergence threshold used instead
         of ``seed_convergence_rel`` while tracking is WEAK (0 = no relaxation,
         the default).
@@ -124,6 +129,8 @@ class SeedOptions:
     seed_epi_step: float = 0.7
     n_backward_keyframes: int = 2
     weak_depth_points: bool = False
+    depth_point_max_rel_sigma: float = 0.0
+    depth_point_min_count: int = 100
     weak_seed_convergence_rel: float = 0.0
     seed_max_per_frame: int = 400
 

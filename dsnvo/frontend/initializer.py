@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
     from .options import FrontendOptions
 
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
+FIRST_MAP = ("depth", "two_view", "learned")
 
 
 @dataclass
@@ -61,6 +62,16 @@ class InitOptions:
         triangulated depth) for which the depth's scale is taken (see above).
     standby_depth_max_range : metres; the depth's scale uses points predicted
         nearer than this, where learned depth is most reliable (0 = all).
+    first_map : how the first map is made when there is a depth source. "depth" (default):
+        at the first frame, its corners at their predicted depth (metric at once, no frame
+        without a pose). "two_view": as CNN-SVO (``initialization.cpp``: SVO's KLT two-view
+        initialisation; the network depth only starts the seeds), with the map's scale from
+        the depth (median ratio of predicted to triangulated depth over the points nearer
+        than ``standby_depth_max_range``); the frames before it have no pose. A network's
+        wrong depths on one corner in ten (a factor 2-3) then never enter the map
+        unfiltered. "learned": "two_view" for network depth (dsn, torchscript, folder),
+        "depth" for metric sensors (stereo, gt), resolved by the pipeline. Maps made after
+        a loss always start from the depth (no frame lost).
     init_min_disparity : two-view initialisation (no depth) waits for this median
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
@@ -75,6 +86,7 @@ class InitOptions:
     standby_max_scale_ratio: float = 1.5
     standby_depth_max_range: float = 20.0
     standby_max_depth_mad: float = 0.35
+    first_map: str = "depth"
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
@@ -84,7 +96,9 @@ class InitOptions:
         self.validate()
 
     def validate(self) -> None:
-        """Raise :class:`ConfigError` on an unknown ``standby_with_depth``."""
+        """Raise :class:`ConfigError` on an unknown ``standby_with_depth`` or ``first_map``."""
+        if self.first_map not in FIRST_MAP:
+            raise ConfigError(f"frontend.first_map must be one of {FIRST_MAP}, got {self.first_map!r}")
         if self.standby_with_depth not in STANDBY_WITH_DEPTH:
             raise ConfigError(f"frontend.standby_with_depth must be one of {STANDBY_WITH_DEPTH}, "
                               f"got {self.standby_with_depth!r}")

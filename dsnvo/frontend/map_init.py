@@ -73,21 +73,35 @@ class MapInitialiser:
             self._depth0 = depth
         return ok
 
-    def depth_scale(self, depth: DepthMap, uv: np.ndarray, z: np.ndarray) -> tuple[float, float] | None:
+    def depth_scale(self, depth: DepthMap, uv: np.ndarray, z: np.ndarray,
+                    max_range: float | None = None) -> tuple[float, float] | None:
         """Metres per map unit of two-view points at level-0 pixels ``uv`` (N, 2) with z-depth
         ``z`` (N,, map units): ``(scale, mad)``, the median ratio of predicted to triangulated
-        depth over the points predicted nearer than ``standby_depth_max_range`` and the median
+        depth over the points predicted nearer than ``max_range`` (default
+        ``standby_depth_max_range``; 0 = all) and the median
         absolute deviation of its log (how well the two-view structure and the depth agree in
         shape); None when fewer than 20 points qualify."""
         d, _ = sample_depth(depth, uv, self.o.depth_sample_radius)
         ok = np.isfinite(d) & (d > 0) & (z > 0)
-        if self.o.standby_depth_max_range > 0:
-            ok &= d <= self.o.standby_depth_max_range
+        max_range = self.o.standby_depth_max_range if max_range is None else max_range
+        if max_range > 0:
+            ok &= d <= max_range
         if ok.sum() < 20:
             return None
         lr = np.log(d[ok] / z[ok])
         m = float(np.median(lr))
         return float(np.exp(m)), float(np.median(np.abs(lr - m)))
+
+    def depth_baseline(self, res: TwoViewResult) -> float | None:
+        """Map units (metres) of the pending attempt's baseline from the depth at its first frame
+        (:meth:`depth_scale` over the near points, or all points when fewer than 20 are near),
+        or None (no depth, fewer than 20 points with a depth)."""
+        if self._depth0 is None:
+            return None
+        fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2])
+        if fit is None:  # too few points predicted near: all of them
+            fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2], max_range=0.0)
+        return None if fit is None else fit[0] * float(np.linalg.norm(res.T_1_0[:3, 3]))
 
     def standby_baseline(self, res: TwoViewResult, T_w_cur: np.ndarray) -> float | None:
         """Map units to scale the pending standby map's baseline to, or None: the swap is off.

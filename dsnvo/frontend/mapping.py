@@ -68,6 +68,27 @@ def scene_depth(map_: Map, T_w_c: np.ndarray, pid) -> tuple[float, float]:
     return float(np.median(z)), float(np.min(z))
 
 
+def confident_depth(d: np.ndarray, s: np.ndarray | None, max_rel_sigma: float, min_count: int) -> np.ndarray:
+    """Mask (N,) of the depths ``d`` confident enough to become map points at once.
+
+    Where the provider gives a sigma ``s``: ``s / d <= max_rel_sigma``, topped up with the
+    most confident of the others to ``min_count`` points; all of them without a sigma or
+    with ``max_rel_sigma <= 0``. On KITTI 06 frame 0 the shipped DSN's corners with
+    ``s / d <= 0.2`` have a median |log error| against SGBM of 0.07 (90th percentile 0.23),
+    all corners 0.21 (0.95): a factor 2.6 for one point in ten, which a robust pose
+    optimiser does not reject when it is one of hundreds (the first map's rotation
+    drifted 0.3-0.9 deg per frame). Those corners become depth-filter seeds instead.
+    """
+    keep = np.ones(len(d), bool)
+    if s is None or max_rel_sigma <= 0 or len(d) == 0:
+        return keep
+    rel = np.where(np.isfinite(s) & (s > 0), s / np.maximum(d, 1e-9), np.inf)
+    keep = rel <= max_rel_sigma
+    if keep.sum() < min_count:
+        keep[np.argsort(rel, kind="stable")[:min_count]] = True
+    return keep
+
+
 class Mapper:
     """Keyframes, seeds and new points of the current map; owns the depth filter.
 
@@ -142,7 +163,8 @@ class Mapper:
         return prior_sigma_from_range(d, o)
 
     def add_depth_points(self, map_: Map, kf: Keyframe, pyr, depth: DepthMap, occupied_uv) -> list[int]:
-        """Corners of free cells with valid depth become map points of ``kf`` at once; returns their ids."""
+        """Corners of free cells with a valid and confident depth (:func:`confident_depth`) become
+        map points of ``kf`` at once; returns their ids. The other corners are left to seeds."""
         o = self.o
         uv, _ = detect_corners(pyr, o, occupied=occupied_uv)
         if len(uv) == 0:
@@ -151,6 +173,8 @@ class Mapper:
         ok = np.isfinite(d) & (d > 0)
         uv, d = uv[ok], d[ok]
         s = None if s is None else s[ok]
+        keep = confident_depth(d, s, o.depth_point_max_rel_sigma, o.depth_point_min_count)
+        uv, d, s = uv[keep], d[keep], (None if s is None else s[keep])
         pts_w = transform_points(kf.T_w_c, self.camera.backproject(uv, d))
         pids = []
         for pw, u, dd, ss in zip(pts_w, uv, d, self._depth_sigma(d, s)):

@@ -85,6 +85,7 @@ class SemiDirectVO:
         self._last_tracked = False
         self.n_last_inliers = 0
         self.n_maps = 0
+        self._two_view_gave_up = False  # first_map = two_view: the attempt failed, map from depth
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
 
@@ -317,43 +318,61 @@ class SemiDirectVO:
     def _initialise(self, frame: Frame, pyr, depth, tm) -> tuple[FrameResult, Event]:
         """No map: make one from the depth, or advance the two-view initialisation. Events:
         MAP_STARTED or NO_MAP. A map made at the run's first frame is INIT, later ones NEW_MAP
-        (the first two-view map is INIT too)."""
+        (the first two-view map and the depth map after a failed first two-view attempt are INIT too)."""
         t = time.perf_counter()
         first = self.machine.state is VOState.START
         T_here = np.eye(4) if first else self._predict()
         idx, ts = frame.index, frame.timestamp
+        ini, tv = self.initialiser, self.initialiser.two_view
+        if depth is not None and self.n_maps == 0 and self.o.first_map == "two_view" and not self._two_view_gave_up:
+            return self._two_view_init(frame, pyr, depth, T_here, first, t, tm)
         if depth is not None:
             if not first:
                 self._retire_map()
             if self._map_from_depth(idx, T_here, pyr, depth):
                 tm["init"] = time.perf_counter() - t
-                st = TrackStatus.INIT if first else TrackStatus.NEW_MAP
+                st = TrackStatus.INIT if first or (self.n_maps == 1 and self._two_view_gave_up) else TrackStatus.NEW_MAP
                 return FrameResult(idx, ts, T_here, st, self.n_last_inliers, True, tm), Event.MAP_STARTED
             tm["init"] = time.perf_counter() - t
             st = TrackStatus.INITIALIZING if first else TrackStatus.LOST
             return FrameResult(idx, ts, T_here, st, 0, False, tm), Event.NO_MAP
-        # two-view initialisation (no depth)
+        return self._two_view_init(frame, pyr, None, T_here, first, t, tm)
+
+    def _two_view_init(self, frame: Frame, pyr, depth, T_here, first: bool, t: float, tm) -> tuple[FrameResult, Event]:
+        """One frame of the two-view initialisation. Without depth the map keeps the previous
+        map's scale (the baseline is the distance coasted meanwhile); with depth (``first_map =
+        two_view``) its scale and seeds come from the depth, and an attempt that gives up
+        (``init_max_frames``) or finds too few near points hands over to a map from depth."""
+        idx, ts = frame.index, frame.timestamp
         ini, tv = self.initialiser, self.initialiser.two_view
+        with_depth = depth is not None
         if not tv.started:
             if first:
                 ini.step = 0.0
             ini.anchor = np.eye(4) if first else T_here.copy()
-            ini.start(idx, pyr)
+            ini.start(idx, pyr, resolve_depth(depth) if with_depth else None)
             tm["init"] = time.perf_counter() - t
             return FrameResult(idx, ts, T_here, TrackStatus.INIT if first else TrackStatus.LOST, 0, False, tm), Event.NO_MAP
         res = tv.add_frame(pyr[0])
-        if res is None:
-            if tv.n_frames > self.o.init_max_frames or not tv.started:
+        baseline = None
+        if res is not None and with_depth:
+            baseline = ini.depth_baseline(res)
+        if res is None or (with_depth and baseline is None):
+            if tv.n_frames > self.o.init_max_frames or not tv.started or res is not None:
                 tv.reset()
-                ini.anchor = T_here.copy()
-                ini.start(idx, pyr)
+                if with_depth:  # the depth's own map from the next frame on
+                    self._two_view_gave_up = True
+                else:
+                    ini.anchor = T_here.copy()
+                    ini.start(idx, pyr)
             tm["init"] = time.perf_counter() - t
             # Before the first map the pose of this frame is unknown (the anchor is the origin).
             st = TrackStatus.INITIALIZING if self.n_maps == 0 else TrackStatus.LOST
             return FrameResult(idx, ts, T_here, st, 0, False, tm), Event.NO_MAP
-        # keep the scale of the previous map: the baseline is the distance coasted meanwhile
-        baseline = ini.step * max(idx - tv.first_index, 1) if ini.step > 0 else None
-        last, n_inl = ini.two_view_map(self.map, res, idx, pyr, ini.anchor, baseline)
+        if not with_depth:
+            baseline = ini.step * max(idx - tv.first_index, 1) if ini.step > 0 else None
+        last, n_inl = ini.two_view_map(self.map, res, idx, pyr, ini.anchor, baseline,
+                                       resolve_depth(depth) if with_depth else None)
         self._new_map(last, n_inl)
         tm["init"] = time.perf_counter() - t
         st = TrackStatus.INIT if self.n_maps == 1 else TrackStatus.NEW_MAP

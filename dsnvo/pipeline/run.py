@@ -110,15 +110,21 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
 
 
 def _frontend_options(cfg: PipelineConfig):
-    """``cfg.frontend`` with ``standby_with_depth = "learned"`` resolved for this run's provider:
-    "always" for network depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`), else "never"."""
+    """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
+    depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"`` and
+    ``first_map = "two_view"``, else "never" and "depth"."""
     from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
-    if o.standby_with_depth != "learned":
+    if "learned" not in (o.standby_with_depth, o.first_map):
         return o
     learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS
-    return dataclasses.replace(o, standby_with_depth="always" if learned else "never")
+    changes = {}
+    if o.standby_with_depth == "learned":
+        changes["standby_with_depth"] = "always" if learned else "never"
+    if o.first_map == "learned":
+        changes["first_map"] = "two_view" if learned else "depth"
+    return dataclasses.replace(o, **changes)
 
 
 def _open_data(cfg: PipelineConfig, seq: str):

@@ -124,3 +124,32 @@ def test_normals_and_sparse_training_step(synth_frames):
     assert 30 < int((batch["sparse"] > 0).sum()) < 400 and batch["normals_mask"].any()
     loss, depth = T.train_step(model, opt, sched, batch, cfg, get_loss("silog+"))
     assert np.isfinite(loss) and depth.shape == (2, 1, 64, 128)
+
+
+def test_right_view_sample_has_the_right_images_depth():
+    """``--right-images``: the right image's SGBM depth from the mirrored, swapped pair agrees
+    with the right camera's rendered depth (synthetic stereo street, exact ground truth)."""
+    from dsnvo.core.lie import SE3
+    from dsnvo.core.types import Frame
+    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.depth.providers import StereoProvider
+    from dsnvo.depth.samples import right_view_sample
+    from dsnvo.depth.train_config import TrainConfig
+
+    cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
+    poses = camera_path(cfg)
+    world = StreetWorld(cfg, poses)
+    cam = synth_camera(cfg)
+    assert cam.baseline > 0
+    left, right, _ = world.render_stereo(poses[1], cam)
+    _, depth_right = world.render(poses[1] @ SE3(t=[cam.baseline, 0.0, 0.0]), cam)
+    tc = TrainConfig(data="-", out="-", height=192, width=640, right_images=True)
+    smp = right_view_sample(Frame(1, 0.1, left, right=right), cam, StereoProvider(max_depth=80.0), tc)
+    assert smp.right_view and smp.K == (cam.fx, cam.fy, cam.cx, cam.cy)
+    assert np.array_equal(smp.rgb[..., 0], right)
+    ok = (smp.depth > 0) & (depth_right > 0)
+    assert ok.mean() > 0.2  # SGBM keeps a good part of the textured street
+    ratio = smp.depth[ok] / depth_right[ok]
+    # measured: 53 % kept, median 1.001, 94 % of the kept pixels within 10 % (90 % within 6.9 %)
+    assert abs(np.median(ratio) - 1.0) < 0.01
+    assert np.mean(np.abs(ratio - 1.0) < 0.1) > 0.85

@@ -186,6 +186,14 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     cfg.frontend.standby_with_depth = "always"
     cfg.depth.provider = "stereo"
     assert _frontend_options(cfg).standby_with_depth == "always"
+    # first_map = "learned": the CNN-SVO two-view first map for network depth only
+    assert PipelineConfig().frontend.first_map == "depth"
+    cfg.frontend.first_map = "learned"
+    for spec, want in (("dsn", "two_view"), ("torchscript:/x.pt", "two_view"), ("folder:/d", "two_view"),
+                       ("stereo", "depth"), ("gt", "depth"), ("none", "depth")):
+        cfg.depth.provider = spec
+        o = _frontend_options(cfg)
+        assert (o.first_map, o.standby_with_depth) == (want, "always"), spec
 
 
 def test_strict_refuses_a_colour_network_on_a_grey_only_sequence(kitti_root, tmp_path, capsys):

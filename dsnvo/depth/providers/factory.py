@@ -49,22 +49,29 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
 
     * ``scale=height`` (+ ``height=H``): the camera-height scale adapter (any of the three);
     * ``scale=S`` (a number, stereo only): SGBM on images downscaled by S;
+    * ``lr=0|1`` (stereo only): the left-right consistency check off / on (default on; off
+      halves SGBM's cost, the texture and uniqueness tests stay);
     * ``engine=E`` and ``sparse=DIR|none``: dsn only.
     """
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine"}, spec)
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr"}, spec)
     kind, _, rest = head.partition(":")
     for key in ("sparse", "engine"):
         if key in o and kind != "dsn":
             raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
+    if "lr" in o and (kind != "stereo" or o["lr"] not in ("0", "1")):
+        raise ConfigError(f"depth provider {spec!r}: lr= applies to stereo only and must be 0 or 1, got {o['lr']!r}")
     height_scale = o.get("scale") == "height"
     if "height" in o and not height_scale:
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
                             sparse=o.get("sparse"))
-    elif kind == "stereo" and "scale" in o and not height_scale:
+    elif kind == "stereo" and (("scale" in o and not height_scale) or "lr" in o):
         _check_baseline(camera)
-        return StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'"))
+        inner = StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'")
+                               if "scale" in o and not height_scale else 1.0, lr_check=o.get("lr", "1") == "1")
+        if not height_scale:
+            return inner
     else:
         inner = make_provider(head, camera=camera, device=device, threads=threads)
     if "scale" not in o:

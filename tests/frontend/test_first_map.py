@@ -1,0 +1,65 @@
+"""``frontend.first_map``: the first map from the depth at once, or (``two_view``, as CNN-SVO)
+from SVO's two-view initialisation with the depth's scale (a network's wrong depths only start
+seeds)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dsnvo.core.types import DepthMap, Frame, TrackStatus
+from dsnvo.frontend.options import FrontendOptions
+from dsnvo.frontend.vo import SemiDirectVO
+
+
+def _run(street, mode: str, depth_factor: float, n: int = 14):
+    vo = SemiDirectVO(street.camera, FrontendOptions(grid_size=20, first_map=mode))
+    res = [vo.process(Frame(i, 0.1 * i, street.images[i]), DepthMap(street.depths[i] * depth_factor)) for i in range(n)]
+    return vo, res
+
+
+@pytest.mark.parametrize("factor", [1.0, 1.3])
+def test_two_view_first_map_takes_its_scale_from_the_depth(street, factor):
+    """``two_view``: no pose until the two-view map, then every frame tracked, at the depth's
+    scale: a depth 1.3x too far gives a trajectory 1.3x too long (measured x1.00 and x1.30)."""
+    vo, res = _run(street, "two_view", factor)
+    assert res[0].status is TrackStatus.INIT and not res[0].is_keyframe
+    first = next(j for j, r in enumerate(res) if r.is_keyframe)
+    assert first >= 2 and all(r.status is TrackStatus.INITIALIZING for r in res[1:first])
+    assert vo.n_maps == 1 and all(r.status.tracked for r in res[first:])
+    j1 = len(res) - 1
+    est = np.linalg.norm(res[j1].T_w_c[:3, 3] - res[first].T_w_c[:3, 3])
+    true = np.linalg.norm(street.poses[j1][:3, 3] - street.poses[first][:3, 3])
+    assert abs(est / true / factor - 1.0) < 0.05, est / true
+    # "depth": the map at frame 0, no frame without a pose
+    vo_d, res_d = _run(street, "depth", factor, n=3)
+    assert res_d[0].status is TrackStatus.INIT and res_d[0].is_keyframe and res_d[1].status.tracked
+
+
+def test_two_view_first_map_that_never_succeeds_hands_over_to_the_depth(street):
+    """A camera standing still: no two-view initialisation can succeed; after
+    ``init_max_frames`` the first map comes from the depth."""
+    vo = SemiDirectVO(street.camera, FrontendOptions(grid_size=20, first_map="two_view", init_max_frames=4))
+    res = [vo.process(Frame(j, 0.1 * j, street.images[0]), DepthMap(street.depths[0])) for j in range(8)]
+    assert vo.n_maps == 1
+    made = [j for j, r in enumerate(res) if r.is_keyframe]
+    assert made and 4 <= made[0] <= 6
+    assert all(r.status is TrackStatus.INITIALIZING for r in res[1:made[0]])
+
+
+def test_first_map_option_is_checked():
+    from dsnvo.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="first_map"):
+        FrontendOptions(first_map="stereo")
+
+
+def test_confident_depth_keeps_low_sigma_points_and_tops_up():
+    from dsnvo.frontend.mapping import confident_depth
+
+    d = np.array([5.0, 10.0, 20.0, 40.0, 60.0])
+    s = np.array([0.5, 3.0, 2.0, np.nan, 30.0])  # rel 0.1, 0.3, 0.1, no sigma, 0.5
+    assert confident_depth(d, s, 0.2, 0).tolist() == [True, False, True, False, False]
+    # topped up to 3 with the most confident other (rel 0.3); a missing sigma ranks last
+    assert confident_depth(d, s, 0.2, 3).tolist() == [True, True, True, False, False]
+    assert confident_depth(d, None, 0.2, 0).all() and confident_depth(d, s, 0.0, 0).all()
