@@ -62,16 +62,21 @@ class InitOptions:
         triangulated depth) for which the depth's scale is taken (see above).
     standby_depth_max_range : metres; the depth's scale uses points predicted
         nearer than this, where learned depth is most reliable (0 = all).
-    first_map : how the first map is made when there is a depth source. "depth" (default):
-        at the first frame, its corners at their predicted depth (metric at once, no frame
-        without a pose). "two_view": as CNN-SVO (``initialization.cpp``: SVO's KLT two-view
-        initialisation; the network depth only starts the seeds), with the map's scale from
-        the depth (median ratio of predicted to triangulated depth over the points nearer
-        than ``standby_depth_max_range``); the frames before it have no pose. A network's
-        wrong depths on one corner in ten (a factor 2-3) then never enter the map
-        unfiltered. "learned": "two_view" for network depth (dsn, torchscript, folder),
-        "depth" for metric sensors (stereo, gt), resolved by the pipeline. Maps made after
-        a loss always start from the depth (no frame lost).
+    first_map : how the first map is made when there is a depth source. "depth": at the first
+        frame, its corners at their predicted depth (metric at once, every frame has a pose).
+        "two_view": as CNN-SVO (``initialization.cpp``: SVO's KLT two-view initialisation; the
+        network depth only starts the seeds), with the map's scale from the depth (median ratio
+        of predicted to triangulated depth over the points nearer than
+        ``standby_depth_max_range``, all points when fewer than 20 are); the frames before it
+        have no pose (INITIALIZING), and an attempt that gives up (``init_max_frames``) hands
+        over to a map from the depth. A network's wrong depths (a factor 2-3 on one corner in
+        ten) then start seeds instead of entering the map unfiltered. "learned" (default):
+        "two_view" for network depth (dsn, torchscript, folder), "depth" for metric sensors
+        (stereo, gt), resolved by the pipeline (a front end built without it treats "learned"
+        as "depth"). Measured with the shipped DSN, BA on, median Sim(3) ATE over seeds 0-4:
+        KITTI 06 0.459 -> 0.062 m (``none`` 0.103), 07 0.381 -> 0.437 m (``none`` 0.477);
+        synthetic sim04 1.49 -> 1.21 m, sim05 3.13 -> 0.84 m (seed 0). Maps made after a loss
+        always start from the depth (no frame lost).
     init_min_disparity : two-view initialisation (no depth) waits for this median
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
@@ -86,7 +91,7 @@ class InitOptions:
     standby_max_scale_ratio: float = 1.5
     standby_depth_max_range: float = 20.0
     standby_max_depth_mad: float = 0.35
-    first_map: str = "depth"
+    first_map: str = "learned"
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0

@@ -84,6 +84,8 @@ class RunConfig:
     progress : Progress bar on a terminal (never when stderr is not a tty).
     strict : Input mismatches that are otherwise a warning in the run's notes are errors (a
         colour-trained network on a sequence without image_2).
+    prefetch : Frames read ahead in a background thread (PNG decoding overlaps tracking; the run
+        is unchanged); 0: read in line.
     """
 
     seed: int = 0
@@ -93,6 +95,7 @@ class RunConfig:
     snapshot_every: int = 5
     progress: bool = True
     strict: bool = False
+    prefetch: int = 2
 
 
 @dataclass

@@ -189,6 +189,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     from dsnvo.depth.providers import trained_overlap
     from dsnvo.frontend import make_frontend
 
+    from .prefetch import Prefetcher, read_ahead
+
     set_threads(cfg.run.threads)
     import cv2
 
@@ -247,8 +249,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         async_ba = AsyncBA(cfg.backend.async_merge_frames)
         async_ba.restore(state, cfg)
     t_wall = time.perf_counter()
+    if cfg.run.prefetch < 0:
+        raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
+    it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
     try:
-        it = ds.iter_frames(state.next_index, stop)
         while True:
             t0 = time.perf_counter()
             try:
@@ -306,6 +310,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             ba_log += async_ba.finish(vo, cfg, state)
             state.timing["ba"] += time.perf_counter() - t2
     finally:
+        if isinstance(it, Prefetcher):
+            it.close()
         progress.close()
         writers.close()
         if async_ba is not None:

@@ -187,8 +187,7 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     cfg.depth.provider = "stereo"
     assert _frontend_options(cfg).standby_with_depth == "always"
     # first_map = "learned": the CNN-SVO two-view first map for network depth only
-    assert PipelineConfig().frontend.first_map == "depth"
-    cfg.frontend.first_map = "learned"
+    assert PipelineConfig().frontend.first_map == "learned"  # the default: measured better on 06, sim04, sim05
     for spec, want in (("dsn", "two_view"), ("torchscript:/x.pt", "two_view"), ("folder:/d", "two_view"),
                        ("stereo", "depth"), ("gt", "depth"), ("none", "depth")):
         cfg.depth.provider = spec
