@@ -4,9 +4,10 @@
         [--benchmarks BENCHMARKS.md | --no-write]
 
 Runs ``dsnvo.pipeline.run_sequence`` (BA on) on every clip of the KITTI tree with
-``none``, ``dsn`` and ``dsn`` with standby two-view maps (seeds 0..N-1: ``none`` and
-the standby depend on the seed through the two-view RANSAC; plain ``dsn`` does not,
-its runs are identical) and ``stereo`` where the clip has right images (seed 0), and
+``none``, ``dsn`` (its two-view first map), ``dsn`` with its first map from the depth
+and ``dsn`` with standby two-view maps (seeds 0..N-1: the two-view initialisations
+depend on the seed through RANSAC; ``first_map=depth`` does not, its runs are identical)
+and ``stereo`` (full and half resolution) where the clip has right images (seed 0), and
 reports per cell the median Sim(3) ATE with its range over
 seeds, the median scale, WEAK frames and new maps. The table replaces the
 ``real_clips`` block of BENCHMARKS.md (:mod:`benchmarks._doc`) and names the commit
@@ -42,8 +43,10 @@ def _weak_fraction(run_dir: Path) -> float:
 CELLS = (
     ("none", "none", {}),
     ("dsn", "dsn", {}),
+    ("dsn, first_map=depth", "dsn", {"first_map": "depth"}),
     ("dsn, standby_with_depth=always", "dsn", {"standby_with_depth": "always"}),
     ("stereo", "stereo", {}),
+    ("stereo,scale=0.5", "stereo,scale=0.5", {}),
 )
 
 
@@ -58,7 +61,7 @@ def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path, frontend: 
     cfg.depth.provider = depth
     for k, v in (frontend or {}).items():
         setattr(cfg.frontend, k, v)
-    name = f"{(label or depth).replace(', ', '-').replace('=', '-')}-s{seed}"
+    name = f"{(label or depth).replace(', ', '-').replace(',', '-').replace('=', '-')}-s{seed}"
     m = run_sequence(cfg, seq, name=name)
     ev = m.eval
     return {"ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
@@ -98,7 +101,7 @@ def main(argv=None) -> int:
     for seq in sorted(p.name for p in (kitti / "sequences").iterdir() if p.is_dir()):
         stereo = (kitti / "sequences" / seq / "image_1").is_dir()
         for label, depth, fe in CELLS:
-            seeds = (1 if stereo else 0) if depth == "stereo" else args.seeds
+            seeds = (1 if stereo else 0) if depth.startswith("stereo") else args.seeds
             runs = [run_cell(kitti, seq, depth, s, Path(args.out), fe, label) for s in range(seeds)]
             if runs:
                 rows.append((seq, label, runs))
@@ -108,8 +111,9 @@ def main(argv=None) -> int:
     text = "\n".join([
         f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
         f"`python benchmarks/real_clips.py --seeds {args.seeds}` ({wall:.0f} s). BA on; "
-        "`none` and `dsn` rows over seeds 0..N-1 (the seed reaches the two-view RANSAC of `none` and of the "
-        "standby; plain `dsn` is seed-independent), `stereo` seed 0.",
+        "`none` and `dsn` rows over seeds 0..N-1 (the seed reaches the two-view RANSAC of `none`, of `dsn`'s "
+        "two-view first map (`frontend.first_map`, default `learned`) and of the standby; `dsn, first_map=depth` "
+        "is seed-independent), `stereo` seed 0.",
         "",
         table(rows),
     ])
