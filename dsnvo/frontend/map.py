@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dsnvo.core.types import DepthMap
 
 
 @dataclass
@@ -48,22 +47,66 @@ class MapPoint:
 
 @dataclass
 class Keyframe:
-    """A keyframe: pose, pyramid (float32, level 0 first), depth map and its point ids.
+    """A keyframe: pose, pyramid (float32, level 0 first) and its point ids.
 
-    T_w_c : (4, 4) camera-to-world. depth : the provider's depth at this frame or None.
+    T_w_c : (4, 4) camera-to-world.
     depth_median / depth_min : scene depth statistics (metres, or map units
     without depth) used by keyframe selection and seed initialisation.
     seq : keyframe sequence number (0, 1, 2, ...).
+
+    The provider's depth is consumed when the keyframe is made (its seeds and depth
+    priors) and not kept. Pickled (resume snapshots), a pyramid built from an 8-bit
+    image (:func:`~.pyramid.build_pyramid`) is stored as that image and rebuilt on load:
+    the same floats, a fifth of the bytes.
     """
 
     id: int
     T_w_c: np.ndarray
     pyr: list | None
-    depth: DepthMap | None = None
     point_ids: set = field(default_factory=set)
     depth_median: float = 1.0
     depth_min: float = 0.5
     seq: int = 0
+
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) camera centre in the world frame."""
+        return self.T_w_c[:3, 3]
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["pyr"] = pack_pyramid(self.pyr)
+        return state
+
+    def __setstate__(self, state):
+        state["pyr"] = unpack_pyramid(state["pyr"])
+        self.__dict__.update(state)
+
+
+def pack_pyramid(pyr):
+    """``("u8", level-0 uint8 image, n_levels)`` when ``pyr`` is exactly
+    ``build_pyramid`` of an 8-bit image, else ``pyr`` itself."""
+    from .pyramid import build_pyramid
+
+    if not pyr or isinstance(pyr, tuple):
+        return pyr
+    im = pyr[0]
+    if im.dtype != np.float32 or im.min() < 0 or im.max() > 255 or not np.array_equal(im, np.rint(im)):
+        return pyr
+    u8 = im.astype(np.uint8)
+    rebuilt = build_pyramid(u8, len(pyr))
+    if not all(np.array_equal(a, b) for a, b in zip(rebuilt, pyr)):
+        return pyr
+    return ("u8", u8, len(pyr))
+
+
+def unpack_pyramid(packed):
+    """Inverse of :func:`pack_pyramid`."""
+    from .pyramid import build_pyramid
+
+    if isinstance(packed, tuple) and len(packed) == 3 and packed[0] == "u8":
+        return build_pyramid(packed[1], packed[2])
+    return packed
 
     @property
     def centre(self) -> np.ndarray:

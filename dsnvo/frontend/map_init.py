@@ -142,7 +142,7 @@ class MapInitialiser:
         if len(uv) < o.quality_min_good:
             return None
         d_med, d_min = float(np.median(d)), float(np.min(d))
-        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        kf = Keyframe(index, T_w_c.copy(), pyr, set(), d_med, d_min)
         map_.add_keyframe(kf)
         pids = self.mapper.add_depth_points(map_, kf, pyr, depth, None)
         uv = np.array([map_.points[p].obs[kf.id][0] for p in pids]).reshape(-1, 2)
@@ -165,7 +165,7 @@ class MapInitialiser:
             T_1_0[:3, 3] *= s
             pts0 *= s
         T_w1 = T_w0 @ inverse_matrix(T_1_0)
-        kf0 = Keyframe(self.two_view.first_index, T_w0.copy(), self._pyr0, None, set(),
+        kf0 = Keyframe(self.two_view.first_index, T_w0.copy(), self._pyr0, set(),
                        float(np.median(pts0[:, 2])), float(np.min(pts0[:, 2])))
         map_.add_keyframe(kf0)
         pids = []
@@ -176,12 +176,11 @@ class MapInitialiser:
         pids = np.array(pids, np.int64)
         pr = self.tracker.optimise_pose(T_w1, map_.positions(pids), res.uv1, np.zeros(len(pids), np.int64))
         d_med, d_min = scene_depth(map_, T_w1, pids)
-        kf1 = Keyframe(index, T_w1.copy(), pyr, None, set(), d_med, d_min)
+        kf1 = Keyframe(index, T_w1.copy(), pyr, set(), d_med, d_min)
         map_.add_keyframe(kf1)
         for p, u1 in zip(pids, res.uv1):
             map_.add_observation(int(p), kf1.id, u1, 0)
         if self._depth0 is not None:
-            kf0.depth, kf1.depth = self._depth0, depth1
             self.mapper.add_seeds(map_, kf0, self._pyr0, self._depth0, res.uv0, pids)
             if depth1 is not None:
                 self.mapper.add_seeds(map_, kf1, pyr, depth1, res.uv1, pids)

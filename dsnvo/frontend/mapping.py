@@ -133,7 +133,7 @@ class Mapper:
         o = self.o
         direct = direct and depth is not None
         d_med, d_min = scene_depth(map_, T_w_c, pid)
-        kf = Keyframe(index, T_w_c.copy(), pyr, depth, set(), d_med, d_min)
+        kf = Keyframe(index, T_w_c.copy(), pyr, set(), d_med, d_min)
         # the previous frames' seeds see this frame too
         self.absorb(map_, self.df.update(pyr, T_w_c, map_.keyframes, rel=self._seed_rel(status)))
         map_.add_keyframe(kf)

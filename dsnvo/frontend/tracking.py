@@ -21,7 +21,7 @@ from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import inverse_matrix, nearest_rigid, transform_points
 from dsnvo.core.types import TrackStatus
 
-from .map import Map
+from .map import Map, pack_pyramid, unpack_pyramid
 from .pose_optimizer import PoseResult, optimize_points, optimize_pose
 from .reprojector import Matches, reproject_and_match
 from .sparse_align import sparse_align
@@ -70,6 +70,12 @@ class LastFrame:
     pyr: list
     uv: np.ndarray
     pid: np.ndarray
+
+    def __getstate__(self):  # the pyramid as its 8-bit image (see :class:`~.map.Keyframe`)
+        return {**self.__dict__, "pyr": pack_pyramid(self.pyr)}
+
+    def __setstate__(self, state):
+        self.__dict__.update({**state, "pyr": unpack_pyramid(state["pyr"])})
 
 
 class Tracker:

@@ -68,7 +68,7 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
     for rule in ("cnn", "svo"):
         o = FrontendOptions(grid_size=20, seed_convergence_rule=rule)
         df = DepthFilter(cam, o)
-        kf = Keyframe(0, street.poses[0], pyr0, None, set(), 10.0, 4.0)
+        kf = Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0)
         uv, _ = detect_corners(pyr0, o)
         d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
         ok = np.isfinite(d) & (d > 0)

@@ -211,3 +211,23 @@ def test_pose_optimizer_with_outliers(kernel):
     assert np.linalg.norm(D.t) < 0.03 and np.degrees(D.rotation_angle()) < 0.1
     assert not res.inliers[bad].any() or res.inliers[bad].sum() <= 2
     assert res.inliers.sum() >= 110
+
+
+def test_keyframe_pickles_its_pyramid_as_the_8bit_image(street):
+    """Resume snapshots: a keyframe's pyramid travels as its uint8 image and comes back
+    bit-identical (measured: 0.12 MB instead of 0.65 MB at 640x192, 4 levels)."""
+    import pickle
+
+    from dsnvo.frontend.map import Keyframe, pack_pyramid
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    pyr = build_pyramid(street.images[3], 4)
+    kf = Keyframe(3, street.poses[3], pyr, {1, 2}, 10.0, 4.0)
+    blob = pickle.dumps(kf)
+    back = pickle.loads(blob)
+    assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(back.pyr, pyr)) and len(back.pyr) == 4
+    assert back.point_ids == {1, 2} and np.array_equal(back.T_w_c, kf.T_w_c)
+    assert len(blob) < 0.25 * len(pickle.dumps(pyr))
+    # a pyramid that is not build_pyramid of an 8-bit image is kept as it is
+    odd = [p + 0.5 for p in pyr]
+    assert pack_pyramid(odd) is odd
