@@ -123,6 +123,7 @@ def _e2e(data: str, out: Path, repeats: int, before: str | None) -> str:
 
     trees = [("after", str(REPO))] + ([("before", str(Path(before).resolve()))] if before else [])
     fps: dict[tuple[str, str], list[float]] = {}
+    wall: dict[tuple[str, str], list[float]] = {}
     ate: dict[tuple[str, str], float] = {}
     base: list[float] = []
     env1 = {"OMP_NUM_THREADS": "1"}
@@ -147,15 +148,20 @@ def _e2e(data: str, out: Path, repeats: int, before: str | None) -> str:
                     continue
                 m = json.loads(mj.read_text())
                 fps.setdefault((tree_label, label), []).append(float(m["fps"]["total"]))
+                wall.setdefault((tree_label, label), []).append(float(m["frames"]) / float(m["wall_s"]))
                 ate[(tree_label, label)] = float(m["eval"]["ate"]["rmse"])
     b = statistics.median(base)
     lines = [f"tutorial ORB+E VO on KITTI 07, 160 frames: median {b:.1f} frames/s over {len(base)} runs "
              f"({', '.join(f'{x:.1f}' for x in base)})",
-             f"{'tree':<7} {'clip / depth':<30} {'fps.total (median)':>18} {'runs':>22} {'x baseline':>10} {'ATE m':>7}"]
+             "fps.total: frames / time in the reading, depth, front-end and BA stages; wall fps: frames / wall "
+             "time of the whole frame loop (also writing the per-frame outputs and the resume snapshots)",
+             f"{'tree':<7} {'clip / depth':<30} {'fps.total (median)':>18} {'runs':>22} {'x baseline':>10} "
+             f"{'wall fps':>8} {'x baseline':>10} {'ATE m':>7}"]
     for (tree_label, label), v in fps.items():
         med = statistics.median(v)
+        wmed = statistics.median(wall[(tree_label, label)])
         lines.append(f"{tree_label:<7} {label:<30} {med:18.1f} {', '.join(f'{x:.1f}' for x in v):>22} {med / b:10.2f} "
-                     f"{ate[(tree_label, label)]:7.3f}")
+                     f"{wmed:8.1f} {wmed / b:10.2f} {ate[(tree_label, label)]:7.3f}")
     lines.append(f"load average at the end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     return "\n".join(lines)
 

@@ -172,7 +172,7 @@ def write_trajectory(path, traj: Trajectory, fmt: str = "kitti") -> None:
 
 
 class TrajectoryAppender:
-    """Append poses one line at a time (flush + fsync each), e.g. while tracking.
+    """Append poses one line at a time (flush each, fsync unless told otherwise), e.g. while tracking.
 
     ``append(timestamp, T_w_c)`` with ``T_w_c`` an :class:`SE3` or 4x4/3x4
     matrix. The file is truncated on open, unless ``append=True`` (continuing
@@ -188,8 +188,9 @@ class TrajectoryAppender:
         self._f = open(self.path, "a" if append else "w", encoding="utf-8")
         self.count = 0
 
-    def append(self, timestamp: float, T_w_c) -> None:
-        """Append one pose and flush it to disk (fsync), so a crashed run keeps every written line.
+    def append(self, timestamp: float, T_w_c, sync: bool = True) -> None:
+        """Append one pose and flush it, so a killed process keeps every written line; with
+        ``sync`` also fsync, so a machine crash does too.
 
         Parameters
         ----------
@@ -197,6 +198,8 @@ class TrajectoryAppender:
             Seconds (written in the TUM format only).
         T_w_c : SE3 or array_like
             Camera-to-world pose, an :class:`SE3` or a (4, 4) / (3, 4) matrix.
+        sync : bool
+            ``os.fsync`` after the write (~1 ms).
         """
         M = T_w_c.matrix() if isinstance(T_w_c, SE3) else np.asarray(T_w_c, float)
         if M.shape == (3, 4):
@@ -207,7 +210,8 @@ class TrajectoryAppender:
             line = _tum_line(float(timestamp), M)
         self._f.write(line)
         self._f.flush()
-        os.fsync(self._f.fileno())
+        if sync:
+            os.fsync(self._f.fileno())
         self.count += 1
 
     def close(self) -> None:

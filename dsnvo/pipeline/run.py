@@ -292,7 +292,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 t_front = max(t_front - t_depth, 0.0)
             writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
                                                       res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
-                                                      f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"])
+                                                      f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"],
+                           sync=res.is_keyframe)  # fsync at keyframes; every line is flushed
             rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
             state.rows_written += 1
             state.next_index = res.index + 1

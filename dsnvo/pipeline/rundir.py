@@ -52,13 +52,17 @@ class RunWriters:
             self.csv.writerow(FRAME_FIELDS)
             self.csv_f.flush()
 
-    def append(self, timestamp: float, T_w_c: np.ndarray, row: list) -> None:
-        """Append one frame: its pose ``T_w_c`` (4x4, camera to world) and its ``frames.csv`` row."""
-        self.kitti.append(timestamp, T_w_c)
-        self.tum.append(timestamp, T_w_c)
+    def append(self, timestamp: float, T_w_c: np.ndarray, row: list, sync: bool = True) -> None:
+        """Append one frame: its pose ``T_w_c`` (4x4, camera to world) and its ``frames.csv`` row.
+
+        Every line is flushed (a killed run keeps it); ``sync`` also fsyncs the three files
+        (a machine crash keeps it too; 3 ms per frame, so the run does it at keyframes)."""
+        self.kitti.append(timestamp, T_w_c, sync)
+        self.tum.append(timestamp, T_w_c, sync)
         self.csv.writerow(row)
         self.csv_f.flush()
-        os.fsync(self.csv_f.fileno())
+        if sync:
+            os.fsync(self.csv_f.fileno())
 
     def close(self) -> None:
         """Close every file."""
