@@ -90,7 +90,7 @@ class _MemoDepth:
             if depth.shape != item.image.shape[:2]:
                 raise DepthError(f"depth provider {self.provider.name!r} returned a {depth.shape[1]}x{depth.shape[0]} "
                                  f"map for a {item.image.shape[1]}x{item.image.shape[0]} frame {item.index}")
-            if self.check_units:
+            if self.check_units and not getattr(self.provider, "sparse", False):  # sparse: metric by construction
                 check_depth_units(depth, self.provider.name)
         self.seconds = time.perf_counter() - t1
         self._done, self._value = True, depth

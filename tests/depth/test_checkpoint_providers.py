@@ -188,7 +188,7 @@ def test_scale_adapter_recovers_scale_against_metric_reference(tmp_path):
 
 def test_stereo_on_synthetic_pair_matches_ground_truth(synth_frames):
     frames, cam = synth_frames
-    p = make_provider("stereo", camera=cam)
+    p = make_provider("stereo,corners=0", camera=cam)  # dense SGBM
     fr = frames[1]
     out = p.predict(fr, cam)
     gt = fr.depth_gt.depth
@@ -299,3 +299,34 @@ def test_stereo_depth_sigma_and_range_cut_on_shifted_texture():
             assert np.median(out.sigma[20:-20, 80:-20][ok]) == pytest.approx(z * z / fb * 0.5, rel=0.02)
         else:
             assert (inner > 0).mean() < 0.01
+
+
+def test_corner_stereo_matches_ground_truth_at_corners_and_stays_sparse():
+    """``stereo,corners=1``: NCC row matching at the asked-for pixels agrees with the rendered
+    depth (640x192 street), rejects textureless sky, and builds no dense map unless one is read."""
+    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.frontend.features import detect_features
+    from dsnvo.depth.providers.corner_stereo import CornerStereoProvider
+
+    cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
+    poses = camera_path(cfg)
+    world, cam = StreetWorld(cfg, poses), synth_camera(cfg)
+    left, right, gt = world.render_stereo(poses[1], cam)
+    uv, _ = detect_features(left.astype(np.float32), 20, 20.0)
+    p = make_provider("stereo,corners=1", camera=cam)
+    assert isinstance(p, CornerStereoProvider) and "corners only" in p.notes[0]
+    dm = p.predict(Frame(1, 0.1, left, right), cam)
+    z, s = dm.sample(uv)
+    g = gt[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)]
+    ok = np.isfinite(z) & (g > 0)
+    # measured: 65 % of the 155 corners matched, median error 1.8 %, 78 % within 5 % (dense SGBM at
+    # the same corners: 66 %, 2.9 %, 68 %)
+    assert ok.mean() > 0.5
+    rel = np.abs(z[ok] / g[ok] - 1.0)
+    assert np.median(rel) < 0.03 and np.mean(rel < 0.05) > 0.7
+    assert np.all(s[ok] > 0) and dm._dense is None  # no dense SGBM so far
+    sky = np.array([[320.0, 5.0 + 6.0]])  # the top rows are sky (no texture): rejected
+    assert gt[11, 320] == 0 and np.isnan(dm.sample(sky)[0][0])
+    assert dm.depth.shape == left.shape and dm._dense is not None  # the dense map, on demand
+    with pytest.raises(ConfigError, match="corners= applies to stereo only"):
+        make_provider("stereo,corners=2", camera=cam)

@@ -84,12 +84,12 @@ def test_provider_spec_scale_height(tmp_path):
         make_provider("stereo,scale=abc")
     with pytest.raises(ConfigError, match="height must be a number of metres"):
         make_provider(f"dsn:{path},scale=height,height=tall")
-    assert make_provider("stereo,scale=0.5").downscale == 0.5
+    assert make_provider("stereo,scale=0.5").dense.downscale == 0.5  # corners matched, dense SGBM on demand
     assert isinstance(make_provider("stereo,scale=height,height=1.6"), CameraHeightScale)
-    p = make_provider("stereo,scale=0.5,lr=0")
-    assert (p.downscale, p.lr_check) == (0.5, False) and make_provider("stereo,lr=1").lr_check
+    p = make_provider("stereo,scale=0.5,lr=0,corners=0")
+    assert (p.downscale, p.lr_check) == (0.5, False) and make_provider("stereo,lr=1").dense.lr_check
     hs = make_provider("stereo,scale=height,height=1.6,lr=0")
-    assert isinstance(hs, CameraHeightScale) and hs.inner.lr_check is False
+    assert isinstance(hs, CameraHeightScale) and hs.inner.dense.lr_check is False
     for bad in ("stereo,lr=2", f"dsn:{path},lr=0"):
         with pytest.raises(ConfigError, match="lr= applies to stereo only"):
             make_provider(bad)

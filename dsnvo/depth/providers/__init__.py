@@ -12,8 +12,11 @@
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
-``stereo[,scale=S]``                                    OpenCV StereoSGBM on the right image
-                                                        (S < 1: on images downscaled by S)
+``stereo[,corners=0|1][,scale=S][,lr=0|1]``             stereo matched at the front end's corners
+                                                        (``corners=1``, default; dense SGBM on
+                                                        demand) or OpenCV StereoSGBM everywhere
+                                                        (``corners=0``; S < 1: on images
+                                                        downscaled by S; lr: left-right check)
 ``gt``                                                  the dataset's ground-truth depth
 ``none``                                                no depth prior (returns ``None``)
 =====================================================  ===========================================
@@ -34,7 +37,8 @@ scale is unknown. The chosen treatment is always written to ``.notes``.
 
 Modules: :mod:`.base` (the :class:`DepthProvider` protocol, the checks and image
 helpers every provider shares), :mod:`.simple` (``none``, ``gt``, ``folder`` and
-:class:`ScaleAdapter`), :mod:`.stereo` (``stereo``), :mod:`.network` (``dsn``,
+:class:`ScaleAdapter`), :mod:`.stereo` (``stereo``: dense SGBM), :mod:`.corner_stereo`
+(``stereo``: matched at the asked-for pixels), :mod:`.network` (``dsn``,
 ``torchscript``), :mod:`.factory` (:func:`make_provider`,
 :func:`split_depth_specs`), :mod:`.provenance` (:func:`trained_overlap`).
 """

@@ -112,7 +112,7 @@ def check_depth_units(depth, provider_name: str, row_trend: bool = True) -> None
     DepthError
         When one of the tests fails (fewer than 16 valid pixels: no test).
     """
-    d = np.asarray(depth.depth if isinstance(depth, DepthMap) else depth)
+    d = np.asarray(depth.depth if hasattr(depth, "depth") else depth)  # a DepthMap or one that duck-types it
     v = d[np.isfinite(d) & (d > 0)]
     if v.size < 16:
         return

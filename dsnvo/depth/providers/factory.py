@@ -51,25 +51,32 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     * ``scale=S`` (a number, stereo only): SGBM on images downscaled by S;
     * ``lr=0|1`` (stereo only): the left-right consistency check off / on (default on; off
       halves SGBM's cost, the texture and uniqueness tests stay);
+    * ``corners=0|1`` (stereo only): 1 (default) matches only the pixels the front end
+      samples (:mod:`.corner_stereo`), dense SGBM only where a map is read; 0: dense SGBM;
     * ``engine=E`` and ``sparse=DIR|none``: dsn only.
     """
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr"}, spec)
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners"}, spec)
     kind, _, rest = head.partition(":")
     for key in ("sparse", "engine"):
         if key in o and kind != "dsn":
             raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
-    if "lr" in o and (kind != "stereo" or o["lr"] not in ("0", "1")):
-        raise ConfigError(f"depth provider {spec!r}: lr= applies to stereo only and must be 0 or 1, got {o['lr']!r}")
+    for key in ("lr", "corners"):
+        if key in o and (kind != "stereo" or o[key] not in ("0", "1")):
+            raise ConfigError(f"depth provider {spec!r}: {key}= applies to stereo only and must be 0 or 1, got {o[key]!r}")
     height_scale = o.get("scale") == "height"
     if "height" in o and not height_scale:
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
                             sparse=o.get("sparse"))
-    elif kind == "stereo" and (("scale" in o and not height_scale) or "lr" in o):
+    elif kind == "stereo" and (("scale" in o and not height_scale) or "lr" in o or "corners" in o):
         _check_baseline(camera)
         inner = StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'")
                                if "scale" in o and not height_scale else 1.0, lr_check=o.get("lr", "1") == "1")
+        if o.get("corners", "1") == "1":
+            from .corner_stereo import CornerStereoProvider
+
+            inner = CornerStereoProvider(inner)
         if not height_scale:
             return inner
     else:
@@ -165,9 +172,11 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return NoneProvider()
     if spec == "gt":
         return GTProvider()
-    if spec == "stereo":  # with options (scale=S, scale=height): _with_options
+    if spec == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
         _check_baseline(camera)
-        return StereoProvider()
+        from .corner_stereo import CornerStereoProvider
+
+        return CornerStereoProvider(StereoProvider())
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
     if kind == "torchscript" and rest:
