@@ -7,7 +7,8 @@ Runs ``dsnvo.pipeline.run_sequence`` (BA on) on every clip of the KITTI tree wit
 ``none``, ``dsn`` (its two-view first map), ``dsn`` with its first map from the depth
 and ``dsn`` with standby two-view maps (seeds 0..N-1: the two-view initialisations
 depend on the seed through RANSAC; ``first_map=depth`` does not, its runs are identical)
-and ``stereo`` (full and half resolution) where the clip has right images (seed 0), and
+and ``stereo`` (matched at the corners, the default, and dense SGBM: ``corners=0``) where the
+clip has right images (seed 0), and
 reports per cell the median Sim(3) ATE with its range over
 seeds, the median scale, WEAK frames and new maps. The table replaces the
 ``real_clips`` block of BENCHMARKS.md (:mod:`benchmarks._doc`) and names the commit
@@ -46,7 +47,7 @@ CELLS = (
     ("dsn, first_map=depth", "dsn", {"first_map": "depth"}),
     ("dsn, standby_with_depth=always", "dsn", {"standby_with_depth": "always"}),
     ("stereo", "stereo", {}),
-    ("stereo,scale=0.5", "stereo,scale=0.5", {}),
+    ("stereo,corners=0", "stereo,corners=0", {}),
 )
 
 

@@ -106,6 +106,7 @@ E2E_RUNS = [
     ("07 dsn", "07", "dsn", []),
     ("07 none", "07", "none", []),
     ("06 stereo", "06", "stereo", []),
+    ("06 stereo,corners=0", "06", "stereo,corners=0", []),
 ]
 #: the same with this branch's speed options (not defaults): async BA merged at the next frame (identical
 #: results to synchronous BA, see tests/pipeline/test_async_ba.py) and half-resolution SGBM
@@ -113,7 +114,7 @@ E2E_TUNED = [
     ("07 dsn +async1", "07", "dsn", ["backend.async_merge_frames=1"]),
     ("07 dsn,engine=openvino-bf16 +async1", "07", "dsn,engine=openvino-bf16", ["backend.async_merge_frames=1"]),
     ("07 none +async1", "07", "none", ["backend.async_merge_frames=1"]),
-    ("06 stereo,scale=0.5 +async1", "06", "stereo,scale=0.5", ["backend.async_merge_frames=1"]),
+    ("06 stereo,corners=0,scale=0.5 +async1", "06", "stereo,corners=0,scale=0.5", ["backend.async_merge_frames=1"]),
 ]
 
 

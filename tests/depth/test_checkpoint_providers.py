@@ -315,6 +315,8 @@ def test_corner_stereo_matches_ground_truth_at_corners_and_stays_sparse():
     uv, _ = detect_features(left.astype(np.float32), 20, 20.0)
     p = make_provider("stereo,corners=1", camera=cam)
     assert isinstance(p, CornerStereoProvider) and "corners only" in p.notes[0]
+    assert isinstance(make_provider("stereo", camera=cam), CornerStereoProvider)  # the default
+    assert isinstance(make_provider("stereo,corners=0", camera=cam), StereoProvider)
     dm = p.predict(Frame(1, 0.1, left, right), cam)
     z, s = dm.sample(uv)
     g = gt[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)]
