@@ -248,6 +248,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     if cfg.backend.enabled and cfg.backend.async_merge_frames > 0:
         async_ba = AsyncBA(cfg.backend.async_merge_frames)
         async_ba.restore(state, cfg)
+    if cfg.run.frontend == "semidirect":
+        from dsnvo.frontend.warmup import warm_up
+
+        warm_up()  # the numba kernels load here, not inside the first frames' timings
     t_wall = time.perf_counter()
     if cfg.run.prefetch < 0:
         raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
