@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-
 @dataclass
 class DepthPrior:
     """Predicted z-depth of a point in its first keyframe (metres, one-sigma metres)."""
@@ -107,11 +106,6 @@ def unpack_pyramid(packed):
     if isinstance(packed, tuple) and len(packed) == 3 and packed[0] == "u8":
         return build_pyramid(packed[1], packed[2])
     return packed
-
-    @property
-    def centre(self) -> np.ndarray:
-        """(3,) camera centre in the world frame."""
-        return self.T_w_c[:3, 3]
 
 
 class Map:

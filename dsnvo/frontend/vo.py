@@ -323,7 +323,6 @@ class SemiDirectVO:
         first = self.machine.state is VOState.START
         T_here = np.eye(4) if first else self._predict()
         idx, ts = frame.index, frame.timestamp
-        ini, tv = self.initialiser, self.initialiser.two_view
         if depth is not None and self.n_maps == 0 and self.o.first_map == "two_view" and not self._two_view_gave_up:
             return self._two_view_init(frame, pyr, depth, T_here, first, t, tm)
         if depth is not None:

@@ -24,8 +24,9 @@ class Prefetcher(Iterator):
     items : the iterable to read ahead (e.g. ``KittiOdometry.iter_frames()``).
     depth : how many items may wait in the queue (>= 1).
 
-    ``close()`` (also on garbage collection of a finished iteration) stops the
-    thread after the item it is producing.
+    ``close()`` stops the thread after the item it is producing (the run calls it
+    when its frame loop ends, also on an error); the thread is a daemon, so an
+    abandoned iterator never keeps the process alive.
     """
 
     def __init__(self, items: Iterable, depth: int = 2):

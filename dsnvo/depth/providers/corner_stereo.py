@@ -31,10 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
-from dsnvo.core.errors import DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import _grey
+from .stereo import stereo_pair
 
 
 def match_rows(left: np.ndarray, right: np.ndarray, uv: np.ndarray, half: int = 5, num_disparities: int = 128,
@@ -177,12 +176,6 @@ class CornerStereoProvider:
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> CornerStereoDepth:
         """The frame's :class:`CornerStereoDepth` (no matching happens until it is sampled)."""
-        if camera is None or not camera.baseline > 0:
-            raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        if frame.right is None:
-            raise DepthError(f"depth provider stereo: frame {frame.index} has no right image")
-        left, right = _grey(frame.image), _grey(frame.right)
-        if left.shape != right.shape:
-            raise DepthError(f"depth provider stereo: left and right images differ in size (frame {frame.index})")
+        left, right = stereo_pair(frame, camera)
         return CornerStereoDepth(left, right, camera.fx * camera.baseline, self.dense.sigma_disp,
                                  lambda: self.dense.predict(frame, camera), **self.match)

@@ -11,6 +11,22 @@ from dsnvo.core.types import DepthMap, Frame
 from .base import _grey
 
 
+def stereo_pair(frame: Frame, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's grey left and right images; :class:`DepthError` without a baseline, without a
+    right image or when the two differ in size."""
+    if camera is None or not camera.baseline > 0:
+        raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
+    if frame.right is None:
+        raise DepthError(f"depth provider stereo: frame {frame.index} has no right image")
+    left, right = _grey(frame.image), _grey(frame.right)
+    if left.shape != right.shape:
+        raise DepthError(
+            f"depth provider stereo: left image {left.shape[1]}x{left.shape[0]} and right image "
+            f"{right.shape[1]}x{right.shape[0]} differ in size (frame {frame.index})"
+        )
+    return left, right
+
+
 class StereoProvider:
     """Semi-global block matching (Hirschmueller 2008, OpenCV StereoSGBM) on the right image.
 
@@ -162,16 +178,7 @@ class StereoProvider:
             Without a baseline or a right image, or when the two images differ
             in size.
         """
-        if camera is None or not camera.baseline > 0:
-            raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
-        if frame.right is None:
-            raise DepthError(f"depth provider stereo: frame {frame.index} has no right image")
-        left, right = _grey(frame.image), _grey(frame.right)
-        if left.shape != right.shape:
-            raise DepthError(
-                f"depth provider stereo: left image {left.shape[1]}x{left.shape[0]} and right image "
-                f"{right.shape[1]}x{right.shape[0]} differ in size (frame {frame.index})"
-            )
+        left, right = stereo_pair(frame, camera)
         disp = self.confident_disparity(left, right)
         fb = camera.fx * camera.baseline
         ok = disp > 0
