@@ -30,7 +30,7 @@ class Sample:
     rgb : (H, W, 3) uint8 image.
     depth : (H, W) float32 target depth, metres, 0 = invalid.
     K : ``(fx, fy, cx, cy)`` intrinsics in px at this size.
-    right_view : The right image of a stereo pair (:func:`right_view_sample`; never a validation sample).
+    right_view : The right image of a stereo pair (:func:`right_view_sample`; training frames only).
     """
 
     rgb: np.ndarray
@@ -111,6 +111,7 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         cam = ds.camera
         n_total = len(ds)
         step = stride * max(1, cfg.frame_step)
+        cut_stereo = n_total - int(round(cfg.val_frac * n_total))  # first validation frame of a stereo-target sequence
         items, kinds_seq, fracs = [], set(), []
         for k, fr in enumerate(ds.iter_frames()):
             if cfg.max_frames is not None and sum(not smp.right_view for _, smp in items) >= cfg.max_frames:
@@ -128,16 +129,15 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
             kinds_seq.add(kind)
             items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
-            if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None:
+            if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None and fr.index < cut_stereo:
                 items.append((fr.index, right_view_sample(fr, cam, stereo, cfg)))
                 fracs.append(stereo.last_kept)
         kinds |= kinds_seq
         if not items:
             continue
-        n_val = int(round(cfg.val_frac * n_total)) if "SGBM stereo depth" in kinds_seq else 0
-        cut = n_total - n_val
+        cut = cut_stereo if "SGBM stereo depth" in kinds_seq else n_total
         tr = [smp for i, smp in items if i < cut]
-        val_s += [smp for i, smp in items if i >= cut and not smp.right_view]
+        val_s += [smp for i, smp in items if i >= cut]
         train_s += tr
         last = max(i for i, _ in items if i < cut) + 1 if tr else 0
         trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),

@@ -116,7 +116,7 @@ class CornerStereoDepth:
         self._l, self._r, self.fb, self.sigma_disp = left, right, float(fb), float(sigma_disp)
         self._dense_fn, self._dense = dense, None
         self._match = match
-        self.n_matched = 0  # pixels asked for (all calls)
+        self._disp: dict[tuple[int, int], float] = {}  # (u, v) -> disparity (NaN: rejected), matched once
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -124,9 +124,13 @@ class CornerStereoDepth:
         return self._l.shape[:2]
 
     def sample(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Depth (N,) and sigma (N,) in metres at pixels ``uv`` (N, 2); NaN where no confident match."""
-        disp = match_rows(self._l, self._r, np.asarray(uv, float).reshape(-1, 2), **self._match)
-        self.n_matched += len(disp)
+        """Depth (N,) and sigma (N,) in metres at pixels ``uv`` (N, 2); NaN where no confident match.
+        A pixel is matched once (the nearest pixel, as :func:`match_rows`); later calls reuse it."""
+        keys = [(int(u), int(v)) for u, v in np.rint(np.asarray(uv, float).reshape(-1, 2)).astype(int)]
+        new = sorted({k for k in keys if k not in self._disp})
+        if new:
+            self._disp.update(zip(new, match_rows(self._l, self._r, np.array(new, float), **self._match)))
+        disp = np.array([self._disp[k] for k in keys], float)
         z = self.fb / disp
         return z, z**2 / self.fb * self.sigma_disp
 

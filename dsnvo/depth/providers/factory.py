@@ -69,28 +69,31 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     if kind == "dsn":
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
                             sparse=o.get("sparse"))
-    elif kind == "stereo" and (("scale" in o and not height_scale) or "lr" in o or "corners" in o):
+    elif kind == "stereo":
         _check_baseline(camera)
-        inner = StereoProvider(downscale=_float_option(o, "scale", spec, "a number or 'height'")
-                               if "scale" in o and not height_scale else 1.0, lr_check=o.get("lr", "1") == "1")
-        if o.get("corners", "1") == "1":
-            from .corner_stereo import CornerStereoProvider
-
-            inner = CornerStereoProvider(inner)
-        if not height_scale:
-            return inner
+        inner = _stereo_provider(o, spec, numeric_scale=not height_scale)
     else:
         inner = make_provider(head, camera=camera, device=device, threads=threads)
-    if "scale" not in o:
-        return inner
     if not height_scale:
-        raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
+        if "scale" in o and kind != "stereo":
+            raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
+        return inner
     h = _float_option(o, "height", spec, "a number of metres") if "height" in o else camera_height
     if h is None:
         raise ConfigError(f"depth provider {spec!r}: scale=height needs depth.camera_height (or height=H in the spec)")
     from ..height import CameraHeightScale
 
     return CameraHeightScale(inner, h)
+
+
+def _stereo_provider(o: dict, spec: str, numeric_scale: bool = True):
+    """``stereo`` with its options ``o`` (``scale=S`` when ``numeric_scale``, ``lr=``, ``corners=``):
+    matched at the corners (:class:`~.corner_stereo.CornerStereoProvider`) unless ``corners=0``."""
+    from .corner_stereo import CornerStereoProvider
+
+    downscale = _float_option(o, "scale", spec, "a number or 'height'") if numeric_scale and "scale" in o else 1.0
+    dense = StereoProvider(downscale=downscale, lr_check=o.get("lr", "1") == "1")
+    return dense if o.get("corners", "1") == "0" else CornerStereoProvider(dense)
 
 
 def split_depth_specs(text: str) -> list[str]:
@@ -174,9 +177,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return GTProvider()
     if spec == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
         _check_baseline(camera)
-        from .corner_stereo import CornerStereoProvider
-
-        return CornerStereoProvider(StereoProvider())
+        return _stereo_provider({}, spec)
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
     if kind == "torchscript" and rest:
