@@ -8,7 +8,8 @@ Runs ``dsnvo.pipeline.compare`` (median of seeded runs per cell) for
   (06 only), none, and the OpenCV classical baseline;
 - synthetic presets (straight, S-curve, 90-degree turns, the >= 1 km loop, and
   photometric faults) with dsn, gt, none, and the classical baseline;
-each with the back end on and off. Writes, under ``--out``, the compare
+each with the back end on and off. Writes, under ``--out``/``accuracy-<commit>`` (a
+finished cell is reused only by a run of the same commit), the compare
 folders (tables, overlay plots, scale bars) and ``accuracy.md``, prints them,
 and writes them into the ``accuracy`` block of BENCHMARKS.md with the commit
 (not with ``--quick`` or ``--no-write``).
@@ -111,7 +112,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's accuracy block")
     args = ap.parse_args(argv)
 
-    out = Path(args.out)
+    # one folder per commit: an interrupted run of this commit resumes its finished cells
+    # (dsnvo compare's reuse), but cells measured by other code are never reused
+    out = Path(args.out) / f"accuracy-{commit()}"
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"Measured at commit `{commit()}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores, {_cpu_model()}), "
              f"`python benchmarks/accuracy.py {' '.join(argv if argv is not None else sys.argv[1:])}`.", ""]
