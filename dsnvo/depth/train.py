@@ -342,8 +342,18 @@ def train(cfg: TrainConfig) -> dict:
         save_training(last, model, opt, sched, step // steps_per_epoch, step, rng_state(), meta)
         save_model(out / "model.pt", model, meta | {"steps": step}, half=cfg.half)
     if world > 1:
+        import gc
+
         import torch.distributed as dist
 
+        # Teardown order: every rank done, then the DDP wrapper (its Reducer holds the process
+        # group) freed while the group is still registered, then the group destroyed. Freeing the
+        # Reducer last made ~ProcessGroupGloo join its worker thread with the GIL held while that
+        # thread needed the GIL to free a finished all-reduce: a deadlock seen once in six CI runs
+        # (tests/depth/test_train_ddp.py hung in pybind11 dealloc of the Reducer).
+        dist.barrier()
+        del net
+        gc.collect()
         dist.destroy_process_group()
     return {
         "steps": step,
