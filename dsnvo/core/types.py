@@ -21,11 +21,13 @@ class TrackStatus(enum.IntEnum):
     LOST = 5  #: no pose could be estimated; pose is a constant-velocity guess
     DROPPED = 6  #: frame could not be read (corrupt/missing file); pose predicted
     INITIALIZING = 7  #: monocular map not initialised yet (waiting for parallax); pose unknown
+    RECOVERED = 8  #: waited for a two-view map (INITIALIZING / LOST); pose recovered from its tracks once it was made
 
     @property
     def tracked(self) -> bool:
-        """True for statuses with an estimated pose (INIT, GOOD, WEAK, RELOCALIZED)."""
-        return self in (TrackStatus.INIT, TrackStatus.GOOD, TrackStatus.WEAK, TrackStatus.RELOCALIZED)
+        """True for statuses with an estimated pose (INIT, GOOD, WEAK, RELOCALIZED, RECOVERED)."""
+        return self in (TrackStatus.INIT, TrackStatus.GOOD, TrackStatus.WEAK, TrackStatus.RELOCALIZED,
+                        TrackStatus.RECOVERED)
 
 
 @dataclass

@@ -40,6 +40,10 @@ class FrameResult:
         optimisation), ``reloc``, ``standby`` (monocular standby initialisation),
         ``structure``, ``mapping`` (keyframe, seeds, depth filter), ``init``
         (``classical`` for the baseline).
+    recovered : ``(index, T_w_c, inliers)`` of earlier frames of this map's two-view
+        initialisation whose pose was unknown when they were returned (INITIALIZING or LOST)
+        and is recovered now that the map exists (``frontend.init_recover_poses``); their
+        status becomes RECOVERED.
     """
 
     index: int
@@ -49,6 +53,7 @@ class FrameResult:
     n_tracked: int
     is_keyframe: bool
     timings: dict[str, float] = field(default_factory=dict)
+    recovered: list = field(default_factory=list)
 
 
 class LazyDepth:

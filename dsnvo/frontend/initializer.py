@@ -15,7 +15,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import cv2
@@ -83,6 +83,12 @@ class InitOptions:
     init_ransac_thresh : RANSAC threshold of the essential matrix (px).
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
+    init_recover_poses : once a two-view map is made (the first map, or a new one after a
+        loss), the frames tracked by KLT since the attempt's first frame, which had no pose
+        (INITIALIZING, or LOST coasting), get theirs: a robust motion-only optimisation of
+        each on its tracks of the new map's points (status RECOVERED); the pipeline holds
+        those frames' output lines back until then (at most ``init_max_frames``). False:
+        they keep their placeholder pose (the first frame's, or the constant-velocity guess).
     """
 
     mono_standby_init: bool = True
@@ -96,6 +102,7 @@ class InitOptions:
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
     init_max_frames: int = 30
+    init_recover_poses: bool = True
 
     def __post_init__(self):
         self.validate()
@@ -146,12 +153,16 @@ class TwoViewResult:
     T_1_0 : (4, 4) pose of the first frame in the second camera's frame (map units).
     uv0, uv1 : (N, 2) level-0 pixels of the inlier corners in both frames.
     points0 : (N, 3) triangulated points in the first camera frame, scaled to median depth 1.
+    between : ``(frame index, (N, 2) level-0 pixels)`` of the same corners in every frame
+        tracked between the two (oldest first), for the poses of those frames
+        (:meth:`~.map_init.MapInitialiser.recover_between`).
     """
 
     T_1_0: np.ndarray
     uv0: np.ndarray
     uv1: np.ndarray
     points0: np.ndarray
+    between: list = field(default_factory=list)
 
 
 class TwoViewInitializer:
@@ -178,6 +189,7 @@ class TwoViewInitializer:
         self.uv_cur = np.zeros((0, 2))
         self.prev_img: np.ndarray | None = None
         self.n_frames = 0
+        self.history: list[tuple[int, np.ndarray]] = []  # (index, uv) of the frames tracked so far
 
     @property
     def started(self) -> bool:
@@ -195,12 +207,15 @@ class TwoViewInitializer:
         self.uv_cur = uv.copy()
         self.prev_img = np.ascontiguousarray(image, dtype=np.uint8)
         self.n_frames = 0
+        self.history = []
         return True
 
-    def add_frame(self, image: np.ndarray) -> TwoViewResult | None:
-        """Track into a new frame; the result once initialisation succeeds, else None."""
+    def add_frame(self, image: np.ndarray, index: int | None = None) -> TwoViewResult | None:
+        """Track into a new frame (``index``: its frame index, default the first frame's + the
+        frames tracked); the result once initialisation succeeds, else None."""
         img = np.ascontiguousarray(image, dtype=np.uint8)
         self.n_frames += 1
+        index = self.first_index + self.n_frames if index is None else int(index)
         p0 = self.uv_cur.astype(np.float32).reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(
             self.prev_img, img, p0, None, winSize=(21, 21), maxLevel=3,
@@ -212,6 +227,7 @@ class TwoViewInitializer:
         p1 = p1.reshape(-1, 2).astype(float)
         ok = (st.reshape(-1) == 1) & self.camera.in_image(p1, border=self.o.feature_patch_size)
         self.uv0, self.uv_cur, self.prev_img = self.uv0[ok], p1[ok], img
+        self.history = [(i, uv[ok]) for i, uv in self.history] + [(index, self.uv_cur.copy())]
         if len(self.uv0) < self.o.init_min_inliers:
             self.reset()
             return None
@@ -255,4 +271,5 @@ class TwoViewInitializer:
         X, uv0, uv1 = X[good], self.uv0[inl][good], self.uv_cur[inl][good]
         scale = 1.0 / float(np.median(X[:, 2]))
         T_1_0[:3, 3] *= scale
-        return TwoViewResult(T_1_0, uv0, uv1, X * scale)
+        between = [(i, uv[inl][good]) for i, uv in self.history[:-1]]  # the last is uv1
+        return TwoViewResult(T_1_0, uv0, uv1, X * scale, between)

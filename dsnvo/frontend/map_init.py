@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
-from dsnvo.core.lie import inverse_matrix, transform_points
+from dsnvo.core.lie import inverse_matrix, nearest_rigid, so3_exp, so3_log, transform_points
 from dsnvo.core.types import DepthMap
 
 from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth
@@ -149,14 +149,37 @@ class MapInitialiser:
         self.mapper.add_seeds(map_, kf, pyr, depth, uv)
         return LastFrame(index, T_w_c.copy(), pyr, uv, np.array(pids, np.int64))
 
+    def recover_between(self, res: TwoViewResult, points_w: np.ndarray, T_w0: np.ndarray,
+                        T_w1: np.ndarray, i0: int, i1: int) -> list[tuple[int, np.ndarray, int]]:
+        """Poses of the frames tracked between the two views of ``res`` (``res.between``), which had
+        none while the map was awaited: each by the robust motion-only optimisation on its KLT
+        positions of the new map's points ``points_w`` (N, 3), started from the pose interpolated
+        between ``T_w0`` (frame ``i0``) and ``T_w1`` (frame ``i1``). Returns ``(index, T_w_c,
+        inliers)`` per frame whose optimisation kept at least ``quality_min_tracked`` inliers."""
+        out = []
+        D = inverse_matrix(T_w0) @ T_w1
+        phi, t = so3_log(D[:3, :3]), D[:3, 3]
+        lev = np.zeros(len(points_w), np.int64)
+        for index, uv in res.between:
+            a = (index - i0) / max(i1 - i0, 1)
+            G = np.eye(4)
+            G[:3, :3], G[:3, 3] = so3_exp(a * phi), a * t
+            pr = self.tracker.optimise_pose(T_w0 @ G, points_w, uv, lev)
+            n = int(pr.inliers.sum())
+            if n >= self.o.quality_min_tracked and np.all(np.isfinite(pr.T_c_w)):
+                out.append((int(index), inverse_matrix(nearest_rigid(pr.T_c_w)), n))
+        return out
+
     def two_view_map(self, map_: Map, res: TwoViewResult, index: int, pyr, T_w0, baseline,
-                     depth1: DepthMap | None = None) -> tuple[LastFrame, int]:
+                     depth1: DepthMap | None = None,
+                     recover: bool = False) -> tuple[LastFrame, int, list[tuple[int, np.ndarray, int]]]:
         """Build a map in the empty ``map_`` from a two-view result anchored at ``T_w0`` (4, 4).
 
         ``baseline`` (or None) rescales it so the distance between its two keyframes is that many
         map units. With a depth at the first frame (:meth:`start`) the keyframes' seeds start from
-        the depth (``depth1``: the second frame's). Returns the second frame as the tracking reference and the pose
-        optimisation's inlier count there; the attempt is over.
+        the depth (``depth1``: the second frame's). Returns the second frame as the tracking
+        reference, the pose optimisation's inlier count there and, with ``recover``, the poses of
+        the frames between the two views (:meth:`recover_between`; else ``[]``); the attempt is over.
         """
         T_1_0 = res.T_1_0.copy()
         pts0 = res.points0.copy()
@@ -187,7 +210,9 @@ class MapInitialiser:
         else:
             self.mapper.add_seeds(map_, kf0, self._pyr0, None, res.uv0, pids)
             self.mapper.add_seeds(map_, kf1, pyr, None, res.uv1, pids)
+        between = (self.recover_between(res, map_.positions(pids), T_w0, T_w1, self.two_view.first_index, index)
+                   if recover else [])
         self._pyr0 = None
         self._depth0 = None
         self.two_view.reset()
-        return LastFrame(index, T_w1.copy(), pyr, res.uv1, pids), int(pr.inliers.sum())
+        return LastFrame(index, T_w1.copy(), pyr, res.uv1, pids), int(pr.inliers.sum()), between

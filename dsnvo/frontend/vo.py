@@ -143,6 +143,16 @@ class SemiDirectVO:
         self.T_w_last = res.T_w_c.copy()
         return res
 
+    @property
+    def recoverable_from(self) -> int | None:
+        """First frame index of the pending two-view attempt whose later frames get their pose once
+        its map is made (:attr:`FrameResult.recovered`); None when no frame can be recovered (a map
+        is tracked, no attempt is pending, or ``init_recover_poses`` is off)."""
+        tv = self.initialiser.two_view
+        if not self.o.init_recover_poses or self.machine.has_map or not tv.started:
+            return None
+        return tv.first_index
+
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""
         T = np.eye(4) if self.T_w_last is None else self.T_w_last @ self.velocity
@@ -245,7 +255,7 @@ class SemiDirectVO:
                 ini.anchor = T_w_cur.copy()
                 ini.standby = True
         elif ini.standby:
-            res = tv.add_frame(pyr[0])
+            res = tv.add_frame(pyr[0], frame.index)
             if res is None:
                 if not tv.started or tv.n_frames > self.o.init_max_frames:
                     tv.reset()
@@ -256,8 +266,8 @@ class SemiDirectVO:
             else:
                 anchor = ini.anchor
                 self._retire_map()
-                last, n_inl1 = ini.two_view_map(self.map, res, frame.index, pyr, anchor, baseline,
-                                                resolve_depth(depth))
+                last, n_inl1, _ = ini.two_view_map(self.map, res, frame.index, pyr, anchor, baseline,
+                                                   resolve_depth(depth))
                 self._new_map(last, n_inl1)
                 ini.standby = False
                 tm["init"] = time.perf_counter() - t
@@ -352,7 +362,7 @@ class SemiDirectVO:
             ini.start(idx, pyr, resolve_depth(depth) if with_depth else None)
             tm["init"] = time.perf_counter() - t
             return FrameResult(idx, ts, T_here, TrackStatus.INIT if first else TrackStatus.LOST, 0, False, tm), Event.NO_MAP
-        res = tv.add_frame(pyr[0])
+        res = tv.add_frame(pyr[0], idx)
         baseline = None
         if res is not None and with_depth:
             baseline = ini.depth_baseline(res)
@@ -370,9 +380,12 @@ class SemiDirectVO:
             return FrameResult(idx, ts, T_here, st, 0, False, tm), Event.NO_MAP
         if not with_depth:
             baseline = ini.step * max(idx - tv.first_index, 1) if ini.step > 0 else None
-        last, n_inl = ini.two_view_map(self.map, res, idx, pyr, ini.anchor, baseline,
-                                       resolve_depth(depth) if with_depth else None)
+        last, n_inl, between = ini.two_view_map(self.map, res, idx, pyr, ini.anchor, baseline,
+                                                resolve_depth(depth) if with_depth else None,
+                                                recover=self.o.init_recover_poses)
         self._new_map(last, n_inl)
         tm["init"] = time.perf_counter() - t
         st = TrackStatus.INIT if self.n_maps == 1 else TrackStatus.NEW_MAP
-        return FrameResult(idx, ts, last.T_w_c.copy(), st, len(last.pid), True, tm), Event.MAP_STARTED
+        out = FrameResult(idx, ts, last.T_w_c.copy(), st, len(last.pid), True, tm)
+        out.recovered = between
+        return out, Event.MAP_STARTED

@@ -29,7 +29,7 @@ from .ba import AsyncBA, BAJob, ba_step
 from .config import PipelineConfig
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
-from .rundir import RunWriters
+from .rundir import HeldRows, RunWriters
 from .sources import (make_depth_provider, open_sequence, parse_frames, provider_kind, provider_label, run_name,
                       set_threads)
 
@@ -233,6 +233,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
     lazy_ok = vo.lazy_depth
     writers = RunWriters(run_dir, truncate_to=state.rows_written)
+    held = HeldRows(writers)
     from dsnvo import viz
 
     rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
@@ -294,12 +295,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             t_front = float(sum(res.timings.values())) if res.timings else 0.0
             if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
                 t_front = max(t_front - t_depth, 0.0)
-            writers.append(res.timestamp, res.T_w_c, [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name,
-                                                      res.n_tracked, int(res.is_keyframe), f"{t_read:.5f}",
-                                                      f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"],
-                           sync=res.is_keyframe)  # fsync at keyframes; every line is flushed
+            row = [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name, res.n_tracked,
+                   int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"]
+            # fsync at keyframes, every line flushed; lines of frames awaiting a two-view map wait for their pose
+            state.rows_written += held.add(res, row, getattr(vo, "recoverable_from", None))
             rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
-            state.rows_written += 1
             state.next_index = res.index + 1
             tm = state.timing
             tm["read"] += t_read
@@ -318,6 +318,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         if isinstance(it, Prefetcher):
             it.close()
         progress.close()
+        state.rows_written += held.flush()
         writers.close()
         if async_ba is not None:
             async_ba.close()

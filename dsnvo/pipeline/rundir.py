@@ -71,6 +71,54 @@ class RunWriters:
         self.csv_f.close()
 
 
+#: statuses of a frame whose pose a two-view map made later may recover
+_AWAITING = (TrackStatus.INITIALIZING, TrackStatus.LOST)
+
+
+class HeldRows:
+    """The per-frame lines of frames awaiting a two-view map, held back until their pose is known.
+
+    While the front end waits for a two-view initialisation (``recoverable_from``: the
+    attempt's first frame), its INITIALIZING / LOST frames have no pose yet; once the map is
+    made, :attr:`~dsnvo.frontend.base.FrameResult.recovered` gives theirs (status RECOVERED).
+    Their lines are held and written then, in frame order, or as soon as they can no longer be
+    recovered (the attempt restarted after them, or was given up); at most
+    ``frontend.init_max_frames`` lines wait. Every other line is written at once.
+    """
+
+    def __init__(self, writers: RunWriters):
+        self.writers = writers
+        self.rows: list[list] = []  # [timestamp, T_w_c, csv row]
+
+    def add(self, res, row: list, recoverable_from: int | None) -> int:
+        """Write (or hold) the line ``row`` of the result ``res``; the number of lines written."""
+        got = {int(i): (T, n) for i, T, n in getattr(res, "recovered", None) or []}
+        for r in self.rows:
+            if r[2][0] in got:
+                T, n = got[r[2][0]]
+                r[1], r[2][2], r[2][3] = T, TrackStatus.RECOVERED.name, n
+        waiting = recoverable_from is not None and res.status in _AWAITING and res.index > recoverable_from
+        written = self._write_until(recoverable_from if waiting else None)
+        if waiting:
+            self.rows.append([res.timestamp, res.T_w_c.copy(), row])
+            return written
+        self.writers.append(res.timestamp, res.T_w_c, row, sync=res.is_keyframe)
+        return written + 1
+
+    def _write_until(self, keep_after: int | None) -> int:
+        """Write the held lines of frames up to ``keep_after`` (None: all); the number written."""
+        n = 0
+        while self.rows and (keep_after is None or self.rows[0][2][0] <= keep_after):
+            ts, T, row = self.rows.pop(0)
+            self.writers.append(ts, T, row, sync=False)
+            n += 1
+        return n
+
+    def flush(self) -> int:
+        """Write every held line as it is (the run ends); the number written."""
+        return self._write_until(None)
+
+
 def truncate_lines(path: Path, n_lines: int) -> None:
     """Keep the first ``n_lines`` complete lines of ``path`` (drops a torn last line)."""
     if not path.exists():

@@ -241,7 +241,7 @@ class Recorder:
         self._pose_buf: tuple[list, list, list] = ([], [], [])
         self._scalar_buf: dict[str, tuple[list, list]] = {}
         rec.log("stats/status", rr.SeriesPoints(names="status (0 INIT 1 GOOD 2 WEAK 3 RELOC 4 NEW_MAP 5 LOST "
-                                                      "6 DROPPED 7 INITIALIZING)"), static=True)
+                                                      "6 DROPPED 7 INITIALIZING 8 RECOVERED)"), static=True)
 
     # ------------------------------------------------------------------ per frame
     def frame(self, item, depth, res, vo, *, times_s: dict | None = None, ba: dict | None = None) -> None:

@@ -33,7 +33,7 @@ REPORT_NAME = "report.html"
 
 STATUS_COLORS = {
     "INIT": "#2ca02c", "GOOD": "#1f9e48", "WEAK": "#ffbf00", "RELOCALIZED": "#9467bd", "NEW_MAP": "#ff7f0e",
-    "LOST": "#d62728", "DROPPED": "#7f7f7f", "INITIALIZING": "#17becf",
+    "LOST": "#d62728", "DROPPED": "#7f7f7f", "INITIALIZING": "#17becf", "RECOVERED": "#8fd19e",
 }
 METHOD_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"]
 GT_STYLE = dict(color="#444", width=2, dash="dash")

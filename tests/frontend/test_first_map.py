@@ -63,3 +63,33 @@ def test_confident_depth_keeps_low_sigma_points_and_tops_up():
     # topped up to 3 with the most confident other (rel 0.3); a missing sigma ranks last
     assert confident_depth(d, s, 0.2, 3).tolist() == [True, True, True, False, False]
     assert confident_depth(d, None, 0.2, 0).all() and confident_depth(d, s, 0.0, 0).all()
+
+
+def test_two_view_map_recovers_the_poses_of_the_frames_before_it(street):
+    """The map-making frame carries the poses of the INITIALIZING frames before it, from their KLT
+    tracks of the new map's points: at the map's scale (that of the map frame) within 3 % of the
+    true distance from frame 0, and within 0.2 deg in rotation (the two-view map frame itself: 0.14 deg); ``init_recover_poses = false``
+    gives none."""
+    from dsnvo.core.lie import inverse_matrix
+
+    vo, res = _run(street, "two_view", 1.0)
+    first = next(j for j, r in enumerate(res) if r.is_keyframe)
+    got = {i: T for i, T, _ in res[first].recovered}
+    assert sorted(got) == list(range(1, first))
+
+    def rel(T0, T):
+        return inverse_matrix(T0) @ T
+
+    s = (np.linalg.norm(rel(res[0].T_w_c, res[first].T_w_c)[:3, 3])
+         / np.linalg.norm(rel(street.poses[0], street.poses[first])[:3, 3]))
+    for i, T in got.items():
+        G, E = rel(street.poses[0], street.poses[i]), rel(res[0].T_w_c, T)
+        dist = np.linalg.norm(G[:3, 3])
+        err = np.linalg.norm(E[:3, 3] / s - G[:3, 3])
+        D = inverse_matrix(G) @ E
+        ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
+        assert err < 0.03 * dist and ang < 0.2, (i, err, dist, ang)
+    vo_off = SemiDirectVO(street.camera, FrontendOptions(grid_size=20, first_map="two_view", init_recover_poses=False))
+    out = [vo_off.process(Frame(i, 0.1 * i, street.images[i]), DepthMap(street.depths[i])) for i in range(first + 1)]
+    assert vo_off.recoverable_from is None and all(not r.recovered for r in out)
+    assert vo.recoverable_from is None  # a map is tracked

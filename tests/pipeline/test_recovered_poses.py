@@ -1,0 +1,90 @@
+"""Frames that waited for a two-view map get their pose once it is made (status RECOVERED)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from dsnvo.cli import main
+from dsnvo.core.types import TrackStatus
+from dsnvo.data.trajio import read_kitti_poses
+from dsnvo.pipeline.rundir import HeldRows
+
+
+class _Writers:
+    """Stands in for RunWriters: keeps the appended lines."""
+
+    def __init__(self):
+        self.lines = []
+
+    def append(self, timestamp, T_w_c, row, sync=True):
+        self.lines.append((row[0], row[2], T_w_c[0, 3]))
+
+
+class _Res:
+    def __init__(self, index, status, recovered=(), x=0.0):
+        self.index, self.timestamp, self.status, self.is_keyframe = index, 0.1 * index, status, False
+        self.T_w_c = np.eye(4)
+        self.T_w_c[0, 3] = x
+        self.recovered = list(recovered)
+
+
+def _row(res):
+    return [res.index, "", TrackStatus(res.status).name, 0]
+
+
+def test_held_rows_wait_for_the_map_then_are_written_in_order_with_their_poses():
+    w = _Writers()
+    held = HeldRows(w)
+    S = TrackStatus
+    seq = [(_Res(0, S.INIT), 0), (_Res(1, S.INITIALIZING), 0), (_Res(2, S.INITIALIZING), 0)]
+    assert [held.add(r, _row(r), f) for r, f in seq] == [1, 0, 0]
+    # the map at frame 3 recovers frame 2 only: frame 1 is written with its placeholder
+    T = np.eye(4)
+    T[0, 3] = 7.0
+    made = _Res(3, S.INIT, recovered=[(2, T, 40)])
+    assert held.add(made, _row(made), None) == 3
+    assert w.lines == [(0, "INIT", 0.0), (1, "INITIALIZING", 0.0), (2, "RECOVERED", 7.0), (3, "INIT", 0.0)]
+    # an attempt restarted at frame 6: the frames before it can no longer be recovered
+    for i in (4, 5):
+        held.add(_Res(i, S.LOST), _row(_Res(i, S.LOST)), 3)
+    assert len(w.lines) == 4
+    held.add(_Res(6, S.LOST), _row(_Res(6, S.LOST)), 6)  # the new attempt's first frame: written
+    assert [ln[0] for ln in w.lines] == [0, 1, 2, 3, 4, 5, 6]
+    held.add(_Res(7, S.LOST), _row(_Res(7, S.LOST)), 6)
+    assert held.flush() == 1 and w.lines[-1][:2] == (7, "LOST")
+
+
+def _rows(run):
+    return list(csv.DictReader(open(run / "frames.csv")))
+
+
+def test_a_monocular_run_has_a_pose_for_every_frame(synth_root, tmp_path):
+    """``--depth none`` on a synthetic street: the frames before the two-view map are RECOVERED
+    (none INITIALIZING), their poses follow the ground truth like the tracked ones, and every other
+    line is the run without recovery's, byte for byte."""
+    root, names = synth_root
+    seq = names[0]
+    for name, extra in (("rec", []), ("norec", ["--set", "frontend.init_recover_poses=false"])):
+        assert main(["run", "--seq", seq, "--data", str(root), "--depth", "none", "--no-ba", "--out", str(tmp_path),
+                     "--name", name, "--quiet", *extra]) == 0
+    rec, norec = _rows(tmp_path / seq / "rec"), _rows(tmp_path / seq / "norec")
+    waited = [i for i, r in enumerate(norec) if r["status"] == "INITIALIZING"]
+    assert waited, "the two-view initialisation took no frames: nothing to recover"
+    assert [r["index"] for r in rec] == [r["index"] for r in norec] == [str(i) for i in range(len(rec))]
+    assert all(rec[i]["status"] == "RECOVERED" for i in waited)
+    assert not any(r["status"] == "INITIALIZING" for r in rec)
+    keep = lambda rows: [{k: v for k, v in r.items() if not k.startswith("t_")} for j, r in enumerate(rows)
+                         if j not in waited]
+    assert keep(rec) == keep(norec)
+    est = read_kitti_poses(tmp_path / seq / "rec" / "trajectory.kitti.txt").poses
+    gt = read_kitti_poses(root / "poses" / f"{seq}.txt").poses[: len(est)]
+    first = waited[-1] + 1  # the frame the map was made at
+    scale = np.linalg.norm(est[first, :3, 3] - est[0, :3, 3]) / np.linalg.norm(gt[first, :3, 3] - gt[0, :3, 3])
+    for i in waited:
+        true = np.linalg.norm(gt[i, :3, 3] - gt[0, :3, 3])
+        got = np.linalg.norm(est[i, :3, 3] - est[0, :3, 3]) / scale
+        assert abs(got - true) < 0.05 * np.linalg.norm(gt[first, :3, 3] - gt[0, :3, 3]) + 0.01, (i, got, true)
+    lines = (tmp_path / seq / "rec" / "trajectory.kitti.txt").read_text().splitlines()
+    assert len(lines) == len(rec)
