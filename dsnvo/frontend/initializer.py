@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
     from .options import FrontendOptions
 
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
+STANDBY_MODES = ("auto", "points", "swap")
 FIRST_MAP = ("depth", "two_view", "learned")
 
 
@@ -38,11 +39,32 @@ FIRST_MAP = ("depth", "two_view", "learned")
 class InitOptions:
     """Map initialisation without depth (two-view) and the standby initialisation.
 
-    mono_standby_init : start a two-view initialisation as soon
-        as fewer than ``mono_standby_below`` features are tracked and switch to
-        its map (scaled to the old map's measured motion) when it succeeds
-        while tracking is still that weak, before the map is lost.
+    mono_standby_init : start a two-view initialisation (KLT tracks of new corners) as soon as
+        fewer than ``mono_standby_below`` features are tracked; when it succeeds while tracking
+        is still that weak, before the map is lost, its tracks join the map or its map
+        replaces it (``mono_standby_mode``).
     mono_standby_below : see ``mono_standby_init``.
+    mono_standby_mode : what a successful standby does. "points": the map is kept; the standby's
+        inlier tracks are triangulated with the poses the map tracked for their two frames and
+        join it at a new keyframe, so neither its scale nor its heading is re-estimated; while
+        too few pass (``standby_min_points``, ``standby_min_parallax``) the attempt goes on,
+        and the map is swapped only once fewer than ``mono_standby_swap_below`` features are
+        tracked. "swap": the map is replaced by the two-view map, scaled to the old map's
+        measured motion (dsnvo before, with ``mono_standby_below = 60``). In a turn the KLT
+        disparity is mostly rotation, so that map was built on a few tenths of a degree of
+        parallax, and each swap changed the scale by 5-25 % (KITTI 07). "auto" (default):
+        "points" with the keyframe BA on, "swap" without, resolved by the pipeline (a front
+        end built without it treats "auto" as "swap"): the triangulated points have one
+        keyframe observation, and without BA nothing but structure refinement corrects them.
+        Measured with ``--depth none``, median Sim(3) ATE over seeds 0-4
+        (docs/benchmarks/frontend_issue12.md), BA on, swap -> points: 07 0.479 -> 0.297 m,
+        06 0.107 -> 0.060 m, synthetic (seed 0) sim00 0.559 -> 0.220, sim01 3.72 -> 0.86,
+        sim02 2.77 -> 0.83 m; BA off, 07: 0.560 m with swap, lost (2 of 5 seeds under 95 %
+        tracked) with points.
+    mono_standby_swap_below : see ``mono_standby_mode``.
+    standby_min_parallax : degrees; "points" keeps the triangulations whose two rays are at
+        least this far apart.
+    standby_min_points : "points" adds the triangulations once at least this many pass.
     standby_with_depth : "never" (default): the standby runs without depth only;
         "always": also with a depth source (the new map's shape from two-view geometry,
         its scale from the tracked motion, checked against the depth below, its
@@ -92,7 +114,11 @@ class InitOptions:
     """
 
     mono_standby_init: bool = True
-    mono_standby_below: int = 60
+    mono_standby_below: int = 100
+    mono_standby_mode: str = "auto"
+    mono_standby_swap_below: int = 40
+    standby_min_parallax: float = 0.5
+    standby_min_points: int = 20
     standby_with_depth: str = "never"
     standby_max_scale_ratio: float = 1.5
     standby_depth_max_range: float = 20.0
@@ -111,6 +137,8 @@ class InitOptions:
         """Raise :class:`ConfigError` on an unknown ``standby_with_depth`` or ``first_map``."""
         if self.first_map not in FIRST_MAP:
             raise ConfigError(f"frontend.first_map must be one of {FIRST_MAP}, got {self.first_map!r}")
+        if self.mono_standby_mode not in STANDBY_MODES:
+            raise ConfigError(f"frontend.mono_standby_mode must be one of {STANDBY_MODES}, got {self.mono_standby_mode!r}")
         if self.standby_with_depth not in STANDBY_WITH_DEPTH:
             raise ConfigError(f"frontend.standby_with_depth must be one of {STANDBY_WITH_DEPTH}, "
                               f"got {self.standby_with_depth!r}")

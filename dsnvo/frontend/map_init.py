@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
@@ -102,6 +103,31 @@ class MapInitialiser:
         if fit is None:  # too few points predicted near: all of them
             fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2], max_range=0.0)
         return None if fit is None else fit[0] * float(np.linalg.norm(res.T_1_0[:3, 3]))
+
+    def standby_points(self, res: TwoViewResult, T_w_cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The standby's tracks triangulated with the poses the current map gave their two frames
+        (the attempt's first frame, ``anchor``, and ``T_w_cur``): ``(points_w (M, 3), uv (M, 2))``
+        at the current frame, keeping those in front of both cameras, reprojected within 2 px in
+        both and seen under rays at least ``standby_min_parallax`` degrees apart. The current map's
+        scale and heading are kept: nothing of the two-view solution but its inlier set is used."""
+        K = self.camera.K
+        T0, T1 = self.anchor, T_w_cur
+        P0, P1 = K @ inverse_matrix(T0)[:3], K @ inverse_matrix(T1)[:3]
+        Xh = cv2.triangulatePoints(P0, P1, res.uv0.T.astype(float), res.uv1.T.astype(float))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            X = (Xh[:3] / Xh[3]).T
+        ok = np.all(np.isfinite(X), axis=1)
+        X = np.where(ok[:, None], X, 0.0)
+        c0, c1 = T0[:3, 3], T1[:3, 3]
+        for T, uv in ((T0, res.uv0), (T1, res.uv1)):
+            p = transform_points(inverse_matrix(T), X)
+            ok &= p[:, 2] > 1e-6
+            e = np.linalg.norm(self.camera.project(np.where(ok[:, None], p, 1.0)) - uv, axis=1)
+            ok &= e < 2.0
+        r0, r1 = X - c0, X - c1
+        cosang = (r0 * r1).sum(1) / np.maximum(np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1), 1e-12)
+        ok &= np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))) >= self.o.standby_min_parallax
+        return X[ok], res.uv1[ok]
 
     def standby_baseline(self, res: TwoViewResult, T_w_cur: np.ndarray) -> float | None:
         """Map units to scale the pending standby map's baseline to, or None: the swap is off.

@@ -127,9 +127,12 @@ class Mapper:
         self.absorb(map_, self.df.update(pyr, T_w_c, map_.keyframes, rel=self._seed_rel(status)))
 
     def add_keyframe(self, map_: Map, index, T_w_c, pyr, depth: DepthMap | None, pid, uv, lev,
-                     direct: bool = False, status: TrackStatus = TrackStatus.GOOD) -> Keyframe:
+                     direct: bool = False, status: TrackStatus = TrackStatus.GOOD, extra=None) -> Keyframe:
         """New keyframe: observations of the tracked points, seeds (or, ``direct``, points) at new
-        corners, backward filtering of the new seeds from the previous keyframes."""
+        corners, backward filtering of the new seeds from the previous keyframes. ``extra``:
+        ``(points_w (M, 3), uv (M, 2))``, new map points observed by the keyframe at those pixels
+        (the monocular standby's triangulations; their ids: ``self.extra_pids``); no seed starts
+        next to them."""
         o = self.o
         direct = direct and depth is not None
         d_med, d_min = scene_depth(map_, T_w_c, pid)
@@ -140,6 +143,15 @@ class Mapper:
         self.df.remove_old(kf.seq)
         for p, u, l in zip(pid, uv, lev):
             map_.add_observation(int(p), kf.id, u, int(l))
+        if extra is not None and len(extra[0]):
+            new = []
+            for X, u in zip(*extra):
+                pt = map_.new_point(np.asarray(X, float))
+                map_.add_observation(pt.id, kf.id, u, 0)
+                new.append(pt.id)
+            self.extra_pids = np.array(new, np.int64)
+            pid = np.concatenate([np.asarray(pid, np.int64), self.extra_pids])
+            uv = np.concatenate([np.asarray(uv, float).reshape(-1, 2), np.asarray(extra[1], float)])
         if direct:
             self.add_depth_points(map_, kf, pyr, depth, uv)
         else:

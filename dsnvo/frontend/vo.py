@@ -216,9 +216,11 @@ class SemiDirectVO:
             status = self.tracker.quality(n_inl, self.n_last_inliers)
         T_w_cur = T_opt
         if o.mono_standby_init and (depth is None or o.standby_with_depth == "always"):
+            self._standby_track, self._standby_kept_map = (m, pr), False
             swapped = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth)
+            self._standby_track = None
             if swapped is not None:
-                return swapped, Event.MAP_REPLACED
+                return swapped, (Event.TRACKED if self._standby_kept_map else Event.MAP_REPLACED)
         inl = pr.inliers
         pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
         for p in pid:
@@ -263,6 +265,10 @@ class SemiDirectVO:
             elif n_inl >= self.o.mono_standby_below or (baseline := ini.standby_baseline(res, T_w_cur)) is None:
                 tv.reset()
                 ini.standby = False
+            elif self.o.mono_standby_mode == "points" and (  # ("auto" unresolved: "swap")
+                    (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, t)) is not None
+                    or n_inl >= self.o.mono_standby_swap_below):
+                pass  # points joined the map, or tracking is not weak enough yet to give the map up
             else:
                 anchor = ini.anchor
                 self._retire_map()
@@ -274,6 +280,33 @@ class SemiDirectVO:
                 out = FrameResult(frame.index, frame.timestamp, last.T_w_c.copy(), status, len(last.pid), True, tm)
         tm["standby"] = time.perf_counter() - t
         return out
+
+    def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, t) -> FrameResult | None:
+        """``mono_standby_mode = points``: the standby's tracks, triangulated with the tracked poses,
+        join the map at a new keyframe here (:meth:`MapInitialiser.standby_points`); the frame's
+        result, or None when too few triangulations pass (the attempt goes on with the next frame)."""
+        ini = self.initialiser
+        X, uv_new = ini.standby_points(res, T_w_cur)
+        if len(X) < self.o.standby_min_points:  # too little parallax yet: the tracks go on
+            if ini.two_view.n_frames > self.o.init_max_frames:
+                ini.two_view.reset()
+                ini.standby = False
+            return None
+        ini.two_view.reset()
+        ini.standby = False
+        m, pr = self._standby_track
+        inl = pr.inliers
+        pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
+        for p in pid:
+            self.map.points[int(p)].n_found += 1
+        self.mapper.add_keyframe(self.map, frame.index, T_w_cur, pyr, resolve_depth(depth), pid, uv, lev,
+                                 False, status, extra=(X, uv_new))
+        tm["init"] = time.perf_counter() - t
+        self.last = LastFrame(frame.index, T_w_cur, pyr, np.concatenate([uv, uv_new]),
+                              np.concatenate([pid, self.mapper.extra_pids]))
+        self.n_last_inliers = len(pid) + len(X)
+        self._standby_kept_map = True
+        return FrameResult(frame.index, frame.timestamp, T_w_cur, status, len(pid), True, tm)
 
     def _lost(self, frame, pyr, depth, T_pred, tm) -> tuple[FrameResult, Event]:
         """Tracking and relocalisation failed. An unusable frame (too few corners: black,

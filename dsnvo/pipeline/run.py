@@ -112,10 +112,13 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
 def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"`` and
-    ``first_map = "two_view"``, else "never" and "depth"."""
+    ``first_map = "two_view"``, else "never" and "depth"; and ``mono_standby_mode = "auto"``:
+    "points" with the keyframe BA on, "swap" without."""
     from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
+    if o.mono_standby_mode == "auto":
+        o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
     if "learned" not in (o.standby_with_depth, o.first_map):
         return o
     learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS

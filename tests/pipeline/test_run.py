@@ -195,6 +195,22 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
         assert (o.first_map, o.standby_with_depth) == (want, "always"), spec
 
 
+def test_mono_standby_mode_auto_is_resolved_by_the_backend():
+    """``frontend.mono_standby_mode = "auto"`` (the default): the standby's points join the map
+    with the keyframe BA on, the two-view map replaces it without; explicit values pass through."""
+    from dsnvo.pipeline import PipelineConfig
+    from dsnvo.pipeline.run import _frontend_options
+
+    cfg = PipelineConfig()
+    assert cfg.frontend.mono_standby_mode == "auto"
+    assert _frontend_options(cfg).mono_standby_mode == "points"
+    cfg.backend.enabled = False
+    assert _frontend_options(cfg).mono_standby_mode == "swap"
+    cfg.frontend.mono_standby_mode = "points"
+    assert _frontend_options(cfg).mono_standby_mode == "points"
+    assert cfg.frontend.mono_standby_mode == "points"  # the config itself is not changed
+
+
 def test_strict_refuses_a_colour_network_on_a_grey_only_sequence(kitti_root, tmp_path, capsys):
     """A colour-trained checkpoint on KITTI 06 (no image_2): a warning in the notes by default,
     a one-line error naming the missing folder with ``--strict`` (exit code of a data error)."""
