@@ -102,6 +102,7 @@ class Mapper:
         self.camera = camera
         self.o = options
         self.df = DepthFilter(camera, options)
+        self.extra_pids = np.zeros(0, np.int64)  #: ids of the last keyframe's ``extra`` points
 
     def need_keyframe(self, map_: Map, last_index: int | None, T_w_cur, pid, n_inl: int) -> bool:
         """SVO ``needNewKf``: far (relative to the scene depth) from every nearby keyframe, or few features.

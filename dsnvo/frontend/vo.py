@@ -216,11 +216,9 @@ class SemiDirectVO:
             status = self.tracker.quality(n_inl, self.n_last_inliers)
         T_w_cur = T_opt
         if o.mono_standby_init and (depth is None or o.standby_with_depth == "always"):
-            self._standby_track, self._standby_kept_map = (m, pr), False
-            swapped = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth)
-            self._standby_track = None
-            if swapped is not None:
-                return swapped, (Event.TRACKED if self._standby_kept_map else Event.MAP_REPLACED)
+            done, done_event = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth, (m, pr))
+            if done is not None:
+                return done, done_event
         inl = pr.inliers
         pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
         for p in pid:
@@ -241,17 +239,19 @@ class SemiDirectVO:
         self.n_last_inliers = n_inl
         return FrameResult(frame.index, frame.timestamp, T_w_cur, status, n_inl, is_kf, tm), event
 
-    def _standby(self, frame, pyr, T_w_cur, n_inl, tm, status, depth=None) -> FrameResult | None:
+    def _standby(self, frame, pyr, T_w_cur, n_inl, tm, status, depth, tracked) -> tuple[FrameResult | None, Event | None]:
         """Once fewer than ``mono_standby_below`` features are tracked, a two-view
         initialisation runs alongside; when it succeeds while tracking is still weak, the map is
         replaced by the new one, scaled so that its baseline equals the motion the old map measured
         over the same frames (no frame is lost). A success while tracking is good is discarded.
         With a depth source (``standby_with_depth``) the new map's seeds start from the depth
         and its scale is checked against the depth (:meth:`MapInitialiser.standby_baseline`).
-        Returns the frame's result when the map was replaced, else None."""
+        ``tracked``: the frame's (matches, pose result). Returns the frame's result and event when
+        the standby finished at this frame (points joined the map: TRACKED; the map was replaced:
+        MAP_REPLACED), else ``(None, None)``."""
         t = time.perf_counter()
         ini, tv = self.initialiser, self.initialiser.two_view
-        out = None
+        out = event = None
         if not tv.started:
             if n_inl < self.o.mono_standby_below and ini.start(frame.index, pyr, resolve_depth(depth)):
                 ini.anchor = T_w_cur.copy()
@@ -262,13 +262,16 @@ class SemiDirectVO:
                 if not tv.started or tv.n_frames > self.o.init_max_frames:
                     tv.reset()
                     ini.standby = False
-            elif n_inl >= self.o.mono_standby_below or (baseline := ini.standby_baseline(res, T_w_cur)) is None:
+            elif n_inl >= self.o.mono_standby_below:
                 tv.reset()
                 ini.standby = False
             elif self.o.mono_standby_mode == "points" and (  # ("auto" unresolved: "swap")
-                    (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, t)) is not None
+                    (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, t, tracked)) is not None
                     or n_inl >= self.o.mono_standby_swap_below):
-                pass  # points joined the map, or tracking is not weak enough yet to give the map up
+                event = Event.TRACKED  # points joined the map, or tracking is not weak enough to give the map up
+            elif (baseline := ini.standby_baseline(res, T_w_cur)) is None:
+                tv.reset()
+                ini.standby = False
             else:
                 anchor = ini.anchor
                 self._retire_map()
@@ -278,10 +281,11 @@ class SemiDirectVO:
                 ini.standby = False
                 tm["init"] = time.perf_counter() - t
                 out = FrameResult(frame.index, frame.timestamp, last.T_w_c.copy(), status, len(last.pid), True, tm)
+                event = Event.MAP_REPLACED
         tm["standby"] = time.perf_counter() - t
-        return out
+        return out, event
 
-    def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, t) -> FrameResult | None:
+    def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, t, tracked) -> FrameResult | None:
         """``mono_standby_mode = points``: the standby's tracks, triangulated with the tracked poses,
         join the map at a new keyframe here (:meth:`MapInitialiser.standby_points`); the frame's
         result, or None when too few triangulations pass (the attempt goes on with the next frame)."""
@@ -294,7 +298,7 @@ class SemiDirectVO:
             return None
         ini.two_view.reset()
         ini.standby = False
-        m, pr = self._standby_track
+        m, pr = tracked
         inl = pr.inliers
         pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
         for p in pid:
@@ -305,7 +309,6 @@ class SemiDirectVO:
         self.last = LastFrame(frame.index, T_w_cur, pyr, np.concatenate([uv, uv_new]),
                               np.concatenate([pid, self.mapper.extra_pids]))
         self.n_last_inliers = len(pid) + len(X)
-        self._standby_kept_map = True
         return FrameResult(frame.index, frame.timestamp, T_w_cur, status, len(pid), True, tm)
 
     def _lost(self, frame, pyr, depth, T_pred, tm) -> tuple[FrameResult, Event]:
