@@ -56,11 +56,13 @@ class InitOptions:
         "points" with the keyframe BA on, "swap" without, resolved by the pipeline (a front
         end built without it treats "auto" as "swap"): the triangulated points have one
         keyframe observation, and without BA nothing but structure refinement corrects them.
-        Measured with ``--depth none``, median Sim(3) ATE over seeds 0-4
-        (docs/benchmarks/frontend_issue12.md), BA on, swap -> points: 07 0.479 -> 0.297 m,
-        06 0.107 -> 0.060 m, synthetic (seed 0) sim00 0.559 -> 0.220, sim01 3.72 -> 0.86,
-        sim02 2.77 -> 0.83 m; BA off, 07: 0.560 m with swap, lost (2 of 5 seeds under 95 %
-        tracked) with points.
+        The standby's tracks are not filtered by a two-view RANSAC in "points" (the poses are
+        known; the triangulation's reprojection test rejects wrong tracks). Measured with
+        ``--depth none``, median Sim(3) ATE over seeds 0-4 (docs/benchmarks/frontend_issue12.md),
+        BA on, swap -> points: 07 0.479 -> 0.296 m, 06 0.107 -> 0.059 m, synthetic (seed 0)
+        sim00 0.559 -> 0.263, sim01 3.72 -> 0.43, sim02 2.77 -> 0.72 m; but 07 runs at 24
+        instead of 37 frames/s (the standby's KLT on most frames, more keyframes). BA off, 07:
+        0.560 m with swap, lost (2 of 5 seeds under 95 % tracked) with points.
     mono_standby_swap_below : see ``mono_standby_mode``.
     standby_min_parallax : degrees; "points" keeps the triangulations whose two rays are at
         least this far apart.
@@ -238,9 +240,11 @@ class TwoViewInitializer:
         self.history = []
         return True
 
-    def add_frame(self, image: np.ndarray, index: int | None = None) -> TwoViewResult | None:
+    def add_frame(self, image: np.ndarray, index: int | None = None, solve: bool = True) -> TwoViewResult | None:
         """Track into a new frame (``index``: its frame index, default the first frame's + the
-        frames tracked); the result once initialisation succeeds, else None."""
+        frames tracked); the result once initialisation succeeds, else None. ``solve=False``:
+        once the disparity suffices, the tracks alone (``uv0``, ``uv1``; identity pose, no points)
+        for a caller that knows the poses; :meth:`solve` gives the two-view solution."""
         img = np.ascontiguousarray(image, dtype=np.uint8)
         self.n_frames += 1
         index = self.first_index + self.n_frames if index is None else int(index)
@@ -262,9 +266,12 @@ class TwoViewInitializer:
         disparity = float(np.median(np.linalg.norm(self.uv_cur - self.uv0, axis=1)))
         if disparity < self.o.init_min_disparity:
             return None
-        return self._solve()
+        if not solve:
+            return TwoViewResult(np.eye(4), self.uv0.copy(), self.uv_cur.copy(), np.zeros((len(self.uv0), 3)))
+        return self.solve()
 
-    def _solve(self) -> TwoViewResult | None:
+    def solve(self) -> TwoViewResult | None:
+        """The two-view solution of the current tracks (essential matrix by RANSAC, triangulation), or None."""
         K = self.camera.K
         # OpenCV 5's RANSAC ignores cv2.setRNGSeed (its sampler has a fixed internal state), so
         # the run seed enters as a seeded permutation of the correspondences, which changes the

@@ -257,7 +257,9 @@ class SemiDirectVO:
                 ini.anchor = T_w_cur.copy()
                 ini.standby = True
         elif ini.standby:
-            res = tv.add_frame(pyr[0], frame.index)
+            points = self.o.mono_standby_mode == "points"  # ("auto" unresolved: "swap")
+            # "points" knows the poses: no two-view solution unless a swap is due
+            res = tv.add_frame(pyr[0], frame.index, solve=not points)
             if res is None:
                 if not tv.started or tv.n_frames > self.o.init_max_frames:
                     tv.reset()
@@ -265,10 +267,12 @@ class SemiDirectVO:
             elif n_inl >= self.o.mono_standby_below:
                 tv.reset()
                 ini.standby = False
-            elif self.o.mono_standby_mode == "points" and (  # ("auto" unresolved: "swap")
+            elif points and (
                     (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, t, tracked)) is not None
                     or n_inl >= self.o.mono_standby_swap_below):
                 event = Event.TRACKED  # points joined the map, or tracking is not weak enough to give the map up
+            elif points and (res := tv.solve()) is None:
+                pass  # no two-view solution to swap to: the tracks go on
             elif (baseline := ini.standby_baseline(res, T_w_cur)) is None:
                 tv.reset()
                 ini.standby = False
