@@ -76,7 +76,10 @@ class InitOptions:
         0-4 (docs/benchmarks/frontend_issue12.md): it repairs the fragile first map on
         KITTI 06 (0.459 -> 0.080 m; ``none`` 0.103 m) but is worse on 07 (0.381 ->
         0.425 m) and on a 4,000-frame synthetic drive (17.4 -> 84.7 m: the two-view
-        rotation of each swap adds heading error), hence off by default.
+        rotation of each swap adds heading error), hence off by default. With the "points"
+        standby (``mono_standby_mode``; ``benchmarks/real_clips.py`` at 027b058, off ->
+        always): 06 0.066 -> 0.089 m, 07 0.441 -> 0.336 m; synthetic, seed 0: sim04 1.218 ->
+        4.584 m, sim05 0.844 -> 1.479 m; still off.
     standby_max_scale_ratio : with depth, when the standby map's scale from the
         tracked motion and the depth's scale (median ratio of predicted to
         triangulated depth) differ by more than this factor, the depth's scale is
