@@ -45,7 +45,7 @@ class InitOptions:
         replaces it (``mono_standby_mode``).
     mono_standby_below : see ``mono_standby_init``.
     mono_standby_mode : what a successful standby does. "points": the map is kept; the standby's
-        inlier tracks are triangulated with the poses the map tracked for their two frames and
+        KLT tracks are triangulated with the poses the map tracked for their two frames and
         join it at a new keyframe, so neither its scale nor its heading is re-estimated; while
         too few pass (``standby_min_points``, ``standby_min_parallax``) the attempt goes on,
         and the map is swapped only once fewer than ``mono_standby_swap_below`` features are

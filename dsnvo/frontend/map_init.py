@@ -109,7 +109,7 @@ class MapInitialiser:
         (the attempt's first frame, ``anchor``, and ``T_w_cur``): ``(points_w (M, 3), uv (M, 2))``
         at the current frame, keeping those in front of both cameras, reprojected within 2 px in
         both and seen under rays at least ``standby_min_parallax`` degrees apart. The current map's
-        scale and heading are kept: nothing of the two-view solution but its inlier set is used."""
+        scale and heading are kept: no two-view solution is used."""
         K = self.camera.K
         T0, T1 = self.anchor, T_w_cur
         P0, P1 = K @ inverse_matrix(T0)[:3], K @ inverse_matrix(T1)[:3]
