@@ -23,7 +23,7 @@ pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 keyframe (its factors and new points, then one extra ``update()``), against
 one batch ``optimize`` of the 10-keyframe window from the same warm start.
 
-    python benchmarks/ba_speed.py [--reps 5] [--points 1000] [--skip-custom] [--isam2]
+    python benchmarks/ba_speed.py [--reps 5] [--points 1000] [--skip-custom] [--isam2] [--noise-seeds N]
 """
 
 from __future__ import annotations
@@ -68,6 +68,9 @@ def main() -> None:
     ap.add_argument("--skip-custom", action="store_true", help="skip the slow Python CustomFactor variant")
     ap.add_argument("--isam2", action="store_true", help="also time the incremental (ISAM2) alternative")
     ap.add_argument("--variants", default="", help="comma-separated subset of the variants")
+    ap.add_argument("--noise-seeds", type=int, default=1,
+                    help="also report the mean pose error over this many scenes (measurement noise and "
+                         "perturbation seeds 0..N-1): one noise draw cannot rank variants within ~2x")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(
@@ -102,8 +105,28 @@ def main() -> None:
                 )
     for name, ts in all_times.items():
         print(f"median over all cells: {name:22s} {1e3 * np.median(ts):7.1f} ms ({len(ts)} runs)")
+    if args.noise_seeds > 1:
+        noise_seed_errors(args)
     if args.isam2:
         isam2_comparison(args.points)
+
+
+def noise_seed_errors(args) -> None:
+    """Mean pose error (m) per visibility / start / variant over ``--noise-seeds`` scenes."""
+    print(f"mean pose error over {args.noise_seeds} scenes (seeds 0..{args.noise_seeds - 1}), m:")
+    for vis, max_track in (("full", None), ("track4", 4)):
+        for start_name, pert in STARTS.items():
+            errs: dict[str, list[float]] = {}
+            for s in range(args.noise_seeds):
+                scene = make_scene(seed=s, n_keyframes=args.keyframes, n_points=args.points, max_track=max_track)
+                start = perturb(scene, seed=s + 1, keep=np.arange(args.keyframes) < 2, **pert)
+                for name, opts in VARIANTS.items():
+                    if ("custom" in name and args.skip_custom) or (args.variants and name not in args.variants.split(",")):
+                        continue
+                    res = optimize(start, opts)
+                    errs.setdefault(name, []).append(
+                        float(np.linalg.norm(res.kf_poses[:, :3, 3] - scene.poses_gt[:, :3, 3], axis=1).mean()))
+            print(f"  {vis:8s} {start_name:5s} " + "  ".join(f"{n} {np.mean(e):.4f}" for n, e in errs.items()))
 
 
 def isam2_comparison(n_points: int) -> None:

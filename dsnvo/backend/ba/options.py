@@ -69,10 +69,12 @@ class BAOptions:
         (outlier observations, ``point_valid``). None: every point.
         Off by default: the real KITTI 06/07 windows hold < 500 free points
         (300 raised 06 stereo's ATE from 0.022 to 0.038 m), and on the
-        1,000-point synthetic benchmark window (``track4``, cold start) a budget
-        of 500 / 700 gave 3x the pose error of every point (300: +15 %) while
-        making the window 2.5-5x faster; the selection needs more work before
-        it can be a default (issue 13).
+        1,000-point synthetic benchmark window the mean pose error over 6 noise
+        draws (``python benchmarks/ba_speed.py --noise-seeds 6``) is, every point /
+        300 / 500: 0.0075 / 0.0147 / 0.0065 m with full visibility, 0.0079 /
+        0.0102 / 0.0115 m with ``track4``, while the window is 1.6-2.2x faster
+        (one noise draw, as before, ranked them wrongly); the selection needs more
+        work before it can be a default (issue 13).
     grid : Columns x rows of the cells of ``max_points``.
     """
 
