@@ -23,6 +23,7 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
+from dsnvo.core.lie import transform_points
 from dsnvo.core.types import DepthMap
 
 from .features import detect_corners, detect_features
@@ -169,6 +170,25 @@ def sample_depth(depth: DepthMap, uv: np.ndarray, radius: int) -> tuple[np.ndarr
     return z, s
 
 
+def triangulate(camera: PinholeCamera, T0_c_w: np.ndarray, T1_c_w: np.ndarray, uv0: np.ndarray, uv1: np.ndarray,
+                max_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Points seen at level-0 pixels ``uv0`` / ``uv1`` (N, 2) by two cameras with world-to-camera
+    poses ``T0_c_w`` / ``T1_c_w`` (4, 4) (DLT, ``cv2.triangulatePoints``): ``(X (N, 3) world,
+    ok (N,))``, ``ok`` where the point is finite, in front of both cameras and reprojects within
+    ``max_px`` in both (0 where not finite)."""
+    K = camera.K
+    Xh = cv2.triangulatePoints(K @ T0_c_w[:3], K @ T1_c_w[:3], uv0.T.astype(float), uv1.T.astype(float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (Xh[:3] / Xh[3]).T
+    ok = np.all(np.isfinite(X), axis=1)
+    X = np.where(ok[:, None], X, 0.0)
+    for T, uv in ((T0_c_w, uv0), (T1_c_w, uv1)):
+        p = transform_points(T, X)
+        ok &= p[:, 2] > 0
+        ok &= np.linalg.norm(camera.project(np.where(ok[:, None], p, 1.0)) - uv, axis=1) < max_px
+    return X, ok
+
+
 def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: "FrontendOptions"):
     """Corners (``image``: level-0 image or pyramid) with valid depth: returns (uv (N, 2) level 0, z-depth (N,), sigma (N,) or None)."""
     uv, _ = detect_corners(image, options)
@@ -294,16 +314,7 @@ class TwoViewInitializer:
         T_1_0 = np.eye(4)
         T_1_0[:3, :3] = R
         T_1_0[:3, 3] = t.reshape(3)
-        P0 = K @ np.eye(3, 4)
-        P1 = K @ T_1_0[:3]
-        X = cv2.triangulatePoints(P0, P1, self.uv0[inl].T, self.uv_cur[inl].T)
-        X = (X[:3] / X[3]).T
-        X1 = X @ R.T + t.reshape(3)
-        good = (X[:, 2] > 0) & (X1[:, 2] > 0)
-        # reprojection check and sufficient parallax
-        e0 = np.linalg.norm(self.camera.project(np.where(good[:, None], X, 1.0)) - self.uv0[inl], axis=1)
-        e1 = np.linalg.norm(self.camera.project(np.where(good[:, None], X1, 1.0)) - self.uv_cur[inl], axis=1)
-        good &= (e0 < 2.0) & (e1 < 2.0)
+        X, good = triangulate(self.camera, np.eye(4), T_1_0, self.uv0[inl], self.uv_cur[inl])  # first camera = world
         if good.sum() < self.o.init_min_inliers:
             return None
         X, uv0, uv1 = X[good], self.uv0[inl][good], self.uv_cur[inl][good]

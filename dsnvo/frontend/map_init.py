@@ -17,14 +17,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import inverse_matrix, nearest_rigid, so3_exp, so3_log, transform_points
 from dsnvo.core.types import DepthMap
 
-from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth
+from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth, triangulate
 from .map import Keyframe, Map
 from .mapping import Mapper, scene_depth
 from .tracking import LastFrame, Tracker
@@ -110,21 +109,9 @@ class MapInitialiser:
         at the current frame, keeping those in front of both cameras, reprojected within 2 px in
         both and seen under rays at least ``standby_min_parallax`` degrees apart. The current map's
         scale and heading are kept: no two-view solution is used."""
-        K = self.camera.K
         T0, T1 = self.anchor, T_w_cur
-        P0, P1 = K @ inverse_matrix(T0)[:3], K @ inverse_matrix(T1)[:3]
-        Xh = cv2.triangulatePoints(P0, P1, res.uv0.T.astype(float), res.uv1.T.astype(float))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X = (Xh[:3] / Xh[3]).T
-        ok = np.all(np.isfinite(X), axis=1)
-        X = np.where(ok[:, None], X, 0.0)
-        c0, c1 = T0[:3, 3], T1[:3, 3]
-        for T, uv in ((T0, res.uv0), (T1, res.uv1)):
-            p = transform_points(inverse_matrix(T), X)
-            ok &= p[:, 2] > 1e-6
-            e = np.linalg.norm(self.camera.project(np.where(ok[:, None], p, 1.0)) - uv, axis=1)
-            ok &= e < 2.0
-        r0, r1 = X - c0, X - c1
+        X, ok = triangulate(self.camera, inverse_matrix(T0), inverse_matrix(T1), res.uv0, res.uv1)
+        r0, r1 = X - T0[:3, 3], X - T1[:3, 3]
         cosang = (r0 * r1).sum(1) / np.maximum(np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1), 1e-12)
         ok &= np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))) >= self.o.standby_min_parallax
         return X[ok], res.uv1[ok]

@@ -215,14 +215,14 @@ class SemiDirectVO:
         else:
             status = self.tracker.quality(n_inl, self.n_last_inliers)
         T_w_cur = T_opt
-        if o.mono_standby_init and (depth is None or o.standby_with_depth == "always"):
-            done, done_event = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth, (m, pr))
-            if done is not None:
-                return done, done_event
         inl = pr.inliers
         pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
         for p in pid:
             self.map.points[int(p)].n_found += 1
+        if o.mono_standby_init and (depth is None or o.standby_with_depth == "always"):
+            done, done_event = self._standby(frame, pyr, T_w_cur, n_inl, tm, status, depth, (pid, uv, lev))
+            if done is not None:
+                return done, done_event
         t = time.perf_counter()
         self.tracker.optimise_structure(self.map, frame.index, T_w_cur, pid, uv, lev)
         tm["structure"] = time.perf_counter() - t
@@ -246,7 +246,7 @@ class SemiDirectVO:
         over the same frames (no frame is lost). A success while tracking is good is discarded.
         With a depth source (``standby_with_depth``) the new map's seeds start from the depth
         and its scale is checked against the depth (:meth:`MapInitialiser.standby_baseline`).
-        ``tracked``: the frame's (matches, pose result). Returns the frame's result and event when
+        ``tracked``: the frame's inlier features (point ids, level-0 pixels, levels). Returns the frame's result and event when
         the standby finished at this frame (points joined the map: TRACKED; the map was replaced:
         MAP_REPLACED), else ``(None, None)``."""
         t = time.perf_counter()
@@ -302,11 +302,7 @@ class SemiDirectVO:
             return None
         ini.two_view.reset()
         ini.standby = False
-        m, pr = tracked
-        inl = pr.inliers
-        pid, uv, lev = m.pid[inl], m.uv[inl], m.level[inl]
-        for p in pid:
-            self.map.points[int(p)].n_found += 1
+        pid, uv, lev = tracked
         self.mapper.add_keyframe(self.map, frame.index, T_w_cur, pyr, resolve_depth(depth), pid, uv, lev,
                                  False, status, extra=(X, uv_new))
         tm["init"] = time.perf_counter() - t

@@ -73,6 +73,7 @@ class RunWriters:
 
 #: statuses of a frame whose pose a two-view map made later may recover
 _AWAITING = (TrackStatus.INITIALIZING, TrackStatus.LOST)
+_INDEX, _STATUS, _N_TRACKED = (FRAME_FIELDS.index(k) for k in ("index", "status", "n_tracked"))
 
 
 class HeldRows:
@@ -94,9 +95,9 @@ class HeldRows:
         """Write (or hold) the line ``row`` of the result ``res``; the number of lines written."""
         got = {int(i): (T, n) for i, T, n in getattr(res, "recovered", None) or []}
         for r in self.rows:
-            if r[2][0] in got:
-                T, n = got[r[2][0]]
-                r[1], r[2][2], r[2][3] = T, TrackStatus.RECOVERED.name, n
+            if r[2][_INDEX] in got:
+                T, n = got[r[2][_INDEX]]
+                r[1], r[2][_STATUS], r[2][_N_TRACKED] = T, TrackStatus.RECOVERED.name, n
         waiting = recoverable_from is not None and res.status in _AWAITING and res.index > recoverable_from
         written = self._write_until(recoverable_from if waiting else None)
         if waiting:
@@ -108,7 +109,7 @@ class HeldRows:
     def _write_until(self, keep_after: int | None) -> int:
         """Write the held lines of frames up to ``keep_after`` (None: all); the number written."""
         n = 0
-        while self.rows and (keep_after is None or self.rows[0][2][0] <= keep_after):
+        while self.rows and (keep_after is None or self.rows[0][2][_INDEX] <= keep_after):
             ts, T, row = self.rows.pop(0)
             self.writers.append(ts, T, row, sync=False)
             n += 1
