@@ -281,7 +281,13 @@ class ClassicalVO:
         uv = self.pts[has].astype(float)
         T_c_w_guess = np.linalg.inv(self.T_w_c @ self.velocity)
         rvec, _ = cv2.Rodrigues(T_c_w_guess[:3, :3])
-        tvec = T_c_w_guess[:3, 3].copy()
+        # The guess is the constant-velocity rotation with a zero translation. Until 2026-12-18 the
+        # translation was passed as a (3,) array, which OpenCV's binding replaced by a new,
+        # uninitialised (3, 1) output: zeros in a fresh process (every benchmark figure of this
+        # baseline), garbage after other numpy work in the same process (an order-dependent test).
+        # The full constant-velocity guess made the baseline worse (06: 2.15 instead of 0.18 m
+        # Sim(3) ATE, 07: 8.6 instead of 0.71 m): RANSAC's hypotheses all start at the prediction.
+        tvec = np.zeros((3, 1))
         ok, rvec, tvec, inl = cv2.solvePnPRansac(X, uv, self.K, None, rvec, tvec, useExtrinsicGuess=True,
                                                  iterationsCount=100, reprojectionError=2 * self.opt.ransac_px,
                                                  confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE)
