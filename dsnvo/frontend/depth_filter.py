@@ -52,10 +52,19 @@ SEED_RULES = ("cnn", "provider", "none")
 class SeedOptions:
     """Depth filter and seeds (Vogiatzis & Hernandez 2011 as in SVO; CNN-SVO seeds).
 
-    seed_rule : "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO), "provider"
-        (the provider's depth sigma propagated, sigma_rho = sigma_d / d**2;
-        falls back to "cnn" where the provider has no sigma) or "none" (SVO's
+    seed_rule : "provider" (default: the provider's depth sigma propagated,
+        sigma_rho = sigma_d / d**2; falls back to "cnn" where the provider has no
+        sigma, e.g. ``gt``), "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO; the
+        default before the shipped DSN had an uncertainty head) or "none" (SVO's
         default: mu = 1 / median scene depth, sigma = z_range / 6, depth ignored).
+        The shipped DSN's sigma grows with range and where it is unsure, so its far
+        and doubtful seeds start wide. Measured with it, BA on, median Sim(3) ATE over
+        seeds 0-4, cnn -> provider: KITTI 06 0.066 -> 0.044 m, 07 0.441 -> 0.369 m
+        (``none``: 0.059 / 0.296 m); synthetic, seed 0: sim01 0.91 -> 0.40, sim02 0.84
+        -> 0.62, sim03 8.52 -> 7.39, sim04 1.22 -> 1.05 m; seeds 0-2: sim00 0.176 ->
+        0.234, sim05 1.50 -> 1.71 m; ``stereo`` (corner sigma z^2 / (f b) * 0.5 px)
+        on 06: 0.021 -> 0.022 m. Inflating or shrinking the provider's sigma by 2 made
+        06 and 07 worse (docs/benchmarks/frontend_issue12.md).
     seed_cnn_divisor : divisor of the CNN-SVO rule (6).
     none_seed_neighbours : without depth, a new seed's mean is the median depth
         of this many nearest tracked features of the keyframe (within 3 grid
@@ -108,7 +117,7 @@ class SeedOptions:
     seed_max_per_frame : at most this many seeds are updated per frame.
     """
 
-    seed_rule: str = "cnn"
+    seed_rule: str = "provider"
     seed_cnn_divisor: float = 6.0
     none_seed_neighbours: int = 3
     none_seed_divisor: float = 2.0
