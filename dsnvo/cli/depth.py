@@ -63,7 +63,7 @@ def depth_eval_cli(args: argparse.Namespace) -> str:
 
 
 def depth_calibrate_cli(args: argparse.Namespace) -> str:
-    """``dsnvo depth calibrate``: fit a range calibration of a checkpoint on its training frames."""
+    """``dsnvo depth calibrate``: fit a range calibration of a checkpoint on its training or validation frames."""
     import numpy as np
 
     from dsnvo.depth.calibration import calibrate_checkpoint
@@ -75,7 +75,7 @@ def depth_calibrate_cli(args: argparse.Namespace) -> str:
     cfg = TrainConfig(data=args.data, out="", dataset=args.dataset, seqs=[s for s in args.seqs.split(",") if s],
                       target=args.target, val_frac=args.val_frac, height=int(h), width=int(w),
                       max_depth=float(meta["max_depth"]))
-    cal = calibrate_checkpoint(args.ckpt, cfg, args.out)
+    cal = calibrate_checkpoint(args.ckpt, cfg, args.out, fit_on=args.fit_on, lo=args.min_fit_depth)
     knots = ", ".join(f"{np.exp(x):.1f}->{np.exp(y):.1f} m" for x, y in zip(cal["log_pred"], cal["log_true"]))
     return f"calibration (prediction -> true median per range bin): {knots}\nfitted on {cal['fitted_on']}; wrote {args.out}"
 

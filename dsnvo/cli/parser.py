@@ -64,6 +64,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     opt("val-every", type=int)
     opt("val-lidar")
     opt("right-images", action="store_true")
+    opt("photometric", type=float)
     opt("quiet", action="store_true")
 
 
@@ -165,7 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--dataset", choices=["kitti-odometry", "synthetic"], default="kitti-odometry")
     q.add_argument("--seqs", required=True, help="the training sequences (SEQ or SEQ@STEP, as given to dsnvo train)")
     q.add_argument("--target", choices=["gt", "stereo", "auto"], default="auto")
-    q.add_argument("--val-frac", type=float, default=0.2, help="held-out fraction left out of the fit (as in training)")
+    q.add_argument("--val-frac", type=float, default=0.2, help="held-out fraction of the real sequences (as in training)")
+    q.add_argument("--fit-on", choices=["train", "val"], default="train",
+                   help="fit on the training frames or on the held-out validation frames (the bias on unseen frames)")
+    q.add_argument("--min-fit-depth", type=float, default=2.0,
+                   help="true depths below this (m) are left out of the fit (few, unreliable SGBM pixels on a small split)")
     q.add_argument("--out", required=True, help="calibrated checkpoint to write")
     q.set_defaults(func=depth.depth_calibrate_cli)
 

@@ -7,7 +7,8 @@
 * :func:`augment` - online augmentation: horizontal flip (p 0.5), rotation in
   +-1 deg outdoors / +-2.5 deg indoors, brightness [0.75, 1.25], colour
   [0.9, 1.1] and contrast [0.9, 1.1], each with p 0.5 (+ :func:`zoom_crop`);
-* :func:`make_batch` - batch tensors (+ sparse input, + GT normals).
+* :func:`make_batch` - batch tensors (+ sparse input, + GT normals, + the stereo pair of
+  ``--photometric``: ``pair``, ``pair_shift``, ``has_pair``).
 """
 
 from __future__ import annotations
@@ -31,12 +32,19 @@ class Sample:
     depth : (H, W) float32 target depth, metres, 0 = invalid.
     K : ``(fx, fy, cx, cy)`` intrinsics in px at this size.
     right_view : The right image of a stereo pair (:func:`right_view_sample`; training frames only).
+    pair : The other image of the rectified stereo pair at the same size (``--photometric``), or None.
+    pair_fb : Focal length (px, this size) x baseline (m): the pair's disparity is ``pair_fb / depth``.
+    pair_dir : Unit direction in which a pixel's scene point moves in the pair: ``(-1, 0)`` for a left
+        image and its right pair, ``(1, 0)`` for a right view and its left pair (turned by the augmentation).
     """
 
     rgb: np.ndarray
     depth: np.ndarray
     K: tuple
     right_view: bool = False
+    pair: np.ndarray | None = None
+    pair_fb: float = 0.0
+    pair_dir: tuple = (0.0, 0.0)
 
 
 def _resize_pair(rgb, depth, cam, height, width):
@@ -128,9 +136,14 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
             else:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
             kinds_seq.add(kind)
-            items.append((fr.index, _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)))
+            smp = _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)
+            paired = cfg.photometric > 0 and fr.right is not None and cam.baseline > 0 and fr.index < cut_stereo
+            if paired:
+                smp = with_pair(smp, fr.right, cam, cfg, (-1.0, 0.0))
+            items.append((fr.index, smp))
             if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None and fr.index < cut_stereo:
-                items.append((fr.index, right_view_sample(fr, cam, stereo, cfg)))
+                rv = right_view_sample(fr, cam, stereo, cfg)
+                items.append((fr.index, with_pair(rv, fr.image, cam, cfg, (1.0, 0.0)) if paired else rv))
                 fracs.append(stereo.last_kept)
         kinds |= kinds_seq
         if not items:
@@ -153,6 +166,20 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     return SampleSet(train_s, val_s, src, trained_on, kept)
 
 
+def _grey_rgb(img: np.ndarray) -> np.ndarray:
+    """A grey image as 3 equal channels (colour images unchanged)."""
+    img = np.ascontiguousarray(img)
+    return np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img
+
+
+def with_pair(smp: Sample, other: np.ndarray, cam, cfg: TrainConfig, direction: tuple) -> Sample:
+    """``smp`` with ``other`` (the pair's full-size image) resized as its stereo pair (``--photometric``)."""
+    import cv2
+
+    pair = cv2.resize(_grey_rgb(other), (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
+    return Sample(smp.rgb, smp.depth, smp.K, smp.right_view, pair, float(smp.K[0] * cam.baseline), direction)
+
+
 def right_view_sample(fr, cam, stereo, cfg: TrainConfig) -> Sample:
     """The right image of ``fr`` as a training sample, with its SGBM depth.
 
@@ -166,9 +193,7 @@ def right_view_sample(fr, cam, stereo, cfg: TrainConfig) -> Sample:
 
     right, left = np.ascontiguousarray(fr.right[:, ::-1]), np.ascontiguousarray(fr.image[:, ::-1])
     depth = stereo.predict(Frame(fr.index, fr.timestamp, right, right=left), cam).depth[:, ::-1]
-    grey = np.ascontiguousarray(fr.right)
-    rgb = np.repeat(grey[..., None], 3, axis=2) if grey.ndim == 2 else grey
-    smp = _resize_pair(rgb, np.ascontiguousarray(depth), cam, cfg.height, cfg.width)
+    smp = _resize_pair(_grey_rgb(fr.right), np.ascontiguousarray(depth), cam, cfg.height, cfg.width)
     return Sample(smp.rgb, smp.depth, smp.K, right_view=True)
 
 
@@ -200,10 +225,18 @@ def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Ge
 
 def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0) -> Sample:
     """Online augmentation of the paper (flip, rotation, brightness, colour, contrast),
-    plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5)."""
+    plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5).
+
+    A stereo pair (``s.pair``) goes through the same zoom, flip, rotation and
+    photometric changes as the image (stacked as extra channels); the flip mirrors
+    ``pair_dir`` and the rotation turns it. The zoom leaves ``pair_fb`` as it is:
+    the disparity grows by ``z`` and the target depth shrinks by ``z``."""
     import cv2
 
     rgb = s.rgb.astype(np.float32) / 255.0
+    if s.pair is not None:
+        rgb = np.concatenate([rgb, s.pair.astype(np.float32) / 255.0], axis=2)
+    pdir = np.asarray(s.pair_dir, np.float64)
     depth = s.depth
     fx, fy, cx, cy = s.K
     h, w = depth.shape
@@ -213,19 +246,30 @@ def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: flo
         rgb = rgb[:, ::-1]
         depth = depth[:, ::-1]
         cx = w - 1 - cx
+        pdir = pdir * (-1.0, 1.0)
     lim = 2.5 if indoor else 1.0
     angle = rng.uniform(-lim, lim)
     M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle, 1.0)
+    pdir = M[:, :2] @ pdir  # warpAffine maps source to destination by M: displacements turn by its linear part
     rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     depth = cv2.warpAffine(np.ascontiguousarray(depth), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
     if rng.random() < 0.5:
         rgb = rgb * rng.uniform(0.75, 1.25)
     if rng.random() < 0.5:
-        rgb = rgb * rng.uniform(0.9, 1.1, size=3)[None, None, :]
+        c = rng.uniform(0.9, 1.1, size=3)
+        rgb = rgb * (np.tile(c, rgb.shape[2] // 3))[None, None, :]
     if rng.random() < 0.5:
-        mean = rgb.mean()
+        mean = rgb[..., :3].mean()
         rgb = (rgb - mean) * rng.uniform(0.9, 1.1) + mean
-    return Sample(np.clip(rgb, 0.0, 1.0).astype(np.float32), depth.astype(np.float32), (fx, fy, cx, cy))
+    rgb = np.clip(rgb, 0.0, 1.0).astype(np.float32)
+    pair = rgb[..., 3:] if s.pair is not None else None
+    return Sample(rgb[..., :3], depth.astype(np.float32), (fx, fy, cx, cy), s.right_view, pair, s.pair_fb,
+                  tuple(float(x) for x in pdir))
+
+
+def _as_float(img: np.ndarray) -> np.ndarray:
+    """An image as float32 in [0, 1] (uint8 / 255; float32 as it is)."""
+    return img if img.dtype == np.float32 else img.astype(np.float32) / 255.0
 
 
 def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
@@ -234,7 +278,7 @@ def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator
     from .sparse import sample_sparse
 
     items = [augment(s, rng, cfg.indoor, cfg.zoom) if train else s for s in samples]
-    img = np.stack([(it.rgb if it.rgb.dtype == np.float32 else it.rgb.astype(np.float32) / 255.0) for it in items])
+    img = np.stack([_as_float(it.rgb) for it in items])
     dep = np.stack([it.depth for it in items])[:, None]
     batch = {
         "image": torch.from_numpy(np.ascontiguousarray(img)).permute(0, 3, 1, 2).contiguous(),
@@ -242,6 +286,12 @@ def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator
         "K": torch.tensor([it.K for it in items], dtype=torch.float32),
     }
     batch["mask"] = (batch["depth"] > 1e-3) & (batch["depth"] < cfg.max_depth)
+    if any(it.pair is not None for it in items):
+        zero = np.zeros_like(img[0])
+        pairs = np.stack([(_as_float(it.pair) if it.pair is not None else zero) for it in items])
+        batch["pair"] = torch.from_numpy(np.ascontiguousarray(pairs)).permute(0, 3, 1, 2).contiguous()
+        batch["pair_shift"] = torch.tensor([[d * it.pair_fb for d in it.pair_dir] for it in items], dtype=torch.float32)
+        batch["has_pair"] = torch.tensor([it.pair is not None for it in items])
     if cfg.sparse_input:
         sp = np.stack([sample_sparse(np.where(it.depth < cfg.max_depth, it.depth, 0), cfg.sparse_input, rng) for it in items])
         batch["sparse"] = torch.from_numpy(sp[:, None])

@@ -70,7 +70,8 @@ def make_optimizer(model, cfg: TrainConfig, total_steps: int):
 
 def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
     """Loss of one batch: the chosen SIDE loss (or the 2.5D loss), plus the
-    Laplacian NLL of the uncertainty head when the model has one."""
+    Laplacian NLL of the uncertainty head when the model has one, plus the stereo
+    photometric term (``cfg.photometric``) on the samples with a stereo pair."""
     from .losses import laplace_nll
     from .normals import loss_25d
 
@@ -81,6 +82,11 @@ def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
         loss = loss_25d(loss, out["normals"], batch["normals"], batch["normals_mask"], cfg.psi)
     if out["log_b"] is not None:
         loss = loss + cfg.nll_weight * laplace_nll(depth, out["log_b"], batch["depth"], batch["mask"])
+    if cfg.photometric > 0 and "pair" in batch:
+        from .photometric import stereo_photometric_loss
+
+        loss = loss + cfg.photometric * stereo_photometric_loss(
+            depth, batch["image"], batch["pair"], batch["pair_shift"], batch["has_pair"])
     return loss, depth
 
 

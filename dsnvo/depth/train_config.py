@@ -60,6 +60,8 @@ class TrainConfig:
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
     right_images : Also train on the right image of every stereo-target training frame (its SGBM depth from
         the mirrored pair): twice the real views.
+    photometric : Weight of the stereo photometric self-supervision (:mod:`dsnvo.depth.photometric`) on the
+        training frames that have a stereo pair (0 = off).
     """
 
     data: str
@@ -100,6 +102,7 @@ class TrainConfig:
     val_every: int = 250
     val_lidar: str | None = None
     right_images: bool = False
+    photometric: float = 0.0
 
     @property
     def indoor(self) -> bool:

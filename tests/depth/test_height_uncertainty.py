@@ -216,3 +216,34 @@ def test_validator_keeps_the_best_model_across_a_resume(tmp_path):
     v = Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=True)
     assert v.best == {"step": 200, "val_abs_rel": 0.21, "val_d1": 0.6}
     assert Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=False).best is None
+
+
+def test_calibrate_checkpoint_fits_on_the_requested_split(tmp_path):
+    """``dsnvo depth calibrate --fit-on val`` fits on the held-out frames of the stereo-target
+    sequence, ``--fit-on train`` on the others; the knots differ and the note says which."""
+    from dataclasses import replace
+
+    from dsnvo.cli import main
+    from dsnvo.data import synthetic
+    from dsnvo.depth.checkpoint import read_checkpoint, save_model
+    from dsnvo.depth.train import TrainConfig, make_model
+
+    cfg = replace(synthetic.PRESETS["sim00"], path="straight", n_frames=10, width=320, height=96, seed=3)
+    name = synthetic.synthesize_sequence(cfg, tmp_path / "root").name
+    torch.manual_seed(0)
+    model = make_model(TrainConfig(data="", out="", encoder="grasp", decoder_width=32, height=64, width=160))
+    ck = tmp_path / "m.pt"
+    from dsnvo.depth.checkpoint import model_meta
+
+    save_model(ck, model, model_meta(model, (64, 160)))
+    knots = {}
+    for split in ("train", "val"):
+        out = tmp_path / f"cal_{split}.pt"
+        rc = main(["depth", "calibrate", "--ckpt", str(ck), "--data", str(tmp_path / "root"), "--seqs", name,
+                   "--target", "stereo", "--val-frac", "0.3", "--fit-on", split, "--min-fit-depth", "3", "--out", str(out)])
+        assert rc == 0
+        cal = read_checkpoint(out)["meta"]["calibration"]
+        assert cal["fitted_on"].startswith(f"{split} frames of ") and "7 training + 3 validation" in cal["fitted_on"]
+        assert cal["range_m"][0] == 3.0 and np.all(np.diff(cal["log_pred"]) > 0)
+        knots[split] = cal["log_pred"]
+    assert knots["train"] != knots["val"]
