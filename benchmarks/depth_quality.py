@@ -1,7 +1,7 @@
 """Depth quality of a DSN checkpoint on real frames: metrics, bias per range, uncertainty calibration.
 
     python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared ../shared/data]
-        [--json out.json] [--no-write]
+        [--zoom 1.4+2] [--json out.json] [--no-write]
 
 Rewrites the ``depth_quality`` block of BENCHMARKS.md (with the commit; not with
 ``--ckpt`` or ``--no-write``).
@@ -19,6 +19,9 @@ the Laplacian NLL of the log-depth error and the sparsification curve: AbsRel
 of the pixels left after removing the most uncertain 0, 10, ..., 90 %
 (by the predicted sigma/depth) next to the oracle curve (removing the largest
 errors first) and the area between them (AUSE; lower is better).
+
+Every set is evaluated twice: the network on the whole image (``dsn``) and with
+its zoomed centre crops (``dsn,zoom=Z``, ``--zoom``; ``--zoom ""`` skips it).
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ def main() -> None:
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--zoom", default="1.4+2", help="also evaluate dsn,zoom=THIS (empty: only the whole image)")
     ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's depth_quality block")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -82,30 +86,37 @@ def main() -> None:
     from dsnvo.depth.providers import StereoProvider, make_provider
 
     shared = Path(args.shared)
-    prov = make_provider(f"dsn:{args.ckpt}" if args.ckpt else "dsn", threads=args.threads)
-    res = []
+    base = f"dsn:{args.ckpt}" if args.ckpt else "dsn"
+    specs = [base] + ([f"{base},zoom={args.zoom}"] if args.zoom else [])
+    sets = []
     lidar = shared / "kitti_depth_samples"
     if lidar.is_dir():
-        res.append(evaluate(prov, kitti_depth_items(lidar), "kitti_depth_samples (LiDAR)"))
+        sets.append(("kitti_depth_samples (LiDAR)", list(kitti_depth_items(lidar))))
     ref = StereoProvider()
     r26a = shared / "kitti_train"
     if (r26a / "sequences" / "r26a").is_dir():
-        items = [it for it in _odometry_items(r26a, "r26a", ref) if it[0].index >= 151]
-        res.append(evaluate(prov, items, "r26a frames 151-188 (SGBM)"))
+        sets.append(("r26a frames 151-188 (SGBM)", [it for it in _odometry_items(r26a, "r26a", ref) if it[0].index >= 151]))
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
-        res.append(evaluate(prov, _odometry_items(k06, "06", ref), "KITTI 06 frames 0-50 (SGBM)"))
+        sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
+    res = []
+    for name, items in sets:
+        for spec in specs:
+            r = evaluate(make_provider(spec, threads=args.threads), items, name)
+            r["provider"] = spec.replace(base, "dsn", 1)
+            res.append(r)
+    prov = make_provider(base, threads=args.threads)
     print(f"checkpoint: {prov.notes[0]}")
     for r in res:
         bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])
         cb = " ".join(f"{b['ratio']:.3f}" for b in r["corner_bins"])
-        line = f"{r['set']:<34} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
+        line = f"{r['set']:<30} {r['provider']:<14} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
         if "nll" in r:
             line += f" | NLL {r['nll']:.3f} AUSE {r['sparsification']['ause']:.4f}"
         print(line)
         if "sparsification" in r:
             sp = r["sparsification"]
-            print(f"{'':34} sparsification AbsRel " + " ".join(f"{v:.3f}" for v in sp["abs_rel"])
+            print(f"{'':45} sparsification AbsRel " + " ".join(f"{v:.3f}" for v in sp["abs_rel"])
                   + " | oracle " + " ".join(f"{v:.3f}" for v in sp["oracle"]))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -121,15 +132,16 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
     """The depth-quality table of BENCHMARKS.md: one row per evaluation set."""
     lines = [f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')}, `python benchmarks/depth_quality.py` "
              f"({wall:.0f} s); {checkpoint}. pred/true = median predicted / true depth per range bin "
-             "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners.", "",
-             "| set | AbsRel | delta1 | pred/true (all) | pred/true (corners) | NLL | AUSE |",
-             "|---|---|---|---|---|---|---|"]
+             "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners; "
+             "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`).", "",
+             "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | NLL | AUSE |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in res:
         bins = " / ".join(f"{b['ratio']:.2f}" for b in r["bins"])
         cb = " / ".join(f"{b['ratio']:.2f}" for b in r["corner_bins"])
         nll = f"{r['nll']:.3f}" if "nll" in r else "-"
         ause = f"{r['sparsification']['ause']:.4f}" if "sparsification" in r else "-"
-        lines.append(f"| {r['set']} | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {nll} | {ause} |")
+        lines.append(f"| {r['set']} | `{r['provider']}` | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {nll} | {ause} |")
     return "\n".join(lines)
 
 

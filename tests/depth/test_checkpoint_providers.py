@@ -219,6 +219,36 @@ def test_dsn_provider_resizes_and_handles_focal_length(tiny_ckpt):
     assert np.allclose(d, d2, rtol=1e-5)
 
 
+def test_dsn_zoomed_centre_crop_replaces_the_depth_inside_and_blends_at_its_border(tiny_ckpt):
+    """``dsn,zoom=2``: inside the centre crop (half the size, around the principal point) the
+    depth is the network's on that crop, through the focal correction of the crop's camera
+    (z times the focal length); outside it, the whole-image depth; a log-space blend between."""
+    path, _ = tiny_ckpt
+    plain, zoomed = make_provider(f"dsn:{path}"), make_provider(f"dsn:{path},zoom=2")
+    frame = _frame(96, 256, seed=4)
+    full = plain.predict(frame, CAM).depth
+    dz = zoomed.predict(frame, CAM)
+    x0, y0, w, h = 64, 24, 128, 48  # round(127.5 - 127.5 / 2), round(47.5 - 47.5 / 2), 256 / 2, 96 / 2
+    sub = Frame(5, 0.5, np.ascontiguousarray(frame.image[y0:y0 + h, x0:x0 + w]))
+    crop = plain.predict(sub, CAM.cropped(x0, y0, w, h)).depth
+    assert plain.focal_factor(CAM.cropped(x0, y0, w, h)) == pytest.approx(2 * plain.focal_factor(CAM))
+    inner = (slice(y0 + 4, y0 + h - 4), slice(x0 + 11, x0 + w - 11))  # beyond the 8 % feather
+    assert np.allclose(dz.depth[inner], crop[4:-4, 11:-11], rtol=1e-5)
+    outside = np.ones(full.shape, bool)
+    outside[y0:y0 + h, x0:x0 + w] = False
+    assert np.array_equal(dz.depth[outside], full[outside])
+    edge = dz.depth[y0 + h // 2, x0 + 2]  # inside the feather: between the two, in log space
+    lo, hi = sorted([full[y0 + h // 2, x0 + 2], crop[h // 2, 2]])
+    assert lo - 1e-6 <= edge <= hi + 1e-6
+    assert "zoomed centre crops x2" in zoomed.notes[0]
+    with pytest.raises(DepthError, match="zoom factors"):
+        make_provider(f"dsn:{path},zoom=2+1.5")
+    with pytest.raises(ConfigError, match="zoom"):
+        make_provider(f"dsn:{path},zoom=big")
+    with pytest.raises(ConfigError, match="dsn only"):
+        make_provider("stereo,zoom=2")
+
+
 def test_shipped_default_checkpoint_is_the_dsn_default(synth_frames):
     if not DEFAULT_CHECKPOINT.exists():
         pytest.fail(f"shipped checkpoint missing: {DEFAULT_CHECKPOINT}")

@@ -8,6 +8,8 @@
                                                         E = auto|torch|channels_last|bf16|onnx|
                                                         onnx-int8|openvino|openvino-bf16
                                                         (``dsnvo.depth.engine``; auto: ONNX Runtime)
+``        [,zoom=Z[+Z2...]]``                           also on centre crops zoomed by Z, Z2, ...
+                                                        (one inference each; :class:`DSNProvider`)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,ref=stereo|gt]``
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,

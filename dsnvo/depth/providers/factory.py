@@ -53,11 +53,12 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
       halves SGBM's cost, the texture and uniqueness tests stay);
     * ``corners=0|1`` (stereo only): 1 (default) matches only the pixels the front end
       samples (:mod:`.corner_stereo`), dense SGBM only where a map is read; 0: dense SGBM;
-    * ``engine=E`` and ``sparse=DIR|none``: dsn only.
+    * ``engine=E``, ``sparse=DIR|none`` and ``zoom=Z[+Z2...]`` (zoomed centre crops, see
+      :class:`~.network.DSNProvider`): dsn only.
     """
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners"}, spec)
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners", "zoom"}, spec)
     kind, _, rest = head.partition(":")
-    for key in ("sparse", "engine"):
+    for key in ("sparse", "engine", "zoom"):
         if key in o and kind != "dsn":
             raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
     for key in ("lr", "corners"):
@@ -68,7 +69,7 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
-                            sparse=o.get("sparse"))
+                            sparse=o.get("sparse"), zoom=_zoom_option(o, spec))
     elif kind == "stereo":
         _check_baseline(camera)
         inner = _stereo_provider(o, spec, numeric_scale=not height_scale)
@@ -84,6 +85,17 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     from ..height import CameraHeightScale
 
     return CameraHeightScale(inner, h)
+
+
+def _zoom_option(o: dict, spec: str) -> tuple:
+    """``zoom=Z`` or ``zoom=Z1+Z2+...`` (dsn's zoomed centre crops); ``zoom=1`` or absent: none."""
+    if "zoom" not in o:
+        return ()
+    try:
+        zs = tuple(float(z) for z in o["zoom"].split("+"))
+    except ValueError:
+        raise ConfigError(f"depth provider {spec!r}: zoom must be a number or numbers joined by '+', got {o['zoom']!r}") from None
+    return tuple(z for z in zs if z != 1.0)
 
 
 def _stereo_provider(o: dict, spec: str, numeric_scale: bool = True):

@@ -51,6 +51,18 @@ class DSNProvider:
     on an all-zero sparse channel on purpose. Without either, building the
     provider raises :class:`DepthError` instead of feeding zeros silently.
 
+    Zoomed centre crops (``zoom``): at 320x96 a car 50 m ahead is a few pixels
+    wide and the network's far depth is short on drives it did not see. With
+    ``zoom=(z1, z2, ...)`` the network also runs on the centre crop of ``1/z`` the
+    image size around the principal point (its row and column kept at the same
+    relative place, as the training's focal-consistent zoom augmentation does),
+    through the same focal-length correction (the crop's camera has ``z`` times the
+    focal length at the input size, so its depth is metric as it stands); each
+    crop's depth and sigma replace the previous estimate inside it, blended in log
+    space over a border of ``ZOOM_FEATHER`` of the crop size. Each zoom costs one
+    more inference. Measured with the shipped network (``benchmarks/depth_quality.py``,
+    ``dsnvo/depth/weights/README.md``).
+
     Parameters
     ----------
     checkpoint : str or Path, optional
@@ -64,12 +76,16 @@ class DSNProvider:
         channels_last, bf16, onnx, onnx-int8, openvino, openvino-bf16).
     sparse : str, optional
         ``DIR`` of sparse maps or ``"none"``, for sparse-input checkpoints only.
+    zoom : tuple of float
+        Zoom factors (> 1, increasing) of the centre crops; empty: the whole image only.
     """
 
     metric = True
+    #: border of a zoomed crop (fraction of its width / height) over which it blends into the estimate around it
+    ZOOM_FEATHER = 0.08
 
     def __init__(self, checkpoint=None, device: str = "cpu", threads=None, engine: str = "auto", sparse: str | None = None,
-                 _loaded=None):
+                 zoom: tuple = (), _loaded=None):
         import torch
 
         from ..checkpoint import load_checkpoint
@@ -94,6 +110,11 @@ class DSNProvider:
             self.sparse_dir = None if sparse == "none" else FolderProvider(sparse)
         elif sparse not in (None, "none"):
             raise DepthError(f"depth provider {self.name}: {self.checkpoint.name} takes no sparse input (sparse={sparse})")
+        self.zoom = tuple(float(z) for z in zoom)
+        if any(not z > 1.0 for z in self.zoom) or list(self.zoom) != sorted(set(self.zoom)):
+            raise DepthError(f"depth provider {self.name}: zoom factors must be > 1 and increasing, got {zoom}")
+        if self.zoom and self.meta.get("sparse_input"):
+            raise DepthError(f"depth provider {self.name}: zoom= does not apply to a sparse-input checkpoint")
         fl = (
             f"depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length"
             if self.f_train
@@ -104,6 +125,7 @@ class DSNProvider:
             f"input {self.input_size[1]}x{self.input_size[0]}; {fl}"
             + ("; per-pixel sigma from the uncertainty head" if self.has_sigma else "")
             + ("; range calibration from its training frames" if self.meta.get("calibration") else "")
+            + (f"; zoomed centre crops x{', x'.join(f'{z:g}' for z in self.zoom)}" if self.zoom else "")
             + ("" if not self.meta.get("sparse_input") else
                f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
         ]
@@ -156,6 +178,42 @@ class DSNProvider:
             Depth, metres (range-calibrated when the checkpoint says so), and
             sigma when the checkpoint has an uncertainty head.
         """
+        dm = self._predict_image(frame, camera)
+        if self.zoom and camera is not None:
+            for z in self.zoom:
+                dm = self._blend_zoomed(dm, frame, camera, z)
+        return dm
+
+    def _blend_zoomed(self, dm: DepthMap, frame: Frame, camera: PinholeCamera, z: float) -> DepthMap:
+        """``dm`` with the depth (and sigma) of the centre crop zoomed by ``z`` blended in (class docstring)."""
+        H, W = frame.shape
+        w, h = max(int(round(W / z)), 8), max(int(round(H / z)), 8)
+        x0 = int(np.clip(round(camera.cx - camera.cx / z), 0, W - w))
+        y0 = int(np.clip(round(camera.cy - camera.cy / z), 0, H - h))
+        win = (slice(y0, y0 + h), slice(x0, x0 + w))
+
+        def crop(img):
+            return None if img is None else np.ascontiguousarray(img[win])
+
+        sub = Frame(frame.index, frame.timestamp, crop(frame.image), None, crop(frame.color))
+        zd = self._predict_image(sub, camera.cropped(x0, y0, w, h))
+        f = self.ZOOM_FEATHER
+        yy, xx = np.mgrid[0:h, 0:w]
+        a = np.clip(np.minimum.reduce([xx / (f * w), (w - 1 - xx) / (f * w), yy / (f * h), (h - 1 - yy) / (f * h)]), 0.0, 1.0)
+
+        def blend(outer, inner):
+            out = outer.copy()
+            o, i = outer[win], inner
+            ok = (o > 0) & (i > 0)
+            mix = np.where(ok, np.exp(a * np.log(np.where(ok, i, 1.0)) + (1 - a) * np.log(np.where(ok, o, 1.0))), o)
+            out[win] = mix.astype(outer.dtype)
+            return out
+
+        sigma = None if dm.sigma is None or zd.sigma is None else blend(dm.sigma, zd.sigma)
+        return DepthMap(blend(dm.depth, zd.depth), sigma)
+
+    def _predict_image(self, frame: Frame, camera: PinholeCamera | None) -> DepthMap:
+        """The network on the whole of ``frame`` (no zoomed crops)."""
         rgb = frame_rgb(frame)
         if self.grey_input and frame.color is not None:
             rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
