@@ -79,10 +79,10 @@ def test_black_frames_then_a_jump_back_relocalize(street):
     assert all(r.status.tracked for _, r, _, _ in out[43:])
     # Relocalisation error: the estimated motion from the last frame before the loss (39) to the
     # relocalised frame (37), against the ground truth (1.56 m apart). Measured 0.0070 m and
-    # 0.010 deg at bba33df on the project machine of 2026-12-13..18, and 0.0207 m / 0.0245 deg
-    # from c4e6637 on on the machine of 2026-12-20 (AVX-512; the same numpy, OpenCV and numba
-    # versions, and swapping each for an older one or disabling their AVX-512 paths did not
-    # move it): the relocalised pose depends on floating-point detail at the centimetre level.
+    # 0.010 deg at bba33df on an Intel Xeon project machine, and 0.0207 m / 0.0245 deg from
+    # c4e6637 on on an AMD EPYC one (2026-12-20; the same numpy, OpenCV and numba versions,
+    # and swapping each for an older one or disabling their AVX-512 paths did not move it):
+    # the relocalised pose depends on the CPU's floating-point detail at the centimetre level.
     # Bounds: 1.5x the larger measurement, rounded up.
     T39, T37 = out[39][1].T_w_c, out[42][1].T_w_c
     D = SE3.from_matrix(inverse_matrix(inverse_matrix(street.poses[39]) @ street.poses[37])
