@@ -117,6 +117,8 @@ class TrainConfig:
             raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
         if self.target not in ("gt", "stereo", "auto"):
             raise ConfigError(f"--target must be gt, stereo or auto, got {self.target!r}")
+        if not self.photometric >= 0:
+            raise ConfigError(f"--photometric must be >= 0, got {self.photometric}")
 
 
 def train_default(name: str):
