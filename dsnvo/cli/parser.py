@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--height", type=int, default=352)
     q.add_argument("--width", type=int, default=704)
     q.set_defaults(func=depth.depth_info_cli)
-    q = dsub.add_parser("calibrate", help="fit a range calibration of a checkpoint on its training frames")
+    q = dsub.add_parser("calibrate", help="fit a range calibration of a checkpoint on its training or held-out frames")
     q.add_argument("--ckpt", required=True, help="checkpoint to calibrate")
     q.add_argument("--data", required=True, help="the training root (as given to dsnvo train)")
     q.add_argument("--dataset", choices=["kitti-odometry", "synthetic"], default="kitti-odometry")
