@@ -99,13 +99,14 @@ def main() -> None:
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
+    provs = {spec: make_provider(spec, threads=args.threads) for spec in specs}
     res = []
     for name, items in sets:
-        for spec in specs:
-            r = evaluate(make_provider(spec, threads=args.threads), items, name)
+        for spec, p in provs.items():
+            r = evaluate(p, items, name)
             r["provider"] = spec.replace(base, "dsn", 1)
             res.append(r)
-    prov = make_provider(base, threads=args.threads)
+    prov = provs[base]
     print(f"checkpoint: {prov.notes[0]}")
     for r in res:
         bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])

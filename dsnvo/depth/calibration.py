@@ -74,9 +74,9 @@ def calibrate_checkpoint(ckpt, cfg, out, fit_on: str = "train", lo: float = 2.0)
     from .samples import load_samples
     from .train import predict_samples
 
-    model, meta = load_checkpoint(ckpt)
     if fit_on not in ("train", "val"):
         raise ValueError(f"fit_on must be 'train' or 'val', not {fit_on!r}")
+    model, meta = load_checkpoint(ckpt)
     data = load_samples(cfg)
     samples = data.train if fit_on == "train" else data.val
     if not samples:

@@ -13,7 +13,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -137,14 +137,19 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
             kinds_seq.add(kind)
             smp = _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)
-            paired = cfg.photometric > 0 and fr.right is not None and cam.baseline > 0 and fr.index < cut_stereo
-            if paired:
-                smp = with_pair(smp, fr.right, cam, cfg, (-1.0, 0.0))
-            items.append((fr.index, smp))
+            rv = None
             if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None and fr.index < cut_stereo:
                 rv = right_view_sample(fr, cam, stereo, cfg)
-                items.append((fr.index, with_pair(rv, fr.image, cam, cfg, (1.0, 0.0)) if paired else rv))
                 fracs.append(stereo.last_kept)
+            if cfg.photometric > 0 and fr.right is not None and cam.baseline > 0 and fr.index < cut_stereo:
+                # each view is the other's pair, at the training size already (grey frames: the same resize)
+                right = rv.rgb if rv is not None else _resize_image(_grey_rgb(fr.right), cfg)
+                if rv is not None:
+                    rv = with_pair(rv, smp.rgb, cam.baseline, (1.0, 0.0))
+                smp = with_pair(smp, right, cam.baseline, (-1.0, 0.0))
+            items.append((fr.index, smp))
+            if rv is not None:
+                items.append((fr.index, rv))
         kinds |= kinds_seq
         if not items:
             continue
@@ -172,12 +177,19 @@ def _grey_rgb(img: np.ndarray) -> np.ndarray:
     return np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img
 
 
-def with_pair(smp: Sample, other: np.ndarray, cam, cfg: TrainConfig, direction: tuple) -> Sample:
-    """``smp`` with ``other`` (the pair's full-size image) resized as its stereo pair (``--photometric``)."""
+def _resize_image(rgb: np.ndarray, cfg: TrainConfig) -> np.ndarray:
+    """An image at the training size (INTER_AREA, as :func:`_resize_pair`)."""
     import cv2
 
-    pair = cv2.resize(_grey_rgb(other), (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
-    return Sample(smp.rgb, smp.depth, smp.K, smp.right_view, pair, float(smp.K[0] * cam.baseline), direction)
+    return cv2.resize(rgb, (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
+
+
+def with_pair(smp: Sample, pair: np.ndarray, baseline: float, direction: tuple) -> Sample:
+    """``smp`` with ``pair`` (the other view, (H, W, 3) at the sample's size) as its stereo pair
+    (``--photometric``): ``pair_fb`` from the sample's focal length and ``baseline`` (m)."""
+    if pair.shape != smp.rgb.shape:
+        raise ValueError(f"stereo pair of shape {pair.shape} for a sample of shape {smp.rgb.shape}")
+    return replace(smp, pair=pair, pair_fb=float(smp.K[0] * baseline), pair_dir=tuple(direction))
 
 
 def right_view_sample(fr, cam, stereo, cfg: TrainConfig) -> Sample:

@@ -34,7 +34,8 @@ def street_pair():
     d = cv2.resize(depth.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
     d = np.where(d > 0, d, 200.0).astype(np.float32)  # sky: far away (no disparity)
     tc = TrainConfig(data="-", out="-", height=h, width=w, photometric=1.0)
-    return with_pair(Sample(rgb, d, (c.fx, c.fy, c.cx, c.cy)), right, cam, tc, (-1.0, 0.0)), tc
+    pair = np.repeat(cv2.resize(right, (w, h), interpolation=cv2.INTER_AREA)[..., None], 3, 2)
+    return with_pair(Sample(rgb, d, (c.fx, c.fy, c.cx, c.cy)), pair, cam.baseline, (-1.0, 0.0)), tc
 
 
 def _loss(sample, depth_scale: float) -> float:

@@ -61,7 +61,8 @@ class DSNProvider:
     crop's depth and sigma replace the previous estimate inside it, blended in log
     space over a border of ``ZOOM_FEATHER`` of the crop size (pixels invalid in either
     keep the outer estimate). Each zoom costs one more inference; the crops need the
-    camera (its principal point): ``predict(frame, None)`` gives the whole image only. Measured with the shipped network (``benchmarks/depth_quality.py``,
+    camera (its principal point): ``predict(frame, None)`` gives the whole image only.
+    Measured with the shipped network (``benchmarks/depth_quality.py``,
     ``dsnvo/depth/weights/README.md``).
 
     Parameters
