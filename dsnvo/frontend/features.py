@@ -93,7 +93,7 @@ def detect_features(
     kps = det.detect(img, None)
     if not kps:
         return np.zeros((0, 2)), np.zeros(0)
-    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    uv = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)  # = [k.pt for k in kps], in C++
     score = np.array([k.response for k in kps], dtype=np.float64)
     keep = (uv[:, 0] >= border) & (uv[:, 1] >= border) & (uv[:, 0] < w - border) & (uv[:, 1] < h - border)
     uv, score = uv[keep], score[keep]

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -199,6 +200,26 @@ def init_from_depth(image, depth: DepthMap, camera: PinholeCamera, options: "Fro
     return uv[ok], d[ok], (None if s is None else s[ok])
 
 
+_KLT_POOL: ThreadPoolExecutor | None = None
+
+
+def _klt_pool() -> ThreadPoolExecutor:
+    """The one worker thread of :meth:`TwoViewInitializer.prefetch` (made on first use)."""
+    global _KLT_POOL
+    if _KLT_POOL is None:
+        _KLT_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dsnvo-klt")
+    return _KLT_POOL
+
+
+def _klt(prev_img: np.ndarray, img: np.ndarray, uv: np.ndarray):
+    """Pyramidal KLT of level-0 pixels ``uv`` (N, 2) from ``prev_img`` into ``img`` (8-bit):
+    ``cv2.calcOpticalFlowPyrLK``'s (points, status, error)."""
+    return cv2.calcOpticalFlowPyrLK(
+        prev_img, img, uv.astype(np.float32).reshape(-1, 1, 2), None, winSize=(21, 21), maxLevel=3,
+        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+    )
+
+
 @dataclass
 class TwoViewResult:
     """Outcome of a successful two-view initialisation.
@@ -243,6 +264,21 @@ class TwoViewInitializer:
         self.prev_img: np.ndarray | None = None
         self.n_frames = 0
         self.history: list[tuple[int, np.ndarray]] = []  # (index, uv) of the frames tracked so far
+        self._pending = None  # (index, 8-bit image, tracks it started from, Future) of prefetch()
+
+    def __getstate__(self):  # a resume snapshot holds no pending KLT (add_frame recomputes it)
+        return {**self.__dict__, "_pending": None}
+
+    def prefetch(self, image: np.ndarray, index: int) -> None:
+        """Start the KLT of the pending attempt's tracks into frame ``index`` (``image``: its
+        level-0 image) in a worker thread, so that it runs while the frame is tracked against
+        the map; :meth:`add_frame` of the same frame takes the result (identical to computing it
+        there: the same OpenCV call on the same inputs), any other call drops it. No-op without
+        a pending attempt."""
+        if not self.started:
+            return
+        img = np.ascontiguousarray(image, dtype=np.uint8)
+        self._pending = (int(index), img, self.uv_cur, _klt_pool().submit(_klt, self.prev_img, img, self.uv_cur))
 
     @property
     def started(self) -> bool:
@@ -268,14 +304,15 @@ class TwoViewInitializer:
         frames tracked); the result once initialisation succeeds, else None. ``solve=False``:
         once the disparity suffices, the tracks alone (``uv0``, ``uv1``; identity pose, no points)
         for a caller that knows the poses; :meth:`solve` gives the two-view solution."""
-        img = np.ascontiguousarray(image, dtype=np.uint8)
         self.n_frames += 1
         index = self.first_index + self.n_frames if index is None else int(index)
-        p0 = self.uv_cur.astype(np.float32).reshape(-1, 1, 2)
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(
-            self.prev_img, img, p0, None, winSize=(21, 21), maxLevel=3,
-            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
-        )
+        pending, self._pending = getattr(self, "_pending", None), None  # (snapshots before it: none)
+        if pending is not None and pending[0] == index and pending[2] is self.uv_cur:
+            img = pending[1]
+            p1, st, _ = pending[3].result()
+        else:
+            img = np.ascontiguousarray(image, dtype=np.uint8)
+            p1, st, _ = _klt(self.prev_img, img, self.uv_cur)
         if p1 is None:
             self.reset()
             return None

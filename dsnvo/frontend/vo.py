@@ -129,6 +129,9 @@ class SemiDirectVO:
         t = time.perf_counter()
         pyr = build_pyramid(img, self.o.n_pyr_levels)
         tm["pyramid"] = time.perf_counter() - t
+        ini = self.initialiser
+        if ini.two_view.started and (ini.standby or not self.machine.has_map):
+            ini.two_view.prefetch(pyr[0], frame.index)  # its KLT runs while the frame is tracked
         if self.machine.has_map:
             res, event = self._track(frame, pyr, depth, tm)
         else:

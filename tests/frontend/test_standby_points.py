@@ -79,3 +79,32 @@ def test_points_keep_the_map_and_its_scale_where_swaps_replace_it(street):
 def test_standby_mode_is_checked():
     with pytest.raises(ConfigError, match="mono_standby_mode"):
         FrontendOptions(mono_standby_mode="merge")
+
+
+def test_prefetched_klt_gives_the_tracks_of_the_inline_call(street, monkeypatch):
+    """The KLT started in the worker thread while a frame is tracked (``prefetch``) is the same
+    computation as the inline one: tracks equal bit for bit, also when a prefetch for another
+    frame is pending (it is dropped); and a whole monocular run with the standby on at every frame
+    gives the same poses with and without it."""
+    from dsnvo.frontend.initializer import TwoViewInitializer
+
+    def attempt(prefetch_index=None):
+        tv = TwoViewInitializer(street.camera, FrontendOptions(grid_size=20))
+        assert tv.add_first(0, street.images[0])
+        out = []
+        for i in range(1, 8):
+            if prefetch_index is not None:
+                tv.prefetch(street.images[i], prefetch_index(i))
+            tv.add_frame(street.images[i], i, solve=False)
+            out.append(tv.uv_cur.copy())
+        return out
+
+    inline = attempt()
+    assert all(np.array_equal(a, b) for a, b in zip(inline, attempt(lambda i: i)))
+    assert all(np.array_equal(a, b) for a, b in zip(inline, attempt(lambda i: i + 1)))  # stale: recomputed
+    with_prefetch = [r.T_w_c for r in _mono_run(street, "points", n=40)[1]]
+    calls = []
+    monkeypatch.setattr(TwoViewInitializer, "prefetch", lambda self, image, index: calls.append(index))
+    without = [r.T_w_c for r in _mono_run(street, "points", n=40)[1]]
+    assert len(calls) > 20  # the standby ran on most frames
+    assert all(np.array_equal(a, b) for a, b in zip(with_prefetch, without))
