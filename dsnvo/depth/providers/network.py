@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
 from pathlib import Path
 
@@ -24,6 +25,16 @@ from .base import (
     sanitize_depth,
 )
 from .simple import FolderProvider
+
+
+@functools.lru_cache(maxsize=8)
+def _feather(h: int, w: int, f: float) -> np.ndarray:
+    """(h, w) blend weight of a zoomed crop: 0 at its edge, rising linearly to 1 over ``f`` of its
+    size (computed once per crop size; read-only)."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    a = np.clip(np.minimum.reduce([xx / (f * w), (w - 1 - xx) / (f * w), yy / (f * h), (h - 1 - yy) / (f * h)]), 0.0, 1.0)
+    a.setflags(write=False)
+    return a
 
 
 class DSNProvider:
@@ -199,9 +210,7 @@ class DSNProvider:
 
         sub = Frame(frame.index, frame.timestamp, crop(frame.image), None, crop(frame.color))
         zd = self._predict_image(sub, camera.cropped(x0, y0, w, h))
-        f = self.ZOOM_FEATHER
-        yy, xx = np.mgrid[0:h, 0:w]
-        a = np.clip(np.minimum.reduce([xx / (f * w), (w - 1 - xx) / (f * w), yy / (f * h), (h - 1 - yy) / (f * h)]), 0.0, 1.0)
+        a = _feather(h, w, self.ZOOM_FEATHER)
 
         def blend(outer, inner):
             out = outer.copy()
