@@ -108,12 +108,10 @@ E2E_RUNS = [
     ("06 stereo", "06", "stereo", []),
     ("06 stereo,corners=0", "06", "stereo,corners=0", []),
 ]
-#: the same with the speed options that are not defaults: async BA merged at the next frame (identical
-#: results to synchronous BA, see tests/pipeline/test_async_ba.py), the network run ahead on every frame
-#: in a worker thread (``run.depth_ahead``, identical results) and half-resolution SGBM
+#: the same with this branch's speed options (not defaults): async BA merged at the next frame (identical
+#: results to synchronous BA, see tests/pipeline/test_async_ba.py) and half-resolution SGBM
 E2E_TUNED = [
     ("07 dsn +async1", "07", "dsn", ["backend.async_merge_frames=1"]),
-    ("07 dsn +ahead +async1", "07", "dsn", ["run.depth_ahead=true", "backend.async_merge_frames=1"]),
     ("07 dsn,engine=openvino-bf16 +async1", "07", "dsn,engine=openvino-bf16", ["backend.async_merge_frames=1"]),
     ("07 none +async1", "07", "none", ["backend.async_merge_frames=1"]),
     ("06 stereo,corners=0,scale=0.5 +async1", "06", "stereo,corners=0,scale=0.5", ["backend.async_merge_frames=1"]),
