@@ -86,11 +86,6 @@ class RunConfig:
         colour-trained network on a sequence without image_2).
     prefetch : Frames read ahead in a background thread (PNG decoding overlaps tracking; the run
         is unchanged); 0: read in line.
-    depth_ahead : A stateless network provider (``dsn``, ``torchscript``) starts every frame's depth
-        in a worker thread as the frame arrives, so it runs on the second core while the frame is
-        tracked and is ready where the front end asks for it (keyframes, new maps). The run is
-        unchanged (the same call on the same frame); the network then runs on every frame, not only
-        where its depth is used. Off by default; ignored, with a note, for other providers.
     """
 
     seed: int = 0
@@ -101,7 +96,6 @@ class RunConfig:
     progress: bool = True
     strict: bool = False
     prefetch: int = 2
-    depth_ahead: bool = False
 
 
 @dataclass

@@ -70,21 +70,13 @@ class _RunState:
 
 class _MemoDepth:
     """Zero-argument callable: the provider's depth of one frame, computed (and unit-checked)
-    on the first call only; ``seconds`` is the time that took (0 when never called). With a
-    ``pool`` (``run.depth_ahead``) the prediction starts there at once and the call waits for it
-    (``seconds``: the wait); :meth:`drop` cancels a prediction that has not started."""
+    on the first call only; ``seconds`` is the time that took (0 when never called)."""
 
-    def __init__(self, provider, item, camera, check_units: bool, pool=None):
+    def __init__(self, provider, item, camera, check_units: bool):
         self.provider, self.item, self.camera, self.check_units = provider, item, camera, check_units
         self.seconds = 0.0
         self._done = False
         self._value = None
-        self._future = None if pool is None else pool.submit(provider.predict, item, camera)
-
-    def drop(self) -> None:
-        """The frame is done: a prediction ahead that has not started is not needed any more."""
-        if self._future is not None and not self._done:
-            self._future.cancel()
 
     def __call__(self):
         if self._done:
@@ -92,10 +84,7 @@ class _MemoDepth:
         from dsnvo.depth.providers import check_depth_units
 
         t1 = time.perf_counter()
-        if self._future is not None:
-            depth = self._future.result()
-        else:
-            depth = self.provider.predict(self.item, self.camera)
+        depth = self.provider.predict(self.item, self.camera)
         item = self.item
         if depth is not None:
             if depth.shape != item.image.shape[:2]:
@@ -113,12 +102,11 @@ class _MemoDepth:
         return self._value if self._done else None
 
 
-def _lazy_depth(provider, item, camera, cfg: PipelineConfig, pool=None) -> _MemoDepth | None:
-    """None for the ``none`` provider (no depth source), else a memoising callable (predicting
-    ahead in ``pool`` when given)."""
+def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | None:
+    """None for the ``none`` provider (no depth source), else a memoising callable."""
     if getattr(provider, "name", None) == "none":
         return None
-    return _MemoDepth(provider, item, camera, cfg.depth.check_units, pool)
+    return _MemoDepth(provider, item, camera, cfg.depth.check_units)
 
 
 def _frontend_options(cfg: PipelineConfig):
@@ -272,20 +260,6 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     if cfg.run.prefetch < 0:
         raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
     it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
-    ahead = None
-    if cfg.run.depth_ahead and lazy_ok:
-        if getattr(provider, "stateless", False):
-            from concurrent.futures import ThreadPoolExecutor
-
-            from dsnvo.depth.providers.base import _set_threads
-
-            def worker_threads():  # the worker's own thread counts (OpenMP's are per thread), as the main thread's
-                set_threads(cfg.run.threads)
-                _set_threads(cfg.run.threads)
-
-            ahead = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dsnvo-depth", initializer=worker_threads)
-        else:
-            notes.append(f"run.depth_ahead ignored: provider {cfg.depth.provider!r} is not a stateless network")
     try:
         while True:
             t0 = time.perf_counter()
@@ -304,11 +278,9 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
             else:
-                lazy = _lazy_depth(provider, item, camera, cfg, ahead)
+                lazy = _lazy_depth(provider, item, camera, cfg)
                 res = vo.process(item, lazy if lazy is not None and lazy_ok else
                                  (None if lazy is None else lazy()))
-                if lazy is not None:
-                    lazy.drop()
                 t_depth = 0.0 if lazy is None else lazy.seconds
                 depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
                 if res.is_keyframe:
@@ -348,8 +320,6 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     finally:
         if isinstance(it, Prefetcher):
             it.close()
-        if ahead is not None:
-            ahead.shutdown(wait=True, cancel_futures=True)
         progress.close()
         state.rows_written += held.flush()
         writers.close()

@@ -51,38 +51,3 @@ def test_run_with_and_without_read_ahead_is_identical(synth_root, tmp_path):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "gt", "--out", str(tmp_path / "bad"),
                  "--quiet", "--set", "run.prefetch=-1"]) != 0
-
-
-def test_depth_ahead_runs_the_network_in_a_worker_and_changes_nothing(synth_root, tmp_path, monkeypatch):
-    """``run.depth_ahead``: the DSN predicts every frame in a worker thread as the frame arrives,
-    and the run is byte-identical to the lazy one (depth only where the front end asks for it);
-    a provider that is not a stateless network gets a note and the lazy path."""
-    import json
-
-    from dsnvo.depth.providers.network import DSNProvider
-
-    root, names = synth_root
-    threads = []
-    orig = DSNProvider.predict
-
-    def predict(self, frame, camera):
-        threads.append(threading.current_thread().name)
-        return orig(self, frame, camera)
-
-    monkeypatch.setattr(DSNProvider, "predict", predict)
-    runs = {}
-    for ahead in ("false", "true"):
-        threads.clear()
-        out = tmp_path / ahead
-        assert main(["run", "--seq", names[0], "--data", str(root), "--depth", "dsn", "--out", str(out), "--quiet",
-                     "--frames", "0:25", "--set", f"run.depth_ahead={ahead}"]) == 0
-        runs[ahead] = (out / names[0] / "dsn-ba-s0", list(threads))
-    (lazy_dir, lazy_calls), (ahead_dir, ahead_calls) = runs["false"], runs["true"]
-    assert all(not t.startswith("dsnvo-depth") for t in lazy_calls) and len(lazy_calls) < 25
-    assert len(ahead_calls) > len(lazy_calls) and all(t.startswith("dsnvo-depth") for t in ahead_calls)
-    for f in ("trajectory.kitti.txt", "keyframes.kitti.txt", "map.ply"):
-        assert (lazy_dir / f).read_bytes() == (ahead_dir / f).read_bytes(), f
-    assert main(["run", "--seq", names[0], "--data", str(root), "--depth", "gt", "--out", str(tmp_path / "gt"),
-                 "--quiet", "--frames", "0:10", "--set", "run.depth_ahead=true"]) == 0
-    notes = json.loads((tmp_path / "gt" / names[0] / "gt-ba-s0" / "metrics.json").read_text())["notes"]
-    assert any("run.depth_ahead ignored" in n for n in notes)

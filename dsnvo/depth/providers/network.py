@@ -94,8 +94,6 @@ class DSNProvider:
     """
 
     metric = True
-    #: predict() keeps no state between frames: it may run ahead in a worker thread (``run.depth_ahead``)
-    stateless = True
     #: border of a zoomed crop (fraction of its width / height) over which it blends into the estimate around it
     ZOOM_FEATHER = 0.08
 
@@ -284,7 +282,6 @@ class TorchScriptProvider:
     """
 
     has_sigma = False
-    stateless = True  # see DSNProvider.stateless
 
     def __init__(self, path, output: str = "depth", scale: float | None = None, size=None, device="cpu", threads=None):
         import torch
