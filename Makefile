@@ -48,6 +48,7 @@ bench: setup
 	$(PY) benchmarks/depth_quality.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/accuracy.py
 	$(PY) benchmarks/speed.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache
