@@ -37,7 +37,7 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
-from dsnvo.core.lie import inverse_matrix
+from dsnvo.core.lie import inverse_matrix, transform_points
 
 from .matcher import epipolar_match
 
@@ -114,7 +114,13 @@ class SeedOptions:
     weak_seed_convergence_rel : relative convergence threshold used instead
         of ``seed_convergence_rel`` while tracking is WEAK (0 = no relaxation,
         the default).
-    seed_max_per_frame : at most this many seeds are updated per frame.
+    seed_max_per_frame : at most this many seeds are updated per frame: the least-updated of
+        those whose mean depth projects into the frame (``seed_budget_in_view``) ...
+    seed_budget_in_view : ... when True (default); False: the least-updated of all, in view or
+        not (dsnvo before the seventh session). Seeds that left the view are never searched, so
+        they stay least-updated and, in a turn, took the whole budget: on the 4 km synthetic
+        drive at 1241x376 a non-keyframe frame selected 400 of ~1,000 seeds, searched ~100 and
+        updated 2-11 of them.
     """
 
     seed_rule: str = "provider"
@@ -142,6 +148,7 @@ class SeedOptions:
     depth_point_min_count: int = 100
     weak_seed_convergence_rel: float = 0.0
     seed_max_per_frame: int = 400
+    seed_budget_in_view: bool = True
 
     def __post_init__(self):
         self.validate()
@@ -390,6 +397,23 @@ class DepthFilter:
         """Drop the seeds of keyframe ``kf_id``."""
         self._keep(self.kf_id != kf_id)
 
+    def _in_view(self, idx: np.ndarray, T_c_w: np.ndarray, keyframes: dict) -> np.ndarray:
+        """(len(idx),) True where seed ``idx``'s mean-depth point, seen from its keyframe, lies in
+        front of the camera ``T_c_w`` and projects inside the image (patch border kept)."""
+        ok = np.zeros(len(idx), bool)
+        kid = self.kf_id[idx]
+        for k in np.unique(kid):
+            kf = keyframes.get(int(k))
+            if kf is None or kf.pyr is None:
+                continue
+            m = np.flatnonzero(kid == k)
+            i = idx[m]
+            pc = transform_points(T_c_w @ kf.T_w_c, self.f[i] / self.mu[i, None])
+            front = pc[:, 2] > 1e-6
+            uv = self.camera.project(np.where(front[:, None], pc, 1.0))
+            ok[m] = front & self.camera.in_image(uv, border=self.o.feature_patch_size)
+        return ok
+
     def update(self, pyr: list[np.ndarray], T_w_c: np.ndarray, keyframes: dict, only_kf: int | None = None,
                skip_kf: int | None = None, rel: float | None = None) -> ConvergedSeeds:
         """Update the seeds with one frame (pyramid + pose) and pop the converged ones.
@@ -408,6 +432,8 @@ class DepthFilter:
         if skip_kf is not None:
             sel &= self.kf_id != skip_kf
         idx_all = np.flatnonzero(sel)
+        if len(idx_all) > o.seed_max_per_frame and o.seed_budget_in_view:
+            idx_all = idx_all[self._in_view(idx_all, T_c_w, keyframes)]
         if len(idx_all) > o.seed_max_per_frame:
             # prefer the least-updated seeds (deterministic)
             order = np.lexsort((idx_all, self.n_upd[idx_all]))

@@ -96,6 +96,45 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
     assert counts["cnn"] > 2 * max(counts["svo"], 1)
 
 
+def test_seed_budget_goes_to_seeds_in_view(street):
+    """Over ``seed_max_per_frame``, the least-updated seeds are updated first; seeds that left the
+    view are never searched, so they stayed least-updated and took the whole budget (a turn on
+    the long synthetic drive: 400 selected, 2-11 updated). With ``seed_budget_in_view`` the budget
+    goes to the seeds whose mean depth projects into the frame."""
+    from dsnvo.core.types import DepthMap
+    from dsnvo.frontend.depth_filter import DepthFilter
+    from dsnvo.frontend.features import detect_corners
+    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.map import Keyframe
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    cam = street.camera
+    pyr0 = build_pyramid(street.images[0], 5)
+    back = street.poses[0].copy()
+    back[:3, :3] = back[:3, :3] @ np.diag([-1.0, 1.0, -1.0])  # the same place, looking backwards
+    stats = {}
+    for in_view in (True, False):
+        o = FrontendOptions(grid_size=20, seed_budget_in_view=in_view)
+        uv, _ = detect_corners(pyr0, o)
+        d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
+        uv, d = uv[np.isfinite(d) & (d > 0)], d[np.isfinite(d) & (d > 0)]
+        df = DepthFilter(cam, o)
+        df.add_seeds(0, 0, uv, d, None, 10.0, 4.0, "cnn")
+        df.n_upd[:] = 1  # updated once already (the backward filtering of their keyframe)
+        n_view = len(df)
+        df.add_seeds(1, 1, uv, d, None, 10.0, 4.0, "cnn")  # never updated, behind the camera from now on
+        o.seed_max_per_frame = n_view
+        kfs = {0: Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0), 1: Keyframe(1, back, pyr0, set(), 10.0, 4.0)}
+        df.update(build_pyramid(street.images[4], 5), street.poses[4], kfs)
+        stats[in_view] = dict(df.stats)
+    # in view: every selected seed is searched (the ones in the frame), a third and more updated
+    assert stats[True]["searched"] == stats[True]["selected"] > 0.4 * n_view
+    assert stats[True]["updated"] > 0.25 * n_view
+    # all seeds: the never-updated ones behind the camera take the budget, nothing is searched
+    assert stats[False]["selected"] == n_view and stats[False]["searched"] == 0
+
+
 def _edge_and_corner_image():
     img = np.full((120, 200), 60, np.uint8)
     img[:, 100:] = 190  # a long vertical step edge (x = 100)
