@@ -8,11 +8,13 @@ A block reads::
     <!-- END name -->
 
 ``tests/test_benchmarks_doc.py`` checks that every block names a commit of this
-repository and an existing generator.
+repository and an existing generator. :func:`weak_fraction` reads a figure several
+benchmarks report from a run directory.
 """
 
 from __future__ import annotations
 
+import csv
 import subprocess
 from pathlib import Path
 
@@ -51,3 +53,10 @@ def write_block(name: str, generator: str, text: str, path: Path = BENCHMARKS) -
     else:
         doc = doc.rstrip("\n") + "\n\n" + block + "\n"
     path.write_text(doc)
+
+
+def weak_fraction(run_dir: Path) -> float:
+    """Share of the rows of ``run_dir/frames.csv`` whose status is WEAK (0 for an empty file)."""
+    with open(Path(run_dir) / "frames.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return sum(r["status"] == "WEAK" for r in rows) / max(len(rows), 1)

@@ -18,7 +18,6 @@ count alone. Runs side by side share the two cores, so their fps are lower than 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import subprocess
@@ -32,7 +31,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import commit, write_block  # noqa: E402
+from benchmarks._doc import commit, weak_fraction, write_block  # noqa: E402
 
 PY = sys.executable
 
@@ -68,12 +67,11 @@ def _run(preset: str, data: Path, depth: str, out: Path) -> dict:
         tail = (r.stderr or r.stdout).strip().splitlines()
         return {"depth": depth, "error": tail[-1] if tail else f"exit {r.returncode}"}
     m = json.loads((rd / "metrics.json").read_text())
-    rows = list(csv.DictReader(open(rd / "frames.csv")))
     ev = m.get("eval") or {}
     kitti = ev.get("kitti") or {}
     return {"depth": depth, "ate": (ev.get("ate") or {}).get("rmse"), "scale": (ev.get("ate") or {}).get("scale"),
             "t_rel": kitti.get("t_rel"), "r_rel": kitti.get("r_rel"), "path": kitti.get("path_length_m"),
-            "weak": sum(x["status"] == "WEAK" for x in rows) / max(len(rows), 1), "new_maps": m["new_maps"],
+            "weak": weak_fraction(rd), "new_maps": m["new_maps"],
             "keyframes": m["keyframes"], "tracked": m["tracked_fraction"], "fps": m["fps"]["total"],
             "wall": wall, "frames": m["frames"]}
 

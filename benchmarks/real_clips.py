@@ -19,7 +19,6 @@ never shows figures of other code without saying so.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 import time
@@ -32,12 +31,8 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from benchmarks._doc import commit, write_block  # noqa: E402
+from benchmarks._doc import commit, weak_fraction, write_block  # noqa: E402
 from dsnvo.pipeline import PipelineConfig, run_sequence  # noqa: E402
-
-def _weak_fraction(run_dir: Path) -> float:
-    rows = list(csv.DictReader(open(run_dir / "frames.csv")))
-    return sum(r["status"] == "WEAK" for r in rows) / max(len(rows), 1)
 
 
 # (label, provider, frontend overrides): the rows of the table
@@ -66,7 +61,7 @@ def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path, frontend: 
     m = run_sequence(cfg, seq, name=name)
     ev = m.eval
     return {"ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
-            "weak": _weak_fraction(out / seq / name), "new_maps": m.new_maps}
+            "weak": weak_fraction(out / seq / name), "new_maps": m.new_maps}
 
 
 def table(rows: list[tuple[str, str, list[dict]]]) -> str:
