@@ -18,19 +18,30 @@ over all visibility / start cells of each variant.
 Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 
+``--clips 07:none,07:dsn,06:stereo`` (with ``--kitti``, default ``../shared/data/kitti``)
+times the windows of real runs instead of the synthetic one: each clip is run once (BA on,
+seed 0) while every local window BA problem is recorded, then every recorded window is
+optimised again ``--reps`` times per variant; reported per clip and variant: windows, median
+free points and observations, median / 90th percentile ms (the real 06/07 windows are
+smaller than the synthetic worst case above).
+
 ``--isam2`` adds the incremental comparison quoted in ``dsnvo.backend.ba``: an
 ``ISAM2`` holding the optimised 9-keyframe window is updated with the 10th
 keyframe (its factors and new points, then one extra ``update()``), against
 one batch ``optimize`` of the 10-keyframe window from the same warm start.
 
     python benchmarks/ba_speed.py [--reps 5] [--points 1000] [--skip-custom] [--isam2] [--noise-seeds N]
+    python benchmarks/ba_speed.py --clips 07:none,07:dsn,06:stereo [--kitti DIR] [--variants ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -71,7 +82,13 @@ def main() -> None:
     ap.add_argument("--noise-seeds", type=int, default=1,
                     help="also report the mean pose error over this many scenes (measurement noise and "
                          "perturbation seeds 0..N-1): one noise draw cannot rank variants within ~2x")
+    ap.add_argument("--clips", default="", help="SEQ:DEPTH,...: time the recorded windows of real runs instead")
+    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"),
+                    help="KITTI odometry root of --clips")
     args = ap.parse_args()
+    if args.clips:
+        clip_windows(args)
+        return
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(
         f"{'visibility':10s} {'start':5s} {'variant':22s} {'obs':>6s} {'build ms':>9s} {'median ms':>10s} "
@@ -127,6 +144,55 @@ def noise_seed_errors(args) -> None:
                     errs.setdefault(name, []).append(
                         float(np.linalg.norm(res.kf_poses[:, :3, 3] - scene.poses_gt[:, :3, 3], axis=1).mean()))
             print(f"  {vis:8s} {start_name:5s} " + "  ".join(f"{n} {np.mean(e):.4f}" for n, e in errs.items()))
+
+
+def record_windows(kitti: Path, seq: str, depth: str) -> list:
+    """The local-window BA problems of one BA-on ``dsnvo run`` (seed 0), in the order they were solved."""
+    import dsnvo.backend.ba as ba_mod
+    from dsnvo.pipeline.config import PipelineConfig
+    from dsnvo.pipeline.run import run_sequence
+
+    problems, orig = [], ba_mod.optimize
+
+    def recording(problem, options=None):
+        problems.append(problem)
+        return orig(problem, options)
+
+    cfg = PipelineConfig()
+    cfg.data.root, cfg.run.progress, cfg.depth.provider = str(kitti), False, depth
+    with tempfile.TemporaryDirectory() as out:
+        cfg.run.out = out
+        ba_mod.optimize = recording
+        try:
+            run_sequence(cfg, seq, name="ba-windows")
+        finally:
+            ba_mod.optimize = orig
+    return problems
+
+
+def clip_windows(args) -> None:
+    """Per clip and variant: the recorded real windows re-optimised ``--reps`` times (median ms)."""
+    print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
+    print(f"{'clip / depth':16s} {'variant':24s} {'windows':>7s} {'free pts':>8s} {'obs':>6s} "
+          f"{'median ms':>9s} {'p90 ms':>7s} {'iters':>5s}")
+    names = args.variants.split(",") if args.variants else ["default", "default(max_points=300)"]
+    for spec in args.clips.split(","):
+        seq, depth = spec.split(":", 1)
+        problems = record_windows(Path(args.kitti), seq, depth)
+        free = [int((~p.point_fixed.astype(bool)).sum()) for p in problems]
+        obs = [p.num_observations for p in problems]
+        for name in names:
+            per_window, iters = [], []
+            for p in problems:
+                ts = []
+                for _ in range(args.reps):
+                    res = optimize(p, VARIANTS[name])
+                    ts.append(res.time_s)
+                per_window.append(statistics.median(ts))
+                iters.append(res.iterations)
+            print(f"{seq + ' ' + depth:16s} {name:24s} {len(problems):7d} {statistics.median(free):8.0f} "
+                  f"{statistics.median(obs):6.0f} {1e3 * statistics.median(per_window):9.1f} "
+                  f"{1e3 * float(np.percentile(per_window, 90)):7.1f} {statistics.median(iters):5.0f}", flush=True)
 
 
 def isam2_comparison(n_points: int) -> None:

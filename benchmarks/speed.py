@@ -241,6 +241,12 @@ def main(argv=None) -> int:
 
     body, dt = _run([PY, "benchmarks/ba_speed.py", "--reps", "2" if args.quick else "5", "--skip-custom"], env=env1)
     lines += _section("Bundle adjustment per window (10 keyframes, ~1,000 points)", body, dt)
+    kitti = REPO.parent / "shared" / "data" / "kitti"
+    if kitti.is_dir():
+        body, dt = _run([PY, "benchmarks/ba_speed.py", "--reps", "2" if args.quick else "3", "--kitti", str(kitti),
+                         "--clips", "07:none,07:dsn,06:stereo"], env=env1)
+        lines += _section("Bundle adjustment per window of the real KITTI runs (every window of one run, BA on)",
+                          body, dt)
 
     body, dt = _run([PY, "benchmarks/render_speed.py", "--frames", "5" if args.quick else "20"], env=env1)
     lines += _section("Synthetic rendering", body, dt)

@@ -6,6 +6,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,3 +81,20 @@ def test_long_drive_renders_once_runs_and_writes_its_block(tmp_path):
     assert float(cells[1]) == round(m["eval"]["ate"]["rmse"], 2) and cells[7] == str(m["new_maps"])
     assert cells[6].endswith("%") and "rendered in" in text
     assert mod.main(args) == 0 and "rendering cached" in doc.read_text()
+
+
+def test_ba_speed_records_the_windows_of_a_run_and_restores_optimize(tmp_path):
+    """``ba_speed.py --clips``: every local-window BA problem of a run is recorded (here a 30-frame
+    synthetic drive in KITTI layout with gt depth), re-optimising one gives a valid result, and the
+    recording wrapper is gone afterwards."""
+    import dsnvo.backend.ba as ba_mod
+
+    before = ba_mod.optimize
+    long_drive, ba_speed = _load("long_drive"), _load("ba_speed")
+    data = tmp_path / "data"
+    long_drive._render("sim00", 30, "480x144", data)
+    problems = ba_speed.record_windows(data, "sim00", "gt")
+    assert ba_mod.optimize is before
+    assert len(problems) >= 2 and all(p.num_keyframes >= 2 and p.num_observations > 0 for p in problems)
+    res = ba_mod.optimize(problems[-1])
+    assert res.kf_poses.shape == problems[-1].kf_poses.shape and np.isfinite(res.final_error)
