@@ -214,7 +214,15 @@ def inverse_matrix(T: np.ndarray) -> np.ndarray:
     -------
     (4, 4) float64 ``T_b_a``.
     """
-    return SE3.from_matrix(T).inverse().matrix()
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        return SE3.from_matrix(T).inverse().matrix()
+    # the same operations as SE3.inverse().matrix(), without the objects (a per-frame hot path)
+    Rt = T[:3, :3].T
+    M = np.eye(4)
+    M[:3, :3] = Rt
+    M[:3, 3] = -Rt @ T[:3, 3]
+    return M
 
 
 def nearest_rigid(T: np.ndarray) -> np.ndarray:
@@ -243,7 +251,10 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     -------
     Points in frame ``a``, same shape.
     """
-    return SE3.from_matrix(T).act(points)
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        return SE3.from_matrix(T).act(points)
+    return np.asarray(points, dtype=float) @ T[:3, :3].T + T[:3, 3]  # SE3.act without the object
 
 
 class Sim3:
