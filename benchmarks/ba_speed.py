@@ -172,6 +172,8 @@ def record_windows(kitti: Path, seq: str, depth: str) -> list:
 
 def clip_windows(args) -> None:
     """Per clip and variant: the recorded real windows re-optimised ``--reps`` times (median ms)."""
+    if not Path(args.kitti).is_dir():
+        raise SystemExit(f"ba_speed: --kitti {args.kitti}: no such directory (a KITTI odometry root)")
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(f"{'clip / depth':16s} {'variant':24s} {'windows':>7s} {'free pts':>8s} {'obs':>6s} "
           f"{'median ms':>9s} {'p90 ms':>7s} {'iters':>5s}")
