@@ -35,6 +35,8 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
 STANDBY_MODES = ("auto", "points", "swap")
 FIRST_MAP = ("depth", "two_view", "learned")
+#: ``init_ransac_method`` -> OpenCV estimator flag of ``cv2.findEssentialMat``
+RANSAC_METHODS = {"ransac": cv2.RANSAC, "usac_accurate": cv2.USAC_ACCURATE}
 
 
 @dataclass
@@ -110,6 +112,16 @@ class InitOptions:
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
     init_ransac_thresh : RANSAC threshold of the essential matrix (px).
+    init_ransac_method : robust estimator of the essential matrix: "ransac" (default; OpenCV's
+        classic RANSAC: the model of the best minimal sample, no refinement) or
+        "usac_accurate" (OpenCV's USAC with local optimisation; ``cv2.USAC_ACCURATE``). USAC's
+        two-view motion is several times closer to the truth (synthetic street, 4 seeds:
+        rotation <= 0.08 against 0.19-0.30 deg, direction <= 0.21 against 0.5-2.0 deg) and the
+        first maps of KITTI 06 with it are better (median Sim(3) ATE over seeds 0-4: ``none``
+        0.052 -> 0.021 m, ``dsn`` 0.054 -> 0.030 m), but not elsewhere: 07 ``dsn`` 0.253 ->
+        0.245 m, 07 ``none`` 0.295 -> 0.333 m over seeds 0-4 and 0.330 -> 0.365 m over seeds
+        5-9 with two runs off by 2.2 and 13.5 m, and 7 of 10 synthetic preset cells worse
+        (docs/benchmarks/frontend_issue12.md). Hence opt-in.
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
     init_recover_poses : once a two-view map is made (the first map, or a new one after a
@@ -134,6 +146,7 @@ class InitOptions:
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
+    init_ransac_method: str = "ransac"
     init_max_frames: int = 30
     init_recover_poses: bool = True
 
@@ -146,6 +159,9 @@ class InitOptions:
             raise ConfigError(f"frontend.first_map must be one of {FIRST_MAP}, got {self.first_map!r}")
         if self.mono_standby_mode not in STANDBY_MODES:
             raise ConfigError(f"frontend.mono_standby_mode must be one of {STANDBY_MODES}, got {self.mono_standby_mode!r}")
+        if self.init_ransac_method not in RANSAC_METHODS:
+            raise ConfigError(f"frontend.init_ransac_method must be one of {tuple(RANSAC_METHODS)}, "
+                              f"got {self.init_ransac_method!r}")
         if self.standby_with_depth not in STANDBY_WITH_DEPTH:
             raise ConfigError(f"frontend.standby_with_depth must be one of {STANDBY_WITH_DEPTH}, "
                               f"got {self.standby_with_depth!r}")
@@ -340,7 +356,8 @@ class TwoViewInitializer:
         seed = self.seed
         perm = np.arange(n) if seed == 0 else np.random.default_rng([seed, 0x5EED]).permutation(n)
         u0, u1 = self.uv0[perm], self.uv_cur[perm]
-        E, mask = cv2.findEssentialMat(u0, u1, K, method=cv2.RANSAC, prob=0.999, threshold=self.o.init_ransac_thresh)
+        E, mask = cv2.findEssentialMat(u0, u1, K, method=RANSAC_METHODS[self.o.init_ransac_method], prob=0.999,
+                                       threshold=self.o.init_ransac_thresh)
         if E is None or E.shape != (3, 3):
             return None
         n_in, R, t, mask2 = cv2.recoverPose(E, u0, u1, K, mask=mask.copy())

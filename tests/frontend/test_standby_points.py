@@ -108,3 +108,32 @@ def test_prefetched_klt_gives_the_tracks_of_the_inline_call(street, monkeypatch)
     without = [r.T_w_c for r in _mono_run(street, "points", n=40)[1]]
     assert len(calls) > 20  # the standby ran on most frames
     assert all(np.array_equal(a, b) for a, b in zip(with_prefetch, without))
+
+
+def test_two_view_essential_matrix_with_local_optimisation_recovers_the_motion(street):
+    """``init_ransac_method = "usac_accurate"``: the two-view solution of the street's first
+    frames has the ground-truth rotation within 0.12 deg and translation direction within 0.4 deg
+    for every RANSAC seed. OpenCV's classic RANSAC (the default; the model of the best minimal
+    sample) is off by up to 0.3 deg / 2 deg on the same tracks; an unknown method is an error."""
+    from dsnvo.frontend.initializer import TwoViewInitializer
+
+    def errors(method, seed):
+        tv = TwoViewInitializer(street.camera, FrontendOptions(grid_size=20, init_ransac_method=method), seed=seed)
+        assert tv.add_first(0, street.images[0])
+        for i in range(1, 20):
+            res = tv.add_frame(street.images[i], i)
+            if res is not None:
+                break
+        G = np.linalg.inv(street.poses[i]) @ street.poses[0]  # true T_1_0
+        dR = res.T_1_0[:3, :3].T @ G[:3, :3]
+        rot = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+        t, tg = res.T_1_0[:3, 3], G[:3, 3]
+        return rot, np.degrees(np.arccos(np.clip(t @ tg / np.linalg.norm(t) / np.linalg.norm(tg), -1, 1)))
+
+    assert FrontendOptions().init_ransac_method == "ransac"
+    usac = np.array([errors("usac_accurate", s) for s in range(4)])
+    classic = np.array([errors("ransac", s) for s in range(4)])
+    assert (usac[:, 0] < 0.12).all() and (usac[:, 1] < 0.4).all(), usac
+    assert classic[:, 1].max() > 0.4 and classic[:, 0].mean() > usac[:, 0].mean(), classic
+    with pytest.raises(ConfigError, match="init_ransac_method"):
+        FrontendOptions(init_ransac_method="lmeds")
