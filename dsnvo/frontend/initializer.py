@@ -120,7 +120,7 @@ class InitOptions:
         first maps of KITTI 06 with it are better (median Sim(3) ATE over seeds 0-4: ``none``
         0.052 -> 0.021 m, ``dsn`` 0.054 -> 0.030 m), but not elsewhere: 07 ``dsn`` 0.253 ->
         0.245 m, 07 ``none`` 0.295 -> 0.333 m over seeds 0-4 and 0.330 -> 0.365 m over seeds
-        5-9 with two runs off by 2.2 and 13.5 m, and 7 of 10 synthetic preset cells worse
+        5-9 with two runs off by 2.2 and 13.5 m, and 8 of 10 synthetic preset cells worse
         (docs/benchmarks/frontend_issue12.md). Hence opt-in.
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
