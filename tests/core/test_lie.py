@@ -108,3 +108,18 @@ def test_sim3_adjoint_identity():
     lhs = (S @ Sim3.exp(xi) @ S.inverse()).matrix()
     rhs = Sim3.exp(S.adjoint() @ xi).matrix()
     np.testing.assert_allclose(lhs, rhs, atol=1e-9)
+
+
+def test_matrix_helpers_equal_the_se3_objects_bit_for_bit():
+    """``inverse_matrix`` / ``transform_points`` of a 4x4 skip the SE3 objects (a hot path) and give
+    their values bit for bit; a 3x4 matrix still goes through SE3."""
+    from dsnvo.core.lie import inverse_matrix, transform_points
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        T = SE3.exp(rng.normal(size=6) * [5, 5, 5, 1, 1, 1]).matrix()
+        pts = rng.normal(size=(50, 3)) * 20
+        assert np.array_equal(inverse_matrix(T), SE3.from_matrix(T).inverse().matrix())
+        assert np.array_equal(transform_points(T, pts), SE3.from_matrix(T).act(pts))
+        assert np.array_equal(transform_points(T, pts[0]), SE3.from_matrix(T).act(pts[0]))
+        assert np.array_equal(inverse_matrix(T[:3]), SE3.from_matrix(T).inverse().matrix())
