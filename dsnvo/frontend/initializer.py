@@ -35,8 +35,8 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
 STANDBY_MODES = ("auto", "points", "swap")
 FIRST_MAP = ("depth", "two_view", "learned")
-#: ``init_ransac_method`` -> OpenCV estimator flag of ``cv2.findEssentialMat``
-RANSAC_METHODS = {"ransac": cv2.RANSAC, "usac_accurate": cv2.USAC_ACCURATE}
+#: ``init_ransac_method`` -> OpenCV estimator flag of ``cv2.findEssentialMat`` ("learned" unresolved: RANSAC)
+RANSAC_METHODS = {"ransac": cv2.RANSAC, "usac_accurate": cv2.USAC_ACCURATE, "learned": cv2.RANSAC}
 
 
 @dataclass
@@ -112,16 +112,19 @@ class InitOptions:
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
     init_ransac_thresh : RANSAC threshold of the essential matrix (px).
-    init_ransac_method : robust estimator of the essential matrix: "ransac" (default; OpenCV's
-        classic RANSAC: the model of the best minimal sample, no refinement) or
-        "usac_accurate" (OpenCV's USAC with local optimisation; ``cv2.USAC_ACCURATE``). USAC's
-        two-view motion is several times closer to the truth (synthetic street, 4 seeds:
-        rotation <= 0.08 against 0.19-0.30 deg, direction <= 0.21 against 0.5-2.0 deg) and the
-        first maps of KITTI 06 with it are better (median Sim(3) ATE over seeds 0-4: ``none``
-        0.052 -> 0.021 m, ``dsn`` 0.054 -> 0.030 m), but not elsewhere: 07 ``dsn`` 0.253 ->
-        0.245 m, 07 ``none`` 0.295 -> 0.333 m over seeds 0-4 and 0.330 -> 0.365 m over seeds
-        5-9 with two runs off by 2.2 and 13.5 m, and 8 of 10 synthetic preset cells worse
-        (docs/benchmarks/frontend_issue12.md). Hence opt-in.
+    init_ransac_method : robust estimator of the essential matrix: "ransac" (OpenCV's classic
+        RANSAC: the model of the best minimal sample, no refinement), "usac_accurate" (OpenCV's
+        USAC with local optimisation; ``cv2.USAC_ACCURATE``), or "learned" (default):
+        "usac_accurate" for network depth (dsn, torchscript, folder), "ransac" without depth or
+        with a metric sensor, resolved by the pipeline (a front end built without it treats
+        "learned" as "ransac"). USAC's two-view motion is several times closer to the truth
+        (street fixture, 4 seeds: rotation <= 0.08 against 0.19-0.30 deg, direction <= 0.21
+        against 0.5-2.0 deg; the presets' first frames likewise). With the shipped DSN (median
+        Sim(3) ATE over seeds 0-9, BA on) KITTI 06 0.045 -> 0.031 m (worst seed 0.443 -> 0.043 m),
+        07 0.258 -> 0.247 m (0.468 -> 0.372 m); 3 of 4 synthetic presets better over 3 seeds.
+        Without depth 06 improves too (0.052 -> 0.021 m) but 07 ``none`` had two failed runs
+        (2.2 and 13.5 m) in 10 seeds where RANSAC had none: hence "ransac" there
+        (docs/benchmarks/frontend_issue12.md).
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
     init_recover_poses : once a two-view map is made (the first map, or a new one after a
@@ -146,7 +149,7 @@ class InitOptions:
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
-    init_ransac_method: str = "ransac"
+    init_ransac_method: str = "learned"
     init_max_frames: int = 30
     init_recover_poses: bool = True
 

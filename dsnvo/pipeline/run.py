@@ -111,15 +111,15 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
 
 def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
-    depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"`` and
-    ``first_map = "two_view"``, else "never" and "depth"; and ``mono_standby_mode = "auto"``:
-    "points" with the keyframe BA on, "swap" without."""
+    depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
+    ``first_map = "two_view"`` and ``init_ransac_method = "usac_accurate"``, else "never", "depth"
+    and "ransac"; and ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
     from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
-    if "learned" not in (o.standby_with_depth, o.first_map):
+    if "learned" not in (o.standby_with_depth, o.first_map, o.init_ransac_method):
         return o
     learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS
     changes = {}
@@ -127,6 +127,8 @@ def _frontend_options(cfg: PipelineConfig):
         changes["standby_with_depth"] = "always" if learned else "never"
     if o.first_map == "learned":
         changes["first_map"] = "two_view" if learned else "depth"
+    if o.init_ransac_method == "learned":
+        changes["init_ransac_method"] = "usac_accurate" if learned else "ransac"
     return dataclasses.replace(o, **changes)
 
 

@@ -111,10 +111,11 @@ def test_prefetched_klt_gives_the_tracks_of_the_inline_call(street, monkeypatch)
 
 
 def test_two_view_essential_matrix_with_local_optimisation_recovers_the_motion(street):
-    """``init_ransac_method = "usac_accurate"``: the two-view solution of the street's first
-    frames has the ground-truth rotation within 0.12 deg and translation direction within 0.4 deg
-    for every RANSAC seed. OpenCV's classic RANSAC (the default; the model of the best minimal
-    sample) is off by up to 0.3 deg / 2 deg on the same tracks; an unknown method is an error."""
+    """``init_ransac_method = "usac_accurate"`` (the pipeline's choice for network depth): the
+    two-view solution of the street's first frames has the ground-truth rotation within 0.12 deg
+    and translation direction within 0.4 deg for every RANSAC seed. OpenCV's classic RANSAC (the
+    model of the best minimal sample; a front end built without the pipeline resolves "learned" to
+    it) is off by up to 0.3 deg / 2 deg on the same tracks; an unknown method is an error."""
     from dsnvo.frontend.initializer import TwoViewInitializer
 
     def errors(method, seed):
@@ -130,9 +131,10 @@ def test_two_view_essential_matrix_with_local_optimisation_recovers_the_motion(s
         t, tg = res.T_1_0[:3, 3], G[:3, 3]
         return rot, np.degrees(np.arccos(np.clip(t @ tg / np.linalg.norm(t) / np.linalg.norm(tg), -1, 1)))
 
-    assert FrontendOptions().init_ransac_method == "ransac"
+    assert FrontendOptions().init_ransac_method == "learned"
     usac = np.array([errors("usac_accurate", s) for s in range(4)])
     classic = np.array([errors("ransac", s) for s in range(4)])
+    assert np.array_equal(classic, np.array([errors("learned", s) for s in range(4)]))
     assert (usac[:, 0] < 0.12).all() and (usac[:, 1] < 0.4).all(), usac
     assert classic[:, 1].max() > 0.4 and classic[:, 0].mean() > usac[:, 0].mean(), classic
     with pytest.raises(ConfigError, match="init_ransac_method"):

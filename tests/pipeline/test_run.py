@@ -193,6 +193,15 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
         cfg.depth.provider = spec
         o = _frontend_options(cfg)
         assert (o.first_map, o.standby_with_depth) == (want, "always"), spec
+    # init_ransac_method = "learned": USAC for the two-view maps of network depth only
+    assert PipelineConfig().frontend.init_ransac_method == "learned"
+    for spec, want in (("dsn", "usac_accurate"), ("folder:/d", "usac_accurate"), ("stereo", "ransac"),
+                       ("gt", "ransac"), ("none", "ransac")):
+        cfg.depth.provider = spec
+        assert _frontend_options(cfg).init_ransac_method == want, spec
+    cfg.frontend.init_ransac_method = "usac_accurate"
+    cfg.depth.provider = "none"
+    assert _frontend_options(cfg).init_ransac_method == "usac_accurate"
 
 
 def test_mono_standby_mode_auto_is_resolved_by_the_backend():
