@@ -121,7 +121,8 @@ class InitOptions:
         (street fixture, 4 seeds: rotation <= 0.08 against 0.19-0.30 deg, direction <= 0.21
         against 0.5-2.0 deg; the presets' first frames likewise). With the shipped DSN (median
         Sim(3) ATE over seeds 0-9, BA on) KITTI 06 0.045 -> 0.031 m (worst seed 0.443 -> 0.043 m),
-        07 0.258 -> 0.247 m (0.468 -> 0.372 m); 3 of 4 synthetic presets better over 3 seeds.
+        07 0.258 -> 0.247 m (0.468 -> 0.372 m); 3 of 4 synthetic presets better over 3 seeds
+        (but 4 of 5 worse at seed 0 alone, and the 4 km synthetic drive 7.60 -> 10.71 m).
         Without depth 06 improves too (0.052 -> 0.021 m) but 07 ``none`` had two failed runs
         (2.2 and 13.5 m) in 10 seeds where RANSAC had none: hence "ransac" there
         (docs/benchmarks/frontend_issue12.md).
