@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -147,10 +148,12 @@ def noise_seed_errors(args) -> None:
 
 
 def record_windows(kitti: Path, seq: str, depth: str) -> list:
-    """The local-window BA problems of one BA-on ``dsnvo run`` (seed 0), in the order they were solved."""
+    """The local-window BA problems of one BA-on run (seed 0; ``real_clips.run_cell``, the runs of
+    the real_clips benchmark), in the order they were solved."""
     import dsnvo.backend.ba as ba_mod
-    from dsnvo.pipeline.config import PipelineConfig
-    from dsnvo.pipeline.run import run_sequence
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from benchmarks.real_clips import run_cell
 
     problems, orig = [], ba_mod.optimize
 
@@ -158,13 +161,10 @@ def record_windows(kitti: Path, seq: str, depth: str) -> list:
         problems.append(problem)
         return orig(problem, options)
 
-    cfg = PipelineConfig()
-    cfg.data.root, cfg.run.progress, cfg.depth.provider = str(kitti), False, depth
     with tempfile.TemporaryDirectory() as out:
-        cfg.run.out = out
         ba_mod.optimize = recording
         try:
-            run_sequence(cfg, seq, name="ba-windows")
+            run_cell(Path(kitti), seq, depth, 0, Path(out))
         finally:
             ba_mod.optimize = orig
     return problems
