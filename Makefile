@@ -49,6 +49,7 @@ bench: setup
 	OMP_NUM_THREADS=1 $(PY) benchmarks/accuracy.py
 	$(PY) benchmarks/speed.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py --size 640x192 --block long_drive_640
 
 clean:
 	rm -rf $(VENV) .pytest_cache

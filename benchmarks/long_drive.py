@@ -1,18 +1,20 @@
 """Long synthetic drive of issue 12 (a 4 km loop at KITTI's image size), regenerated at the current commit.
 
     python benchmarks/long_drive.py [--preset sim03] [--frames 4000] [--size 1241x376]
-        [--depths gt,dsn,none] [--jobs 2] [--data DIR] [--out runs/bench/long] [--no-write]
+        [--depths gt,dsn,none] [--jobs 2] [--data DIR] [--out runs/bench/long] [--block NAME] [--no-write]
+    python benchmarks/long_drive.py --size 640x192 --block long_drive_640   # the presets' own size
 
 Renders the preset once (``dsnvo data synth``; kept in ``--data``, default
 ``$DSNVO_CACHE/long/<preset>-<frames>-<WxH>`` or ``~/.cache/dsnvo/long/...``: about
 16 minutes and 1.5 GB for 4,000 frames at 1241x376 on 2 cores), then runs ``dsnvo run``
 (BA on, seed 0) once per depth source, ``--jobs`` of them side by side, and reports per
 run: Sim(3) ATE, its scale, KITTI t_rel / r_rel, the share of WEAK frames, new maps,
-keyframes and fps. The table replaces the ``long_drive`` block of BENCHMARKS.md and names
-the commit it was measured at. The size defaults to KITTI's because the front end's
-feature counts (``quality_min_good`` 50 inliers, 30 px grid) are sized for it: at the
-presets' own 640x192 the grid has a quarter of the cells, and most frames are WEAK by
-count alone. Runs side by side share the two cores, so their fps are lower than alone.
+keyframes and fps. The table replaces the ``--block`` block of BENCHMARKS.md (``long_drive``)
+and names the commit it was measured at. The size defaults to KITTI's, the size the front
+end's feature counts (``quality_min_good`` 50 inliers, 30 px grid) come from; at the presets'
+own 640x192 the grid is finer (``frontend.grid_size = 0``: 20 px), issue 12's drive as it
+states it (``long_drive_640`` block). Runs side by side share the two cores, so their fps
+are lower than alone.
 """
 
 from __future__ import annotations
@@ -107,6 +109,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None, help="dataset root of the rendered drive (rendered when missing)")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "long"))
     ap.add_argument("--benchmarks", default=str(REPO / "BENCHMARKS.md"), help="file whose long_drive block is rewritten")
+    ap.add_argument("--block", default="long_drive", help="BENCHMARKS.md block to rewrite")
     ap.add_argument("--no-write", action="store_true", help="print the table only")
     args = ap.parse_args(argv)
     data = Path(args.data) if args.data else _cache_root() / f"{args.preset}-{args.frames}-{args.size}"
@@ -120,7 +123,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     render = f"rendered in {t_render:.0f} s, " if t_render else "rendering cached, "
     cmd = (f"python benchmarks/long_drive.py --preset {args.preset} --frames {args.frames} --size {args.size} "
-           f"--depths {args.depths} --jobs {args.jobs}")
+           f"--depths {args.depths} --jobs {args.jobs}" + (f" --block {args.block}" if args.block != "long_drive" else ""))
     text = "\n".join([
         f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), `{cmd}` "
         f"({render}{wall - t_render:.0f} s of runs, {args.jobs} side by side). Synthetic preset `{args.preset}` "
@@ -131,7 +134,7 @@ def main(argv=None) -> int:
     ])
     print(text)
     if not args.no_write:
-        write_block("long_drive", "benchmarks/long_drive.py", text, Path(args.benchmarks))
+        write_block(args.block, "benchmarks/long_drive.py", text, Path(args.benchmarks))
     return 0
 
 

@@ -21,6 +21,9 @@ from .map import Map
 
 #: ``ba_prior_mode`` values.
 BA_PRIOR_MODES = ("keyframe", "point", "none")
+#: ``ba_prior_range_provider`` values ("learned" is resolved per provider by the pipeline;
+#: a front end used without it reads it as "never").
+BA_PRIOR_RANGE_PROVIDER = ("always", "never", "learned")
 
 
 @dataclass
@@ -36,10 +39,17 @@ class BAExportOptions:
     ba_prior_range_ref : metres; without a provider sigma, a prior's sigma is
         d / seed_cnn_divisor * max(1, d / this), so far points (where networks
         are biased short) weigh less (0 disables the range weighting).
+    ba_prior_range_provider : "always": a provider's own sigma is range-weighted
+        the same way (times max(1, d / ba_prior_range_ref)); "never": it is used
+        as it is; "learned" (default): "always" for network depth (dsn,
+        torchscript, folder), whose sigma is learned on the training drives and
+        misses the range bias on others, "never" for stereo, whose sigma is
+        modelled from the disparity.
     """
 
     ba_prior_mode: str = "keyframe"
     ba_prior_range_ref: float = 20.0
+    ba_prior_range_provider: str = "learned"
 
     def __post_init__(self):
         self.validate()
@@ -48,6 +58,9 @@ class BAExportOptions:
         """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
         if self.ba_prior_mode not in BA_PRIOR_MODES:
             raise ConfigError(f"frontend.ba_prior_mode must be one of {BA_PRIOR_MODES}, got {self.ba_prior_mode!r}")
+        if self.ba_prior_range_provider not in BA_PRIOR_RANGE_PROVIDER:
+            raise ConfigError(f"frontend.ba_prior_range_provider must be one of {BA_PRIOR_RANGE_PROVIDER}, "
+                              f"got {self.ba_prior_range_provider!r}")
 
 
 def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, window: int = 10,

@@ -197,15 +197,24 @@ def init_seeds(
     return mu, sigma2, z_range
 
 
-def prior_sigma_from_range(d: np.ndarray, options: "FrontendOptions") -> np.ndarray:
-    """One-sigma (metres) of a BA depth prior without a provider sigma: ``d / seed_cnn_divisor``
+def prior_sigma_from_range(d: np.ndarray, options: "FrontendOptions", sigma: np.ndarray | None = None) -> np.ndarray:
+    """One-sigma (metres) of a BA depth prior of depth ``d``.
+
+    Without a provider sigma (``sigma`` None, or NaN / <= 0 there): ``d / seed_cnn_divisor``
     (CNN-SVO's mu/6 to first order), times ``max(1, d / ba_prior_range_ref)`` so that far
-    points, where learned depth is least reliable, weigh less (``ba_prior_range_ref`` 0: off)."""
+    points, where learned depth is least reliable, weigh less (``ba_prior_range_ref`` 0: off).
+    With one: the provider's sigma, range-weighted the same way when
+    ``ba_prior_range_provider == "always"``.
+    """
     d = np.asarray(d, float)
-    s = d / options.seed_cnn_divisor
-    if options.ba_prior_range_ref > 0:
-        s = s * np.maximum(1.0, d / options.ba_prior_range_ref)
-    return s
+    w = np.maximum(1.0, d / options.ba_prior_range_ref) if options.ba_prior_range_ref > 0 else np.ones_like(d)
+    s = d / options.seed_cnn_divisor * w
+    if sigma is None:
+        return s
+    sz = np.asarray(sigma, float)
+    if options.ba_prior_range_provider == "always":
+        sz = sz * w
+    return np.where(np.isfinite(sz) & (sz > 0), sz, s)
 
 
 def compute_tau(T_ref_cur: np.ndarray, f: np.ndarray, z: np.ndarray, px_error_angle: float) -> np.ndarray:
@@ -366,10 +375,8 @@ class DepthFilter:
         if depth_z is None or not is_prediction:
             ps = np.full(n, np.nan)
         else:
-            ps = prior_sigma_from_range(pd, self.o)  # sigma_rho = mu/6 -> sigma_d ~ d/6, range-weighted
-            if rule == "provider" and sigma_z is not None:
-                sz = np.asarray(sigma_z, float)
-                ps = np.where(np.isfinite(sz) & (sz > 0), sz, ps)
+            # the provider's sigma where it has one, else sigma_rho = mu/6 -> sigma_d ~ d/6; range-weighted
+            ps = prior_sigma_from_range(pd, self.o, sigma_z if rule == "provider" else None)
         add = dict(
             kf_id=np.full(n, kf_id, np.int64),
             kf_seq=np.full(n, kf_seq, np.int64),

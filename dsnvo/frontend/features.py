@@ -13,6 +13,20 @@ from dsnvo.core.errors import ConfigError
 
 #: ``corner_score`` values.
 CORNER_SCORES = ("shi_tomasi", "fast")
+#: ``grid_size = 0``: the grid is at most 30 px and covers the image with at least this many cells (6x the
+#: GOOD threshold ``quality_min_good`` = 50; KITTI's 1241x376 at 30 px has 492), at least 20 px.
+AUTO_GRID_CELLS = 300
+
+
+def auto_grid_size(width: int, height: int) -> int:
+    """The ``grid_size = 0`` cell side for a ``width`` x ``height`` image:
+    ``floor(sqrt(W H / AUTO_GRID_CELLS))`` clamped to 20-30 px (30 px on KITTI, 20 px at 640x192).
+
+    At the presets' 640x192 a 30 px grid holds 126 cells and the 50 inliers of a GOOD frame are
+    most of them: 54 % of the frames of the 4,000-frame synthetic drive were WEAK with ``gt``
+    depth, 4 % at 20 px (docs/benchmarks/frontend_issue12.md, ninth session).
+    """
+    return int(min(30, max(20, np.floor(np.sqrt(width * height / AUTO_GRID_CELLS)))))
 
 
 @dataclass
@@ -20,7 +34,9 @@ class FeatureOptions:
     """Feature grid, patches and corner detection (Forster et al. 2014, sec. IV-B and V).
 
     grid_size : cell side in px; one feature per cell is matched (reprojection)
-        and detected (new seeds, map points).
+        and detected (new seeds, map points). 0 (default): from the image size
+        (:func:`auto_grid_size`): 30 px (SVO / CNN-SVO's KITTI grid) where that
+        leaves at least ``AUTO_GRID_CELLS`` cells, else finer, down to 20 px.
     feature_patch_size : side of the patch of 2-D feature alignment (SVO: 8);
         also the image border kept free of new features.
     fast_threshold : FAST-9 intensity threshold (grey levels).
@@ -36,7 +52,7 @@ class FeatureOptions:
         CNN-SVO's vo_kitti.yaml: 30), grey levels squared scale of SVO.
     """
 
-    grid_size: int = 30
+    grid_size: int = 0
     feature_patch_size: int = 8
     fast_threshold: int = 15
     corner_score: str = "fast"
@@ -52,8 +68,8 @@ class FeatureOptions:
             raise ConfigError("frontend.feature_patch_size must be even and >= 4")
         if self.corner_score not in CORNER_SCORES:
             raise ConfigError(f"frontend.corner_score must be 'shi_tomasi' or 'fast', got {self.corner_score!r}")
-        if self.grid_size < 1:
-            raise ConfigError("frontend.grid_size must be >= 1")
+        if self.grid_size < 0:
+            raise ConfigError("frontend.grid_size must be >= 1 (or 0: from the image size)")
         if self.corner_n_levels < 1:
             raise ConfigError("frontend.corner_n_levels must be in [1, n_pyr_levels]")
 
@@ -155,7 +171,7 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
 
     ``corner_score = "shi_tomasi"`` (SVO ``FastDetector``; ``--preset paper``): FAST corners on each of the
     ``corner_n_levels`` finest pyramid levels, scored by their Shi-Tomasi score at their level;
-    per grid cell (level-0 ``grid_size`` px, cells holding an ``occupied`` feature excluded) the
+    per grid cell (level-0 ``grid_size`` px, 0: :func:`auto_grid_size`; cells holding an ``occupied`` feature excluded) the
     best-scoring corner is kept if its score exceeds ``corner_min_score``, so edge-like corners
     (small second eigenvalue: lane markings, façade edges) are rejected. ``"fast"`` (default): the
     strongest FAST-9 response per cell on level 0 (:func:`detect_features`).
@@ -165,13 +181,14 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
     o = options
     if not isinstance(pyr, (list, tuple)):
         pyr = [np.asarray(pyr, np.float32)]
+    h, w = np.asarray(pyr[0]).shape
+    grid = o.grid_size or auto_grid_size(w, h)
     if o.corner_score == "fast":
-        return detect_features(pyr[0], o.grid_size, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
+        return detect_features(pyr[0], grid, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
     if len(pyr) < o.corner_n_levels:
         from .pyramid import build_pyramid
 
         pyr = build_pyramid(pyr[0], o.corner_n_levels)
-    h, w = np.asarray(pyr[0]).shape
     border = o.feature_patch_size
     uv_all, sc_all = [], []
     for L in range(o.corner_n_levels):
@@ -192,4 +209,4 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
         return np.zeros((0, 2)), np.zeros(0)
     uv = np.concatenate(uv_all)
     score = np.concatenate(sc_all)
-    return best_per_free_cell(uv, score, w, h, o.grid_size, occupied, min_score=o.corner_min_score)
+    return best_per_free_cell(uv, score, w, h, grid, occupied, min_score=o.corner_min_score)

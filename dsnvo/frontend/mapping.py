@@ -170,10 +170,7 @@ class Mapper:
         return 0.0
 
     def _depth_sigma(self, d, s):
-        o = self.o
-        if s is not None and o.seed_rule == "provider":
-            return np.where(np.isfinite(s) & (s > 0), s, prior_sigma_from_range(d, o))
-        return prior_sigma_from_range(d, o)
+        return prior_sigma_from_range(d, self.o, s if self.o.seed_rule == "provider" else None)
 
     def add_depth_points(self, map_: Map, kf: Keyframe, pyr, depth: DepthMap, occupied_uv) -> list[int]:
         """Corners of free cells with a valid and confident depth (:func:`confident_depth`) become

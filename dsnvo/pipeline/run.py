@@ -112,14 +112,14 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
 def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
-    ``first_map = "two_view"`` and ``init_ransac_method = "usac_accurate"``, else "never", "depth"
-    and "ransac"; and ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
+    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
+    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never"; and ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
     from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
-    if "learned" not in (o.standby_with_depth, o.first_map, o.init_ransac_method):
+    if "learned" not in (o.standby_with_depth, o.first_map, o.init_ransac_method, o.ba_prior_range_provider):
         return o
     learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS
     changes = {}
@@ -129,6 +129,8 @@ def _frontend_options(cfg: PipelineConfig):
         changes["first_map"] = "two_view" if learned else "depth"
     if o.init_ransac_method == "learned":
         changes["init_ransac_method"] = "usac_accurate" if learned else "ransac"
+    if o.ba_prior_range_provider == "learned":
+        changes["ba_prior_range_provider"] = "always" if learned else "never"
     return dataclasses.replace(o, **changes)
 
 

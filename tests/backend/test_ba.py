@@ -215,3 +215,29 @@ def test_degenerate_inputs_do_not_break():
     res = optimize(empty)
     np.testing.assert_allclose(res.kf_poses, empty.kf_poses, atol=1e-9)
     assert res.final_error == 0.0 and res.obs_inlier.shape == (0,)
+
+
+
+def test_range_weighted_network_priors_pull_the_scale_less_under_far_range_compression():
+    """Priors of a network that is right near and short far away (median pred/true x1.0 to 20 m,
+    x0.85 at 40 m, x0.76 at 80 m: the DSN at the front end's corners on the synthetic drive it has
+    not seen) with a sigma learned where it was right (10 % at every range). Used as they are,
+    they shrink the window's motion; range-weighted (``ba_prior_range_provider = "always"``: sigma
+    x max(1, d / 20 m)) the near points, where the network is right, carry the scale. Real GTSAM
+    BA from a perturbed start, keyframe 0 the gauge."""
+    from dsnvo.frontend.depth_filter import prior_sigma_from_range
+    from dsnvo.frontend.options import FrontendOptions
+
+    sc = make_scene(seed=5, n_keyframes=8, n_points=400, noise_px=0.7, depth_range_m=(4.0, 80.0))
+    z = sc.problem.prior_depth
+    d_net = z * np.interp(z, [0.0, 20.0, 40.0, 80.0], [1.0, 1.0, 0.85, 0.76])
+    s_net = 0.1 * d_net
+    start = perturb(sc, seed=6, pose_m=0.05, pose_deg=0.3, point_m=0.2, keep=np.arange(8) == 0)
+    err = {}
+    for mode in ("never", "always"):
+        sig = prior_sigma_from_range(d_net, FrontendOptions(ba_prior_range_provider=mode), s_net)
+        res = optimize(replace(start, prior_depth=d_net, prior_sigma=sig), BAOptions(n_gauge_kfs=1))
+        assert res.final_error < 1.1
+        err[mode] = abs(baseline_scale(res.kf_poses, sc.poses_gt) - 1.0)
+    assert err["never"] > 0.1  # the far points' priors shrink the motion by more than 10 %
+    assert err["always"] < 0.65 * err["never"]

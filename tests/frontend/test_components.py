@@ -231,3 +231,45 @@ def test_keyframe_pickles_its_pyramid_as_the_8bit_image(street):
     # a pyramid that is not build_pyramid of an 8-bit image is kept as it is
     odd = [p + 0.5 for p in pyr]
     assert pack_pyramid(odd) is odd
+
+
+def test_auto_grid_size_follows_the_image_size(street):
+    """``grid_size = 0`` (default): 30 px on KITTI's frames, 20 px at the presets' 640x192 (at
+    least AUTO_GRID_CELLS cells, 20-30 px); the front end and the corner detector resolve it
+    the same way, and an explicit size is kept."""
+    from dsnvo.frontend.features import AUTO_GRID_CELLS, auto_grid_size, detect_corners
+    from dsnvo.frontend.vo import SemiDirectVO
+
+    assert FrontendOptions().grid_size == 0
+    assert auto_grid_size(1241, 376) == 30 and auto_grid_size(1226, 370) == 30
+    assert auto_grid_size(640, 192) == 20 and 640 * 192 / 20**2 >= AUTO_GRID_CELLS
+    assert auto_grid_size(320, 96) == 20 and auto_grid_size(4000, 3000) == 30
+    cam = street.camera
+    assert SemiDirectVO(cam, FrontendOptions()).o.grid_size == auto_grid_size(cam.width, cam.height)
+    assert SemiDirectVO(cam, FrontendOptions(grid_size=25)).o.grid_size == 25
+    img = street.images[0]
+    for a, b in zip(detect_corners(img, FrontendOptions()),
+                    detect_corners(img, FrontendOptions(grid_size=auto_grid_size(cam.width, cam.height)))):
+        assert np.array_equal(a, b)
+    with pytest.raises(ConfigError):
+        FrontendOptions(grid_size=-1)
+
+
+def test_network_prior_sigma_is_range_weighted_only_when_asked():
+    """BA prior sigma: without a provider sigma d/6 x max(1, d/20); a provider's sigma is kept
+    ("never") or range-weighted the same way ("always"); an unknown mode is a config error."""
+    from dsnvo.frontend.depth_filter import prior_sigma_from_range
+
+    d = np.array([5.0, 20.0, 40.0, 80.0, 30.0])
+    s = np.array([0.5, 2.0, 4.0, 8.0, np.nan])
+    w = np.array([1.0, 1.0, 2.0, 4.0, 1.5])
+    never = prior_sigma_from_range(d, FrontendOptions(ba_prior_range_provider="never"), s)
+    always = prior_sigma_from_range(d, FrontendOptions(ba_prior_range_provider="always"), s)
+    fallback = d / 6.0 * w
+    np.testing.assert_allclose(never, np.where(np.isfinite(s), s, fallback))
+    np.testing.assert_allclose(always, np.where(np.isfinite(s), s * w, fallback))
+    np.testing.assert_allclose(prior_sigma_from_range(d, FrontendOptions()), fallback)
+    # "learned" unresolved (a front end without the pipeline) reads as "never"
+    np.testing.assert_allclose(prior_sigma_from_range(d, FrontendOptions(), s), never)
+    with pytest.raises(ConfigError):
+        FrontendOptions(ba_prior_range_provider="sometimes")

@@ -202,6 +202,11 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     cfg.frontend.init_ransac_method = "usac_accurate"
     cfg.depth.provider = "none"
     assert _frontend_options(cfg).init_ransac_method == "usac_accurate"
+    # ba_prior_range_provider = "learned": a network's own sigma is range-weighted, stereo's is not
+    assert PipelineConfig().frontend.ba_prior_range_provider == "learned"
+    for spec, want in (("dsn", "always"), ("torchscript:/x.pt", "always"), ("stereo", "never"), ("gt", "never")):
+        cfg.depth.provider = spec
+        assert _frontend_options(cfg).ba_prior_range_provider == want, spec
 
 
 def test_mono_standby_mode_auto_is_resolved_by_the_backend():
