@@ -134,6 +134,17 @@ def _frontend_options(cfg: PipelineConfig):
     return dataclasses.replace(o, **changes)
 
 
+def _resolved_note(asked, vo) -> str | None:
+    """A note naming the ``frontend`` values this run resolved (``"learned"``, ``"auto"``,
+    ``grid_size = 0``) as the front end uses them; None when none was or for the baseline."""
+    used = getattr(vo, "o", None)
+    if not isinstance(used, type(asked)):
+        return None
+    diffs = [f"{f} {getattr(asked, f)!r} -> {getattr(used, f)!r}" for f in asked.field_names()
+             if getattr(asked, f) != getattr(used, f)]
+    return "front end options resolved for this run: " + ", ".join(diffs) if diffs else None
+
+
 def _open_data(cfg: PipelineConfig, seq: str):
     """Open ``seq``; the reader's warnings are printed and returned as notes."""
     with warnings.catch_warnings(record=True) as caught:
@@ -248,6 +259,9 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     seen = trained_overlap(provider, ds.root, seq, (start, stop))
     if seen:
         notes.append(seen)
+    resolved = _resolved_note(cfg.frontend, vo)
+    if resolved:
+        notes.append(resolved)
     ba_log: list[dict] = []
     progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
     if cfg.backend.async_merge_frames < 0:

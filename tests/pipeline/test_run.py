@@ -44,6 +44,10 @@ def test_run_writes_every_output(gt_run):
     assert set(m["timing_ms_per_frame"]) == {"read", "depth", "frontend", "ba"}
     assert m["fps"]["frontend"] > 0
     assert json.loads((rd / "meta.json").read_text())["dsnvo_version"]
+    # the notes name what the defaults resolved to for this 480x144 gt run
+    resolved = [n for n in m["notes"] if n.startswith("front end options resolved")]
+    assert len(resolved) == 1 and "grid_size 0 -> 20" in resolved[0], m["notes"]
+    assert "first_map 'learned' -> 'depth'" in resolved[0] and "ba_prior_range_provider 'learned' -> 'never'" in resolved[0]
     lines = (rd / "trajectory.kitti.txt").read_text().splitlines()
     assert len(lines) == 40 and all(len(l.split()) == 12 for l in lines)
 
