@@ -113,7 +113,8 @@ def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
     ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
-    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never"; and ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
+    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never"; and
+    ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
     from dsnvo.depth.providers import NETWORK_KINDS
 
     o = cfg.frontend
