@@ -29,6 +29,11 @@ def auto_grid_size(width: int, height: int) -> int:
     return int(min(30, max(20, np.floor(np.sqrt(width * height / AUTO_GRID_CELLS)))))
 
 
+def grid_size_for(options: "FeatureOptions", width: int, height: int) -> int:
+    """``options.grid_size``, or :func:`auto_grid_size` of the image when it is 0."""
+    return options.grid_size or auto_grid_size(width, height)
+
+
 @dataclass
 class FeatureOptions:
     """Feature grid, patches and corner detection (Forster et al. 2014, sec. IV-B and V).
@@ -182,7 +187,7 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
     if not isinstance(pyr, (list, tuple)):
         pyr = [np.asarray(pyr, np.float32)]
     h, w = np.asarray(pyr[0]).shape
-    grid = o.grid_size or auto_grid_size(w, h)
+    grid = grid_size_for(o, w, h)
     if o.corner_score == "fast":
         return detect_features(pyr[0], grid, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
     if len(pyr) < o.corner_n_levels:

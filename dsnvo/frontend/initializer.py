@@ -27,7 +27,7 @@ from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import transform_points
 from dsnvo.core.types import DepthMap
 
-from .features import auto_grid_size, detect_corners, detect_features
+from .features import detect_corners, detect_features, grid_size_for
 
 if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other stages too
     from .options import FrontendOptions
@@ -307,7 +307,7 @@ class TwoViewInitializer:
 
     def add_first(self, index: int, image: np.ndarray) -> bool:
         """Start from this frame; False when it has too few corners."""
-        grid = self.o.grid_size or auto_grid_size(image.shape[1], image.shape[0])
+        grid = grid_size_for(self.o, image.shape[1], image.shape[0])
         uv, _ = detect_features(image, max(grid // 2, 10), self.o.fast_threshold, border=self.o.feature_patch_size)
         if len(uv) < self.o.init_min_inliers:
             self.reset()

@@ -37,7 +37,7 @@ from dsnvo.core.types import Frame, TrackStatus
 
 from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
-from .features import auto_grid_size, detect_features
+from .features import detect_features, grid_size_for
 from .map import Map
 from .map_init import MapInitialiser
 from .mapping import Mapper
@@ -75,7 +75,7 @@ class SemiDirectVO:
         self.o = options if options is not None else FrontendOptions()
         self.o.validate()
         if self.o.grid_size == 0:
-            self.o = dataclasses.replace(self.o, grid_size=auto_grid_size(camera.width, camera.height))
+            self.o = dataclasses.replace(self.o, grid_size=grid_size_for(self.o, camera.width, camera.height))
         self.seed = int(seed)
         self.map = Map(self.o.kf_window)
         self.tracker = Tracker(camera, self.o)

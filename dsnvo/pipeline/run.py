@@ -109,6 +109,16 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
     return _MemoDepth(provider, item, camera, cfg.depth.check_units)
 
 
+#: ``frontend`` options whose ``"learned"`` value the pipeline resolves: (value for network
+#: depth, value otherwise).
+_LEARNED = {
+    "standby_with_depth": ("always", "never"),
+    "first_map": ("two_view", "depth"),
+    "init_ransac_method": ("usac_accurate", "ransac"),
+    "ba_prior_range_provider": ("always", "never"),
+}
+
+
 def _frontend_options(cfg: PipelineConfig):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
@@ -120,19 +130,11 @@ def _frontend_options(cfg: PipelineConfig):
     o = cfg.frontend
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
-    if "learned" not in (o.standby_with_depth, o.first_map, o.init_ransac_method, o.ba_prior_range_provider):
+    asked = [k for k in _LEARNED if getattr(o, k) == "learned"]
+    if not asked:
         return o
-    learned = provider_kind(cfg.depth.provider) in NETWORK_KINDS
-    changes = {}
-    if o.standby_with_depth == "learned":
-        changes["standby_with_depth"] = "always" if learned else "never"
-    if o.first_map == "learned":
-        changes["first_map"] = "two_view" if learned else "depth"
-    if o.init_ransac_method == "learned":
-        changes["init_ransac_method"] = "usac_accurate" if learned else "ransac"
-    if o.ba_prior_range_provider == "learned":
-        changes["ba_prior_range_provider"] = "always" if learned else "never"
-    return dataclasses.replace(o, **changes)
+    pick = 0 if provider_kind(cfg.depth.provider) in NETWORK_KINDS else 1
+    return dataclasses.replace(o, **{k: _LEARNED[k][pick] for k in asked})
 
 
 def _resolved_note(asked, vo) -> str | None:

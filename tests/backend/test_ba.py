@@ -217,7 +217,6 @@ def test_degenerate_inputs_do_not_break():
     assert res.final_error == 0.0 and res.obs_inlier.shape == (0,)
 
 
-
 def test_range_weighted_network_priors_pull_the_scale_less_under_far_range_compression():
     """Priors of a network that is right near and short far away (median pred/true x1.0 to 20 m,
     x0.85 at 40 m, x0.76 at 80 m: the DSN at the front end's corners on the synthetic drive it has
