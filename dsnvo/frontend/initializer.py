@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # initialisation reads the feature and seed fields of other s
 STANDBY_WITH_DEPTH = ("learned", "always", "never")
 STANDBY_MODES = ("auto", "points", "swap")
 FIRST_MAP = ("depth", "two_view", "learned")
+INIT_DEPTH_SCALE = ("near_triangulated", "near_predicted")
 #: ``init_ransac_method`` -> OpenCV estimator flag of ``cv2.findEssentialMat`` ("learned" unresolved: RANSAC)
 RANSAC_METHODS = {"ransac": cv2.RANSAC, "usac_accurate": cv2.USAC_ACCURATE, "learned": cv2.RANSAC}
 
@@ -96,9 +97,8 @@ class InitOptions:
     first_map : how the first map is made when there is a depth source. "depth": at the first
         frame, its corners at their predicted depth (metric at once, every frame has a pose).
         "two_view": as CNN-SVO (``initialization.cpp``: SVO's KLT two-view initialisation; the
-        network depth only starts the seeds), with the map's scale from the depth (median ratio
-        of predicted to triangulated depth over the points nearer than
-        ``standby_depth_max_range``, all points when fewer than 20 are); the frames before it
+        network depth only starts the seeds), with the map's scale from the depth
+        (``init_depth_scale``); the frames before it
         have no pose (INITIALIZING), and an attempt that gives up (``init_max_frames``) hands
         over to a map from the depth. A network's wrong depths (a factor 2-3 on one corner in
         ten) then start seeds instead of entering the map unfiltered. "learned" (default):
@@ -108,6 +108,22 @@ class InitOptions:
         KITTI 06 0.459 -> 0.062 m (``none`` 0.103), 07 0.381 -> 0.437 m (``none`` 0.477);
         synthetic sim04 1.49 -> 1.21 m, sim05 3.13 -> 0.84 m (seed 0). Maps made after a loss
         always start from the depth (no frame lost).
+    init_depth_scale : which points set the scale of a two-view first map from the depth (the
+        median ratio of predicted to triangulated depth over them). "near_predicted"
+        (default): the points predicted nearer than ``standby_depth_max_range`` at the first
+        view (all points when fewer than 20 are). "near_triangulated": the nearer half of the
+        triangulated points, at both views (the depth of the first and of the second frame).
+        A network compresses far depth (40-80 m: x0.4 on KITTI 06's frame 0, x0.47 beyond
+        80 m on sim05), so choosing the points by their predicted depth lets far points in
+        and biases the scale short; the triangulated depth is known only up to scale, but its
+        order is right. First-map baseline over the true one, shipped DSN, seed 0
+        (near_predicted -> near_triangulated): KITTI 06 0.906 -> 1.136 (the network is x1.2
+        at 10-20 m on frame 0, x1.03 over frames 0-50), 07 0.887 -> 1.002; sim05 0.851 ->
+        0.985, sim00 0.818 -> 0.972, sim02 0.976 -> 1.037 (640x192, 20 px grid). In the VO
+        (BA on): sim05 2.06 -> 0.51 m, sim00 0.96 -> 0.20 m (seed 0); KITTI 06 0.024 -> 0.045 m
+        with Sim(3) scale 1.090 -> 0.872, 07 0.243 -> 0.226 m with scale 0.981 -> 0.869
+        (median of seeds 0-4): on the real clips the short bias had been hiding the network's
+        own long bias near the camera, so the default stays.
     init_min_disparity : two-view initialisation (no depth) waits for this median
         feature disparity (px, level 0).
     init_min_inliers : minimum RANSAC inliers of the two-view initialisation.
@@ -147,6 +163,7 @@ class InitOptions:
     standby_depth_max_range: float = 20.0
     standby_max_depth_mad: float = 0.35
     first_map: str = "learned"
+    init_depth_scale: str = "near_predicted"
     init_min_disparity: float = 20.0
     init_min_inliers: int = 50
     init_ransac_thresh: float = 1.0
@@ -166,6 +183,9 @@ class InitOptions:
         if self.init_ransac_method not in RANSAC_METHODS:
             raise ConfigError(f"frontend.init_ransac_method must be one of {tuple(RANSAC_METHODS)}, "
                               f"got {self.init_ransac_method!r}")
+        if self.init_depth_scale not in INIT_DEPTH_SCALE:
+            raise ConfigError(f"frontend.init_depth_scale must be one of {INIT_DEPTH_SCALE}, "
+                              f"got {self.init_depth_scale!r}")
         if self.standby_with_depth not in STANDBY_WITH_DEPTH:
             raise ConfigError(f"frontend.standby_with_depth must be one of {STANDBY_WITH_DEPTH}, "
                               f"got {self.standby_with_depth!r}")

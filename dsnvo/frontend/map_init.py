@@ -32,6 +32,17 @@ if TYPE_CHECKING:
     from .options import FrontendOptions
 
 
+def _near_log_ratios(depth: DepthMap, uv: np.ndarray, z: np.ndarray, radius: int) -> np.ndarray:
+    """log(predicted / triangulated depth) of the points at level-0 pixels ``uv`` (N, 2) whose
+    triangulated depth ``z`` (N,, map units) is at most the median of those with a depth."""
+    d, _ = sample_depth(depth, uv, radius)
+    ok = np.isfinite(d) & (d > 0) & (z > 0)
+    if not ok.any():
+        return np.zeros(0)
+    near = ok & (z <= np.median(z[ok]))
+    return np.log(d[near] / z[near])
+
+
 class MapInitialiser:
     """Builds new maps; holds the pending two-view attempt.
 
@@ -92,16 +103,24 @@ class MapInitialiser:
         m = float(np.median(lr))
         return float(np.exp(m)), float(np.median(np.abs(lr - m)))
 
-    def depth_baseline(self, res: TwoViewResult) -> float | None:
+    def depth_baseline(self, res: TwoViewResult, depth1: DepthMap | None = None) -> float | None:
         """Map units (metres) of the pending attempt's baseline from the depth at its first frame
-        (:meth:`depth_scale` over the near points, or all points when fewer than 20 are near),
-        or None (no depth, fewer than 20 points with a depth)."""
+        and, with ``init_depth_scale = "near_triangulated"``, at its second (``depth1``), or None
+        (no depth, fewer than 20 points with a depth). See ``init_depth_scale``."""
         if self._depth0 is None:
             return None
+        unit = float(np.linalg.norm(res.T_1_0[:3, 3]))
+        if self.o.init_depth_scale == "near_triangulated":
+            lr = [_near_log_ratios(self._depth0, res.uv0, res.points0[:, 2], self.o.depth_sample_radius)]
+            if depth1 is not None:
+                z1 = transform_points(res.T_1_0, res.points0)[:, 2]
+                lr.append(_near_log_ratios(depth1, res.uv1, z1, self.o.depth_sample_radius))
+            lr = np.concatenate(lr)
+            return float(np.exp(np.median(lr))) * unit if len(lr) >= 20 else None
         fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2])
         if fit is None:  # too few points predicted near: all of them
             fit = self.depth_scale(self._depth0, res.uv0, res.points0[:, 2], max_range=0.0)
-        return None if fit is None else fit[0] * float(np.linalg.norm(res.T_1_0[:3, 3]))
+        return None if fit is None else fit[0] * unit
 
     def standby_points(self, res: TwoViewResult, T_w_cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The standby's tracks triangulated with the poses the current map gave their two frames

@@ -93,3 +93,43 @@ def test_two_view_map_recovers_the_poses_of_the_frames_before_it(street):
     out = [vo_off.process(Frame(i, 0.1 * i, street.images[i]), DepthMap(street.depths[i])) for i in range(first + 1)]
     assert vo_off.recoverable_from is None and all(not r.recovered for r in out)
     assert vo.recoverable_from is None  # a map is tracked
+
+
+def test_two_view_scale_from_the_nearer_triangulated_points_resists_far_compression(street):
+    """``init_depth_scale``: a depth right up to 12 m and compressed beyond (``12 (d / 12)^0.6``:
+    x0.76 at 24 m, x0.5 at 70 m, as a network at range) biases the first map's baseline short when the points are chosen by
+    their predicted depth (measured x0.88: far points predicted near enter), much less when they
+    are the nearer half of the triangulated points at both views (x0.97; the nearer half reaches
+    13 m here); with exact depth both are exact."""
+    from dsnvo.core.lie import transform_points
+    from dsnvo.frontend.initializer import TwoViewResult
+
+    from .test_standby_depth import _two_view
+
+    res, true_baseline = _two_view(street, 10, 14)
+    P1 = transform_points(res.T_1_0, res.points0)  # the points in the second camera (unit baseline)
+    uv1 = street.camera.project(P1)
+    h, w = street.depths[14].shape
+    keep = (P1[:, 2] > 0) & (uv1[:, 0] >= 0) & (uv1[:, 0] < w - 1) & (uv1[:, 1] >= 0) & (uv1[:, 1] < h - 1)
+    res = TwoViewResult(res.T_1_0, res.uv0[keep], uv1[keep], res.points0[keep])
+
+    def compressed(d):
+        return DepthMap(np.where(d > 12.0, 12.0 * (np.maximum(d, 1e-6) / 12.0) ** 0.6, d).astype(np.float32))
+
+    ratio = {}
+    for mode in ("near_predicted", "near_triangulated"):
+        ini = SemiDirectVO(street.camera, FrontendOptions(init_depth_scale=mode, depth_sample_radius=0)).initialiser
+        ini._depth0 = DepthMap(street.depths[10])
+        exact = ini.depth_baseline(res, DepthMap(street.depths[14])) / true_baseline
+        assert abs(exact - 1.0) < 0.01, (mode, exact)
+        ini._depth0 = compressed(street.depths[10])
+        ratio[mode] = ini.depth_baseline(res, compressed(street.depths[14])) / true_baseline
+    assert ratio["near_predicted"] < 0.92, ratio
+    assert abs(ratio["near_triangulated"] - 1.0) < 0.04, ratio
+
+
+def test_init_depth_scale_option_is_checked():
+    from dsnvo.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="init_depth_scale"):
+        FrontendOptions(init_depth_scale="median")
