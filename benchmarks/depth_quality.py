@@ -1,7 +1,7 @@
 """Depth quality of a DSN checkpoint on real frames: metrics, bias per range, uncertainty calibration.
 
     python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared ../shared/data]
-        [--zoom 1.4+2] [--json out.json] [--no-write]
+        [--zoom 1.4+2] [--height 1.65] [--json out.json] [--no-write]
 
 Rewrites the ``depth_quality`` block of BENCHMARKS.md (with the commit; not with
 ``--ckpt`` or ``--no-write``).
@@ -20,8 +20,11 @@ of the pixels left after removing the most uncertain 0, 10, ..., 90 %
 (by the predicted sigma/depth) next to the oracle curve (removing the largest
 errors first) and the area between them (AUSE; lower is better).
 
-Every set is evaluated twice: the network on the whole image (``dsn``) and with
-its zoomed centre crops (``dsn,zoom=Z``, ``--zoom``; ``--zoom ""`` skips it).
+Every set is evaluated three times: the network on the whole image (``dsn``), with
+its zoomed centre crops (``dsn,zoom=Z``, ``--zoom``; ``--zoom ""`` skips it) and
+with the camera-height scale adapter (``dsn,scale=height,height=H``, ``--height``,
+KITTI's 1.65 m; ``--height ""`` skips it; a fresh adapter per set, so its running
+factor starts anew on each drive).
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--zoom", default="1.4+2", help="also evaluate dsn,zoom=THIS (empty: only the whole image)")
+    ap.add_argument("--height", default="1.65", help="also evaluate dsn,scale=height,height=THIS (metres; empty: skip)")
     ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's depth_quality block")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -87,7 +91,8 @@ def main() -> None:
 
     shared = Path(args.shared)
     base = f"dsn:{args.ckpt}" if args.ckpt else "dsn"
-    specs = [base] + ([f"{base},zoom={args.zoom}"] if args.zoom else [])
+    specs = ([base] + ([f"{base},zoom={args.zoom}"] if args.zoom else [])
+             + ([f"{base},scale=height,height={args.height}"] if args.height else []))
     sets = []
     lidar = shared / "kitti_depth_samples"
     if lidar.is_dir():
@@ -99,14 +104,14 @@ def main() -> None:
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
-    provs = {spec: make_provider(spec, threads=args.threads) for spec in specs}
     res = []
     for name, items in sets:
-        for spec, p in provs.items():
+        for spec in specs:  # a fresh provider per set: the height adapter's running factor is per drive
+            p = make_provider(spec, threads=args.threads)
             r = evaluate(p, items, name)
             r["provider"] = spec.replace(base, "dsn", 1)
             res.append(r)
-    prov = provs[base]
+    prov = make_provider(base, threads=args.threads)
     print(f"checkpoint: {prov.notes[0]}")
     for r in res:
         bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])
@@ -134,7 +139,9 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
     lines = [f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')}, `python benchmarks/depth_quality.py` "
              f"({wall:.0f} s); {checkpoint}. pred/true = median predicted / true depth per range bin "
              "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners; "
-             "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`).", "",
+             "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`); "
+             "`dsn,scale=height,height=H`: with the camera-height scale adapter (road plane rescaled to H m, "
+             "running median over the set's frames).", "",
              "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | NLL | AUSE |",
              "|---|---|---|---|---|---|---|---|"]
     for r in res:
