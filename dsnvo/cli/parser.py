@@ -60,6 +60,8 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     opt("uncertainty", action="store_true")
     opt("nll-weight", type=float)
     opt("zoom", type=float)
+    opt("aug-brightness", type=float)
+    opt("aug-gamma", type=float)
     opt("val-frac", type=float)
     opt("val-every", type=int)
     opt("val-lidar")

@@ -235,9 +235,16 @@ def zoom_crop(rgb: np.ndarray, depth: np.ndarray, K, z: float, rng: np.random.Ge
     return rgb, depth, (fx * z, fy * z, cx * z - x0, cy * z - y0)
 
 
-def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0) -> Sample:
+def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: float = 1.0,
+            brightness: float = 1.25, gamma: float = 1.0) -> Sample:
     """Online augmentation of the paper (flip, rotation, brightness, colour, contrast),
     plus the focal-consistent zoom of :func:`zoom_crop` when ``zoom > 1`` (p 0.5).
+
+    ``brightness``: the gain is drawn from U(2 - b, b) (the paper's 0.75-1.25 by default) or,
+    for ``b > 1.25``, log-uniform in [1 / b, b]; ``gamma > 1``: a gamma curve ``I^g`` with
+    ``log g`` uniform in +-log(gamma) (p 0.5), after the other photometric changes. The
+    network's depth depends on the image's exposure otherwise (shipped checkpoint on the
+    KITTI LiDAR frames: median pred/true at 0-20 m 0.89, 0.94 at gamma 0.7, 0.79 at 1.4).
 
     A stereo pair (``s.pair``) goes through the same zoom, flip, rotation and
     photometric changes as the image (stacked as extra channels); the flip mirrors
@@ -266,7 +273,8 @@ def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: flo
     rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     depth = cv2.warpAffine(np.ascontiguousarray(depth), M, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
     if rng.random() < 0.5:
-        rgb = rgb * rng.uniform(0.75, 1.25)
+        rgb = rgb * (rng.uniform(2.0 - brightness, brightness) if brightness <= 1.25
+                     else float(np.exp(rng.uniform(-np.log(brightness), np.log(brightness)))))
     if rng.random() < 0.5:
         c = rng.uniform(0.9, 1.1, size=3)
         rgb = rgb * (np.tile(c, rgb.shape[2] // 3))[None, None, :]
@@ -274,6 +282,8 @@ def augment(s: Sample, rng: np.random.Generator, indoor: bool = False, zoom: flo
         mean = rgb[..., :3].mean()
         rgb = (rgb - mean) * rng.uniform(0.9, 1.1) + mean
     rgb = np.clip(rgb, 0.0, 1.0).astype(np.float32)
+    if gamma > 1.0 and rng.random() < 0.5:
+        rgb = (rgb ** np.float32(np.exp(rng.uniform(-np.log(gamma), np.log(gamma))))).astype(np.float32)
     pair = rgb[..., 3:] if s.pair is not None else None
     return Sample(rgb[..., :3], depth.astype(np.float32), (fx, fy, cx, cy), s.right_view, pair, s.pair_fb,
                   tuple(float(x) for x in pdir))
@@ -289,7 +299,7 @@ def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator
     from .normals import normals_from_depth
     from .sparse import sample_sparse
 
-    items = [augment(s, rng, cfg.indoor, cfg.zoom) if train else s for s in samples]
+    items = [augment(s, rng, cfg.indoor, cfg.zoom, cfg.aug_brightness, cfg.aug_gamma) if train else s for s in samples]
     img = np.stack([_as_float(it.rgb) for it in items])
     dep = np.stack([it.depth for it in items])[:, None]
     batch = {

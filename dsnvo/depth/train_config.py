@@ -55,6 +55,9 @@ class TrainConfig:
     nll_weight : Weight of the uncertainty NLL term.
     zoom : Max zoom of the focal-consistent scale augmentation (> 1: zoom in by U(1, zoom), crop, depth / zoom;
         1 = off).
+    aug_brightness : Largest gain of the brightness augmentation (:func:`~dsnvo.depth.samples.augment`;
+        1.25 = the paper's U(0.75, 1.25)).
+    aug_gamma : Largest gamma (and 1 / gamma) of the gamma augmentation (1 = off).
     val_frac : Hold out the last fraction of every stereo-target (real) sequence for validation.
     val_every : Steps between validations (val.csv; best.pt = lowest validation AbsRel).
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
@@ -98,6 +101,8 @@ class TrainConfig:
     uncertainty: bool = False
     nll_weight: float = 1.0
     zoom: float = 1.0
+    aug_brightness: float = 1.25
+    aug_gamma: float = 1.0
     val_frac: float = 0.0
     val_every: int = 250
     val_lidar: str | None = None
@@ -117,6 +122,8 @@ class TrainConfig:
             raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
         if self.target not in ("gt", "stereo", "auto"):
             raise ConfigError(f"--target must be gt, stereo or auto, got {self.target!r}")
+        if not (self.aug_brightness >= 1.0 and self.aug_gamma >= 1.0):
+            raise ConfigError(f"--aug-brightness and --aug-gamma must be >= 1, got {self.aug_brightness}, {self.aug_gamma}")
         if not self.photometric >= 0:
             raise ConfigError(f"--photometric must be >= 0, got {self.photometric}")
 

@@ -65,6 +65,30 @@ def test_augmentation_keeps_geometry_consistent():
     assert 10 < flips < 30
 
 
+def test_gamma_and_wider_brightness_augmentation_change_only_the_image_and_default_draws_are_kept():
+    """``aug_gamma`` / ``aug_brightness``: photometric changes of the image over a wider range,
+    geometry and depth untouched (a constant grey image: the paper's gain and colour alone reach
+    0.38-0.63); the defaults give the paper's augmentation draw for draw."""
+    rgb = np.full((32, 48, 3), 128, np.uint8)
+    depth = np.full((32, 48), 10.0, np.float32)
+    s = T.Sample(rgb, depth, (40.0, 40.0, 23.5, 15.5))
+    means, gammas = [], 0
+    for k in range(60):
+        base = T.augment(s, np.random.default_rng(k))
+        a = T.augment(s, np.random.default_rng(k), brightness=1.6, gamma=1.6)
+        assert np.array_equal(a.depth, base.depth) and a.K == base.K
+        means.append(float(a.rgb[16, 24].mean()))
+        gammas += not np.allclose(a.rgb, base.rgb)
+        dflt = T.augment(s, np.random.default_rng(k), brightness=1.25, gamma=1.0)
+        assert np.array_equal(dflt.rgb, base.rgb)
+    assert 0.0 < min(means) and max(means) <= 1.0
+    assert min(means) < 0.36 and max(means) > 0.62  # wider than the paper's 0.75-1.25 alone (0.38-0.63)
+    assert gammas > 20
+    cfg = T.TrainConfig(data="mem", out="unused", aug_gamma=0.5)
+    with pytest.raises(Exception, match="aug-gamma"):
+        cfg.check()
+
+
 def _args(root, out, resume=False):
     """Parsed ``dsnvo train`` arguments of the resume test (defaults from the parser, i.e. TrainConfig)."""
     from dsnvo.cli import build_parser
