@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -57,7 +58,7 @@ def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path, frontend: 
     cfg.depth.provider = depth
     for k, v in (frontend or {}).items():
         setattr(cfg.frontend, k, v)
-    name = f"{(label or depth).replace(', ', '-').replace(',', '-').replace('=', '-')}-s{seed}"
+    name = f"{re.sub(r'[^A-Za-z0-9_.+]+', '-', label or depth).strip('-')}-s{seed}"  # a path in the spec: one folder
     m = run_sequence(cfg, seq, name=name)
     ev = m.eval
     return {"ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
