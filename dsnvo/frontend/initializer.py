@@ -120,7 +120,7 @@ class InitOptions:
         (near_predicted -> near_triangulated): KITTI 06 0.906 -> 1.136 (the network is x1.2
         at 10-20 m on frame 0, x1.03 over frames 0-50), 07 0.887 -> 1.002; sim05 0.851 ->
         0.985, sim00 0.818 -> 0.972, sim02 0.976 -> 1.037 (640x192, 20 px grid). In the VO
-        (BA on): sim05 2.06 -> 0.51 m, sim00 0.96 -> 0.20 m (seed 0); KITTI 06 0.024 -> 0.045 m
+        (BA on): sim05 2.06 -> 0.51 m, sim00 0.98 -> 0.20 m (seed 0); KITTI 06 0.024 -> 0.045 m
         with Sim(3) scale 1.090 -> 0.872, 07 0.243 -> 0.226 m with scale 0.981 -> 0.869
         (median of seeds 0-4): on the real clips the short bias had been hiding the network's
         own long bias near the camera, so the default stays.
