@@ -23,12 +23,14 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import inverse_matrix, nearest_rigid, so3_exp, so3_log, transform_points
 from dsnvo.core.types import DepthMap
 
+from .base import resolve_depth
 from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth, triangulate
 from .map import Keyframe, Map
 from .mapping import Mapper, scene_depth
 from .tracking import LastFrame, Tracker
 
 if TYPE_CHECKING:
+    from .base import DepthInput
     from .options import FrontendOptions
 
 
@@ -103,15 +105,17 @@ class MapInitialiser:
         m = float(np.median(lr))
         return float(np.exp(m)), float(np.median(np.abs(lr - m)))
 
-    def depth_baseline(self, res: TwoViewResult, depth1: DepthMap | None = None) -> float | None:
+    def depth_baseline(self, res: TwoViewResult, depth1: "DepthInput" = None) -> float | None:
         """Map units (metres) of the pending attempt's baseline from the depth at its first frame
-        and, with ``init_depth_scale = "near_triangulated"``, at its second (``depth1``), or None
-        (no depth, fewer than 20 points with a depth). See ``init_depth_scale``."""
+        and, with ``init_depth_scale = "near_triangulated"``, at its second (``depth1``, a
+        :class:`~.base.LazyDepth` is computed only then), or None (no depth, fewer than 20 points
+        with a depth). See ``init_depth_scale``."""
         if self._depth0 is None:
             return None
         unit = float(np.linalg.norm(res.T_1_0[:3, 3]))
         if self.o.init_depth_scale == "near_triangulated":
             lr = [_near_log_ratios(self._depth0, res.uv0, res.points0[:, 2], self.o.depth_sample_radius)]
+            depth1 = resolve_depth(depth1)
             if depth1 is not None:
                 z1 = transform_points(res.T_1_0, res.points0)[:, 2]
                 lr.append(_near_log_ratios(depth1, res.uv1, z1, self.o.depth_sample_radius))

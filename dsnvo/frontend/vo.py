@@ -407,8 +407,7 @@ class SemiDirectVO:
         res = tv.add_frame(pyr[0], idx)
         baseline = None
         if res is not None and with_depth:
-            baseline = ini.depth_baseline(res, resolve_depth(depth) if self.o.init_depth_scale == "near_triangulated"
-                                          else None)
+            baseline = ini.depth_baseline(res, depth)
         if res is None or (with_depth and baseline is None):
             if tv.n_frames > self.o.init_max_frames or not tv.started or res is not None:
                 tv.reset()
