@@ -104,14 +104,16 @@ def main() -> None:
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
+    # one provider per spec, but the height adapter anew for each set: its running factor is per drive
+    stateless = {spec: make_provider(spec, threads=args.threads) for spec in specs if "scale=height" not in spec}
     res = []
     for name, items in sets:
-        for spec in specs:  # a fresh provider per set: the height adapter's running factor is per drive
-            p = make_provider(spec, threads=args.threads)
+        for spec in specs:
+            p = stateless.get(spec) or make_provider(spec, threads=args.threads)
             r = evaluate(p, items, name)
             r["provider"] = spec.replace(base, "dsn", 1)
             res.append(r)
-    prov = make_provider(base, threads=args.threads)
+    prov = stateless[base]
     print(f"checkpoint: {prov.notes[0]}")
     for r in res:
         bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])
