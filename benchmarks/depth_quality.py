@@ -11,7 +11,10 @@ Evaluation sets (all real, none trained on by the shipped checkpoint):
 * ``kitti_depth_samples``: annotated LiDAR (3 frames of other drives);
 * ``r26a`` validation frames (the last 20 % of the raw training drive, held
   out), against SGBM stereo depth with the left-right check;
-* KITTI odometry 06 (51 frames) against the same SGBM depth.
+* KITTI odometry 06 (51 frames) against the same SGBM depth;
+* KITTI odometry 07 (160 frames, monocular) against depth triangulated at
+  tracked corners from its ground-truth poses (:mod:`dsnvo.depth.pose_depth`,
+  sparse: the pixels the VO tracks).
 
 For each: AbsRel, delta1, the median pred/true per range bin (all pixels and
 the front end's corners), and, when the checkpoint has an uncertainty head,
@@ -104,6 +107,12 @@ def main() -> None:
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
+    if (k06 / "poses" / "07.txt").is_file() and (k06 / "sequences" / "07").is_dir():
+        from dsnvo.data.kitti import KittiOdometry
+        from dsnvo.depth.pose_depth import PoseDepthReference
+
+        tri = PoseDepthReference(KittiOdometry(k06, "07"))
+        sets.append(("KITTI 07 frames 0-159 (GT poses, triangulated)", list(_odometry_items(k06, "07", tri))))
     # one provider per spec, but the height adapter anew for each set: its running factor is per drive
     stateless = {spec: make_provider(spec, threads=args.threads) for spec in specs if "scale=height" not in spec}
     res = []

@@ -53,7 +53,8 @@ def depth_eval_cli(args: argparse.Namespace) -> str:
     from dsnvo.depth.evaluate import depth_eval
 
     rep = depth_eval(args.data, dataset=args.dataset, depth=args.depth, seq=args.seq, cap=args.cap, crop=args.crop,
-                     max_frames=args.max_frames, frames=args.frames, threads=args.threads)
+                     max_frames=args.max_frames, frames=args.frames, threads=args.threads,
+                     reference=args.reference)
     text = rep.format()
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -187,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write metrics JSON")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--frames", help="frame index range A:B (B exclusive)")
+    p.add_argument("--reference", choices=["auto", "stereo", "poses"], default="auto",
+                   help="reference depth of an odometry sequence: auto = depth_gt, else SGBM when it has right images, "
+                        "else depth triangulated at tracked corners from the ground-truth poses")
     p.set_defaults(func=depth.depth_eval_cli)
 
     p = sub.add_parser("train", help="train the DSN")

@@ -6,9 +6,11 @@ Datasets:
   ``test_annotations.json``), e.g. ``../shared/data/kitti_depth_samples`` - real
   annotated LiDAR depth; the camera is the annotation's intrinsics.
 * ``kitti-odometry`` / ``synthetic``: a KITTI Odometry root and ``--seq``; the
-  reference is ``frame.depth_gt`` when the dataset has it (synthetic), otherwise
-  the ``stereo`` provider's SGBM depth (real KITTI stereo clips), and the output
-  says which.
+  reference (``reference="auto"``) is ``frame.depth_gt`` when the dataset has it
+  (synthetic), otherwise the ``stereo`` provider's SGBM depth when the sequence
+  has right images, otherwise depth triangulated at tracked corners from the
+  ground-truth poses (:mod:`dsnvo.depth.pose_depth`; monocular clips such as
+  KITTI 07); ``reference="stereo"`` / ``"poses"`` pick one. The output says which.
 
 Metrics (:mod:`dsnvo.depth.metrics`) are averaged over frames, with the Garg
 crop (or Eigen crop indoors, or none) and a 0-``cap`` m range.
@@ -119,6 +121,33 @@ def _odometry_has_gt(root, seq) -> tuple[bool, object]:
     raise EvalError(f"{root}: sequence {seq} has no readable frame")
 
 
+#: ``depth_eval(reference=...)`` choices
+REFERENCES = ("auto", "stereo", "poses")
+
+
+def _odometry_reference(root, seq, reference: str, has_gt: bool):
+    """(provider or None for ``depth_gt``, what to call it) for ``reference`` (module docstring)."""
+    from dsnvo.data.kitti import KittiOdometry
+
+    from .pose_depth import PoseDepthReference
+    from .providers import StereoProvider
+
+    if reference not in REFERENCES:
+        raise ConfigError(f"--reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    ds = KittiOdometry(root, seq)
+    if reference == "auto":
+        reference = "gt" if has_gt else "stereo" if ds.has_right else "poses"
+    if reference == "gt":
+        return None, "dataset ground-truth depth (depth_gt)"
+    if reference == "stereo":
+        if not ds.has_right:
+            raise EvalError(f"{ds.seq_dir}: no right images for a stereo reference")
+        return StereoProvider(), "SGBM stereo depth (stereo provider) as pseudo ground truth"
+    src = f"{Path(root) / 'poses' / (ds.seq + '.txt')}"
+    return (PoseDepthReference(ds, source=src),
+            f"depth triangulated at tracked corners from the ground-truth poses ({src}), sparse")
+
+
 def format_metrics(m: dict) -> str:
     """Metric names over their values, one column each."""
     names = [k for k in METRIC_NAMES if k in m] + (["coverage"] if "coverage" in m else [])
@@ -146,7 +175,7 @@ def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None) -
 
 def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", seq: str | None = None,
                cap: float = 80.0, crop: str = "garg", max_frames: int | None = None, frames: str | None = None,
-               threads: int | None = None) -> "DepthEvalReport":
+               threads: int | None = None, reference: str = "auto") -> "DepthEvalReport":
     """Depth metrics of a provider against ground-truth depth (``dsnvo depth-eval``).
 
     Parameters
@@ -169,13 +198,16 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
         Frame index range ``A:B`` (B exclusive).
     threads : int, optional
         Torch CPU threads.
+    reference : str
+        ``auto``, ``stereo`` or ``poses``: the reference depth of kitti-odometry /
+        synthetic sequences (module docstring).
 
     Returns
     -------
     DepthEvalReport
         Metrics (with ``bins`` and ``corner_bins``) and where they come from.
     """
-    from .providers import StereoProvider, make_provider
+    from .providers import make_provider
 
     if dataset == "kitti-depth":
         if not Path(data).is_dir():
@@ -189,9 +221,8 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
             raise ConfigError(f"--seq is required for --dataset {dataset}")
         has_gt, cam = _odometry_has_gt(data, seq)
         provider = make_provider(depth, camera=cam, threads=threads)
-        reference = None if has_gt else StereoProvider()
-        gt_source = "dataset ground-truth depth (depth_gt)" if has_gt else "SGBM stereo depth (stereo provider) as pseudo ground truth"
-        items = _odometry_items(data, seq, reference)
+        ref, gt_source = _odometry_reference(data, seq, reference, has_gt)
+        items = _odometry_items(data, seq, ref)
     rng = None
     if frames:
         try:
