@@ -161,6 +161,7 @@ class PoseDepthReference:
         return self._images[i]
 
     def predict(self, frame, camera):
+        """Sparse reference depth of ``frame`` (its ``index`` in the dataset) seen by ``camera``."""
         from dsnvo.core.types import DepthMap
 
         keep = frame.index - self.options.max_track - 1
