@@ -60,7 +60,7 @@ def evaluate(provider, items, name: str) -> dict:
     items = list(items)
     m = evaluate_provider(provider, items, bins=True, corners=True)
     out = {"set": name, "frames": m["frames"], "abs_rel": m["abs_rel"], "d1": m["d1"], "rmse": m["rmse"],
-           "bins": m["bins"], "corner_bins": m["corner_bins"]}
+           "bins": m["bins"], "corner_bins": m["corner_bins"], "frame_ratio": m["frame_ratio"]}
     if provider.has_sigma:
         errs, uncs, nll = [], [], []
         for fr, cam, gt in items:
@@ -127,7 +127,9 @@ def main() -> None:
     for r in res:
         bins = " ".join(f"{b['lo']:.0f}-{b['hi']:.0f}:{b['ratio']:.3f}" for b in r["bins"])
         cb = " ".join(f"{b['ratio']:.3f}" for b in r["corner_bins"])
-        line = f"{r['set']:<30} {r['provider']:<14} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
+        fr = r["frame_ratio"]
+        line = (f"{r['set']:<30} {r['provider']:<14} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
+                + (f" | per frame p10-p90 {fr['p10']:.3f}-{fr['p90']:.3f}" if fr["frames"] else ""))
         if "nll" in r:
             line += f" | NLL {r['nll']:.3f} AUSE {r['sparsification']['ause']:.4f}"
         print(line)
@@ -150,17 +152,21 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
     lines = [f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')}, `python benchmarks/depth_quality.py` "
              f"({wall:.0f} s); {checkpoint}. pred/true = median predicted / true depth per range bin "
              "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners; "
+             "per frame: 10th-90th percentile over the frames of each frame's median pred/true (the scale's change "
+             "from scene to scene); "
              "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`); "
              "`dsn,scale=height,height=H`: with the camera-height scale adapter (road plane rescaled to H m, "
              "running median over the set's frames).", "",
-             "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | NLL | AUSE |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | per frame | NLL | AUSE |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in res:
         bins = " / ".join(f"{b['ratio']:.2f}" for b in r["bins"])
         cb = " / ".join(f"{b['ratio']:.2f}" for b in r["corner_bins"])
         nll = f"{r['nll']:.3f}" if "nll" in r else "-"
         ause = f"{r['sparsification']['ause']:.4f}" if "sparsification" in r else "-"
-        lines.append(f"| {r['set']} | `{r['provider']}` | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {nll} | {ause} |")
+        fr = r["frame_ratio"]
+        pf = f"{fr['p10']:.2f}-{fr['p90']:.2f}" if fr["frames"] else "-"
+        lines.append(f"| {r['set']} | `{r['provider']}` | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {pf} | {nll} | {ause} |")
     return "\n".join(lines)
 
 

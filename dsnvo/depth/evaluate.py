@@ -21,10 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.core.types import Frame
 
-from .metrics import METRIC_NAMES, aggregate, compute_metrics, pool_range_bins, range_bins
+from .metrics import METRIC_NAMES, aggregate, compute_metrics, eval_mask, pool_range_bins, range_bins
 
 
 def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg", max_frames: int | None = None,
@@ -36,8 +38,14 @@ def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg",
     (:func:`dsnvo.depth.metrics.range_bins`); ``corners``: also ``m["corner_bins"]``,
     the same restricted to the pixels the front end would track (its corner
     detector on the frame, :func:`corner_mask`).
+
+    Always: ``m["per_frame"]`` (index, pixels, AbsRel and median pred/true of each
+    frame) and ``m["frame_ratio"]``, the 10th / 50th / 90th percentile of that
+    median over the frames with at least ``FRAME_MIN_PIXELS`` pixels: how much the
+    provider's scale changes from scene to scene, which a VO that takes its scale
+    from the depth turns into scale drift.
     """
-    per, per_bins, per_corner = [], [], []
+    per, per_bins, per_corner, per_frame = [], [], [], []
     for frame, cam, gt in items:
         if frames is not None and not (frames[0] <= frame.index < frames[1]):
             continue
@@ -47,6 +55,8 @@ def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg",
         if dm is None:
             raise EvalError(f"depth provider {provider.name} gives no depth to evaluate")
         per.append(compute_metrics(dm.depth, gt, cap, crop))
+        per_frame.append({"index": int(frame.index), "n": per[-1]["n"], "abs_rel": per[-1]["abs_rel"],
+                          "ratio": median_ratio(dm.depth, gt, cap, crop)})
         if bins:
             per_bins.append(range_bins(dm.depth, gt, cap, crop))
         if corners:
@@ -54,6 +64,10 @@ def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg",
     if not per:
         raise EvalError("no frames to evaluate")
     out = aggregate(per)
+    out["per_frame"] = per_frame
+    r = [f["ratio"] for f in per_frame if f["n"] >= FRAME_MIN_PIXELS]
+    out["frame_ratio"] = ({"frames": len(r), **dict(zip(("p10", "median", "p90"), map(float, np.percentile(r, [10, 50, 90]))))}
+                          if r else {"frames": 0})
     if bins:
         out["bins"] = pool_range_bins(per_bins)
     if corners:
@@ -61,12 +75,22 @@ def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg",
     return out
 
 
+#: pixels a frame needs for its median pred/true to count in ``frame_ratio``
+FRAME_MIN_PIXELS = 20
+
+
+def median_ratio(pred, gt, cap: float = 80.0, crop: str = "garg") -> float:
+    """Median predicted / true depth over the evaluated pixels of one frame (nan if none)."""
+    pred = np.asarray(pred, np.float64)
+    m = eval_mask(np.asarray(gt, np.float64), cap, crop) & np.isfinite(pred) & (pred > 0)
+    return float(np.median(pred[m] / np.asarray(gt, np.float64)[m])) if m.any() else float("nan")
+
+
 def corner_mask(image, gt, radius: int = 2):
     """Pixels near the corners the front end detects on ``image`` (its default
     detector and grid), where ``gt`` is valid: the depths the VO's seeds start from.
     LiDAR is sparse, so a corner takes the ground truth within ``radius`` px."""
     import cv2
-    import numpy as np
 
     from dsnvo.frontend.features import detect_corners
     from dsnvo.frontend.options import FrontendOptions
@@ -163,6 +187,14 @@ def format_bins(bins: list[dict], what: str) -> str:
         rng = f"{b['lo']:.0f}-{b['hi']:.0f}m"
         rows.append(f"{'':22}{rng:>7} {b['n']:>7d} {b['ratio']:>10.3f} {b['abs_rel']:>8.3f} {b['d1']:>7.3f}")
     return "\n".join(rows)
+
+
+def format_frame_ratio(fr: dict) -> str:
+    """The line on the scale's change from frame to frame (:func:`evaluate_provider`'s ``frame_ratio``)."""
+    if not fr.get("frames"):
+        return f"per frame: no frame with >= {FRAME_MIN_PIXELS} pixels"
+    return (f"per frame (median pred/true of each of {fr['frames']} frames with >= {FRAME_MIN_PIXELS} pixels): "
+            f"p10 {fr['p10']:.3f}, median {fr['median']:.3f}, p90 {fr['p90']:.3f}")
 
 
 def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
@@ -292,5 +324,6 @@ class DepthEvalReport:
             format_metrics(m),
             format_bins(m["bins"], "all pixels"),
             format_bins(m["corner_bins"], "front-end corners"),
+            format_frame_ratio(m["frame_ratio"]),
         ] + ([f"note: {self.seen}"] if self.seen else [])
         return "\n".join(lines)

@@ -20,8 +20,9 @@ Corners on occlusion boundaries are worse (the pixel a corner rounds to may be
 the background while KLT follows the foreground edge): on the synthetic presets
 at 640x192 the median over the rendered depth is within 0.5 % of 1 and 70-90 % of
 the points are within 5 %. On KITTI 06 (51 frames, stereo) SGBM over this depth
-at the same pixels has a median of 1.018 / 1.035 / 1.007 at 10-20 / 20-40 / 40-80 m
-and AbsRel 0.080. So the per-range bias (median pred/true) against it is a real
+at the same pixels has a median of 1.018 / 1.034 / 1.011 at 10-20 / 20-40 / 40-80 m
+and AbsRel 0.077 (``dsnvo depth-eval --seq 06 --depth stereo,corners=0
+--reference poses``). So the per-range bias (median pred/true) against it is a real
 reference at the pixels the VO tracks, on clips where there is no other; its
 AbsRel carries a floor of a few per cent.
 

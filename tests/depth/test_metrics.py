@@ -126,3 +126,28 @@ def test_depth_eval_on_synthetic_and_real_odometry_names_its_reference(data_root
         pytest.skip(f"real KITTI 06 clip not found under {kitti}")
     out = depth_eval_cli(_eval_args(kitti, "stereo", dataset="kitti-odometry", seq="06", max_frames=1))
     assert "SGBM stereo depth (stereo provider) as pseudo ground truth" in out
+
+
+def test_per_frame_ratio_shows_a_scale_that_changes_from_scene_to_scene():
+    """A provider 20 % short on even frames and 20 % long on odd ones: the pooled bins
+    hide it, the per-frame percentiles show it."""
+    from dsnvo.core.types import DepthMap, Frame
+    from dsnvo.depth.evaluate import evaluate_provider, format_frame_ratio
+
+    gt = np.full((60, 80), 10.0)
+
+    class Swing:
+        name = "swing"
+
+        def predict(self, frame, cam):
+            return DepthMap(gt * (0.8 if frame.index % 2 == 0 else 1.2))
+
+    items = [(Frame(i, 0.0, np.zeros((60, 80), np.uint8)), None, gt) for i in range(10)]
+    m = evaluate_provider(Swing(), items, crop="none")
+    assert [f["index"] for f in m["per_frame"]] == list(range(10))
+    assert [round(f["ratio"], 6) for f in m["per_frame"][:2]] == [0.8, 1.2]
+    fr = m["frame_ratio"]
+    assert fr["frames"] == 10
+    assert fr["p10"] == pytest.approx(0.8) and fr["p90"] == pytest.approx(1.2)
+    assert "p10 0.800" in format_frame_ratio(fr) and "p90 1.200" in format_frame_ratio(fr)
+    assert m["abs_rel"] == pytest.approx(0.2)
