@@ -62,6 +62,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     opt("zoom", type=float)
     opt("aug-brightness", type=float)
     opt("aug-gamma", type=float)
+    opt("silog-lambda", type=float)
     opt("val-frac", type=float)
     opt("val-every", type=int)
     opt("val-lidar")

@@ -233,8 +233,13 @@ LOSSES: dict[str, LossFn] = {
 }
 
 
-def get_loss(name: str, attention: bool = False, beta: float = 1.0) -> LossFn:
-    """Loss function by name, optionally wrapped by the attention loss ``L_a``."""
+#: the losses with a scale-invariance weight ``lam``
+SCALE_INVARIANT = ("silog", "silog+", "silog+rb")
+
+
+def get_loss(name: str, attention: bool = False, beta: float = 1.0, lam: float | None = None) -> LossFn:
+    """Loss function by name, optionally wrapped by the attention loss ``L_a``; ``lam``
+    (None: each loss's default, 0.85) sets lambda of the scale-invariant ones."""
     from dsnvo.core.errors import ConfigError
 
     key = name.lower()
@@ -242,4 +247,6 @@ def get_loss(name: str, attention: bool = False, beta: float = 1.0) -> LossFn:
         raise ConfigError(f"unknown loss {name!r}; valid: {', '.join(LOSSES)}")
     if attention:
         return partial(attention_loss, base=key, beta=beta)
+    if lam is not None and key in SCALE_INVARIANT:
+        return partial(LOSSES[key], lam=lam)
     return LOSSES[key]

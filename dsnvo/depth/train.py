@@ -278,7 +278,7 @@ def train(cfg: TrainConfig) -> dict:
 
     model = make_model(cfg).to(device)
     opt, sched = make_optimizer(model, cfg, total)
-    loss_fn = get_loss(cfg.loss, cfg.attention, beta=10.0 if cfg.indoor else 1.0)
+    loss_fn = get_loss(cfg.loss, cfg.attention, beta=10.0 if cfg.indoor else 1.0, lam=cfg.silog_lambda)
     step = 0
     last = out / "last.pt"
     if cfg.resume:

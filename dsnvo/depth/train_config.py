@@ -58,6 +58,9 @@ class TrainConfig:
     aug_brightness : Largest gain of the brightness augmentation (:func:`~dsnvo.depth.samples.augment`;
         1.25 = the paper's U(0.75, 1.25)).
     aug_gamma : Largest gamma (and 1 / gamma) of the gamma augmentation (1 = off).
+    silog_lambda : lambda of the scale-invariant losses (silog, silog+, silog+rb; the paper's 0.85):
+        the weight ``1 - lambda`` of the squared mean log error, i.e. of a scale error of the whole
+        batch; 0 penalises it as much as any per-pixel error (log-L2).
     val_frac : Hold out the last fraction of every stereo-target (real) sequence for validation.
     val_every : Steps between validations (val.csv; best.pt = lowest validation AbsRel).
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
@@ -103,6 +106,7 @@ class TrainConfig:
     zoom: float = 1.0
     aug_brightness: float = 1.25
     aug_gamma: float = 1.0
+    silog_lambda: float = 0.85
     val_frac: float = 0.0
     val_every: int = 250
     val_lidar: str | None = None
@@ -124,6 +128,8 @@ class TrainConfig:
             raise ConfigError(f"--target must be gt, stereo or auto, got {self.target!r}")
         if not (self.aug_brightness >= 1.0 and self.aug_gamma >= 1.0):
             raise ConfigError(f"--aug-brightness and --aug-gamma must be >= 1, got {self.aug_brightness}, {self.aug_gamma}")
+        if not 0.0 <= self.silog_lambda <= 1.0:
+            raise ConfigError(f"--silog-lambda must be in [0, 1], got {self.silog_lambda}")
         if not self.photometric >= 0:
             raise ConfigError(f"--photometric must be >= 0, got {self.photometric}")
 

@@ -115,3 +115,22 @@ def test_range_balanced_silog_weights_rare_far_pixels_up():
     far_short = t.clone()
     far_short[..., 9, :] *= 0.7
     assert float(f(far_short, t, m)) > 1.3 * float(get_loss("silog+")(far_short, t, m))
+
+
+def test_silog_lambda_sets_the_weight_of_a_scale_error():
+    """A prediction twice the target everywhere: silog+ gives theta sqrt(1 - lambda) log 2."""
+    import math
+
+    from dsnvo.depth.train_config import TrainConfig
+
+    get_loss = L.get_loss
+
+    t = torch.rand(2, 1, 8, 8) * 20 + 1
+    m = torch.ones_like(t)
+    for name in ("silog+", "silog+rb"):
+        assert float(get_loss(name)(2 * t, t, m)) == pytest.approx(10 * math.sqrt(0.15) * math.log(2), rel=1e-4)
+        assert float(get_loss(name, lam=0.0)(2 * t, t, m)) == pytest.approx(10 * math.log(2), rel=1e-4)
+        assert float(get_loss(name, lam=1.0)(2 * t, t, m)) == pytest.approx(0.0, abs=0.01)
+    assert float(get_loss("l1", lam=0.0)(2 * t, t, m)) == pytest.approx(math.log(2), rel=1e-4)  # no lambda: unchanged
+    with pytest.raises(ConfigError, match="silog-lambda"):
+        TrainConfig(data="x", out="y", silog_lambda=1.5).check()
