@@ -4,8 +4,10 @@
         [--benchmarks BENCHMARKS.md | --no-write]
 
 Runs ``dsnvo.pipeline.run_sequence`` (BA on) on every clip of the KITTI tree with
-``none``, ``dsn`` (its two-view first map), ``dsn`` with its first map from the depth
-and ``dsn`` with standby two-view maps (seeds 0..N-1: the two-view initialisations
+``none``, ``dsn`` (its two-view first map; seeds from the network's sigma,
+``seed_rule = provider``), ``dsn`` with CNN-SVO's seed rule (sigma = mu / 6,
+``seed_rule = cnn``: the uncertainty head's seed-rule comparison), ``dsn`` with its
+first map from the depth and ``dsn`` with standby two-view maps (seeds 0..N-1: the two-view initialisations
 depend on the seed through RANSAC; ``first_map=depth`` does not, its runs are identical)
 and ``stereo`` (matched at the corners, the default, and dense SGBM: ``corners=0``) where the
 clip has right images (seed 0), and
@@ -40,6 +42,7 @@ from dsnvo.pipeline import PipelineConfig, run_sequence  # noqa: E402
 CELLS = (
     ("none", "none", {}),
     ("dsn", "dsn", {}),
+    ("dsn, seed_rule=cnn", "dsn", {"seed_rule": "cnn"}),
     ("dsn, first_map=depth", "dsn", {"first_map": "depth"}),
     ("dsn, standby_with_depth=always", "dsn", {"standby_with_depth": "always"}),
     ("stereo", "stereo", {}),
