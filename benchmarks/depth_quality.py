@@ -103,7 +103,7 @@ def main() -> None:
     ref = StereoProvider()
     r26a = shared / "kitti_train"
     if (r26a / "sequences" / "r26a").is_dir():
-        sets.append(("r26a frames 151-188 (SGBM)", [it for it in _odometry_items(r26a, "r26a", ref) if it[0].index >= 151]))
+        sets.append(("r26a frames 151-188 (SGBM)", list(_odometry_items(r26a, "r26a", ref, (151, None)))))
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))

@@ -120,12 +120,15 @@ def kitti_depth_items(root):
         yield Frame(i, 0.0, grey, None, rgb, depth), cam, depth.depth
 
 
-def _odometry_items(root, seq, reference):
+def _odometry_items(root, seq, reference, frames: tuple[int, int | None] | None = None):
+    """``(frame, camera, reference depth)`` of the frames ``a <= index < b`` of ``frames``
+    (all by default) of an odometry sequence; ``reference`` None = ``depth_gt``."""
     from dsnvo.data.kitti import KittiOdometry
 
     ds = KittiOdometry(root, seq)
     cam = ds.camera
-    for fr in ds.iter_frames():
+    a, b = frames or (0, None)
+    for fr in ds.iter_frames(a, b):
         if not hasattr(fr, "image"):
             continue  # DroppedFrame
         if reference is None:
@@ -253,8 +256,6 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
             raise ConfigError(f"--seq is required for --dataset {dataset}")
         has_gt, cam = _odometry_has_gt(data, seq)
         provider = make_provider(depth, camera=cam, threads=threads)
-        ref, gt_source = _odometry_reference(data, seq, reference, has_gt)
-        items = _odometry_items(data, seq, ref)
     rng = None
     if frames:
         try:
@@ -262,6 +263,9 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
             rng = (int(a or 0), int(b) if b else 10**9)
         except ValueError:
             raise ConfigError(f"--frames must look like A:B, got {frames!r}") from None
+    if dataset != "kitti-depth":
+        ref, gt_source = _odometry_reference(data, seq, reference, has_gt)
+        items = _odometry_items(data, seq, ref, rng)  # the reference only for the frames evaluated
     m = evaluate_provider(provider, items, cap=cap, crop=crop, max_frames=max_frames, frames=rng, bins=True, corners=True)
     seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)
     return DepthEvalReport(provider=provider.name, provider_notes=list(provider.notes), seen=seen, dataset=dataset,
