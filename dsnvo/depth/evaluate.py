@@ -245,6 +245,8 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
     from .providers import make_provider
 
     if dataset == "kitti-depth":
+        if reference != "auto":
+            raise ConfigError(f"--reference {reference}: a kitti-depth folder has its own LiDAR reference")
         if not Path(data).is_dir():
             raise ConfigError(f"--data {data}: no such directory")
         first = next(iter(kitti_depth_items(data)))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dsnvo.core.errors import EvalError
+from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.data.kitti import KittiOdometry
 from dsnvo.data.synthetic import synthesize_sequence
 from dsnvo.depth.evaluate import depth_eval
@@ -73,6 +73,10 @@ def test_no_poses_or_no_right_images_is_a_clear_error(synth_root, tmp_path):
         depth_eval(str(root), dataset="kitti-odometry", depth="gt", seq="sim00", reference="poses")
     with pytest.raises(EvalError, match="no right images"):
         depth_eval(str(root), dataset="kitti-odometry", depth="gt", seq="sim00", reference="stereo")
+    with pytest.raises(ConfigError, match="kitti-depth folder has its own"):
+        depth_eval(str(root), dataset="kitti-depth", depth="gt", reference="poses")
+    with pytest.raises(ConfigError, match="--reference must be one of"):
+        depth_eval(str(root), dataset="kitti-odometry", depth="gt", seq="sim00", reference="lidar")
 
 
 def test_on_kitti06_the_pose_reference_agrees_with_sgbm(data_root):
