@@ -89,3 +89,15 @@ def test_on_kitti06_the_pose_reference_agrees_with_sgbm(data_root):
     bins = [b for b in rep.metrics["bins"] if b["n"] >= 30]
     assert len(bins) >= 2
     assert all(0.95 < b["ratio"] < 1.06 for b in bins), bins
+
+
+def test_depth_eval_command_line_takes_the_pose_reference(synth_root):
+    from dsnvo.cli import build_parser
+    from dsnvo.cli.depth import depth_eval_cli
+
+    args = build_parser().parse_args(["depth-eval", "--data", str(synth_root), "--dataset", "synthetic", "--seq", "sim00",
+                                      "--depth", "gt", "--reference", "poses", "--frames", "0:2", "--crop", "none",
+                                      "--threads", "1"])
+    out = depth_eval_cli(args)
+    assert "triangulated at tracked corners from the ground-truth poses" in out
+    assert "2 frames" in out and "per frame (median pred/true of each of" in out
