@@ -92,6 +92,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The ``dsnvo`` parser; ``args.func(args)`` is the chosen subcommand's adapter (returns the text to print)."""
     from dsnvo import __version__
+    from dsnvo.depth.evaluate import REFERENCES
 
     parser = argparse.ArgumentParser(prog="dsnvo", description="Monocular VO with a learned depth prior (DSN + CNN-SVO + BA)")
     parser.add_argument("--version", action="version", version=f"dsnvo {__version__}")
@@ -188,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write metrics JSON")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--frames", help="frame index range A:B (B exclusive)")
-    p.add_argument("--reference", choices=["auto", "stereo", "poses"], default="auto",
+    p.add_argument("--reference", choices=REFERENCES, default="auto",
                    help="reference depth of an odometry sequence: auto = depth_gt, else SGBM when it has right images, "
                         "else depth triangulated at tracked corners from the ground-truth poses")
     p.set_defaults(func=depth.depth_eval_cli)

@@ -139,12 +139,13 @@ def _odometry_items(root, seq, reference, frames: tuple[int, int | None] | None 
 
 
 def _odometry_has_gt(root, seq) -> tuple[bool, object]:
+    """(whether the first readable frame has ``depth_gt``, the sequence's reader)."""
     from dsnvo.data.kitti import KittiOdometry
 
     ds = KittiOdometry(root, seq)
     for fr in ds.iter_frames():
         if hasattr(fr, "image"):
-            return fr.depth_gt is not None, ds.camera
+            return fr.depth_gt is not None, ds
     raise EvalError(f"{root}: sequence {seq} has no readable frame")
 
 
@@ -152,16 +153,14 @@ def _odometry_has_gt(root, seq) -> tuple[bool, object]:
 REFERENCES = ("auto", "stereo", "poses")
 
 
-def _odometry_reference(root, seq, reference: str, has_gt: bool):
-    """(provider or None for ``depth_gt``, what to call it) for ``reference`` (module docstring)."""
-    from dsnvo.data.kitti import KittiOdometry
-
+def _odometry_reference(ds, reference: str, has_gt: bool):
+    """(provider or None for ``depth_gt``, what to call it) for ``reference`` (module docstring)
+    on the sequence read by ``ds`` (a :class:`~dsnvo.data.kitti.KittiOdometry`)."""
     from .pose_depth import PoseDepthReference
     from .providers import StereoProvider
 
     if reference not in REFERENCES:
         raise ConfigError(f"--reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
-    ds = KittiOdometry(root, seq)
     if reference == "auto":
         reference = "gt" if has_gt else "stereo" if ds.has_right else "poses"
     if reference == "gt":
@@ -170,7 +169,7 @@ def _odometry_reference(root, seq, reference: str, has_gt: bool):
         if not ds.has_right:
             raise EvalError(f"{ds.seq_dir}: no right images for a stereo reference")
         return StereoProvider(), "SGBM stereo depth (stereo provider) as pseudo ground truth"
-    src = f"{Path(root) / 'poses' / (ds.seq + '.txt')}"
+    src = f"{ds.root / 'poses' / (ds.seq + '.txt')}"
     return (PoseDepthReference(ds, source=src),
             f"depth triangulated at tracked corners from the ground-truth poses ({src}), sparse")
 
@@ -256,8 +255,8 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
     else:
         if not seq:
             raise ConfigError(f"--seq is required for --dataset {dataset}")
-        has_gt, cam = _odometry_has_gt(data, seq)
-        provider = make_provider(depth, camera=cam, threads=threads)
+        has_gt, ds = _odometry_has_gt(data, seq)
+        provider = make_provider(depth, camera=ds.camera, threads=threads)
     rng = None
     if frames:
         try:
@@ -266,7 +265,7 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
         except ValueError:
             raise ConfigError(f"--frames must look like A:B, got {frames!r}") from None
     if dataset != "kitti-depth":
-        ref, gt_source = _odometry_reference(data, seq, reference, has_gt)
+        ref, gt_source = _odometry_reference(ds, reference, has_gt)
         items = _odometry_items(data, seq, ref, rng)  # the reference only for the frames evaluated
     m = evaluate_provider(provider, items, cap=cap, crop=crop, max_frames=max_frames, frames=rng, bins=True, corners=True)
     seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)

@@ -142,8 +142,9 @@ class PoseDepthReference:
     """``predict(frame, camera)`` -> sparse pose-triangulated depth of that frame of
     ``dataset`` (a reader with ``gt_trajectory()``, ``frame(i)`` and ``len``), so it
     stands where a depth provider serves as the reference of ``dsnvo depth-eval``.
-    Frames are read once and kept while a later reference frame's track may still
-    reach them (frames are asked for in order by ``dsnvo depth-eval``)."""
+    It is also the image sequence the tracks read (``len``, ``[i]``): frames are read
+    on first use and kept while a later reference frame's track may still reach them
+    (frames are asked for in order by ``dsnvo depth-eval``)."""
 
     name = "pose-triangulated"
 
@@ -156,7 +157,12 @@ class PoseDepthReference:
         self.options = options or PoseDepthOptions()
         self._images: dict[int, np.ndarray] = {}
 
-    def _image(self, i: int) -> np.ndarray:
+    def __len__(self) -> int:
+        return min(len(self.poses), len(self.dataset))
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
         if i not in self._images:
             self._images[i] = np.asarray(self.dataset.frame(i).image)
         return self._images[i]
@@ -168,20 +174,5 @@ class PoseDepthReference:
         keep = frame.index - self.options.max_track - 1
         for i in [i for i in self._images if i < keep]:
             del self._images[i]
-        images = _LazyImages(self, min(len(self.poses), len(self.dataset)))
-        return DepthMap(pose_triangulated_depth(images, self.poses, camera, frame.index, self.options))
-
-
-class _LazyImages:
-    """``images[i]`` read on first use (a track touches at most ``max_track + 1`` frames)."""
-
-    def __init__(self, ref: PoseDepthReference, n: int):
-        self.ref, self.n = ref, n
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i: int) -> np.ndarray:
-        if not 0 <= i < self.n:
-            raise IndexError(i)
-        return self.ref._image(i)
+        self._images.setdefault(frame.index, np.asarray(frame.image))  # the frame in hand is not read again
+        return DepthMap(pose_triangulated_depth(self, self.poses, camera, frame.index, self.options))
