@@ -11,11 +11,15 @@ Window: 10 keyframes, ~1,000 points on the synthetic KITTI-like scene of
 Two starts: ``cold`` (poses 0.3 m / 2 deg, points 0.5 m off, the test
 perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
 that was optimised at the previous keyframe, the per-keyframe case in a run).
-``default`` is ``BAOptions()`` (generic factors + range depth priors, every
-point, relative tolerance 1e-3, second LM pass only above 1 % outliers); ``[before]`` rows run the
-same variant with the settings before issue 13 (1e-4, second LM pass after any outlier), in the same run; the last lines give the median
-over all visibility / start cells of each variant.
-Reported: median and min wall time of ``optimize`` (graph build + LM + outlier
+``default`` is ``BAOptions()`` (the ``schur`` solver, generic factors + range depth
+priors, every point, relative tolerance 1e-3, second LM pass only above 1 % outliers);
+``lm`` the same on GTSAM's ``LevenbergMarquardtOptimizer`` (the default before the
+twelfth session); ``[before]`` rows run GTSAM's LM with the settings before issue 13
+(1e-4, second LM pass after any outlier), in the same run; the last lines give the
+median over all visibility / start cells of each variant. Without ``solver=`` a
+variant runs on the default solver (``smart`` variants on GTSAM: the Schur solver
+takes generic factors only).
+Reported: median and min wall time of ``optimize`` (problem build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 
 ``--clips 07:none,07:dsn,06:stereo`` (with ``--kitti``, default ``../shared/data/kitti``)
@@ -52,12 +56,13 @@ from dsnvo.backend import BAOptions, optimize  # noqa: E402
 from dsnvo.backend.ba import L, X, _build_graph  # noqa: E402
 from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
 
-#: the settings before issue 13 (every point, relative tol 1e-4, second pass after any outlier)
-BEFORE = dict(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=0.0)
+#: the settings before issue 13 (GTSAM's LM, every point, relative tol 1e-4, second pass after any outlier)
+BEFORE = dict(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=0.0, solver="lm")
 
 VARIANTS = {
     "default": BAOptions(),
     "default[before]": BAOptions(**BEFORE),
+    "lm": BAOptions(solver="lm"),
     "default(max_points=300)": BAOptions(max_points=300),
     "default(max_points=500)": BAOptions(max_points=500),
     "generic": BAOptions(use_depth_priors=False),
@@ -177,7 +182,7 @@ def clip_windows(args) -> None:
     print(f"load average {os.getloadavg()[0]:.2f}, cpus {os.cpu_count()}")
     print(f"{'clip / depth':16s} {'variant':24s} {'windows':>7s} {'free pts':>8s} {'obs':>6s} "
           f"{'median ms':>9s} {'p90 ms':>7s} {'iters':>5s}")
-    names = args.variants.split(",") if args.variants else ["default", "default(max_points=300)"]
+    names = args.variants.split(",") if args.variants else ["default", "lm"]
     for spec in args.clips.split(","):
         seq, depth = spec.split(":", 1)
         problems = record_windows(Path(args.kitti), seq, depth)

@@ -277,6 +277,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         from dsnvo.frontend.warmup import warm_up
 
         warm_up()  # the numba kernels load here, not inside the first frames' timings
+    if cfg.backend.enabled and cfg.backend.ba.solver == "schur":
+        from dsnvo.backend.ba.schur import warm_up as warm_up_ba
+
+        warm_up_ba()
     t_wall = time.perf_counter()
     if cfg.run.prefetch < 0:
         raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")

@@ -31,11 +31,12 @@ def scene():
     return make_scene(seed=3, n_keyframes=10, n_points=400, noise_px=0.7)
 
 
-def test_recovers_perturbed_window(scene):
+@pytest.mark.parametrize("solver", ["schur", "lm"])
+def test_recovers_perturbed_window(scene, solver):
     keep = np.zeros(10, bool)
     keep[:2] = True  # default gauge: the two oldest keyframes
     start = perturb(scene, seed=11, pose_m=0.3, pose_deg=2.0, point_m=0.5, keep=keep)
-    res = optimize(start, BAOptions(use_depth_priors=False))
+    res = optimize(start, BAOptions(use_depth_priors=False, solver=solver))
     dt0, dr0 = pose_errors(start.kf_poses[2:], scene.poses_gt[2:])
     dt1, dr1 = pose_errors(res.kf_poses[2:], scene.poses_gt[2:])
     assert dt0.mean() > 0.2 and dr0.mean() > np.deg2rad(1.5)  # really started away
@@ -71,7 +72,7 @@ def test_dogleg_recovers_perturbed_window(scene):
     keep[:2] = True
     start = perturb(scene, seed=11, pose_m=0.3, pose_deg=2.0, point_m=0.5, keep=keep)
     res = optimize(start, BAOptions(use_depth_priors=False, solver="dogleg"))
-    lm = optimize(start, BAOptions(use_depth_priors=False))
+    lm = optimize(start, BAOptions(use_depth_priors=False, solver="lm"))
     dt0, dr0 = pose_errors(start.kf_poses[2:], scene.poses_gt[2:])
     dt1, dr1 = pose_errors(res.kf_poses[2:], scene.poses_gt[2:])
     assert dt0.mean() > 0.2 and dr0.mean() > np.deg2rad(1.5)  # really started away
@@ -89,7 +90,8 @@ def test_unknown_solver_is_an_error(scene):
     with pytest.raises(BackendError, match="solver"):
         optimize(perturb(scene, seed=1), BAOptions(solver="gauss-newton"))
 
-def test_outliers_detected_and_removed(scene):
+@pytest.mark.parametrize("solver", ["schur", "lm"])
+def test_outliers_detected_and_removed(scene, solver):
     rng = np.random.default_rng(5)
     keep = np.zeros(10, bool)
     keep[:2] = True
@@ -101,7 +103,7 @@ def test_outliers_detected_and_removed(scene):
     uv = start.obs_uv.copy()
     uv[bad] += np.stack([np.cos(ang), np.sin(ang)], 1) * mag[:, None]
     start = replace(start, obs_uv=uv)
-    res = optimize(start, BAOptions(use_depth_priors=False))
+    res = optimize(start, BAOptions(use_depth_priors=False, solver=solver))
     rejected = ~res.obs_inlier
     recall = (rejected & bad).sum() / bad.sum()
     false_rej = (rejected & ~bad).sum() / (~bad).sum()

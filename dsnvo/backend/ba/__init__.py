@@ -1,4 +1,4 @@
-"""Keyframe bundle adjustment on GTSAM (local window and full), with depth priors.
+"""Keyframe bundle adjustment (local window and full), with depth priors: GTSAM graphs and a Schur-complement LM.
 
 The algorithm is the local BA of SVO / CNN-SVO (Forster et al., ICRA 2014;
 Loo et al., ICRA 2019, "CNN-SVO + BA"): minimise the robust reprojection error
@@ -7,7 +7,9 @@ Loo et al., ICRA 2019, "CNN-SVO + BA"): minimise the robust reprojection error
   + sum_q  rho( (z_q - d_q)^2 / sigma_q^2 )                         (depth priors)
 
 over the non-fixed keyframe poses ``T_w_c`` and points ``p_w`` with
-Levenberg-Marquardt (or Powell's dog leg, ``BAOptions.solver``), ``rho`` the
+Levenberg-Marquardt (``BAOptions.solver``: ``"schur"``, the default, takes
+GTSAM's LM steps in dsnvo's own Schur-complement solver, :mod:`.schur`;
+``"lm"`` and ``"dogleg"`` solve the GTSAM factor graph), ``rho`` the
 Huber M-estimator, then reject observations whose reprojection error exceeds
 ``outlier_px * 2^L`` and drop points left with fewer than ``min_obs`` inlier
 observations (ORB-SLAM / SVO convention).
@@ -48,7 +50,7 @@ slower): fixed keyframes are constants whose observations are
 Modules: :mod:`.options` (:class:`BAOptions`), :mod:`.problem` (input checks,
 reprojection errors, variable keys, gauge keyframes), :mod:`.graph` (factor
 graph construction and read-back), :mod:`.budget` (the ``max_points`` budget),
-:mod:`.solve` (:func:`optimize`, :func:`full_ba`).
+:mod:`.solve` (:func:`optimize`, :func:`full_ba`), :mod:`.schur` (the Schur-complement LM).
 """
 
 from __future__ import annotations

@@ -52,19 +52,29 @@ def _linear_info(direction: np.ndarray, sigma: float, eps: float = 1e-12) -> np.
     return np.outer(n, n) / sigma**2 + eps * np.eye(3)
 
 
-def _build_graph(problem: BAProblem, options: BAOptions):
-    """Factor graph and initial values.
+@dataclass
+class Selection:
+    """Which keyframes, points and observations of a problem enter the optimisation (any solver)."""
 
-    Fixed keyframes are constants, not variables: their observations become
-    ``TriangulationFactorCal3_S2`` on the point (camera given), and their depth
-    priors, linear in the point when the pose is known, become an exact
-    ``PriorFactorPoint3`` whose information is ``n n^T / sigma^2`` along the
-    optical axis ``n``. (``NonlinearEquality`` would do the same but makes
-    GTSAM's elimination ~5x slower.) In ``factor="smart"`` mode the smart
-    factors need every camera as a variable, so fixed keyframes are pinned
-    with a ``_PIN_SIGMA`` prior instead.
+    kf_fixed: np.ndarray  # (K,) bool, gauge keyframes (constants)
+    kf_var: np.ndarray  # (K,) bool, keyframe is a variable
+    pt_fixed: np.ndarray  # (P,) bool, the problem's fixed points
+    pt_var: np.ndarray  # (P,) bool, point is a graph variable (fixed points seen by a free keyframe included)
+    smart: np.ndarray  # (P,) bool, point lives in a smart factor
+    in_graph: np.ndarray  # (M,) bool, observation takes part
+    skipped: np.ndarray  # (P,) bool, free points left out by the max_points budget
+    use_priors: bool  # depth priors enter the problem
+
+
+def select_variables(problem: BAProblem, options: BAOptions) -> Selection:
+    """Gauge keyframes, the points that can be estimated and the observations that take part.
+
+    Free points need two views (or one view and a depth prior); fixed points
+    matter only where a free keyframe sees them; ``max_points`` leaves the
+    surplus out (``skipped``); ``factor="smart"`` moves free points without a
+    depth prior into smart factors (every keyframe is then a variable).
     """
-    K, P, M = problem.num_keyframes, problem.num_points, problem.num_observations
+    K, P = problem.num_keyframes, problem.num_points
     kf_fixed = gauge_keyframes(problem, options.n_gauge_kfs)
     if not kf_fixed.any():
         raise BackendError("BA gauge undefined: no keyframe fixed (set n_gauge_kfs >= 1 or kf_fixed)")
@@ -90,6 +100,25 @@ def _build_graph(problem: BAProblem, options: BAOptions):
     kf_var = ~kf_fixed if not smart.any() else np.ones(K, bool)
     in_graph = pt_in[problem.obs_point] & (kf_var[problem.obs_kf] | pt_var[problem.obs_point])
     in_graph &= ~(kf_fixed[problem.obs_kf] & pt_fixed[problem.obs_point])
+    return Selection(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, skipped, bool(use_priors))
+
+
+def _build_graph(problem: BAProblem, options: BAOptions):
+    """Factor graph and initial values.
+
+    Fixed keyframes are constants, not variables: their observations become
+    ``TriangulationFactorCal3_S2`` on the point (camera given), and their depth
+    priors, linear in the point when the pose is known, become an exact
+    ``PriorFactorPoint3`` whose information is ``n n^T / sigma^2`` along the
+    optical axis ``n``. (``NonlinearEquality`` would do the same but makes
+    GTSAM's elimination ~5x slower.) In ``factor="smart"`` mode the smart
+    factors need every camera as a variable, so fixed keyframes are pinned
+    with a ``_PIN_SIGMA`` prior instead.
+    """
+    M = problem.num_observations
+    sel = select_variables(problem, options)
+    kf_fixed, kf_var, pt_fixed, pt_var = sel.kf_fixed, sel.kf_var, sel.pt_fixed, sel.pt_var
+    smart, in_graph, skipped, use_priors = sel.smart, sel.in_graph, sel.skipped, sel.use_priors
 
     cam = problem.camera
     calib = gtsam.Cal3_S2(cam.fx, cam.fy, 0.0, cam.cx, cam.cy)
@@ -235,21 +264,20 @@ def _remove_observations(graph, book: _Book, drop: np.ndarray, problem: BAProble
     book.in_graph = new_in
 
 
-def _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed_var, use_priors) -> bool:
-    """Hold the monocular scale when nothing else does; True if a gauge factor was added.
+def scale_gauge_target(problem: BAProblem, kf_fixed, pt_fixed_var, use_priors):
+    """``(k, u)``: the free keyframe and the baseline direction whose length holds the scale, or None.
 
-    The factor is a ``PoseTranslationPrior3D`` on the next-oldest free
-    keyframe whose information acts only along the baseline direction ``u``
-    from the oldest fixed keyframe: it fixes ``u . (t_k - c_anchor)`` (the
-    baseline length, to first order) with sigma ``scale_gauge_sigma`` and
-    leaves the other directions free.
+    None when something else fixes the monocular scale: depth priors, a fixed
+    point in the problem, or two fixed keyframes with a baseline. Otherwise the
+    next-oldest free keyframe ``k`` with a baseline ``u`` (unnormalised) from the
+    oldest fixed keyframe.
     """
     if use_priors or pt_fixed_var.any():
-        return False
+        return None
     fixed_idx = np.flatnonzero(kf_fixed)
     c = problem.kf_poses[fixed_idx, :3, 3]
     if len(fixed_idx) >= 2 and np.max(np.linalg.norm(c - c[0], axis=1)) > 1e-6:
-        return False
+        return None
     order = np.argsort(problem.kf_ids, kind="stable")
     anchor = int(order[np.flatnonzero(kf_fixed[order])[0]])
     for k in order.tolist():
@@ -257,10 +285,26 @@ def _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed_var, use_priors
             continue
         u = problem.kf_poses[k, :3, 3] - problem.kf_poses[anchor, :3, 3]
         if np.linalg.norm(u) > 1e-6:
-            model = gtsam.noiseModel.Gaussian.Information(_linear_info(u, options.scale_gauge_sigma))
-            graph.add(gtsam.PoseTranslationPrior3D(X(k), problem.kf_poses[k, :3, 3].copy(), model))
-            return True
-    return False
+            return k, u
+    return None
+
+
+def _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed_var, use_priors) -> bool:
+    """Hold the monocular scale when nothing else does; True if a gauge factor was added.
+
+    The factor is a ``PoseTranslationPrior3D`` on the keyframe of
+    :func:`scale_gauge_target` whose information acts only along the baseline
+    direction ``u`` from the oldest fixed keyframe: it fixes
+    ``u . (t_k - c_anchor)`` (the baseline length, to first order) with sigma
+    ``scale_gauge_sigma`` and leaves the other directions free.
+    """
+    target = scale_gauge_target(problem, kf_fixed, pt_fixed_var, use_priors)
+    if target is None:
+        return False
+    k, u = target
+    model = gtsam.noiseModel.Gaussian.Information(_linear_info(u, options.scale_gauge_sigma))
+    graph.add(gtsam.PoseTranslationPrior3D(X(k), problem.kf_poses[k, :3, 3].copy(), model))
+    return True
 
 
 def _extract(problem: BAProblem, values: gtsam.Values, book: _Book):

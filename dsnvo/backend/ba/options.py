@@ -49,10 +49,16 @@ class BAOptions:
         re-triangulated; one isotropic noise per point, set by its finest
         observation level, and no Huber: GTSAM's smart factors take a plain
         Gaussian); fixed points and points with depth priors stay generic.
-    solver : Nonlinear optimiser: ``"lm"`` (``gtsam.LevenbergMarquardtOptimizer``,
-        default) or ``"dogleg"`` (``gtsam.DoglegOptimizer``, Powell's dog leg
-        with a trust region); GTSAM defaults otherwise. Both use the same
-        iterations, tolerance, linear solver and points-first ordering.
+    solver : Nonlinear optimiser. ``"schur"`` (default): GTSAM's Levenberg-Marquardt
+        steps on the same cost, computed by dsnvo with the points eliminated by
+        their 3x3 blocks and a dense reduced camera system
+        (:mod:`dsnvo.backend.ba.schur`: poses within 1e-6 m of ``"lm"`` on the
+        test windows, 4-6x faster). For generic factors and windows: with
+        ``factor="smart"``, or when the dense blocks exceed ``schur.MAX_DENSE``
+        numbers (e.g. ``full_ba`` of a long run), GTSAM's LM solves the problem. ``"lm"``: ``gtsam.LevenbergMarquardtOptimizer``;
+        ``"dogleg"``: ``gtsam.DoglegOptimizer`` (Powell's dog leg with a trust
+        region); GTSAM defaults otherwise. The GTSAM solvers use the same
+        iterations and tolerance, ``linear_solver`` and the points-first ordering.
     relative_error_tol : The solver stops when the relative decrease of the error is below this (early
         stop; 1e-3 saves 1-2 iterations of a warm window for < 0.1 % of error).
     linear_solver : GTSAM ``NonlinearOptimizerParams.setLinearSolverType`` (the points-first
@@ -91,7 +97,7 @@ class BAOptions:
     depth_prior_huber: float | None = 1.345
     depth_prior_factor: str = "range"
     factor: str = "generic"
-    solver: str = "lm"
+    solver: str = "schur"
     relative_error_tol: float = 1e-3
     linear_solver: str = "MULTIFRONTAL_CHOLESKY"
     max_points: int | None = None
@@ -115,8 +121,8 @@ class BAOptions:
             raise BackendError(
                 f"BAOptions.depth_prior_factor must be 'range' or 'custom', got {self.depth_prior_factor!r}"
             )
-        if self.solver not in ("lm", "dogleg"):
-            raise BackendError(f"BAOptions.solver must be 'lm' or 'dogleg', got {self.solver!r}")
+        if self.solver not in ("lm", "dogleg", "schur"):
+            raise BackendError(f"BAOptions.solver must be 'lm', 'dogleg' or 'schur', got {self.solver!r}")
         if self.linear_solver not in ("MULTIFRONTAL_CHOLESKY", "SEQUENTIAL_CHOLESKY", "MULTIFRONTAL_QR", "SEQUENTIAL_QR"):
             raise BackendError(f"BAOptions.linear_solver: unknown GTSAM linear solver {self.linear_solver!r}")
         if self.max_points is not None and self.max_points < 1:

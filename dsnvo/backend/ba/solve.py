@@ -12,9 +12,10 @@ from dsnvo.core.bundle import BAProblem, BAResult
 from dsnvo.core.errors import BackendError
 
 from .budget import _move_with_anchor, _refine_points
-from .graph import _build_graph, _extract, _remove_observations
+from .graph import _build_graph, _extract, _remove_observations, select_variables
 from .options import BAOptions
 from .problem import reprojection_errors, validate_problem
+from .schur import MAX_DENSE, schur_lm
 
 
 def _first_line(e: Exception) -> str:
@@ -52,6 +53,67 @@ def _solve(graph, values, iterations: int, options: BAOptions, ordering=None):
     opt = optimizer_cls(graph, values, params)
     result = opt.optimize()
     return result, int(opt.iterations())
+
+
+class _GtsamRunner:
+    """One problem on GTSAM: the factor graph, solved, with observations taken out between passes."""
+
+    def __init__(self, problem: BAProblem, options: BAOptions):
+        self.problem, self.options = problem, options
+        self.graph, self.values, self.book = _build_graph(problem, options)
+        self.kf_fixed, self.pt_fixed, self.skipped = self.book.kf_fixed, self.book.pt_fixed, self.book.skipped
+
+    @property
+    def in_graph(self) -> np.ndarray:
+        """(M,) bool, the observations that take part (fewer after :meth:`drop`)."""
+        return self.book.in_graph
+
+    def run(self, iterations: int, first: bool = False):
+        """``(poses, points, iterations)`` after at most ``iterations`` from the last result."""
+        try:
+            self.values, it = _solve(self.graph, self.values, iterations, self.options, self.book.ordering)
+        except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
+            if first:
+                raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
+            raise
+        return (*_extract(self.problem, self.values, self.book), it)
+
+    def drop(self, mask: np.ndarray) -> None:
+        """Take the observations with ``mask`` (M,) True out of the problem."""
+        _remove_observations(self.graph, self.book, mask, self.problem, self.options)
+
+
+class _SchurRunner:
+    """One problem on :func:`.schur.schur_lm` (``solver="schur"``)."""
+
+    def __init__(self, problem: BAProblem, options: BAOptions, sel):
+        self.problem, self.options, self.sel = problem, options, sel
+        self.kf_fixed, self.pt_fixed, self.skipped = sel.kf_fixed, sel.pt_fixed, sel.skipped
+        self.in_graph = sel.in_graph.copy()
+        self.poses, self.points = problem.kf_poses, problem.points
+
+    def run(self, iterations: int, first: bool = False):
+        """``(poses, points, iterations)`` after at most ``iterations`` from the last result."""
+        self.poses, self.points, it = schur_lm(self.problem, self.options, self.sel, self.in_graph, self.poses,
+                                               self.points, iterations)
+        return self.poses.copy(), self.points.copy(), it
+
+    def drop(self, mask: np.ndarray) -> None:
+        """Take the observations with ``mask`` (M,) True out of the problem."""
+        self.in_graph = self.in_graph & ~mask
+
+
+def _runner(problem: BAProblem, options: BAOptions):
+    """The solver of ``options.solver``; ``"schur"`` with smart factors or too large for its dense blocks: GTSAM's LM."""
+    if options.solver != "schur":
+        return _GtsamRunner(problem, options)
+    if options.factor != "generic":
+        return _GtsamRunner(problem, replace(options, solver="lm"))
+    sel = select_variables(problem, options)
+    free_pts = np.count_nonzero(sel.pt_var & ~sel.pt_fixed)
+    if np.count_nonzero(sel.kf_var) * free_pts * 18 > MAX_DENSE:
+        return _GtsamRunner(problem, replace(options, solver="lm"))
+    return _SchurRunner(problem, options, sel)
 
 
 # --------------------------------------------------------------------------- main entry
@@ -97,38 +159,33 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     options.validate()
     validate_problem(problem)
     t0 = time.perf_counter()
-    graph, values, book = _build_graph(problem, options)
-    try:
-        result, iters = _solve(graph, values, options.max_iterations, options, book.ordering)
-    except RuntimeError as e:  # GTSAM's IndeterminantLinearSystemException and friends
-        raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
-    poses, pts = _extract(problem, result, book)
+    runner = _runner(problem, options)
+    poses, pts, iters = runner.run(options.max_iterations, first=True)
     err, front = reprojection_errors(problem, poses, pts)
     thresh = options.outlier_px * 2.0 ** problem.obs_level
-    judged = book.in_graph.copy()  # observations that took part in the optimisation
+    judged = runner.in_graph.copy()  # observations that took part in the optimisation
     inlier = ~judged | (front & (err <= thresh))
     n_out = int(np.count_nonzero(judged & ~inlier))
     if options.reoptimize_iterations > 0 and n_out > options.reoptimize_min_fraction * max(int(judged.sum()), 1):
-        _remove_observations(graph, book, ~inlier, problem, options)
+        runner.drop(~inlier)
         try:
-            result2, it2 = _solve(graph, result, options.reoptimize_iterations, options, book.ordering)
+            poses, pts, it2 = runner.run(options.reoptimize_iterations)
             iters += it2
-            poses, pts = _extract(problem, result2, book)
             err, front = reprojection_errors(problem, poses, pts)
             inlier = inlier & (~judged | (front & (err <= thresh)))
         except RuntimeError:
             pass  # e.g. a point lost all its inliers: keep the first pass
-    if book.skipped.any():
+    if runner.skipped.any():
         # points over the max_points budget: moved with their anchor keyframe, refined with the
         # optimised poses fixed (structure-only Gauss-Newton), then judged like the others
-        _move_with_anchor(problem, poses, pts, book.skipped)
-        sk = book.skipped[problem.obs_point]
+        _move_with_anchor(problem, poses, pts, runner.skipped)
+        sk = runner.skipped[problem.obs_point]
         for _ in range(2):  # refine, reject, refine on the inliers, reject (like the LM passes)
-            _refine_points(problem, poses, pts, book.skipped, inlier)
+            _refine_points(problem, poses, pts, runner.skipped, inlier)
             err, front = reprojection_errors(problem, poses, pts)
             inlier = np.where(sk, front & (err <= thresh), inlier)
         judged = judged | sk
-    kf_fixed, pt_fixed = book.kf_fixed, book.pt_fixed
+    kf_fixed, pt_fixed = runner.kf_fixed, runner.pt_fixed
     poses[kf_fixed] = problem.kf_poses[kf_fixed]
     pts[pt_fixed] = problem.points[pt_fixed]
     n_in = np.bincount(problem.obs_point[inlier & judged], minlength=problem.num_points)
