@@ -95,7 +95,8 @@ def test_same_optimum_as_gtsam_lm_from_a_wrong_start(scene, priors):
     """The same cost and damping as GTSAM's LM: same poses, points, inliers and iterations from a cold start.
 
     Measured (seed 3 scene, seed 11 start, 0.43 m / 2 deg away): the largest pose difference
-    to GTSAM is ~1e-9 m without priors and with them, same iteration count.
+    to GTSAM is 9e-15 m without priors and 4e-14 m with them (points 5e-13 / 7e-11 m), same
+    iteration count; the bounds leave room for other BLAS / LAPACK builds under GTSAM.
     """
     start = _start(scene, pose_m=0.3, pose_deg=2.0, point_m=0.5)
     lm = optimize(start, BAOptions(use_depth_priors=priors, solver="lm"))

@@ -10,8 +10,10 @@ Synthesis", 2000, section 6.1) needs far less: every point's 3x3 block is
 inverted on its own and the poses solve a dense ``6F x 6F`` reduced camera
 system (``F`` free keyframes). Ceres' ``DENSE_SCHUR`` does exactly this, but its
 Python bindings take reprojection costs only from pycolmap and would call back
-into Python for every depth prior. So the few lines of algebra live here, in
-numpy, vectorised over observations (no per-factor Python).
+into Python for every depth prior. So the few lines of algebra live here, as
+numba loops over observations and points (no per-factor Python, and no BLAS:
+a fixed summation order, so the result does not depend on the thread count;
+the asynchronous BA worker runs with one thread, the pipeline with two).
 
 The cost is the one :mod:`dsnvo.backend.ba` builds in GTSAM, term by term:
 
@@ -30,10 +32,12 @@ does by default (``lambda I`` added to every variable's block, lambda from
 1e-5, x10 after a step that does not lower the robust cost, /10 after one that
 does, up to 1e5); it stops when the relative decrease is below
 ``relative_error_tol`` or after ``iterations`` accepted steps. With the same
-cost, retraction and damping it takes GTSAM's steps: on the recorded windows of
-KITTI 07 (``dsn``) the poses agree with GTSAM's to < 0.1 mm with the same
-iteration counts, in a quarter of the time (``benchmarks/ba_speed.py``). The
-reduced system is dense, so problems with many free keyframes (``full_ba`` of a
+cost, retraction and damping it takes GTSAM's steps: on every recorded window of
+three real runs the poses agree with GTSAM's to 1.5e-9 m (07 ``dsn``), 1.9e-14 m
+(07 ``none``) and 3.1e-12 m (06 ``stereo``) with the same iteration counts and
+inliers, in a fifth of the time (``benchmarks/ba_speed.py --clips``). A window whose
+relative decrease lands on ``relative_error_tol`` can still stop one iteration
+apart (one of 47 windows of ``sim00`` with ``gt`` depth). The reduced system is dense, so problems with many free keyframes (``full_ba`` of a
 long run) go to GTSAM instead (:data:`MAX_DENSE`).
 """
 
