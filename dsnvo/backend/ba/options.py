@@ -53,11 +53,12 @@ class BAOptions:
         steps on the same cost, computed by dsnvo with the points eliminated by
         their 3x3 blocks and a dense reduced camera system
         (:mod:`dsnvo.backend.ba.schur`: poses within 1e-6 m of ``"lm"`` on the
-        test windows, 4-6x faster). For generic factors and windows: with
+        test windows, 4-6x faster), for generic factors and windows: with
         ``factor="smart"``, or when the dense blocks exceed ``schur.MAX_DENSE``
-        numbers (e.g. ``full_ba`` of a long run), GTSAM's LM solves the problem. ``"lm"``: ``gtsam.LevenbergMarquardtOptimizer``;
-        ``"dogleg"``: ``gtsam.DoglegOptimizer`` (Powell's dog leg with a trust
-        region); GTSAM defaults otherwise. The GTSAM solvers use the same
+        numbers (e.g. ``full_ba`` of a long run), GTSAM's LM solves the problem.
+        ``"lm"``: ``gtsam.LevenbergMarquardtOptimizer``; ``"dogleg"``:
+        ``gtsam.DoglegOptimizer`` (Powell's dog leg with a trust region); GTSAM
+        defaults otherwise. The GTSAM solvers use the same
         iterations and tolerance, ``linear_solver`` and the points-first ordering.
     relative_error_tol : The solver stops when the relative decrease of the error is below this (early
         stop; 1e-3 saves 1-2 iterations of a warm window for < 0.1 % of error).

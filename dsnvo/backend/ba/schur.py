@@ -37,8 +37,9 @@ three real runs the poses agree with GTSAM's to 1.5e-9 m (07 ``dsn``), 1.9e-14 m
 (07 ``none``) and 3.1e-12 m (06 ``stereo``) with the same iteration counts and
 inliers, in a fifth of the time (``benchmarks/ba_speed.py --clips``). A window whose
 relative decrease lands on ``relative_error_tol`` can still stop one iteration
-apart (one of 47 windows of ``sim00`` with ``gt`` depth). The reduced system is dense, so problems with many free keyframes (``full_ba`` of a
-long run) go to GTSAM instead (:data:`MAX_DENSE`).
+apart (one of 47 windows of ``sim00`` with ``gt`` depth). The reduced system
+is dense, so problems with many free keyframes (``full_ba`` of a long run) go
+to GTSAM instead (:data:`MAX_DENSE`).
 """
 
 from __future__ import annotations

@@ -104,7 +104,7 @@ class _SchurRunner:
 
 
 def _runner(problem: BAProblem, options: BAOptions):
-    """The solver of ``options.solver``; ``"schur"`` with smart factors or too large for its dense blocks: GTSAM's LM."""
+    """The solver of ``options.solver``; ``"schur"`` with smart factors or too large for dense blocks: GTSAM's LM."""
     if options.solver != "schur":
         return _GtsamRunner(problem, options)
     if options.factor != "generic":
@@ -118,7 +118,7 @@ def _runner(problem: BAProblem, options: BAOptions):
 
 # --------------------------------------------------------------------------- main entry
 def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
-    """Robust bundle adjustment of ``problem`` (``options.solver``: LM or Dogleg); see the package docstring.
+    """Robust bundle adjustment of ``problem`` (``options.solver``: Schur LM, GTSAM LM or Dogleg); see the package.
 
     Parameters
     ----------
