@@ -11,6 +11,7 @@ from dsnvo.backend import BAOptions, full_ba, optimize
 from dsnvo.backend.ba import schur
 from dsnvo.backend.ba.graph import select_variables
 from dsnvo.backend.synthetic import make_scene, perturb
+from dsnvo.core.lie import so3_exp
 
 SCHUR = BAOptions(solver="schur")  # the default, spelled out
 
@@ -27,12 +28,14 @@ def _start(scene, seed=11, **kw):
 def _residuals(terms, R, t, pts):
     """Unweighted whitened residuals of every term, concatenated (Huber off in the options)."""
     _, blocks = terms.evaluate(R, t, pts, True)
-    return np.concatenate([b[2].ravel() for b in blocks]), blocks
+    return np.concatenate([b[0].ravel() for b in blocks]), blocks
 
 
 @pytest.mark.parametrize("prior_form", ["range", "custom"])
 def test_jacobians_match_numerical_differentiation(prior_form):
-    """Every term's d r / d (omega, v) and d r / d p against central differences on the solver's own retraction."""
+    """Every term's d r / d (omega, v) and d r / d p against central differences.
+
+    The differences step ``R Exp(omega)``, ``t + R v``: to first order the solver's retraction."""
     sc = make_scene(seed=5, n_keyframes=4, n_points=30, noise_px=0.7)
     p = replace(perturb(sc, seed=2, keep=np.arange(4) < 1), kf_fixed=np.zeros(4, bool))
     opts = BAOptions(solver="schur", n_gauge_kfs=1, huber_k=1e9, depth_prior_huber=None,
@@ -41,7 +44,8 @@ def test_jacobians_match_numerical_differentiation(prior_form):
     terms = schur._Terms(p, opts, sel, sel.in_graph)
     R, t, pts = p.kf_poses[:, :3, :3].copy(), p.kf_poses[:, :3, 3].copy(), p.points.copy()
     r0, blocks = _residuals(terms, R, t, pts)
-    rows = [(kf, pt, Jc, Jp) for kf, pt, _, Jc, Jp in blocks]
+    # each term group's variable columns (terms.columns) beside its Jacobians
+    rows = [(ci, pi, Jc, Jp) for (ci, pi), (_, Jc, Jp) in zip(terms.columns, blocks)]
     eps = 1e-6
     k = 2
     for a in range(6):
@@ -49,12 +53,13 @@ def test_jacobians_match_numerical_differentiation(prior_form):
         d[a] = eps
         Rp, tp = R.copy(), t.copy()
         Rm, tm = R.copy(), t.copy()
-        Rp[k] = R[k] @ schur._exp_so3(d[None, :3])[0]
+        Rp[k] = R[k] @ so3_exp(d[:3])
         tp[k] = t[k] + R[k] @ d[3:]
-        Rm[k] = R[k] @ schur._exp_so3(-d[None, :3])[0]
+        Rm[k] = R[k] @ so3_exp(-d[:3])
         tm[k] = t[k] - R[k] @ d[3:]
         num = (_residuals(terms, Rp, tp, pts)[0] - _residuals(terms, Rm, tm, pts)[0]) / (2 * eps)
-        ana = np.concatenate([np.where((kf == k)[:, None], Jc[:, :, a], 0.0).ravel() for kf, _, Jc, _ in rows])
+        ana = np.concatenate([np.where((ci == terms.kf_col[k])[:, None], Jc[:, :, a], 0.0).ravel()
+                              for ci, _, Jc, _ in rows])
         np.testing.assert_allclose(ana, num, rtol=1e-4, atol=1e-5)
     j = int(p.prior_point[0])
     for a in range(3):
@@ -62,7 +67,8 @@ def test_jacobians_match_numerical_differentiation(prior_form):
         pp[j, a] += eps
         pm[j, a] -= eps
         num = (_residuals(terms, R, t, pp)[0] - _residuals(terms, R, t, pm)[0]) / (2 * eps)
-        ana = np.concatenate([np.where((pt == j)[:, None], Jp[:, :, a], 0.0).ravel() for _, pt, _, Jp in rows])
+        ana = np.concatenate([np.where((pi == terms.pt_col[j])[:, None], Jp[:, :, a], 0.0).ravel()
+                              for _, pi, _, Jp in rows])
         np.testing.assert_allclose(ana, num, rtol=1e-4, atol=1e-5)
     assert len(r0) == 2 * len(terms.obs_kf) + len(terms.pr_pt)
 
@@ -77,7 +83,7 @@ def test_jacobian_of_the_scale_gauge():
     k = terms.gauge[0]
     R, t = p.kf_poses[:, :3, :3].copy(), p.kf_poses[:, :3, 3].copy()
     _, blocks = terms.evaluate(R, t, p.points, True)
-    Jc = blocks[-1][3][0, 0]
+    Jc = blocks[-1][1][0, 0]
     eps = 1e-6
     for a in range(3, 6):
         d = np.zeros(3)
@@ -85,7 +91,7 @@ def test_jacobian_of_the_scale_gauge():
         tp, tm = t.copy(), t.copy()
         tp[k] += R[k] @ d
         tm[k] -= R[k] @ d
-        num = (terms.evaluate(R, tp, p.points, True)[1][-1][2] - terms.evaluate(R, tm, p.points, True)[1][-1][2])
+        num = (terms.evaluate(R, tp, p.points, True)[1][-1][0] - terms.evaluate(R, tm, p.points, True)[1][-1][0])
         assert Jc[a] == pytest.approx(num[0, 0] / (2 * eps), rel=1e-6, abs=1e-6)
     assert np.all(Jc[:3] == 0)
 

@@ -230,28 +230,22 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """(n, 3) rotation vectors -> (n, 3, 3) rotation matrices (Rodrigues)."""
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
+def _exp_se3(xi: np.ndarray):
+    """(n, 6) tangents ``(omega, v)`` -> rotations (n, 3, 3) and translations (n, 3) of ``Exp(xi)`` on SE(3).
+
+    Rodrigues for the rotation, the SO(3) left Jacobian for the translation: the batched form of
+    :meth:`dsnvo.core.lie.SE3.exp` (which takes ``(v, omega)``), one keyframe per row."""
+    w, v = xi[:, :3], xi[:, 3:]
+    th = np.linalg.norm(w, axis=-1)[:, None, None]
     K = _skew(w)
+    KK = K @ K
     small = th < 1e-10
     ths = np.where(small, 1.0, th)
     a = np.where(small, 1.0, np.sin(ths) / ths)
     b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _exp_se3(xi: np.ndarray):
-    """(n, 6) tangents ``(omega, v)`` -> rotations (n, 3, 3) and translations (n, 3) of ``Exp(xi)`` on SE(3)."""
-    w, v = xi[:, :3], xi[:, 3:]
-    th = np.linalg.norm(w, axis=-1)[:, None, None]
-    K = _skew(w)
-    small = th < 1e-10
-    ths = np.where(small, 1.0, th)
-    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
     c = np.where(small, 1.0 / 6.0, (ths - np.sin(ths)) / ths**3)
-    V = np.eye(3) + b * K + c * (K @ K)
-    return _exp_so3(w), np.matmul(V, v[:, :, None])[:, :, 0]
+    V = np.eye(3) + b * K + c * KK
+    return np.eye(3) + a * K + b * KK, np.matmul(V, v[:, :, None])[:, :, 0]
 
 
 def _huber(x: np.ndarray, k: float | None):
@@ -300,14 +294,26 @@ class _Terms:
         if self.gauge is not None:
             k, u = self.gauge
             self.gauge = (k, u / np.linalg.norm(u), problem.kf_poses[k, :3, 3].copy(), options.scale_gauge_sigma)
+        # the variable columns of each term group, in evaluate()'s block order (-1: a constant), and the
+        # (F, Pv) keyframe-point pairs that share a term: the structure is fixed for the whole solve
+        groups = [(self.obs_kf, self.obs_pt)]
+        if len(self.pr_pt):
+            groups.append((self.pr_kf, self.pr_pt))
+        if self.gauge is not None:
+            groups.append((np.array([self.gauge[0]]), np.array([-1])))
+        self.columns = [(self.kf_col[kf], np.where(pt >= 0, self.pt_col[np.maximum(pt, 0)], -1)) for kf, pt in groups]
+        self.mask = np.zeros((len(self.kvar), len(self.pvar)), bool)
+        for ci, pi in self.columns:
+            both = (ci >= 0) & (pi >= 0)
+            self.mask[ci[both], pi[both]] = True
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, R, t, pts, jacobians: bool):
         """Robust cost; with ``jacobians`` also the weighted blocks of the normal equations.
 
         Returns ``cost`` or ``(cost, blocks)`` where ``blocks`` is a list of
-        ``(kf, pt, r, Jc, Jp)``: keyframe / point row (-1: none), whitened
-        residuals (n, d) times sqrt(weight), Jacobians (n, d, 6) / (n, d, 3) likewise.
+        ``(r, Jc, Jp)``, one per term group of :attr:`columns`: whitened residuals
+        (n, d) times sqrt(weight), Jacobians (n, d, 6) / (n, d, 3) likewise.
         """
         cost = 0.0
         blocks = []
@@ -318,7 +324,7 @@ class _Terms:
         cost += float(c.sum())
         if jacobians:
             sw = np.sqrt(w)[:, None]
-            blocks.append((self.obs_kf, self.obs_pt, r * sw, Jc * sw[:, :, None], Jp * sw[:, :, None]))
+            blocks.append((r * sw, Jc * sw[:, :, None], Jp * sw[:, :, None]))
         # depth priors
         if len(self.pr_pt):
             Rk, tk = R[self.pr_kf], t[self.pr_kf]
@@ -341,8 +347,7 @@ class _Terms:
                 Jc[zf, 0, 0], Jc[zf, 0, 1], Jc[zf, 0, 5] = -pcp[zf, 1], pcp[zf, 0], -1.0
                 Jp[zf, 0] = Rk[zf, :, 2]
                 sw = (np.sqrt(w) / self.pr_s)[:, None]
-                blocks.append((self.pr_kf, self.pr_pt, r[:, None] * np.sqrt(w)[:, None], Jc * sw[:, :, None],
-                               Jp * sw[:, :, None]))
+                blocks.append((r[:, None] * np.sqrt(w)[:, None], Jc * sw[:, :, None], Jp * sw[:, :, None]))
         if self.gauge is not None:
             k, u, t0, sg = self.gauge
             r = np.array([[u @ (t[k] - t0) / sg]])
@@ -350,25 +355,19 @@ class _Terms:
             if jacobians:
                 Jc = np.zeros((1, 1, 6))
                 Jc[0, 0, 3:] = u @ R[k] / sg
-                blocks.append((np.array([k]), np.array([-1]), r, Jc, np.zeros((1, 1, 3))))
+                blocks.append((r, Jc, np.zeros((1, 1, 3))))
         return (cost, blocks) if jacobians else cost
 
     # ------------------------------------------------------------------ normal equations
     def normal_equations(self, blocks):
-        """``U (F,6,6), W (F,6,Pv,3), V (Pv,3,3), gc (F,6), gp (Pv,3)`` of ``J^T J`` and ``J^T r``, and
-        the (F, Pv) mask of the keyframe-point pairs that share a term."""
+        """``U (F,6,6), W (F,6,Pv,3), V (Pv,3,3), gc (F,6), gp (Pv,3)`` of ``J^T J`` and ``J^T r``."""
         F, Pv = len(self.kvar), len(self.pvar)
         U, W, V = np.zeros((F, 6, 6)), np.zeros((F, 6, Pv, 3)), np.zeros((Pv, 3, 3))
-        mask = np.zeros((F, Pv), bool)
         gc, gp = np.zeros((F, 6)), np.zeros((Pv, 3))
-        for kf, pt, r, Jc, Jp in blocks:
-            ci = self.kf_col[kf]
-            pi = np.where(pt >= 0, self.pt_col[np.maximum(pt, 0)], -1)
+        for (ci, pi), (r, Jc, Jp) in zip(self.columns, blocks):
             _accumulate(ci, pi, np.ascontiguousarray(r, np.float64), np.ascontiguousarray(Jc, np.float64),
                         np.ascontiguousarray(Jp, np.float64), U, W, V, gc, gp)
-            both = (ci >= 0) & (pi >= 0)
-            mask[ci[both], pi[both]] = True
-        return U, W, V, gc, gp, mask
+        return U, W, V, gc, gp
 
 
 def _damped(H: np.ndarray, lam: float) -> np.ndarray:
@@ -401,10 +400,10 @@ def schur_lm(problem: BAProblem, options: BAOptions, sel: Selection, active: np.
     cost, blocks = terms.evaluate(R, t, pts, True)
     lam, done = _LAMBDA0, 0
     while done < iterations:
-        U, W, V, gc, gp, mask = terms.normal_equations(blocks)
+        U, W, V, gc, gp = terms.normal_equations(blocks)
         improved = False
         while lam < _LAMBDA_MAX:
-            dc, dp = _step(U, W, V, gc, gp, mask, lam)
+            dc, dp = _step(U, W, V, gc, gp, terms.mask, lam)
             R2, t2, p2 = R.copy(), t.copy(), pts.copy()
             if len(kv):
                 dR, dt = _exp_se3(dc)  # T <- T Exp(xi), as GTSAM's Pose3 retract
