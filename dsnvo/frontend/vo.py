@@ -274,7 +274,7 @@ class SemiDirectVO:
                 tv.reset()
                 ini.standby = False
             elif points and (
-                    (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, t, tracked)) is not None
+                    (out := self._standby_points(frame, pyr, T_w_cur, res, status, depth, tm, tracked)) is not None
                     or n_inl >= self.o.mono_standby_swap_below):
                 event = Event.TRACKED  # points joined the map, or tracking is not weak enough to give the map up
             elif points and (res := tv.solve()) is None:
@@ -283,19 +283,21 @@ class SemiDirectVO:
                 tv.reset()
                 ini.standby = False
             else:
+                t_init = time.perf_counter()
                 anchor = ini.anchor
                 self._retire_map()
                 last, n_inl1, _ = ini.two_view_map(self.map, res, frame.index, pyr, anchor, baseline,
                                                    resolve_depth(depth))
                 self._new_map(last, n_inl1)
                 ini.standby = False
-                tm["init"] = time.perf_counter() - t
+                tm["init"] = time.perf_counter() - t_init
                 out = FrameResult(frame.index, frame.timestamp, last.T_w_c.copy(), status, len(last.pid), True, tm)
                 event = Event.MAP_REPLACED
-        tm["standby"] = time.perf_counter() - t
+        # the new map (init) and the standby points' keyframe (mapping) are timed on their own
+        tm["standby"] = time.perf_counter() - t - tm.get("init", 0.0) - tm.get("mapping", 0.0)
         return out, event
 
-    def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, t, tracked) -> FrameResult | None:
+    def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, tracked) -> FrameResult | None:
         """``mono_standby_mode = points``: the standby's tracks, triangulated with the tracked poses,
         join the map at a new keyframe here (:meth:`MapInitialiser.standby_points`); the frame's
         result, or None when too few triangulations pass (the attempt goes on with the next frame)."""
@@ -309,9 +311,10 @@ class SemiDirectVO:
         ini.two_view.reset()
         ini.standby = False
         pid, uv, lev = tracked
+        t = time.perf_counter()
         self.mapper.add_keyframe(self.map, frame.index, T_w_cur, pyr, resolve_depth(depth), pid, uv, lev,
                                  False, status, extra=(X, uv_new))
-        tm["init"] = time.perf_counter() - t
+        tm["mapping"] = time.perf_counter() - t
         self.last = LastFrame(frame.index, T_w_cur, pyr, np.concatenate([uv, uv_new]),
                               np.concatenate([pid, self.mapper.extra_pids]))
         self.n_last_inliers = len(pid) + len(X)

@@ -324,3 +324,20 @@ def test_lazy_depth_gives_identical_trajectory(street):
     kf = [r.index for r in lazy if r.is_keyframe]
     assert len(set(calls)) == len(calls)  # at most once per frame
     assert set(kf) <= set(calls) and len(calls) < n // 2, (len(calls), len(kf))
+
+
+def test_stage_timings_do_not_overlap(street):
+    """The stages of a frame are disjoint intervals of ``process``: their sum (what the pipeline's
+    fps.total counts) is at most the call's wall time, also at keyframes the monocular standby adds
+    (which once timed the same interval as both ``standby`` and ``init``)."""
+    import time
+
+    vo = SemiDirectVO(street.camera, FrontendOptions(**TEST_OPTIONS, mono_standby_below=10_000))
+    standby_kfs = 0
+    for i in range(60):
+        t = time.perf_counter()
+        r = vo.process(Frame(i, float(street.timestamps[i]), street.images[i]), None)
+        wall = time.perf_counter() - t
+        assert sum(r.timings.values()) <= wall, (i, r.timings, wall)
+        standby_kfs += int(r.is_keyframe and "standby" in r.timings)
+    assert standby_kfs >= 1  # the standby ran and added keyframes: the case that was double-counted
