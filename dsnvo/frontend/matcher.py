@@ -14,12 +14,16 @@ from __future__ import annotations
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
-from dsnvo.core.lie import inverse_matrix, transform_points
+from dsnvo.core.lie import inverse_matrix
 
-from ._kernels import align2d_batch, epipolar_search, warp_patches
-from .pyramid import from_level, to_level
+from ._kernels import affine_warp_batch, align_features_kernel, clip_batch, epipolar_match_kernel
 
 _HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO: halfpatch_size + 1)
+
+
+def _f64(x) -> np.ndarray:
+    """A C-contiguous float64 array (the kernels' argument types)."""
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray, p_ref: np.ndarray) -> np.ndarray:
@@ -29,38 +33,11 @@ def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray
     its range ``|p_ref|`` along the bearing of ``ref_uv`` (SVO
     ``getWarpMatrixAffine`` with ``f_ref * depth_ref``), so a point that
     structure refinement or BA moved off its observation ray does not skew the
-    warp; the patch is fronto-parallel at that point's z-depth.
+    warp; the patch is fronto-parallel at that point's z-depth. (The matchers
+    below compute it per point inside their kernels, :func:`._kernels._affine_warp_one`.)
     """
-    f = camera.bearing(ref_uv)
-    f = f / np.linalg.norm(f, axis=1, keepdims=True)
-    p0 = f * np.linalg.norm(p_ref, axis=1)[:, None]
-    z = p0[:, 2]
-    pu = camera.backproject(ref_uv + np.array([_HALF, 0.0]), z)
-    pv = camera.backproject(ref_uv + np.array([0.0, _HALF]), z)
-    c0 = camera.project(transform_points(T_cur_ref, p0))
-    cu = camera.project(transform_points(T_cur_ref, pu))
-    cv = camera.project(transform_points(T_cur_ref, pv))
-    A = np.empty((len(z), 2, 2))
-    A[:, :, 0] = (cu - c0) / _HALF
-    A[:, :, 1] = (cv - c0) / _HALF
-    return A
-
-
-def search_level(A: np.ndarray, max_level: int) -> np.ndarray:
-    """(N,) pyramid level where the warped patch has about its reference size (SVO ``getBestSearchLevel``)."""
-    D = np.abs(np.linalg.det(A))
-    level = np.zeros(len(A), np.int64)
-    for _ in range(max_level):
-        up = D > 3.0
-        level[up] += 1
-        D = np.where(up, D * 0.25, D)
-    return level
-
-
-def _kernel_A(A_cur_ref: np.ndarray, level: np.ndarray) -> np.ndarray:
-    """Maps pixel offsets at the current search level to level-0 offsets in the reference."""
-    Ainv = np.linalg.inv(A_cur_ref)
-    return Ainv * (2.0 ** level)[:, None, None]
+    c = camera
+    return affine_warp_batch(c.fx, c.fy, c.cx, c.cy, _f64(T_cur_ref), _f64(ref_uv), _f64(p_ref), _HALF)
 
 
 def align_features(
@@ -79,6 +56,12 @@ def align_features(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine the projections of map points in the current image.
 
+    Each point's patch in its reference keyframe is warped by :func:`affine_warp` for the
+    pyramid level where it has about its reference size (SVO ``getBestSearchLevel``) and
+    aligned there (2-D inverse compositional, with an intensity offset), starting at the
+    projection by ``T_cur_w``; ok where it converged within ``max_shift`` px of that
+    projection and inside the image (a half-patch border).
+
     ref_images / ref_T_w_c : level-0 images and poses of the reference keyframes.
     ref_index : (N,) which reference each point is aligned against.
     ref_uv : (N, 2) the point's level-0 pixel in its reference keyframe.
@@ -89,38 +72,15 @@ def align_features(
     uv = np.full((n, 2), np.nan)
     lev = np.zeros(n, np.int64)
     ok = np.zeros(n, bool)
-    if n == 0:
-        return uv, lev, ok
-    pc = transform_points(T_cur_w, points_w)
-    front = pc[:, 2] > 1e-3
-    pred = np.where(front[:, None], camera.project(np.where(front[:, None], pc, 1.0)), np.nan)
-    patches = np.zeros((n, patch_size + 2, patch_size + 2), np.float32)
-    pok = np.zeros(n, bool)
+    pyr = tuple(cur_pyr)
+    c = camera
+    T_cur_w = _f64(T_cur_w)
     for r in np.unique(ref_index):
-        m = np.flatnonzero((ref_index == r) & front)
-        if len(m) == 0:
-            continue
-        T_r_w = inverse_matrix(ref_T_w_c[r])
-        T_c_r = T_cur_w @ ref_T_w_c[r]
-        p_ref = transform_points(T_r_w, points_w[m])
-        good = p_ref[:, 2] > 1e-6
-        m, p_ref = m[good], p_ref[good]
-        A = affine_warp(camera, T_c_r, ref_uv[m], p_ref)
-        det_ok = np.abs(np.linalg.det(A)) > 1e-3
-        m, A = m[det_ok], A[det_ok]
-        lev[m] = search_level(A, max_level)
-        pt, okk = warp_patches(ref_images[r], ref_uv[m].astype(np.float64), _kernel_A(A, lev[m]), patch_size + 2)
-        patches[m] = pt
-        pok[m] = okk
-    pok &= np.isfinite(pred).all(axis=1)
-    for L in np.unique(lev[pok]):
-        m = np.flatnonzero(pok & (lev == L))
-        xy0 = to_level(pred[m], int(L))
-        res, conv = align2d_batch(cur_pyr[int(L)], patches[m], xy0, max_iter, 0.03**2)
-        uv[m] = from_level(res, int(L))
-        ok[m] = conv
-    ok &= np.linalg.norm(np.nan_to_num(uv - pred, nan=1e9), axis=1) < max_shift
-    ok &= camera.in_image(np.nan_to_num(uv, nan=-1.0), border=patch_size * 0.5 + 1)
+        m = np.flatnonzero(ref_index == r)
+        T_w_r = _f64(ref_T_w_c[r])
+        uv[m], lev[m], ok[m] = align_features_kernel(
+            pyr, ref_images[r], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]), _f64(points_w[m]),
+            c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, _HALF)
     return uv, lev, ok
 
 
@@ -128,21 +88,7 @@ def clip_segments(a: np.ndarray, b: np.ndarray, x0: float, y0: float, x1: float,
     """Clip segments a->b (N, 2) to the box [x0, x1] x [y0, y1] (Liang-Barsky).
 
     Returns (a', b', ok (N,) bool: some part of the segment is inside)."""
-    d = b - a
-    t0 = np.zeros(len(a))
-    t1 = np.ones(len(a))
-    ok = np.ones(len(a), bool)
-    for p, q in ((-d[:, 0], a[:, 0] - x0), (d[:, 0], x1 - a[:, 0]), (-d[:, 1], a[:, 1] - y0), (d[:, 1], y1 - a[:, 1])):
-        par = np.abs(p) < 1e-12
-        ok &= ~(par & (q < 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(par, 0.0, q / np.where(par, 1.0, p))
-        neg = (p < 0) & ~par
-        pos = (p > 0) & ~par
-        t0 = np.where(neg, np.maximum(t0, r), t0)
-        t1 = np.where(pos, np.minimum(t1, r), t1)
-    ok &= t0 <= t1
-    return a + t0[:, None] * d, a + t1[:, None] * d, ok
+    return clip_batch(_f64(a), _f64(b), float(x0), float(y0), float(x1), float(y1))
 
 
 def epipolar_match(
@@ -164,6 +110,12 @@ def epipolar_match(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match seeds of one reference keyframe along their epipolar segments.
 
+    The segment between the projections of a seed's nearest and farthest hypotheses is
+    clipped to the image (a ``patch_size`` border) and searched at the pyramid level of the
+    mean's affine warp (:func:`affine_warp`) with a ZMSSD score every ``step`` px, the best
+    position refined to sub-pixel (segments shorter than 2 px: the refinement only, at their
+    middle). A segment longer than ``max_epi_length`` px at its level is not searched.
+
     f_ref : (N, 3) unit bearings of the seeds in the reference camera.
     r_mu, r_near, r_far : (N,) ranges (distance along the bearing) of the
         seed's mean, nearest and farthest depth hypotheses.
@@ -171,56 +123,7 @@ def epipolar_match(
     ``searched`` is False when the segment left the image or was too long, so
     no measurement (not even a failed one) was made.
     """
-    n = len(ref_uv)
-    uv = np.full((n, 2), np.nan)
-    found = np.zeros(n, bool)
-    searched = np.zeros(n, bool)
-    if n == 0:
-        return uv, found, searched
-    p_mu = f_ref * r_mu[:, None]
-    pc_mu = transform_points(T_cur_ref, p_mu)
-    pc_a = transform_points(T_cur_ref, f_ref * r_near[:, None])
-    pc_b = transform_points(T_cur_ref, f_ref * r_far[:, None])
-    front = (pc_mu[:, 2] > 1e-3) & (pc_a[:, 2] > 1e-3) & (pc_b[:, 2] > 1e-3)
-    idx = np.flatnonzero(front)
-    if len(idx) == 0:
-        return uv, found, searched
-    c_mu = camera.project(pc_mu[idx])
-    pa, pb = camera.project(pc_a[idx]), camera.project(pc_b[idx])
-    fin = np.isfinite(pa).all(axis=1) & np.isfinite(pb).all(axis=1) & (np.abs(pa).max(axis=1) < 1e6) & (np.abs(pb).max(axis=1) < 1e6)
-    idx, c_mu, pa, pb = idx[fin], c_mu[fin], pa[fin], pb[fin]
-    # clip the epipolar segment to the image (the mean may project outside)
-    ca, cb, inside = clip_segments(
-        pa, pb, patch_size, patch_size, camera.width - 1 - patch_size, camera.height - 1 - patch_size,
-    )
-    idx, c_mu, ca, cb = idx[inside], c_mu[inside], ca[inside], cb[inside]
-    if len(idx) == 0:
-        return uv, found, searched
-    A = affine_warp(camera, T_cur_ref, ref_uv[idx], p_mu[idx])
-    det_ok = np.abs(np.linalg.det(A)) > 1e-3
-    idx, A, c_mu, a0, b0 = idx[det_ok], A[det_ok], c_mu[det_ok], ca[det_ok], cb[det_ok]
-    lev = search_level(A, max_level)
-    patches, pok = warp_patches(ref_image, ref_uv[idx].astype(np.float64), _kernel_A(A, lev), patch_size + 2)
-    for L in np.unique(lev):
-        m = np.flatnonzero((lev == L) & pok)
-        if len(m) == 0:
-            continue
-        a = to_level(a0[m], int(L))
-        b = to_level(b0[m], int(L))
-        length = np.linalg.norm(b - a, axis=1)
-        short = length < 2.0
-        # short segments: align directly at the middle (SVO), no line search
-        mid = 0.5 * (a + b)
-        a = np.where(short[:, None], mid, a)
-        b = np.where(short[:, None], mid, b)
-        ok_len = length <= max_epi_length
-        mm = m[ok_len]
-        res, fnd = epipolar_search(
-            cur_pyr[int(L)], patches[mm], a[ok_len], b[ok_len], step, zmssd_thresh, 10, 0.03**2, ratio
-        )
-        gi = idx[mm]
-        searched[gi] = True
-        uv[gi] = from_level(res, int(L))
-        found[gi] = fnd
-    found &= camera.in_image(np.nan_to_num(uv, nan=-1.0), border=patch_size * 0.5 + 1)
-    return uv, found, searched
+    c = camera
+    return epipolar_match_kernel(tuple(cur_pyr), ref_image, _f64(T_cur_ref), _f64(ref_uv), _f64(f_ref), _f64(r_mu),
+                                 _f64(r_near), _f64(r_far), c.fx, c.fy, c.cx, c.cy, patch_size, max_level, step,
+                                 zmssd_thresh, max_epi_length, ratio, _HALF)

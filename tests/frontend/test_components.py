@@ -139,6 +139,61 @@ def test_clip_segments():
     assert np.allclose(ca[1], a[1]) and np.allclose(cb[1], b[1])
 
 
+def _plane_pair(depth=9.7, tx=0.5):
+    """A textured fronto-parallel plane ``depth`` m ahead, seen from the reference camera and
+    from a camera moved ``tx`` m to the right: the image shifts by ``fx tx / depth`` px."""
+    from dsnvo.core.camera import PinholeCamera
+
+    cam = PinholeCamera(500.0, 500.0, 160.0, 120.0, 320, 240)
+    ref = _noise_texture(2)
+    shift = cam.fx * tx / depth
+    cur = cv2.warpAffine(ref, np.float32([[1, 0, -shift], [0, 1, 0]]), ref.shape[::-1], flags=cv2.INTER_CUBIC)
+    T_cur_ref = np.eye(4)
+    T_cur_ref[0, 3] = -tx
+    uv = np.array([[120.0, 60.0], [150.5, 100.25], [200.0, 150.0], [230.0, 90.0], [140.0, 180.0]])
+    return cam, build_pyramid(ref, 3), build_pyramid(cur, 3), T_cur_ref, uv, uv - [shift, 0.0]
+
+
+def test_epipolar_match_finds_the_true_pixel():
+    """Seeds whose hypotheses bracket the plane's depth (mean 30 % off) find the pixel the plane
+    projects to, to sub-pixel; a segment that stays outside the image is not searched."""
+    from dsnvo.frontend.matcher import epipolar_match
+
+    cam, pyr_r, pyr_c, T, uv, truth = _plane_pair()
+    f = cam.bearing(uv)
+    r_true = 9.7 * np.linalg.norm(f, axis=1)
+    f /= np.linalg.norm(f, axis=1, keepdims=True)
+    out, found, searched = epipolar_match(pyr_c, cam, T, pyr_r[0], uv, f, 1.3 * r_true, 0.5 * r_true, 3.0 * r_true,
+                                          8, 2, 0.7, 2000.0, 100.0)
+    assert found.all() and searched.all()
+    assert np.abs(out - truth).max() < 0.1
+    # a seed far to the left whose whole segment projects left of the image: no measurement
+    f_out = cam.bearing(np.array([[2.0, 120.0]]))
+    f_out /= np.linalg.norm(f_out)
+    _, found1, searched1 = epipolar_match(pyr_c, cam, T, pyr_r[0], np.array([[2.0, 120.0]]), f_out,
+                                          np.array([2.0]), np.array([1.0]), np.array([3.0]), 8, 2, 0.7, 2000.0, 100.0)
+    assert not found1[0] and not searched1[0]
+
+
+def test_align_features_refines_an_off_prediction():
+    """Map points on the plane, predicted 1.5 px off by a wrong pose, are aligned to where they are."""
+    from dsnvo.frontend.matcher import align_features
+
+    cam, pyr_r, pyr_c, T, uv, truth = _plane_pair()
+    pts = cam.backproject(uv, np.full(len(uv), 9.7))  # reference frame = world
+    T_wrong = T.copy()
+    T_wrong[0, 3] += 1.5 * 9.7 / cam.fx  # the prediction 1.5 px to the right
+    T_wrong[1, 3] -= 1.0 * 9.7 / cam.fy  # and 1 px up
+    out, lev, ok = align_features(pyr_c, cam, T_wrong, [pyr_r[0]], [np.eye(4)], np.zeros(len(uv), np.int64), uv, pts,
+                                  8, 20, 2, 3.0)
+    assert ok.all() and (lev == 0).all()  # no magnification: searched at level 0
+    assert np.abs(out - truth).max() < 0.1
+    # a prediction off by more than max_shift is refused
+    _, _, ok_far = align_features(pyr_c, cam, T_wrong, [pyr_r[0]], [np.eye(4)], np.zeros(len(uv), np.int64), uv, pts,
+                                  8, 20, 2, 1.0)
+    assert not ok_far.any()
+
+
 # ----------------------------------------------------------------------------- depth filter
 def _run_filter(rule, d_true, d_pred, n_max, seed, outlier_frac=0.3):
     """Updates until convergence with measurements of inverse depth (tau = 2 % of the truth)."""
