@@ -526,6 +526,118 @@ def align_normal_equations(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain,
     return H, g, cost / nv, nv, nvis
 
 
+@njit(cache=True, inline="always")
+def _se3_exp(xi):
+    """(4, 4) ``Exp(xi)`` of ``xi = (rho, phi)`` (:meth:`dsnvo.core.lie.SE3.exp`): Rodrigues for the
+    rotation, the SO(3) left Jacobian times ``rho`` for the translation."""
+    w0, w1, w2 = xi[3], xi[4], xi[5]
+    th = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.zeros((3, 3))
+    K[0, 1] = -w2
+    K[0, 2] = w1
+    K[1, 0] = w2
+    K[1, 2] = -w0
+    K[2, 0] = -w1
+    K[2, 1] = w0
+    KK = np.zeros((3, 3))
+    for r in range(3):
+        for q in range(3):
+            for k in range(3):
+                KK[r, q] += K[r, k] * K[k, q]
+    if th < 1e-8:
+        a, b, c, jb = 1.0, 0.5, 1.0 / 6.0, 0.5
+    else:
+        a = np.sin(th) / th
+        b = (1.0 - np.cos(th)) / th**2
+        c = (th - np.sin(th)) / th**3
+        jb = b
+    M = np.eye(4)
+    for r in range(3):
+        t = 0.0
+        for q in range(3):
+            e = 1.0 if r == q else 0.0
+            M[r, q] = e + a * K[r, q] + b * KK[r, q]
+            t += (e + jb * K[r, q] + c * KK[r, q]) * xi[q]
+        M[r, 3] = t
+    return M
+
+
+@njit(cache=True, inline="always")
+def _solve_spd(H, g, n):
+    """Solve ``H[:n, :n] x = g[:n]`` by Cholesky; (x, ok) with ok False when H is not positive definite."""
+    L = np.zeros((n, n))
+    x = np.zeros(n)
+    for j in range(n):
+        d = H[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return x, False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            v = H[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    for i in range(n):  # forward: L y = g
+        v = g[i]
+        for k in range(i):
+            v -= L[i, k] * x[k]
+        x[i] = v / L[i, i]
+    for i in range(n - 1, -1, -1):  # back: L^T x = y
+        v = x[i]
+        for k in range(i + 1, n):
+            v -= L[k, i] * x[k]
+        x[i] = v / L[i, i]
+    return x, True
+
+
+@njit(cache=True)
+def align_level(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain, bias, affine, max_iter, eps):
+    """Inverse-compositional Gauss-Newton of sparse image alignment at one pyramid level
+    (:func:`dsnvo.frontend.sparse_align.sparse_align`): steps ``T <- T Exp(-delta)`` (and gain /
+    bias += their deltas) from :func:`align_normal_equations` until the update is below ``eps``,
+    ``max_iter`` steps, or a step raises the cost or loses too many residuals (then the state
+    before it is kept). Returns (T, gain, bias, iterations, chi2, n_used); chi2 = inf and
+    n_used = -1 when no step was evaluated."""
+    npx = offx.shape[0]
+    nd = 8 if affine else 6
+    prev_cost = np.inf
+    pT, pg, pb = T.copy(), gain, bias
+    chi2 = np.inf
+    n_used = -1
+    it = 0
+    for _ in range(max_iter):
+        it += 1
+        H, g, cost, nv, nvis = align_normal_equations(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain, bias,
+                                                      affine)
+        if nv < 6 * npx or cost > prev_cost:
+            T, gain, bias = pT, pg, pb
+            break
+        prev_cost = cost
+        pT, pg, pb = T.copy(), gain, bias
+        chi2 = cost
+        n_used = nvis
+        for d in range(nd):
+            H[d, d] += 1e-9
+        delta, ok = _solve_spd(H, g, nd)
+        if not ok:
+            break
+        E = _se3_exp(-delta[:6])
+        T2 = np.zeros((4, 4))
+        for r in range(4):
+            for q in range(4):
+                for k in range(4):
+                    T2[r, q] += T[r, k] * E[k, q]
+        T = T2
+        if affine:
+            gain += delta[6]
+            bias += delta[7]
+        if np.sqrt(delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 + delta[3] ** 2 + delta[4] ** 2 + delta[5] ** 2) < eps:
+            break
+    return T, gain, bias, it, chi2, n_used
+
+
 @njit(cache=True)
 def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0):
     """Normal equations of motion-only pose optimisation (see :mod:`dsnvo.frontend.pose_optimizer`).

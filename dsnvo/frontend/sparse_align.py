@@ -20,9 +20,8 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
-from dsnvo.core.lie import SE3
 
-from ._kernels import align_normal_equations, sample_bilinear
+from ._kernels import align_level, sample_bilinear
 from .pyramid import to_level
 
 @dataclass
@@ -178,31 +177,12 @@ def sparse_align(
         JI = (gx.reshape(-1, npx, 1) * Jp[:, None, 0, :] + gy.reshape(-1, npx, 1) * Jp[:, None, 1, :]).reshape(-1, 6)
         JI = np.ascontiguousarray(JI)
         R = np.ascontiguousarray(R, dtype=np.float64)
-        nd = 8 if o.align_affine_brightness else 6
-        prev_cost = np.inf
-        prev_state = (T.copy(), gain, bias)
-        for it in range(o.align_max_iter):
-            total_iter += 1
-            H, g, cost, nv, nvis = align_normal_equations(
-                img_c, pts, T, cam.fx, cam.fy, cam.cx, cam.cy, ox, oy, R, JI, gain, bias, o.align_affine_brightness
-            )
-            if nv < 6 * npx or cost > prev_cost:
-                T, gain, bias = prev_state
-                break
-            prev_cost = cost
-            prev_state = (T.copy(), gain, bias)
-            chi2 = cost
-            n_used = int(nvis)
-            try:
-                delta = np.linalg.solve(H[:nd, :nd] + 1e-9 * np.eye(nd), g[:nd])
-            except np.linalg.LinAlgError:
-                break
-            T = T @ SE3.exp(-delta[:6]).matrix()
-            if o.align_affine_brightness:
-                gain += delta[6]
-                bias += delta[7]
-            if float(np.linalg.norm(delta[:6])) < o.align_eps:
-                break
+        T, gain, bias, n_it, c2, nvis = align_level(
+            img_c, pts, T, cam.fx, cam.fy, cam.cx, cam.cy, ox, oy, R, JI, float(gain), float(bias),
+            o.align_affine_brightness, o.align_max_iter, o.align_eps)
+        total_iter += n_it
+        if nvis >= 0:  # a step was evaluated at this level
+            chi2, n_used = c2, int(nvis)
     return AlignResult(T, float(gain), float(bias), n_used, float(chi2), total_iter)
 
 
