@@ -28,6 +28,21 @@ def _bil(img, x, y):
 
 
 @njit(cache=True)
+def half_sample(img):
+    """(H, W) float32 -> (H // 2, W // 2) float32 mean of each 2x2 block (odd last row / column dropped),
+    summed in float32 in the order ``((a + c) + b) + d`` of rows / columns (as numpy would)."""
+    h = img.shape[0] // 2
+    w = img.shape[1] // 2
+    out = np.empty((h, w), np.float32)
+    q = np.float32(0.25)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = q * (((img[2 * y, 2 * x] + img[2 * y + 1, 2 * x]) + img[2 * y, 2 * x + 1])
+                             + img[2 * y + 1, 2 * x + 1])
+    return out
+
+
+@njit(cache=True)
 def sample_bilinear(img, xs, ys):
     """Bilinear samples of ``img`` at float arrays ``xs``, ``ys`` (same shape, 1-D);
     NaN outside the image."""

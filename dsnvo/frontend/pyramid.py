@@ -12,12 +12,7 @@ import numpy as np
 
 from dsnvo.core.errors import DataError
 
-
-def half_sample(img: np.ndarray) -> np.ndarray:
-    """(H, W) float32 -> (H // 2, W // 2) mean of each 2x2 block (odd last row / column dropped)."""
-    h, w = img.shape
-    img = img[: h - h % 2, : w - w % 2]
-    return 0.25 * (img[0::2, 0::2] + img[1::2, 0::2] + img[0::2, 1::2] + img[1::2, 1::2])
+from ._kernels import half_sample  # (H, W) float32 -> the 2x2 box mean, (H // 2, W // 2)
 
 
 def build_pyramid(image: np.ndarray, n_levels: int) -> list[np.ndarray]:
@@ -27,7 +22,7 @@ def build_pyramid(image: np.ndarray, n_levels: int) -> list[np.ndarray]:
         raise DataError(f"frontend: expected a grey (H, W) image, got shape {img.shape}")
     pyr = [np.ascontiguousarray(img, dtype=np.float32)]
     for _ in range(1, n_levels):
-        pyr.append(np.ascontiguousarray(half_sample(pyr[-1])))
+        pyr.append(half_sample(pyr[-1]))
     return pyr
 
 
