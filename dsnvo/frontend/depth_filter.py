@@ -39,7 +39,8 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import inverse_matrix, transform_points
 
-from .matcher import epipolar_match
+from ._kernels import update_seed_group, update_seeds_batch
+from .matcher import _HALF
 
 if TYPE_CHECKING:  # the filter reads the patch / pyramid and BA-prior fields of other stages too
     from .options import FrontendOptions
@@ -217,67 +218,15 @@ def prior_sigma_from_range(d: np.ndarray, options: "FrontendOptions", sigma: np.
     return np.where(np.isfinite(sz) & (sz > 0), sz, s)
 
 
-def compute_tau(T_ref_cur: np.ndarray, f: np.ndarray, z: np.ndarray, px_error_angle: float) -> np.ndarray:
-    """(N,) range uncertainty ``tau`` of a triangulated range ``z`` for a one-pixel error
-    (SVO ``computeTau``; Forster et al. 2014, sec. V, the angle construction of fig. 5).
-
-    T_ref_cur : (4, 4) current-to-reference transform; f : (N, 3) unit bearings in the reference.
-    """
-    t = T_ref_cur[:3, 3]
-    t_norm = float(np.linalg.norm(t))
-    if t_norm < 1e-12:
-        return np.full(len(z), np.inf)
-    a = f * z[:, None] - t
-    a_norm = np.maximum(np.linalg.norm(a, axis=1), 1e-12)
-    alpha = np.arccos(np.clip(f @ t / t_norm, -1.0, 1.0))
-    beta = np.arccos(np.clip((a @ -t) / (t_norm * a_norm), -1.0, 1.0))
-    beta_plus = beta + px_error_angle
-    gamma_plus = np.pi - alpha - beta_plus
-    z_plus = t_norm * np.sin(beta_plus) / np.maximum(np.sin(gamma_plus), 1e-12)
-    return z_plus - z
-
-
-def depth_from_triangulation(T_cur_ref: np.ndarray, f_ref: np.ndarray, f_cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ranges (N,) along ``f_ref`` minimising ``|z_r R f_ref + t - z_c f_cur|`` (SVO), and (N,) ok."""
-    R, t = T_cur_ref[:3, :3], T_cur_ref[:3, 3]
-    Rf = f_ref @ R.T
-    a11 = np.sum(Rf * Rf, axis=1)
-    a12 = -np.sum(Rf * f_cur, axis=1)
-    a22 = np.sum(f_cur * f_cur, axis=1)
-    b1 = -Rf @ t
-    b2 = f_cur @ t
-    det = a11 * a22 - a12 * a12
-    ok = np.abs(det) > 1e-12
-    det = np.where(ok, det, 1.0)
-    z_r = (a22 * b1 - a12 * b2) / det
-    z_c = (a11 * b2 - a12 * b1) / det
-    return z_r, ok & (z_r > 0) & (z_c > 0)
-
-
 def update_seeds(mu, sigma2, a, b, z_range, x, tau2):
     """One Gaussian x Beta update of seeds with measurements ``x`` (inverse range) of variance ``tau2``.
 
     All arguments are (N,) arrays; returns the new ``(mu, sigma2, a, b)``.
-    Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``).
+    Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``);
+    :meth:`DepthFilter.update` applies the same per seed inside its kernel (:func:`._kernels._update_seed`).
     """
-    norm_scale = np.sqrt(sigma2 + tau2)
-    s2 = 1.0 / (1.0 / sigma2 + 1.0 / tau2)
-    m = s2 * (mu / sigma2 + x / tau2)
-    gauss = np.exp(-0.5 * ((x - mu) / norm_scale) ** 2) / (norm_scale * np.sqrt(2.0 * np.pi))
-    C1 = a / (a + b) * gauss
-    C2 = b / (a + b) / z_range
-    norm = C1 + C2
-    C1 = C1 / norm
-    C2 = C2 / norm
-    f = C1 * (a + 1.0) / (a + b + 1.0) + C2 * a / (a + b + 1.0)
-    e = C1 * (a + 1.0) * (a + 2.0) / ((a + b + 1.0) * (a + b + 2.0)) + C2 * a * (a + 1.0) / (
-        (a + b + 1.0) * (a + b + 2.0)
-    )
-    mu_new = C1 * m + C2 * mu
-    sigma2_new = C1 * (s2 + m * m) + C2 * (sigma2 + mu * mu) - mu_new * mu_new
-    a_new = (e - f) / (f - e / f)
-    b_new = a_new * (1.0 - f) / f
-    return mu_new, np.maximum(sigma2_new, 1e-30), a_new, b_new
+    args = [np.ascontiguousarray(v, dtype=np.float64) for v in (mu, sigma2, a, b, z_range, x, tau2)]
+    return update_seeds_batch(*args)
 
 
 def converged(sigma2: np.ndarray, z_range: np.ndarray, threshold: float, mu: np.ndarray | None = None,
@@ -445,6 +394,8 @@ class DepthFilter:
             # prefer the least-updated seeds (deterministic)
             order = np.lexsort((idx_all, self.n_upd[idx_all]))
             idx_all = np.sort(idx_all[order[: o.seed_max_per_frame]])
+        pyr_t = tuple(pyr)
+        c = self.camera
         for kid in np.unique(self.kf_id[idx_all]):
             kf = keyframes.get(int(kid))
             if kf is None or kf.pyr is None:
@@ -453,40 +404,16 @@ class DepthFilter:
             T_cur_ref = T_c_w @ kf.T_w_c
             if np.linalg.norm(T_cur_ref[:3, 3]) < 1e-9:
                 continue
-            sig = np.sqrt(self.sigma2[idx])
-            mu = self.mu[idx]
-            k = o.seed_search_sigmas
-            r_near = 1.0 / (mu + k * sig)
-            r_far = 1.0 / np.maximum(mu - k * sig, 1e-8)
-            r_far = np.minimum(r_far, 1e4 / max(mu.mean(), 1e-9))
-            uv, found, searched = epipolar_match(
-                pyr, self.camera, T_cur_ref, kf.pyr[0], self.uv[idx], self.f[idx], 1.0 / mu, r_near, r_far,
-                o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh, o.seed_max_epi_length,
-                o.seed_match_ratio,
-            )
+            # epipolar match, triangulation and the Gaussian x Beta update of each seed, in place
+            searched, found, updated = update_seed_group(
+                pyr_t, kf.pyr[0], T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.f, self.mu, self.sigma2,
+                self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
+                o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh,
+                o.seed_max_epi_length, o.seed_match_ratio, _HALF, self.px_error_angle)
             self.stats["selected"] += len(idx)
-            self.stats["searched"] += int(searched.sum())
-            self.stats["found"] += int(found.sum())
-            fail = searched & ~found
-            self.b[idx[fail]] += 1.0  # SVO: a failed match is evidence for the outlier model
-            if found.any():
-                m = np.flatnonzero(found)
-                fc = self.camera.bearing(uv[m])
-                fc /= np.linalg.norm(fc, axis=1, keepdims=True)
-                z, okz = depth_from_triangulation(T_cur_ref, self.f[idx[m]], fc)
-                m, z = m[okz], z[okz]
-                if len(m):
-                    gi = idx[m]
-                    tau = compute_tau(inverse_matrix(T_cur_ref), self.f[gi], z, self.px_error_angle)
-                    tau_inv = 0.5 * (1.0 / np.maximum(z - tau, 1e-7) - 1.0 / (z + tau))
-                    good = np.isfinite(tau_inv) & (tau_inv > 0)
-                    gi, z, tau_inv = gi[good], z[good], tau_inv[good]
-                    mu2, s2, a2, b2 = update_seeds(
-                        self.mu[gi], self.sigma2[gi], self.a[gi], self.b[gi], self.z_range[gi], 1.0 / z, tau_inv**2
-                    )
-                    self.mu[gi], self.sigma2[gi], self.a[gi], self.b[gi] = mu2, s2, a2, b2
-                    self.n_upd[gi] += 1
-                    self.stats["updated"] += len(gi)
+            self.stats["searched"] += int(searched)
+            self.stats["found"] += int(found)
+            self.stats["updated"] += int(updated)
         # bad seeds: inlier ratio collapsed or invalid inverse depth
         bad = ~np.isfinite(self.mu) | (self.mu <= 0) | (self.a / (self.a + self.b) < 0.15)
         s = np.sqrt(self.sigma2)

@@ -194,6 +194,36 @@ def test_align_features_refines_an_off_prediction():
     assert not ok_far.any()
 
 
+def test_depth_filter_seeds_converge_on_a_plane_of_known_depth():
+    """Seeds of a keyframe looking at a textured plane 9.7 m ahead, started from the scene's mean
+    depth (SVO's rule, no prior), converge to the plane's depth within 2 % as the camera slides past."""
+    from types import SimpleNamespace
+
+    from dsnvo.core.camera import PinholeCamera
+    from dsnvo.frontend.depth_filter import DepthFilter
+
+    cam = PinholeCamera(500.0, 500.0, 160.0, 120.0, 320, 240)
+    ref = _noise_texture(2)
+    o = FrontendOptions(grid_size=20)
+    df = DepthFilter(cam, o)
+    uv = np.array([[120.0, 60.0], [150.5, 100.25], [200.0, 150.0], [230.0, 90.0], [140.0, 180.0], [100.0, 120.0]])
+    df.add_seeds(0, 0, uv, None, None, depth_median=15.0, depth_min=3.0, rule="none")
+    kfs = {0: SimpleNamespace(pyr=build_pyramid(ref, 5), T_w_c=np.eye(4))}
+    depth, done = 9.7, {}
+    for k in range(1, 25):
+        tx = 0.05 * k  # the camera moves right along the plane
+        cur = cv2.warpAffine(ref, np.float32([[1, 0, -cam.fx * tx / depth], [0, 1, 0]]), ref.shape[::-1],
+                             flags=cv2.INTER_CUBIC)
+        T_w_c = np.eye(4)
+        T_w_c[0, 3] = tx
+        out = df.update(build_pyramid(cur, 5), T_w_c, kfs)
+        for u, p in zip(out.uv, out.p_ref):
+            done[tuple(u)] = p[2]
+    assert len(done) == len(uv)  # every seed converged
+    assert np.allclose(list(done.values()), depth, rtol=0.02), done
+    assert df.stats["updated"] >= len(uv) and df.stats["found"] <= df.stats["searched"]
+
+
 # ----------------------------------------------------------------------------- depth filter
 def _run_filter(rule, d_true, d_pred, n_max, seed, outlier_frac=0.3):
     """Updates until convergence with measurements of inverse depth (tau = 2 % of the truth)."""

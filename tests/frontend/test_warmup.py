@@ -12,7 +12,7 @@ from dsnvo.frontend import warmup
 from dsnvo.frontend.options import FrontendOptions
 from dsnvo.frontend.vo import SemiDirectVO
 
-KERNELS = ("sample_bilinear", "align_features_kernel", "epipolar_match_kernel", "align_level",
+KERNELS = ("half_sample", "sample_bilinear", "align_features_kernel", "update_seed_group", "align_level",
            "pose_normal_equations")
 
 
