@@ -81,6 +81,9 @@ class RunConfig:
     frontend : Front end: "semidirect" (dsnvo's CNN-SVO) or "classical" (OpenCV FAST+KLT+PnP baseline, no depth
         prior).
     snapshot_every : Keyframes between resume snapshots (0: never).
+    snapshot_min_s : ... and at least this many seconds of the frame loop since the last one (or the
+        start): pickling the state costs ~0.1 s at 1241x376, so a short run writes few or none, and a
+        crash loses at most about this much work (the per-frame outputs are written as they come).
     progress : Progress bar on a terminal (never when stderr is not a tty).
     strict : Input mismatches that are otherwise a warning in the run's notes are errors (a
         colour-trained network on a sequence without image_2).
@@ -93,6 +96,7 @@ class RunConfig:
     threads: int = 1
     frontend: str = "semidirect"
     snapshot_every: int = 5
+    snapshot_min_s: float = 10.0
     progress: bool = True
     strict: bool = False
     prefetch: int = 2

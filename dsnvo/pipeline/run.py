@@ -281,9 +281,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         from dsnvo.backend.ba.schur import warm_up as warm_up_ba
 
         warm_up_ba()
-    t_wall = time.perf_counter()
+    t_wall = t_snap = time.perf_counter()
     if cfg.run.prefetch < 0:
         raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
+    if cfg.run.snapshot_min_s < 0:
+        raise ConfigError(f"run.snapshot_min_s must be >= 0, got {cfg.run.snapshot_min_s}")
     it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
     try:
         while True:
@@ -336,8 +338,10 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             tm["ba"] += t_ba
             tm["frames"] += 1
             progress.update(TrackStatus(res.status).name, state.n_keyframes, res.n_tracked)
-            if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0):
+            if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0
+                    and time.perf_counter() - t_snap >= cfg.run.snapshot_min_s):
                 save_snapshot(state_path, state)
+                t_snap = time.perf_counter()
         if async_ba is not None:  # the BA still in flight is merged (and timed) before the end
             t2 = time.perf_counter()
             ba_log += async_ba.finish(vo, cfg, state)

@@ -51,3 +51,25 @@ def test_run_with_and_without_read_ahead_is_identical(synth_root, tmp_path):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "gt", "--out", str(tmp_path / "bad"),
                  "--quiet", "--set", "run.prefetch=-1"]) != 0
+
+
+def test_snapshots_wait_for_their_minimum_interval(synth_root, tmp_path, monkeypatch):
+    """``run.snapshot_min_s``: with 0 a snapshot follows every ``snapshot_every`` keyframes; with a
+    long interval a short run writes none (and its outputs are the same)."""
+    from dsnvo.pipeline import run as run_mod
+
+    root, names = synth_root
+    calls = []
+    real = run_mod.save_snapshot
+    monkeypatch.setattr(run_mod, "save_snapshot", lambda path, state: (calls.append(path), real(path, state)))
+    outs = {}
+    for min_s in (0, 3600):
+        calls.clear()
+        out = tmp_path / f"s{min_s}"
+        assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "gt", "--out", str(out), "--quiet",
+                     "--set", "run.snapshot_every=1", "--set", f"run.snapshot_min_s={min_s}"]) == 0
+        outs[min_s] = (len(calls), (out / names[1] / "gt-ba-s0" / "trajectory.kitti.txt").read_bytes())
+    assert outs[0][0] >= 2 and outs[3600][0] == 0
+    assert outs[0][1] == outs[3600][1]
+    assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "gt", "--out", str(tmp_path / "bad"),
+                 "--quiet", "--set", "run.snapshot_min_s=-1"]) != 0

@@ -85,7 +85,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(gt_run, tmp_path):
     root, seq, out, rd = gt_run
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "dsnvo", "run", "--seq", seq, "--data", str(root), "--depth", "gt", "--out",
-           str(tmp_path), "--quiet", "--set", "run.snapshot_every=1"]
+           str(tmp_path), "--quiet", "--set", "run.snapshot_every=1", "--set", "run.snapshot_min_s=0"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     run = _run_dir(tmp_path, seq, "gt-ba-s0")
     snap = run / "state" / "snapshot.pkl"
