@@ -1,5 +1,14 @@
-"""Numba kernels of the hot pixel loops (bilinear sampling, patch warping,
-2-D inverse-compositional alignment, epipolar ZMSSD search).
+"""Numba kernels of the front end's hot loops.
+
+Each stage that runs per feature or per seed is one kernel call per reference keyframe
+(or per pyramid level), with the per-item geometry inside it, instead of a dozen numpy
+passes over small arrays: feature alignment (:func:`align_features_kernel`), the depth
+filter's epipolar search, triangulation and seed update (:func:`update_seed_group`),
+the Gauss-Newton loop of sparse image alignment (:func:`align_level`), motion-only pose
+optimisation's normal equations, and the pyramid's box half-sampling. The numpy-facing
+functions of :mod:`.matcher` and :mod:`.depth_filter` (``affine_warp``,
+``clip_segments``, ``epipolar_match``, ``update_seeds``) are thin wrappers of the same
+scalar helpers, so tests of those functions test the code the kernels run.
 
 Conventions: images are float32 (H, W) of one pyramid level; a patch of side
 ``S`` centred at ``c`` samples the offsets ``k - (S - 1) / 2`` (k = 0..S-1)
@@ -11,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from dsnvo.core.numba_linalg import cholesky_solve
 
 
 @njit(cache=True, inline="always")
@@ -707,36 +718,6 @@ def _se3_exp(xi):
     return M
 
 
-@njit(cache=True, inline="always")
-def _solve_spd(H, g, n):
-    """Solve ``H[:n, :n] x = g[:n]`` by Cholesky; (x, ok) with ok False when H is not positive definite."""
-    L = np.zeros((n, n))
-    x = np.zeros(n)
-    for j in range(n):
-        d = H[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return x, False
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            v = H[i, j]
-            for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / L[j, j]
-    for i in range(n):  # forward: L y = g
-        v = g[i]
-        for k in range(i):
-            v -= L[i, k] * x[k]
-        x[i] = v / L[i, i]
-    for i in range(n - 1, -1, -1):  # back: L^T x = y
-        v = x[i]
-        for k in range(i + 1, n):
-            v -= L[k, i] * x[k]
-        x[i] = v / L[i, i]
-    return x, True
-
-
 @njit(cache=True)
 def align_level(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain, bias, affine, max_iter, eps):
     """Inverse-compositional Gauss-Newton of sparse image alignment at one pyramid level
@@ -763,9 +744,10 @@ def align_level(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain, bias, affi
         pT, pg, pb = T.copy(), gain, bias
         chi2 = cost
         n_used = nvis
+        Hs = H[:nd, :nd].copy()
         for d in range(nd):
-            H[d, d] += 1e-9
-        delta, ok = _solve_spd(H, g, nd)
+            Hs[d, d] += 1e-9
+        delta, ok = cholesky_solve(Hs, g[:nd].copy())
         if not ok:
             break
         E = _se3_exp(-delta[:6])

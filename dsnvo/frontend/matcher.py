@@ -121,7 +121,8 @@ def epipolar_match(
         seed's mean, nearest and farthest depth hypotheses.
     Returns (uv (N, 2) level-0 match, found (N,) bool, searched (N,) bool);
     ``searched`` is False when the segment left the image or was too long, so
-    no measurement (not even a failed one) was made.
+    no measurement (not even a failed one) was made. (The depth filter runs the
+    same per seed inside :func:`._kernels.update_seed_group`.)
     """
     c = camera
     return epipolar_match_kernel(tuple(cur_pyr), ref_image, _f64(T_cur_ref), _f64(ref_uv), _f64(f_ref), _f64(r_mu),

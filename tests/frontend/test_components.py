@@ -362,7 +362,8 @@ def test_network_prior_sigma_is_range_weighted_only_when_asked():
 
 def test_alignment_kernels_exp_and_solve_match_numpy():
     """The sparse-alignment kernel's SE(3) exponential and SPD solve against dsnvo.core.lie / numpy."""
-    from dsnvo.frontend._kernels import _se3_exp, _solve_spd
+    from dsnvo.core.numba_linalg import cholesky_solve
+    from dsnvo.frontend._kernels import _se3_exp
 
     rng = np.random.default_rng(3)
     for xi in (rng.normal(size=6), 1e-10 * rng.normal(size=6), np.r_[rng.normal(size=3), 0.0, 0.0, 0.0]):
@@ -370,8 +371,6 @@ def test_alignment_kernels_exp_and_solve_match_numpy():
     A = rng.normal(size=(8, 8))
     H = A @ A.T + 0.1 * np.eye(8)
     g = rng.normal(size=8)
-    x, ok = _solve_spd(H, g, 8)
+    x, ok = cholesky_solve(H, g)
     assert ok and np.allclose(x, np.linalg.solve(H, g), atol=1e-10)
-    x6, ok6 = _solve_spd(H, g, 6)  # the leading block only (no brightness parameters)
-    assert ok6 and np.allclose(x6, np.linalg.solve(H[:6, :6], g[:6]), atol=1e-10)
-    assert not _solve_spd(-H, g, 8)[1]  # not positive definite
+    assert not cholesky_solve(-H, g)[1]  # not positive definite

@@ -48,6 +48,7 @@ import numpy as np
 from numba import njit
 
 from dsnvo.core.bundle import BAProblem
+from dsnvo.core.numba_linalg import cholesky_solve
 
 from .graph import Selection, _prior_ray_norms, scale_gauge_target
 from .options import BAOptions
@@ -165,37 +166,6 @@ def _reduced_system(U, W, Vinv, mask, gc, gp, lam):  # pragma: no cover - compil
                         S[6 * k + a, 6 * m + b] -= Y[q, a, 0] * W[m, b, j, 0] + Y[q, a, 1] * W[m, b, j, 1] + \
                             Y[q, a, 2] * W[m, b, j, 2]
     return S, rhs
-
-
-@njit(cache=True)
-def _cholesky_solve(S, rhs):  # pragma: no cover - compiled
-    """``S^-1 rhs`` by a plain Cholesky factorisation; ``ok`` False when S is not positive definite."""
-    n = S.shape[0]
-    L = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = S[i, j]
-            for q in range(j):
-                acc -= L[i, q] * L[j, q]
-            if i == j:
-                if acc <= 0.0:
-                    return rhs * 0.0, False
-                L[i, i] = np.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
-    y = np.empty(n)
-    for i in range(n):
-        acc = rhs[i]
-        for q in range(i):
-            acc -= L[i, q] * y[q]
-        y[i] = acc / L[i, i]
-    x = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        acc = y[i]
-        for q in range(i + 1, n):
-            acc -= L[q, i] * x[q]
-        x[i] = acc / L[i, i]
-    return x, True
 
 
 @njit(cache=True)
@@ -382,7 +352,7 @@ def _step(U, W, V, gc, gp, mask, lam):
     if F == 0:
         return np.zeros((0, 6)), -np.matmul(Vinv, gp[:, :, None])[:, :, 0]
     S, rhs = _reduced_system(U, W, Vinv, mask, gc, gp, lam)
-    dc, ok = _cholesky_solve(S, rhs)
+    dc, ok = cholesky_solve(S, rhs)
     if not ok:  # not positive definite at this damping: an infinite-cost step, so the LM damps more
         return np.full((F, 6), np.nan), np.full((Pv, 3), np.nan)
     return dc.reshape(F, 6), _back_substitute(W, Vinv, mask, gp, dc)
