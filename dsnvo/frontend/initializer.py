@@ -317,6 +317,9 @@ class TwoViewInitializer:
         a pending attempt."""
         if not self.started:
             return
+        pending = getattr(self, "_pending", None)
+        if pending is not None and pending[0] == int(index) and pending[2] is self.uv_cur:
+            return  # already running (started from the read-ahead at the previous frame)
         img = np.ascontiguousarray(image, dtype=np.uint8)
         self._pending = (int(index), img, self.uv_cur, _klt_pool().submit(_klt, self.prev_img, img, self.uv_cur))
 

@@ -91,6 +91,13 @@ class SemiDirectVO:
         self._two_view_gave_up = False  # first_map = two_view: the attempt failed, map from depth
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
+        #: optional zero-argument callable returning the next frame if it has been read already
+        #: (a :class:`~dsnvo.core.types.Frame`, else None; the pipeline's read-ahead sets it): the
+        #: standby's KLT into that frame then starts as soon as this frame's tracks are known
+        self.peek_next = None
+
+    def __getstate__(self):  # resume snapshots: the read-ahead hook is the run's, not the state's
+        return {**self.__dict__, "peek_next": None}
 
     @property
     def df(self):
@@ -293,9 +300,22 @@ class SemiDirectVO:
                 tm["init"] = time.perf_counter() - t_init
                 out = FrameResult(frame.index, frame.timestamp, last.T_w_c.copy(), status, len(last.pid), True, tm)
                 event = Event.MAP_REPLACED
+        if tv.started and ini.standby:
+            self._prefetch_next()
         # the new map (init) and the standby points' keyframe (mapping) are timed on their own
         tm["standby"] = time.perf_counter() - t - tm.get("init", 0.0) - tm.get("mapping", 0.0)
         return out, event
+
+    def _prefetch_next(self) -> None:
+        """Start the pending attempt's KLT into the next frame now, if the read-ahead has it (see
+        ``peek_next``): it then overlaps the rest of this frame too; ``process`` of that frame finds it
+        running and :meth:`TwoViewInitializer.add_frame` takes the same result as the inline call."""
+        nxt = self.peek_next() if getattr(self, "peek_next", None) is not None else None
+        if not isinstance(nxt, Frame):
+            return
+        img = np.ascontiguousarray(nxt.image, dtype=np.float32)  # as pyramid level 0 of that frame
+        if img.shape == (self.camera.height, self.camera.width):
+            self.initialiser.two_view.prefetch(img, nxt.index)
 
     def _standby_points(self, frame, pyr, T_w_cur, res, status, depth, tm, tracked) -> FrameResult | None:
         """``mono_standby_mode = points``: the standby's tracks, triangulated with the tracked poses,

@@ -67,6 +67,15 @@ class Prefetcher(Iterator):
             raise StopIteration
         return x
 
+    def peek(self):
+        """The next item if the reader has produced it already, else None (never blocks; an item
+        that is the end of the stream or the reader's error is not shown)."""
+        with self._q.mutex:
+            if not self._q.queue:
+                return None
+            x, err = self._q.queue[0]
+        return None if x is _END or err is not None else x
+
     def close(self) -> None:
         """Stop reading ahead (the thread ends after its current item)."""
         self._done = True

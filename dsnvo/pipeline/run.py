@@ -287,6 +287,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     if cfg.run.snapshot_min_s < 0:
         raise ConfigError(f"run.snapshot_min_s must be >= 0, got {cfg.run.snapshot_min_s}")
     it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
+    if isinstance(it, Prefetcher) and hasattr(vo, "peek_next"):
+        vo.peek_next = it.peek  # the standby's KLT into the next frame can start early (same result)
     try:
         while True:
             t0 = time.perf_counter()
@@ -349,6 +351,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     finally:
         if isinstance(it, Prefetcher):
             it.close()
+        if hasattr(vo, "peek_next"):
+            vo.peek_next = None
         progress.close()
         state.rows_written += held.flush()
         writers.close()

@@ -73,3 +73,32 @@ def test_snapshots_wait_for_their_minimum_interval(synth_root, tmp_path, monkeyp
     assert outs[0][1] == outs[3600][1]
     assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "gt", "--out", str(tmp_path / "bad"),
                  "--quiet", "--set", "run.snapshot_min_s=-1"]) != 0
+
+
+def test_standby_klt_started_from_the_read_ahead_changes_nothing(synth_root, tmp_path, monkeypatch):
+    """Without depth the standby's KLT into the next frame starts from the read-ahead while this frame
+    is still processed (``SemiDirectVO.peek_next``); the run is byte-identical to one read in line."""
+    from dsnvo.frontend import initializer
+
+    root, names = synth_root
+    started, klts = [], []
+    real = initializer.TwoViewInitializer.prefetch
+    monkeypatch.setattr(initializer.TwoViewInitializer, "prefetch",
+                        lambda self, image, index: (started.append(index), real(self, image, index)))
+    real_klt = initializer._klt
+    monkeypatch.setattr(initializer, "_klt", lambda *a: (klts.append(1), real_klt(*a))[1])
+    runs = {}
+    for pf in (0, 3):
+        started.clear()
+        klts.clear()
+        out = tmp_path / f"p{pf}"
+        assert main(["run", "--seq", names[1], "--data", str(root), "--depth", "none", "--out", str(out), "--quiet",
+                     "--frames", "0:60", "--set", f"run.prefetch={pf}",
+                     "--set", "frontend.mono_standby_below=100000"]) == 0  # the standby runs at every frame
+        runs[pf] = (list(started), out / names[1] / "none-ba-s0", len(klts))
+    # with read-ahead most frames' KLT is asked for twice (early, then by the frame itself), and
+    # computed once: the frame finds the early one running and its result is taken
+    assert len(runs[3][0]) > len(runs[0][0]) + 5
+    assert runs[3][2] == runs[0][2] > 5
+    for f in ("trajectory.kitti.txt", "keyframes.kitti.txt", "map.ply"):
+        assert (runs[0][1] / f).read_bytes() == (runs[3][1] / f).read_bytes(), f
