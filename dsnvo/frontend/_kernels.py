@@ -260,11 +260,17 @@ def _epi_one(img, pb, ax, ay, ex, ey, step, zmssd_thresh, max_iter, min_update2,
 
 
 @njit(cache=True, inline="always")
+def _transform(T, px, py, pz):
+    """The point ``T @ p`` of a (4, 4) rigid transform: ``(X, Y, Z)``."""
+    return (T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3],
+            T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3],
+            T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3])
+
+
+@njit(cache=True, inline="always")
 def _project(fx, fy, cx, cy, T, px, py, pz):
     """Pixel of the point ``T @ p`` (its z too): ``(u, v, z)``; z <= 0 is the caller's to reject."""
-    X = T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3]
-    Y = T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3]
-    Z = T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3]
+    X, Y, Z = _transform(T, px, py, pz)
     return fx * X / Z + cx, fy * Y / Z + cy, Z
 
 
@@ -583,19 +589,13 @@ def align_features_kernel(cur_pyr, ref_img, T_c_w, T_r_w, T_c_r, ref_uv, points_
         pu, pv, pz = _project(fx, fy, cx, cy, T_c_w, points_w[i, 0], points_w[i, 1], points_w[i, 2])
         if not pz > 1e-3:
             continue
-        X = T_r_w[0, 0] * points_w[i, 0] + T_r_w[0, 1] * points_w[i, 1] + T_r_w[0, 2] * points_w[i, 2] + T_r_w[0, 3]
-        Y = T_r_w[1, 0] * points_w[i, 0] + T_r_w[1, 1] * points_w[i, 1] + T_r_w[1, 2] * points_w[i, 2] + T_r_w[1, 3]
-        Z = T_r_w[2, 0] * points_w[i, 0] + T_r_w[2, 1] * points_w[i, 1] + T_r_w[2, 2] * points_w[i, 2] + T_r_w[2, 3]
+        X, Y, Z = _transform(T_r_w, points_w[i, 0], points_w[i, 1], points_w[i, 2])
         if not Z > 1e-6:
             continue
         a00, a01, a10, a11 = _affine_warp_one(fx, fy, cx, cy, T_c_r, ref_uv[i, 0], ref_uv[i, 1], X, Y, Z, half)
         L, pok = _reference_patch(ref_img, ref_uv[i, 0], ref_uv[i, 1], a00, a01, a10, a11, max_level, pb)
-        if not pok:
-            if abs(a00 * a11 - a01 * a10) > 1e-3:
-                lev[i] = L
-            continue
-        lev[i] = L
-        if not (np.isfinite(pu) and np.isfinite(pv)):
+        lev[i] = L  # 0 where the warp is degenerate
+        if not (pok and np.isfinite(pu) and np.isfinite(pv)):
             continue
         s = 2.0**-L
         x, y, conv = _align2d_one(cur_pyr[L], pb, (pu + 0.5) * s - 0.5, (pv + 0.5) * s - 0.5, max_iter, 0.03**2)

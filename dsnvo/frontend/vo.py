@@ -313,7 +313,9 @@ class SemiDirectVO:
         nxt = self.peek_next() if getattr(self, "peek_next", None) is not None else None
         if not isinstance(nxt, Frame):
             return
-        img = np.ascontiguousarray(nxt.image, dtype=np.float32)  # as pyramid level 0 of that frame
+        img = nxt.image  # prefetch takes it as 8-bit, as it would that frame's pyramid level 0
+        if img.dtype != np.uint8:
+            img = np.asarray(img, dtype=np.float32)  # the level-0 values of a non-8-bit image
         if img.shape == (self.camera.height, self.camera.width):
             self.initialiser.two_view.prefetch(img, nxt.index)
 
