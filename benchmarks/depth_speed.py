@@ -19,12 +19,17 @@ runs, the median of ``--repeats`` timed forward passes gives frames/s. Engines
 * ``onnx-int8``: ONNX Runtime on the export with dynamic int8 weights
   (``onnxruntime.quantization.quantize_dynamic``; needs ``onnx``);
 * ``openvino`` / ``openvino-bf16``: OpenVINO's CPU plugin on the same export,
-  f32 / bf16 inference precision (needs ``openvino``).
+  f32 / bf16 inference precision (needs ``openvino``);
+* ``openvino-int8``: the export quantised by NNCF (post-training, calibrated on
+  the default synthetic drive) on OpenVINO's int8 kernels (needs ``nncf``); the
+  one-off quantisation is not timed.
 
-``max|d|`` is the largest depth difference (m) to torch eager on the same input.
+``max|d|`` is the largest depth difference (m) to torch eager on the same input,
+``rel50`` / ``rel95`` the median / 95th percentile of ``|d / d_torch - 1|``.
 Then the shipped checkpoint (``dsnvo/depth/weights/dsn_default.pt``) at its own
-input size (320x96) with every engine, on a real KITTI 07 frame when
-``../shared/data`` has one (else a random image). CUDA (torch eager) is measured
+input size (320x96) with every engine, timed on a real KITTI 07 frame when
+``../shared/data`` has one (else a random image); its differences are over every
+fifth frame of the real 06 and 07 clips (43 frames) when present. CUDA (torch eager) is measured
 too when available (``--device all``). The paper's goal: Model 1 >= 10 fps at
 352x704 on the CPU; this project's: >= 8 fps, the shipped model >= 60 fps.
 """
@@ -42,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-ENGINES = ("torch", "channels_last", "torch-int8", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16")
+ENGINES = ("torch", "channels_last", "torch-int8", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16",
+           "openvino-int8")
 
 
 def _engine(model, name: str, size, threads: int, checkpoint=None, cache_dir=None):
@@ -87,7 +93,7 @@ def bench(name: str, width: int | None, height: int, w: int, device: str, repeat
     if device == "cuda":
         with torch.inference_mode():
             med = _time(model, x, repeats, warmup, torch.cuda.synchronize)
-        return [_row(name, model, count_parameters(model), device, "torch", med, 0.0)]
+        return [_row(name, model, count_parameters(model), device, "torch", med, None)]
     with torch.inference_mode():
         ref = model(x).float().numpy()
     for eng_name in engines:
@@ -98,18 +104,24 @@ def bench(name: str, width: int | None, height: int, w: int, device: str, repeat
             continue
         out = eng(x)[0]
         med = _time(eng, x, repeats, warmup)
-        rows.append(_row(name, model, count_parameters(model), device, eng_name, med, float(np.abs(out - ref).max())))
+        rows.append(_row(name, model, count_parameters(model), device, eng_name, med, [(out, ref)]))
     return rows
 
 
-def _row(name, model, params, device, engine, med, err) -> dict:
+def _row(name, model, params, device, engine, med, pairs) -> dict:
+    """One table row; ``pairs``: (engine depth, torch depth) of every compared input (None: the reference itself)."""
+    pairs = pairs or [(np.ones(1), np.ones(1))]
+    rel = np.concatenate([np.abs(o / np.maximum(r, 1e-6) - 1).ravel() for o, r in pairs])
     return {"encoder": name, "decoder_width": model.decoder_width, "params": params, "device": device,
-            "engine": engine, "ms": med * 1e3, "fps": 1.0 / med, "max_abs_diff_m": err}
+            "engine": engine, "ms": med * 1e3, "fps": 1.0 / med,
+            "max_abs_diff_m": max(float(np.abs(o - r).max()) for o, r in pairs),
+            "rel50": float(np.median(rel)), "rel95": float(np.percentile(rel, 95)), "compared": len(pairs)}
 
 
 def _print(r: dict, size: str) -> None:
     print(f"{r['encoder']:<17} {r['decoder_width']:>5} {r['params'] / 1e6:>7.2f} M {size:>8} {r['device']:>6} "
-          f"{r['engine']:>13} {r['ms']:>9.1f} {r['fps']:>7.2f} {r['max_abs_diff_m']:>9.1e}", flush=True)
+          f"{r['engine']:>13} {r['ms']:>9.1f} {r['fps']:>7.2f} {r['max_abs_diff_m']:>9.1e} "
+          f"{100 * r['rel50']:>6.2f}% {100 * r['rel95']:>6.2f}%", flush=True)
 
 
 def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
@@ -123,14 +135,16 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
 
     model, meta = load_checkpoint(DEFAULT_CHECKPOINT)
     h, w = (int(v) for v in meta["input_size"])
-    img = REPO.parent / "shared" / "data" / "kitti" / "sequences" / "07" / "image_0" / "000000.png"
-    if img.is_file():
-        g = cv2.imread(str(img), cv2.IMREAD_GRAYSCALE)
-        x = _to_tensor(np.repeat(g[..., None], 3, axis=2), (h, w))
-    else:
-        x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))
+    seqs = REPO.parent / "shared" / "data" / "kitti" / "sequences"
+    files = sorted((seqs / "06" / "image_0").glob("*.png"))[::5] + sorted((seqs / "07" / "image_0").glob("*.png"))[::5]
+    first = seqs / "07" / "image_0" / "000000.png"
+    if first.is_file():
+        files = [first] + [f for f in files if f != first]
+    xs = [_to_tensor(np.repeat(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)[..., None], 3, axis=2), (h, w)) for f in files]
+    if not xs:
+        xs = [torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))]
     with torch.inference_mode():
-        ref = model(x).float().numpy()
+        refs = [model(x).float().numpy() for x in xs]
     rows = []
     for eng_name in engines:
         try:
@@ -138,12 +152,12 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
         except Exception as exc:
             print(f"  shipped {eng_name}: unavailable ({type(exc).__name__}: {str(exc)[:80]})", flush=True)
             continue
-        out = eng(x)[0]
-        med = _time(eng, x, repeats, warmup)
-        r = _row(f"shipped:{meta['encoder']}", model, count_parameters(model), "cpu", eng_name, med,
-                 float(np.abs(out - ref).max()))
+        pairs = [(eng(x)[0], r) for x, r in zip(xs, refs)]
+        med = _time(eng, xs[0], repeats, warmup)
+        r = _row(f"shipped:{meta['encoder']}", model, count_parameters(model), "cpu", eng_name, med, pairs)
         rows.append(r)
         _print(r, f"{w}x{h}")
+    print(f"(shipped: differences over {len(xs)} {'real KITTI 06 / 07 frames' if files else 'random image'})")
     return rows
 
 
@@ -174,7 +188,7 @@ def main(argv=None) -> int:
     print(f"DSN forward pass, batch 1, {a.threads} CPU threads, torch {torch.__version__}, "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"{'encoder':<17} {'width':>5} {'params':>9} {'input':>8} {'device':>6} {'engine':>13} {'ms':>9} {'fps':>7} "
-          f"{'max|d| m':>9}")
+          f"{'max|d| m':>9} {'rel50':>7} {'rel95':>7}")
     size = f"{a.width}x{a.height}"
     with tempfile.TemporaryDirectory(prefix="dsnvo-onnx-bench-") as cache:  # random-weight exports: not kept
         for dev in devices:

@@ -113,6 +113,7 @@ E2E_RUNS = [
 E2E_TUNED = [
     ("07 dsn +async1", "07", "dsn", ["backend.async_merge_frames=1"]),
     ("07 dsn,engine=openvino-bf16 +async1", "07", "dsn,engine=openvino-bf16", ["backend.async_merge_frames=1"]),
+    ("07 dsn,engine=openvino-int8", "07", "dsn,engine=openvino-int8", []),
     ("07 none +async1", "07", "none", ["backend.async_merge_frames=1"]),
     ("06 stereo,corners=0,scale=0.5 +async1", "06", "stereo,corners=0,scale=0.5", ["backend.async_merge_frames=1"]),
 ]

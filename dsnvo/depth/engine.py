@@ -1,4 +1,4 @@
-"""CPU inference engines for the DSN: torch eager, channels_last, and ONNX Runtime.
+"""CPU inference engines for the DSN: torch eager, channels_last, ONNX Runtime and OpenVINO (f32, bf16, int8).
 
 ``make_engine(model, input_size, engine=...)`` wraps a DSN (any ``nn.Module``
 mapping a ``(1, 3, H, W)`` float image in [0, 1] to depth, or to a tuple whose
@@ -35,6 +35,23 @@ Engines (``dsn[:CKPT],engine=NAME`` on the command line):
     precision-sensitive ops in f32: max error ~0.02 m on Model 1 at 352x704,
     not within 1e-3 m), ``INFERENCE_NUM_THREADS`` = the thread setting,
     ``PERFORMANCE_HINT`` LATENCY.
+``openvino-int8``
+    the export quantised to int8 by NNCF's post-training quantisation
+    (``nncf.quantize``, preset MIXED: symmetric int8 weights per output channel,
+    asymmetric activations, fast bias correction; optional package ``nncf``,
+    in the ``openvino`` extra) and compiled by OpenVINO's CPU plugin (VNNI /
+    AMX int8 kernels where the CPU has them). Activation ranges come from a
+    calibration set of :data:`CALIB_FRAMES` images fed exactly as
+    :class:`~dsnvo.depth.providers.DSNProvider` feeds frames: by default left
+    frames of a synthetic street drive rendered by :mod:`dsnvo.data.synthetic`
+    at KITTI's 1241x376 (no download, no real data needed), or evenly spaced
+    images of a folder (``dsn,engine=openvino-int8,calib=DIR``: e.g. the
+    sequence's own ``image_0``). Reduced precision: the shipped network's depth
+    on every fifth frame of the real KITTI 06 / 07 clips differs from f32 by
+    0.7 / 0.9 % (median, relative), 2.4 / 3.1 % (95th percentile), and is
+    0.5 / 0.7 % low under 10 m (``benchmarks/depth_speed.py`` prints the first
+    two). The quantised model is cached as OpenVINO IR beside the export,
+    keyed by the export, the calibration set and the NNCF version.
 ``auto``
     ``onnx`` when ``onnxruntime`` imports and the device is the CPU, else
     ``torch``; an export / load failure falls back to ``torch`` with a note.
@@ -50,6 +67,7 @@ it is moved into the cache.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import time
@@ -58,10 +76,16 @@ from pathlib import Path
 
 import numpy as np
 
-ENGINES = ("auto", "torch", "channels_last", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16")
+ENGINES = ("auto", "torch", "channels_last", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16", "openvino-int8")
 OPSET = 17
 #: a fresh ONNX export must match torch within this many metres
 EXPORT_TOL_M = 1e-3
+#: images in the int8 calibration set (NNCF's ``subset_size``)
+CALIB_FRAMES = 32
+#: bump when the default (synthetic) calibration set changes: it keys the int8 cache
+CALIB_VERSION = 2
+#: image files a calibration folder may hold
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 
 
 def onnx_cache_dir() -> Path:
@@ -170,20 +194,22 @@ class OnnxEngine:
 
 
 class OpenVinoEngine:
-    """OpenVINO CPU plugin on the cached ONNX export (f32 or bf16 inference precision)."""
+    """OpenVINO CPU plugin on the cached ONNX export (f32 / bf16) or on its int8 IR (``int8``)."""
 
-    def __init__(self, path, threads: int | None = None, bf16: bool = False):
+    def __init__(self, path, threads: int | None = None, bf16: bool = False, int8: bool = False):
         import openvino as ov
 
         self.path = Path(path)
+        # int8: the quantised layers run int8 whatever the hint; the rest stays f32 (bf16 measured slower)
         cfg = {"INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32", "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             cfg["INFERENCE_NUM_THREADS"] = int(threads)
         self.compiled = ov.Core().compile_model(str(self.path), "CPU", cfg)
         self.request = self.compiled.create_infer_request()
         self.input_shape = tuple(int(d) for d in self.compiled.input(0).shape)
-        self.name = "openvino-bf16" if bf16 else "openvino"
-        self.description = f"OpenVINO {ov.__version__} CPU ({cfg['INFERENCE_PRECISION_HINT']}, {threads or 'default'} threads), {self.path}"
+        self.name = "openvino-int8" if int8 else ("openvino-bf16" if bf16 else "openvino")
+        prec = "NNCF int8" if int8 else cfg["INFERENCE_PRECISION_HINT"]
+        self.description = f"OpenVINO {ov.__version__} CPU ({prec}, {threads or 'default'} threads), {self.path}"
 
     def __call__(self, x) -> tuple[np.ndarray, ...]:
         if not isinstance(x, np.ndarray):
@@ -245,6 +271,121 @@ def _quantize_int8(src: Path, dst: Path) -> Path:
     return dst
 
 
+def _image_files(calib) -> list[Path]:
+    """The images of the calibration folder ``calib`` (sorted); DepthError when there is none."""
+    from dsnvo.core.errors import DepthError
+
+    d = Path(calib)
+    if not d.is_dir():
+        raise DepthError(f"int8 calibration folder {d}: not a directory")
+    files = sorted(f for f in d.iterdir() if f.suffix.lower() in IMAGE_EXTS and f.is_file())
+    if not files:
+        raise DepthError(f"int8 calibration folder {d}: no images ({', '.join(IMAGE_EXTS)})")
+    idx = np.unique(np.linspace(0, len(files) - 1, min(CALIB_FRAMES, len(files))).round().astype(int))
+    return [files[i] for i in idx]
+
+
+def calibration_key(calib=None, grey: bool = False) -> str:
+    """A short hex key naming the int8 calibration set (cheap: renders and decodes nothing).
+
+    ``calib`` None: the synthetic drive (:data:`CALIB_VERSION`); a folder: the
+    sha256 of the bytes of the images :func:`calibration_inputs` would use.
+    """
+    h = hashlib.sha256(f"n={CALIB_FRAMES} grey={bool(grey)}".encode())
+    if calib is None:
+        h.update(f"synthetic v{CALIB_VERSION}".encode())
+    else:
+        for f in _image_files(calib):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def _synthetic_frames(n: int) -> tuple[np.ndarray, ...]:
+    """``n`` grey 1241x376 frames, every second one of a synthetic street drive with turns (rendered once per process).
+
+    3 m between frames: the set spans ~380 m of street and several headings. On the
+    shipped network this set and a real KITTI drive (r26a) gave the same errors of
+    the int8 depth on 06 / 07 (median 0.7 / 0.9 %), an s-curve drive slightly larger
+    ones (0.8 / 1.1 %).
+    """
+    from dsnvo.data.synthetic.presets import SynthConfig
+    from dsnvo.data.synthetic.render import render_frames
+
+    cfg = SynthConfig(path="turns", n_frames=2 * n, width=1241, height=376, speed=3.0, seed=2, tree_prob=0.7,
+                      car_prob=0.5)
+    return tuple(left for i, _, left, _, _ in render_frames(cfg) if i % 2 == 0)
+
+
+def calibration_inputs(input_size, calib=None, grey: bool = False) -> list[np.ndarray]:
+    """The int8 calibration set: (1, 3, H, W) float32 network inputs in [0, 1].
+
+    ``calib`` None: every second left frame of a 64-frame synthetic street drive
+    with turns at 1241x376 (:func:`_synthetic_frames`) (grey, replicated to three channels, as KITTI's grey
+    frames reach the network); else up to :data:`CALIB_FRAMES` evenly spaced
+    images of the folder ``calib``, colour unless ``grey`` (a grey-input
+    network: :class:`~dsnvo.depth.providers.DSNProvider` feeds those grey).
+    Both resized to ``input_size`` (INTER_AREA) like the provider's frames.
+    """
+    import cv2
+
+    from dsnvo.core.errors import DepthError
+    from dsnvo.depth.providers.base import _to_tensor
+
+    if calib is None:
+        return [_to_tensor(np.repeat(g[..., None], 3, axis=2), input_size).numpy() for g in _synthetic_frames(CALIB_FRAMES)]
+    out = []
+    for f in _image_files(calib):
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DepthError(f"int8 calibration image {f}: not readable as an image")
+        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        if grey:
+            rgb = np.repeat(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)[..., None], 3, axis=2)
+        out.append(_to_tensor(rgb, input_size).numpy())
+    return out
+
+
+def quantized_openvino(onnx_path, input_size, calib=None, grey: bool = False) -> Path:
+    """Path of the int8 OpenVINO IR (``.xml`` + ``.bin``) of the export ``onnx_path``, quantising on first use.
+
+    NNCF post-training quantisation (preset MIXED) calibrated on
+    :func:`calibration_inputs`; cached beside the export under a name keyed by the
+    calibration set and the NNCF version, written atomically (``.bin`` first, the
+    ``.xml`` last: an ``.xml`` on disk means a complete model).
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    from dsnvo.core.errors import ConfigError
+
+    try:
+        nncf_version = version("nncf")
+    except PackageNotFoundError:
+        raise ConfigError("DSN engine openvino-int8 needs nncf (pip install nncf, or the dsnvo[openvino] extra)") from None
+    onnx_path = Path(onnx_path)
+    key = hashlib.sha256(f"{calibration_key(calib, grey)} nncf{nncf_version} mixed".encode()).hexdigest()[:16]
+    xml = onnx_path.with_name(f"{onnx_path.stem}-int8-{key}.xml")
+    if xml.is_file() and xml.with_suffix(".bin").is_file():
+        return xml
+    import nncf
+    import openvino as ov
+
+    data = calibration_inputs(input_size, calib, grey)
+    q = nncf.quantize(ov.Core().read_model(str(onnx_path)), nncf.Dataset(data), subset_size=len(data),
+                      preset=nncf.QuantizationPreset.MIXED)
+    tmp = xml.with_name(f"{xml.stem}.{os.getpid()}.tmp.xml")
+    try:
+        ov.save_model(q, str(tmp), compress_to_fp16=False)  # the f32 layers stay f32
+        os.replace(tmp.with_suffix(".bin"), xml.with_suffix(".bin"))
+        os.replace(tmp, xml)
+    finally:
+        for f in (tmp, tmp.with_suffix(".bin")):
+            if f.exists():
+                f.unlink()
+    return xml
+
+
 def cached_onnx(model, input_size, key: str | None = None, cache_dir=None, int8: bool = False) -> Path:
     """Path of the cached ONNX export of ``model`` at ``input_size``, exporting on first use.
 
@@ -268,10 +409,12 @@ def cached_onnx(model, input_size, key: str | None = None, cache_dir=None, int8:
 
 
 def make_engine(model, input_size, engine: str = "auto", *, threads: int | None = None, device: str = "cpu",
-                checkpoint=None, cache_dir=None, notes: list | None = None):
+                checkpoint=None, cache_dir=None, notes: list | None = None, calib=None, grey: bool = False):
     """The engine named ``engine`` (see the module docstring) for ``model`` at ``input_size`` (H, W).
 
-    ``checkpoint``: the model's file (its sha256 keys the ONNX cache). With
+    ``checkpoint``: the model's file (its sha256 keys the ONNX cache). ``calib``
+    (a folder of images) and ``grey`` (a grey-input network): the int8
+    engine's calibration set (:func:`calibration_inputs`). With
     ``engine="auto"`` a failure to export or load the ONNX model falls back to
     torch and appends the reason to ``notes``.
     """
@@ -289,6 +432,8 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
             if notes is not None:
                 notes.append(f"ONNX engine unavailable ({type(exc).__name__}: {str(exc)[:100]}); using torch")
             return TorchEngine(model, device)
+    if calib is not None and engine != "openvino-int8":
+        raise ConfigError(f"DSN engine {engine}: calib= applies to engine=openvino-int8 only")
     if engine in ("torch", "channels_last", "bf16"):
         return TorchEngine(model, device, channels_last=engine == "channels_last", bf16=engine == "bf16")
     if device != "cpu":
@@ -307,8 +452,10 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
     key = file_sha256(checkpoint) if checkpoint is not None else None
     t = time.perf_counter()
     path = cached_onnx(model, input_size, key, cache_dir, int8=engine == "onnx-int8")
+    if engine == "openvino-int8":
+        path = quantized_openvino(path, input_size, calib, grey)
     if engine.startswith("openvino"):
-        eng = OpenVinoEngine(path, threads, bf16=engine == "openvino-bf16")
+        eng = OpenVinoEngine(path, threads, bf16=engine == "openvino-bf16", int8=engine == "openvino-int8")
     else:
         eng = OnnxEngine(path, threads, int8=engine == "onnx-int8")
     eng.setup_s = time.perf_counter() - t

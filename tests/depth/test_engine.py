@@ -117,3 +117,85 @@ def test_openvino_f32_equals_torch_and_bf16_is_close(cache):
     assert f32.name == "openvino" and float(np.abs(f32(x)[0] - ref).max()) <= 1e-3
     bf = make_engine(m, (64, 128), "openvino-bf16", threads=1)(x)[0]
     assert float(np.median(np.abs(bf - ref) / ref)) < 0.01
+
+
+def _write_images(folder, n, seed=0):
+    """``n`` small synthetic street frames (the project's renderer) as PNGs in ``folder``."""
+    import cv2
+
+    from dsnvo.data.synthetic.presets import SynthConfig
+    from dsnvo.data.synthetic.render import render_frames
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, _, left, _, _ in render_frames(SynthConfig(n_frames=n, width=256, height=96, seed=seed)):
+        cv2.imwrite(str(folder / f"{i:06d}.png"), left)
+    return folder
+
+
+def test_openvino_int8_on_the_shipped_checkpoint_real_frame(cache, kitti06, monkeypatch):
+    """NNCF int8 of the shipped DSN, default (synthetic) calibration: close to f32 on a real frame; cached."""
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    import dsnvo.depth.engine as engine
+
+    monkeypatch.setattr(engine, "CALIB_FRAMES", 6)  # a 12-frame synthetic drive instead of 64 frames: test time
+    frames, cam = kitti06
+    ref = make_provider("dsn,engine=onnx", threads=1)
+    q = make_provider("dsn,engine=openvino-int8", threads=1)
+    assert q.engine.name == "openvino-int8" and "NNCF int8" in q.engine.description
+    xml = list(cache.glob("*-int8-*.xml"))
+    assert len(xml) == 1 and xml[0].with_suffix(".bin").is_file()
+    a, b = ref.predict(frames[0], cam), q.predict(frames[0], cam)
+    ok = a.depth > 0
+    rel = np.abs(b.depth[ok] / a.depth[ok] - 1)
+    # measured with the 32-frame default set: median 0.7 / 0.9 %, 95th percentile 2.4 / 3.1 % over
+    # every fifth frame of KITTI 06 / 07; bound 3 % / 10 % (6 calibration frames here)
+    assert float(np.median(rel)) <= 0.03 and float(np.percentile(rel, 95)) <= 0.10
+    assert q.has_sigma == (b.sigma is not None)
+
+    def fail(*a, **k):
+        raise AssertionError("quantised again despite the cache")
+
+    nncf = pytest.importorskip("nncf")
+    monkeypatch.setattr(nncf, "quantize", fail)
+    again = make_provider("dsn,engine=openvino-int8", threads=1)  # the cached IR: no NNCF run
+    assert np.array_equal(again.predict(frames[0], cam).depth, b.depth)  # and deterministic
+
+
+def test_openvino_int8_calibration_folder_keys_the_cache_and_bad_input(cache, tmp_path):
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    from dsnvo.core.errors import DepthError
+    from dsnvo.depth.engine import calibration_key, calibration_inputs
+
+    torch.manual_seed(0)
+    m = build_dsn("grasp", 32).eval()
+    x = torch.rand(1, 3, 64, 128)
+    ref = make_engine(m, (64, 128), "torch")(x)[0]
+    d1 = _write_images(tmp_path / "cal1", 4)
+    d2 = _write_images(tmp_path / "cal2", 4, seed=1)
+    inputs = calibration_inputs((64, 128), d1)
+    assert len(inputs) == 4 and inputs[0].shape == (1, 3, 64, 128) and inputs[0].dtype == np.float32
+    assert 0.0 <= inputs[0].min() and inputs[0].max() <= 1.0
+    e1 = make_engine(m, (64, 128), "openvino-int8", threads=1, calib=d1)
+    got = e1(x)[0]
+    assert got.shape == ref.shape and float(np.median(np.abs(got - ref) / ref)) < 0.05
+    make_engine(m, (64, 128), "openvino-int8", threads=1, calib=d1)
+    assert len(list(cache.glob("*-int8-*.xml"))) == 1  # same set: the cached IR
+    assert calibration_key(d1) != calibration_key(d2) != calibration_key(None)
+    make_engine(m, (64, 128), "openvino-int8", threads=1, calib=d2)
+    assert len(list(cache.glob("*-int8-*.xml"))) == 2  # another set: another model
+    assert not list(cache.glob("*.tmp*"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DepthError, match="empty: no images"):
+        make_engine(m, (64, 128), "openvino-int8", threads=1, calib=tmp_path / "empty")
+    with pytest.raises(DepthError, match="not a directory"):
+        make_engine(m, (64, 128), "openvino-int8", threads=1, calib=tmp_path / "missing")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "000000.png").write_bytes(b"not a png")
+    with pytest.raises(DepthError, match=r"000000.png: not readable"):
+        make_engine(m, (64, 128), "openvino-int8", threads=1, calib=tmp_path / "bad")
+    with pytest.raises(ConfigError, match="calib= applies to engine=openvino-int8 only"):
+        make_engine(m, (64, 128), "onnx", threads=1, calib=d1)
+    with pytest.raises(ConfigError, match="applies to dsn only"):
+        make_provider(f"stereo,calib={d1}")

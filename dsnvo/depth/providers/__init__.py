@@ -6,8 +6,11 @@
 ``dsn[:CHECKPOINT][,engine=E]``                         the DSN (default: the shipped checkpoint
                                                         ``dsnvo/depth/weights/dsn_default.pt``);
                                                         E = auto|torch|channels_last|bf16|onnx|
-                                                        onnx-int8|openvino|openvino-bf16
-                                                        (``dsnvo.depth.engine``; auto: ONNX Runtime)
+                                                        onnx-int8|openvino|openvino-bf16|
+                                                        openvino-int8 (``dsnvo.depth.engine``;
+                                                        auto: ONNX Runtime)
+``        [,calib=DIR]``                                images calibrating openvino-int8 (default:
+                                                        a synthetic drive)
 ``        [,zoom=Z[+Z2...]]``                           also on centre crops zoomed by Z, Z2, ...
                                                         (one inference each; :class:`DSNProvider`)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript

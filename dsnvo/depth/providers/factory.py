@@ -53,12 +53,13 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
       halves SGBM's cost, the texture and uniqueness tests stay);
     * ``corners=0|1`` (stereo only): 1 (default) matches only the pixels the front end
       samples (:mod:`.corner_stereo`), dense SGBM only where a map is read; 0: dense SGBM;
-    * ``engine=E``, ``sparse=DIR|none`` and ``zoom=Z[+Z2...]`` (zoomed centre crops, see
-      :class:`~.network.DSNProvider`): dsn only.
+    * ``engine=E``, ``sparse=DIR|none``, ``zoom=Z[+Z2...]`` (zoomed centre crops, see
+      :class:`~.network.DSNProvider`) and ``calib=DIR`` (images calibrating
+      ``engine=openvino-int8``): dsn only.
     """
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners", "zoom"}, spec)
+    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners", "zoom", "calib"}, spec)
     kind, _, rest = head.partition(":")
-    for key in ("sparse", "engine", "zoom"):
+    for key in ("sparse", "engine", "zoom", "calib"):
         if key in o and kind != "dsn":
             raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
     for key in ("lr", "corners"):
@@ -69,7 +70,7 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
-                            sparse=o.get("sparse"), zoom=_zoom_option(o, spec))
+                            sparse=o.get("sparse"), zoom=_zoom_option(o, spec), calib=o.get("calib"))
     elif kind == "stereo":
         _check_baseline(camera)
         inner = _stereo_provider(o, spec, numeric_scale=not height_scale)

@@ -86,7 +86,10 @@ class DSNProvider:
         Torch CPU threads.
     engine : str
         Inference engine (:func:`dsnvo.depth.engine.make_engine`: auto, torch,
-        channels_last, bf16, onnx, onnx-int8, openvino, openvino-bf16).
+        channels_last, bf16, onnx, onnx-int8, openvino, openvino-bf16, openvino-int8).
+    calib : str or Path, optional
+        Folder of images calibrating ``engine="openvino-int8"`` (default: a
+        synthetic drive; :func:`dsnvo.depth.engine.calibration_inputs`).
     sparse : str, optional
         ``DIR`` of sparse maps or ``"none"``, for sparse-input checkpoints only.
     zoom : tuple of float
@@ -98,7 +101,7 @@ class DSNProvider:
     ZOOM_FEATHER = 0.08
 
     def __init__(self, checkpoint=None, device: str = "cpu", threads=None, engine: str = "auto", sparse: str | None = None,
-                 zoom: tuple = (), _loaded=None):
+                 zoom: tuple = (), calib=None, _loaded=None):
         import torch
 
         from ..checkpoint import load_checkpoint
@@ -148,7 +151,8 @@ class DSNProvider:
             engine = "torch"  # an in-memory model under training: no export
         net = DepthAndUncertainty(self.model).eval() if self.has_sigma else self.model
         self.engine = make_engine(net, self.input_size, engine, threads=threads, device=device,
-                                  checkpoint=None if _loaded is not None else self.checkpoint, notes=self.notes)
+                                  checkpoint=None if _loaded is not None else self.checkpoint, notes=self.notes,
+                                  calib=calib, grey=self.grey_input)
         self.notes.append(f"engine {self.engine.name}: {self.engine.description}")
 
     @classmethod
