@@ -322,10 +322,11 @@ def calibration_inputs(input_size, calib=None, grey: bool = False) -> list[np.nd
     """The int8 calibration set: (1, 3, H, W) float32 network inputs in [0, 1].
 
     ``calib`` None: every second left frame of a 64-frame synthetic street drive
-    with turns at 1241x376 (:func:`_synthetic_frames`) (grey, replicated to three channels, as KITTI's grey
-    frames reach the network); else up to :data:`CALIB_FRAMES` evenly spaced
-    images of the folder ``calib``, colour unless ``grey`` (a grey-input
-    network: :class:`~dsnvo.depth.providers.DSNProvider` feeds those grey).
+    with turns at 1241x376 (:func:`_synthetic_frames`; grey, replicated to three
+    channels, as KITTI's grey frames reach the network); else up to
+    :data:`CALIB_FRAMES` evenly spaced images of the folder ``calib``, colour
+    unless ``grey`` (a grey-input network:
+    :class:`~dsnvo.depth.providers.DSNProvider` feeds those grey).
     Both resized to ``input_size`` (INTER_AREA) like the provider's frames.
     """
     import cv2
