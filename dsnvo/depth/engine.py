@@ -67,8 +67,10 @@ it is moved into the cache.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import io
 import os
 import time
 import warnings
@@ -373,8 +375,9 @@ def quantized_openvino(onnx_path, input_size, calib=None, grey: bool = False) ->
     import openvino as ov
 
     data = calibration_inputs(input_size, calib, grey)
-    q = nncf.quantize(ov.Core().read_model(str(onnx_path)), nncf.Dataset(data), subset_size=len(data),
-                      preset=nncf.QuantizationPreset.MIXED)
+    with contextlib.redirect_stdout(io.StringIO()):  # NNCF's progress bar stays out of runs' and benchmarks' output
+        q = nncf.quantize(ov.Core().read_model(str(onnx_path)), nncf.Dataset(data), subset_size=len(data),
+                          preset=nncf.QuantizationPreset.MIXED)
     tmp = xml.with_name(f"{xml.stem}.{os.getpid()}.tmp.xml")
     try:
         ov.save_model(q, str(tmp), compress_to_fp16=False)  # the f32 layers stay f32
