@@ -135,7 +135,7 @@ def _write_images(folder, n, seed=0):
 def test_openvino_int8_on_the_shipped_checkpoint_real_frame(cache, kitti06, monkeypatch):
     """NNCF int8 of the shipped DSN, default (synthetic) calibration: close to f32 on a real frame; cached."""
     pytest.importorskip("openvino")
-    pytest.importorskip("nncf")
+    nncf = pytest.importorskip("nncf")
     import dsnvo.depth.engine as engine
 
     monkeypatch.setattr(engine, "CALIB_FRAMES", 6)  # a 12-frame synthetic drive instead of 64 frames: test time
@@ -156,7 +156,6 @@ def test_openvino_int8_on_the_shipped_checkpoint_real_frame(cache, kitti06, monk
     def fail(*a, **k):
         raise AssertionError("quantised again despite the cache")
 
-    nncf = pytest.importorskip("nncf")
     monkeypatch.setattr(nncf, "quantize", fail)
     again = make_provider("dsn,engine=openvino-int8", threads=1)  # the cached IR: no NNCF run
     assert np.array_equal(again.predict(frames[0], cam).depth, b.depth)  # and deterministic
