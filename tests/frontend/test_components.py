@@ -373,4 +373,7 @@ def test_alignment_kernels_exp_and_solve_match_numpy():
     g = rng.normal(size=8)
     x, ok = cholesky_solve(H, g)
     assert ok and np.allclose(x, np.linalg.solve(H, g), atol=1e-10)
+    # the leading block only (no brightness parameters), as align_level solves it
+    x6, ok6 = cholesky_solve(H[:6, :6].copy(), g[:6].copy())
+    assert ok6 and np.allclose(x6, np.linalg.solve(H[:6, :6], g[:6]), atol=1e-10)
     assert not cholesky_solve(-H, g)[1]  # not positive definite
