@@ -73,7 +73,7 @@ def run_cli(args: argparse.Namespace) -> str:
         record = RecordOptions(image_every=args.record_images)
     m = run_sequence(cfg, args.seq, frames=args.frames, name=name, resume=args.resume, command=" ".join(sys.argv),
                      record=record)
-    return format_run_summary(Path(cfg.run.out) / args.seq / name, m)
+    return format_run_summary(Path(cfg.run.out) / m.sequence / name, m)
 
 
 def compare_cli(args: argparse.Namespace) -> str:

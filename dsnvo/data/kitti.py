@@ -180,6 +180,14 @@ class KittiOdometry:
         self.camera = PinholeCamera.from_kitti(self.calib[kl], w, h, self.calib[kr] if self.has_right else None)
 
     # ----------------------------------------------------------------------------------
+    #: height of the KITTI rig's cameras above the road, metres (the synthetic presets use it too)
+    camera_height = 1.65
+
+    @property
+    def colour_dir(self) -> Path:
+        """The left colour camera's folder (``image_2``), whether or not it exists."""
+        return self.seq_dir / "image_2"
+
     @property
     def num_frames(self) -> int:
         """Number of frames = rows of times.txt."""

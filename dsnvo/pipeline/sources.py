@@ -126,16 +126,28 @@ def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
     if not seq_dir.is_dir():
         raise DataError(
             f"no sequence at {seq_dir}: download KITTI Odometry (grey images, calibration, poses) into {root} "
-            f"as sequences/{seq}/image_0, or run a synthetic preset (--seq sim00; presets: {', '.join(synthetic.PRESETS)})"
+            f"as sequences/{seq}/image_0, give a KITTI raw drive (--seq 2011_09_26_drive_0009_sync with ROOT "
+            f"holding 2011_09_26/), or run a synthetic preset (--seq sim00; presets: {', '.join(synthetic.PRESETS)})"
         )
     return Path(root)
 
 
 def open_sequence(cfg: PipelineConfig, seq: str):
-    """The :class:`~dsnvo.data.kitti.KittiOdometry` reader of ``seq`` (right images only for stereo depth)."""
+    """The reader of ``seq``: a KITTI raw drive (:class:`~dsnvo.data.kitti_raw.KittiRaw`) when the data
+    root holds one by that name (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``), else the
+    :class:`~dsnvo.data.kitti.KittiOdometry` sequence (or synthetic preset). Right images are read only
+    for stereo depth, the LiDAR only for the ``gt`` / ``lidar`` providers."""
+    from dsnvo.data import synthetic
     from dsnvo.data.kitti import KittiOdometry
+    from dsnvo.data.kitti_raw import KittiRaw, resolve_raw_drive
 
-    root = dataset_root(cfg, seq)
     # Mono providers never read the right images (faster, and unaffected by a broken right camera).
     stereo = "stereo" in cfg.depth.provider
+    root = cfg.data.root or os.environ.get("DSNVO_DATA", "")
+    if root and seq not in synthetic.PRESETS:
+        drive = resolve_raw_drive(root, seq)
+        if drive is not None:
+            lidar = provider_kind(cfg.depth.provider) in ("gt", "lidar")
+            return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=lidar)
+    root = dataset_root(cfg, seq)
     return KittiOdometry(root, seq, color=cfg.data.color, stereo=stereo)
