@@ -89,7 +89,8 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
 
-    from dsnvo.depth.evaluate import _odometry_items, kitti_depth_items
+    from dsnvo.data.kitti import KittiOdometry
+    from dsnvo.depth.evaluate import _odometry_items, _open_reader, kitti_depth_items
     from dsnvo.depth.providers import StereoProvider, make_provider
 
     shared = Path(args.shared)
@@ -103,16 +104,19 @@ def main() -> None:
     ref = StereoProvider()
     r26a = shared / "kitti_train"
     if (r26a / "sequences" / "r26a").is_dir():
-        sets.append(("r26a frames 151-188 (SGBM)", list(_odometry_items(r26a, "r26a", ref, (151, None)))))
+        sets.append(("r26a frames 151-188 (SGBM)", list(_odometry_items(KittiOdometry(r26a, "r26a"), ref, (151, None)))))
     k06 = shared / "kitti"
     if (k06 / "sequences" / "06" / "image_1").is_dir():
-        sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(k06, "06", ref))))
+        sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(KittiOdometry(k06, "06"), ref))))
     if (k06 / "poses" / "07.txt").is_file() and (k06 / "sequences" / "07").is_dir():
-        from dsnvo.data.kitti import KittiOdometry
         from dsnvo.depth.pose_depth import PoseDepthReference
 
         tri = PoseDepthReference(KittiOdometry(k06, "07"))
-        sets.append(("KITTI 07 frames 0-159 (GT poses, triangulated)", list(_odometry_items(k06, "07", tri))))
+        sets.append(("KITTI 07 frames 0-159 (GT poses, triangulated)", list(_odometry_items(KittiOdometry(k06, "07"), tri))))
+    raw = shared / "kitti_raw"
+    if (raw / "2011_09_26" / "2011_09_26_drive_0009_sync").is_dir():
+        sets.append(("raw 2011_09_26_drive_0009 frames 0-50 (LiDAR)",
+                     list(_odometry_items(_open_reader(raw, "2011_09_26/0009", "kitti-raw"), None))))
     # one provider per spec, but the height adapter anew for each set: its running factor is per drive
     stateless = {spec: make_provider(spec, threads=args.threads) for spec in specs if "scale=height" not in spec}
     res = []

@@ -1,4 +1,4 @@
-"""Adapters of ``dsnvo train``, ``depth-eval``, ``depth calibrate`` and ``depth info``."""
+"""Adapters of ``dsnvo train``, ``depth-eval``, ``depth calibrate``, ``depth export`` and ``depth info``."""
 
 from __future__ import annotations
 
@@ -86,3 +86,16 @@ def depth_info_cli(args: argparse.Namespace) -> str:
     from dsnvo.depth.info import format_depth_info
 
     return format_depth_info(args.encoder, decoder_width=args.decoder_width, height=args.height, width=args.width)
+
+
+def depth_export_cli(args: argparse.Namespace) -> str:
+    """``dsnvo depth export``: the DSN as ONNX / TorchScript, checked against torch; the spec to run it."""
+    from dsnvo.depth.export import export_network
+
+    path, info = export_network(args.ckpt, args.format, args.out)
+    w, h = info["dsnvo.size"].split("x")
+    spec = f"onnx:{path}" if args.format == "onnx" else f"torchscript:{path},size={h}x{w},input={info['dsnvo.input']}"
+    return (f"wrote {path} ({args.format}; {info['dsnvo.input']} input {info['dsnvo.size']}, outputs "
+            f"{info['dsnvo.outputs']} in metres at the training focal length"
+            + (f" {float(info['dsnvo.fx_px']):.1f}px" if "dsnvo.fx_px" in info else "")
+            + f"; max difference to torch {info['check_max_abs_m']:.2e} m)\nrun it with --depth {spec}")

@@ -177,11 +177,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="true depths below this (m) are left out of the fit (few, unreliable SGBM pixels on a small split)")
     q.add_argument("--out", required=True, help="calibrated checkpoint to write")
     q.set_defaults(func=depth.depth_calibrate_cli)
+    q = dsub.add_parser("export", help="write a DSN checkpoint as an ONNX or TorchScript network (for onnx:/torchscript:)")
+    q.add_argument("--ckpt", default=None, help="checkpoint to export (default: the shipped DSN)")
+    q.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    q.add_argument("--out", required=True, help="file to write")
+    q.set_defaults(func=depth.depth_export_cli)
 
     p = sub.add_parser("depth-eval", help="depth metrics of a provider against ground-truth depth")
-    p.add_argument("--data", required=True, help="KITTI Depth style folder, or a KITTI odometry/synthetic root")
-    p.add_argument("--dataset", choices=["kitti-depth", "kitti-odometry", "synthetic"], default="kitti-depth")
-    p.add_argument("--seq", help="sequence for kitti-odometry/synthetic")
+    p.add_argument("--data", required=True,
+                   help="KITTI Depth style folder, a KITTI odometry/synthetic root, or a KITTI raw root (date folders)")
+    p.add_argument("--dataset", choices=["kitti-depth", "kitti-odometry", "kitti-raw", "synthetic"], default="kitti-depth",
+                   help="kitti-raw: a raw drive, its LiDAR scans projected into the camera as the reference")
+    p.add_argument("--seq", help="sequence for kitti-odometry/synthetic, drive for kitti-raw (2011_09_26/0009)")
     p.add_argument("--depth", default="dsn", help="depth provider")
     p.add_argument("--cap", type=float, default=80.0, help="max depth evaluated, metres (50 or 80)")
     p.add_argument("--crop", choices=["garg", "eigen", "none"], default="garg")

@@ -120,12 +120,25 @@ def kitti_depth_items(root):
         yield Frame(i, 0.0, grey, None, rgb, depth), cam, depth.depth
 
 
-def _odometry_items(root, seq, reference, frames: tuple[int, int | None] | None = None):
-    """``(frame, camera, reference depth)`` of the frames ``a <= index < b`` of ``frames``
-    (all by default) of an odometry sequence; ``reference`` None = ``depth_gt``."""
+def _open_reader(root, seq, dataset: str):
+    """The reader of ``seq`` under ``root``: a :class:`~dsnvo.data.kitti.KittiOdometry` sequence
+    (also the synthetic layout), or for ``kitti-raw`` a :class:`~dsnvo.data.kitti_raw.KittiRaw`
+    drive with its LiDAR projected as ``depth_gt``."""
+    if dataset == "kitti-raw":
+        from dsnvo.data.kitti_raw import KittiRaw, resolve_raw_drive
+
+        drive = resolve_raw_drive(root, seq)
+        if drive is None:
+            raise ConfigError(f"--data {root}: no KITTI raw drive {seq!r} there (expected DATE/DATE_drive_NNNN_sync)")
+        return KittiRaw(drive, lidar=True)
     from dsnvo.data.kitti import KittiOdometry
 
-    ds = KittiOdometry(root, seq)
+    return KittiOdometry(root, seq)
+
+
+def _odometry_items(ds, reference, frames: tuple[int, int | None] | None = None):
+    """``(frame, camera, reference depth)`` of the frames ``a <= index < b`` of ``frames``
+    (all by default) of the sequence read by ``ds``; ``reference`` None = ``depth_gt``."""
     cam = ds.camera
     a, b = frames or (0, None)
     for fr in ds.iter_frames(a, b):
@@ -138,11 +151,9 @@ def _odometry_items(root, seq, reference, frames: tuple[int, int | None] | None 
         yield fr, cam, gt
 
 
-def _odometry_has_gt(root, seq) -> tuple[bool, object]:
+def _odometry_has_gt(root, seq, dataset: str = "kitti-odometry") -> tuple[bool, object]:
     """(whether the first readable frame has ``depth_gt``, the sequence's reader)."""
-    from dsnvo.data.kitti import KittiOdometry
-
-    ds = KittiOdometry(root, seq)
+    ds = _open_reader(root, seq, dataset)
     for fr in ds.iter_frames():
         if hasattr(fr, "image"):
             return fr.depth_gt is not None, ds
@@ -164,6 +175,8 @@ def _odometry_reference(ds, reference: str, has_gt: bool):
     if reference == "auto":
         reference = "gt" if has_gt else "stereo" if ds.has_right else "poses"
     if reference == "gt":
+        if getattr(ds, "lidar", False):
+            return None, f"LiDAR scans of the raw drive ({ds.velo_dir}) projected into the camera, sparse"
         return None, "dataset ground-truth depth (depth_gt)"
     if reference == "stereo":
         if not ds.has_right:
@@ -215,13 +228,14 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
     Parameters
     ----------
     data : str
-        KITTI-Depth style folder, or a KITTI Odometry / synthetic root.
+        KITTI-Depth style folder, a KITTI Odometry / synthetic root, or a KITTI raw root (date folders).
     dataset : str
-        ``kitti-depth``, ``kitti-odometry`` or ``synthetic``.
+        ``kitti-depth``, ``kitti-odometry``, ``kitti-raw`` (the drive's LiDAR is the reference) or ``synthetic``.
     depth : str
         Provider spec (``dsn[:CKPT]``, ``stereo``, ``folder:DIR``, ...).
     seq : str, optional
-        Sequence (required for kitti-odometry / synthetic).
+        Sequence (required for kitti-odometry / kitti-raw / synthetic; a raw drive as
+        ``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``).
     cap : float
         Largest depth evaluated (m).
     crop : str
@@ -255,7 +269,7 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
     else:
         if not seq:
             raise ConfigError(f"--seq is required for --dataset {dataset}")
-        has_gt, ds = _odometry_has_gt(data, seq)
+        has_gt, ds = _odometry_has_gt(data, seq, dataset)
         provider = make_provider(depth, camera=ds.camera, threads=threads)
     rng = None
     if frames:
@@ -266,7 +280,7 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
             raise ConfigError(f"--frames must look like A:B, got {frames!r}") from None
     if dataset != "kitti-depth":
         ref, gt_source = _odometry_reference(ds, reference, has_gt)
-        items = _odometry_items(data, seq, ref, rng)  # the reference only for the frames evaluated
+        items = _odometry_items(ds, ref, rng)  # the reference only for the frames evaluated
     m = evaluate_provider(provider, items, cap=cap, crop=crop, max_frames=max_frames, frames=rng, bins=True, corners=True)
     seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)
     return DepthEvalReport(provider=provider.name, provider_notes=list(provider.notes), seen=seen, dataset=dataset,

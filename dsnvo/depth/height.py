@@ -23,7 +23,14 @@ configured height:
    most ``max_step`` (relative) per frame.
 
 It corrects a global scale bias; it cannot fix a range-dependent compression
-(near right, far too short), which is the network's to fix. ``factors`` holds
+(near right, far too short), which is the network's to fix. It is a depth-map tool
+(``KIND,scale=height,height=H``: on unseen LiDAR it brings the shipped DSN's AbsRel from
+0.183 to 0.148, BENCHMARKS.md "Depth quality"); the VO's metric scale comes from the
+camera height over the map instead (``frontend.camera_height``,
+:mod:`dsnvo.frontend.ground_scale`), which measures the plane in triangulated points
+rather than in the biased prediction: with this adapter the VO's Sim(3) scale was 1.15 on
+06, 0.83 on 07 and 1.06 on raw drive 0009 (seeds 0-2, BA on), against 0.99, 0.98 and
+1.01 with the map's. ``factors`` holds
 ``(frame index, raw, applied)`` per accepted frame, for metrics.json.
 """
 

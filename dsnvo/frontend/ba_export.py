@@ -97,7 +97,7 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
         for k, T in map_.retired_kfs.items():
             kidx[k] = len(kf_ids)
             kf_ids.append(k)
-            kf_poses.append(T)
+            kf_poses.append(map_.retired_ba.get(k, T))
             kf_fixed.append(True)
     point_ids, points = [], []
     obs_kf, obs_pt, obs_uv, obs_lev = [], [], [], []

@@ -44,6 +44,9 @@ class FrameResult:
         initialisation whose pose was unknown when they were returned (INITIALIZING or LOST)
         and is recovered now that the map exists (``frontend.init_recover_poses``); their
         status becomes RECOVERED.
+    rescaled : ``(index, T_w_c, scale)`` of earlier frames whose pose the camera-height scale
+        replaced when it settled (:attr:`SemiDirectVO.scale_pending`: they were held back);
+        their status is kept.
     """
 
     index: int
@@ -54,6 +57,7 @@ class FrameResult:
     is_keyframe: bool
     timings: dict[str, float] = field(default_factory=dict)
     recovered: list = field(default_factory=list)
+    rescaled: list = field(default_factory=list)
 
 
 class LazyDepth:
@@ -68,14 +72,15 @@ class LazyDepth:
     ----------
     src : a :class:`DepthMap`, or a zero-argument callable returning ``DepthMap | None``.
     shape : (H, W) the map must have. index : frame index, for the error message.
+    scale : factor applied to the depth and its sigma (the map's camera-height correction).
     """
 
-    __slots__ = ("_src", "_value", "_done", "_shape", "_index")
+    __slots__ = ("_src", "_value", "_done", "_shape", "_index", "_scale")
 
-    def __init__(self, src, shape, index):
-        self._src, self._shape, self._index = src, shape, index
-        self._done = not callable(src)
-        self._value = None if callable(src) else src
+    def __init__(self, src, shape, index, scale: float = 1.0):
+        self._src, self._shape, self._index, self._scale = src, shape, index, float(scale)
+        self._done = False
+        self._value = None
 
     @property
     def is_callable(self) -> bool:
@@ -85,12 +90,14 @@ class LazyDepth:
     def get(self) -> DepthMap | None:
         """The depth (computed once); raises :class:`DataError` when its shape is not the image's."""
         if not self._done:
-            self._value = self._src()
+            self._value = self._src() if callable(self._src) else self._src
             self._done = True
-        d = self._value
-        if d is not None and d.shape != self._shape:
-            raise DataError(f"frame {self._index}: depth shape {d.shape} does not match the image {self._shape}")
-        return d
+            if self._value is not None and self._value.shape != self._shape:
+                raise DataError(f"frame {self._index}: depth shape {self._value.shape} does not match the image {self._shape}")
+            if self._value is not None and self._scale != 1.0:
+                d = self._value
+                self._value = DepthMap(d.depth * self._scale, None if d.sigma is None else d.sigma * self._scale)
+        return self._value
 
 
 def resolve_depth(depth) -> DepthMap | None:

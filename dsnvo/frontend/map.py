@@ -117,6 +117,10 @@ class Map:
         self.points: dict[int, MapPoint] = {}  # active points
         self.retired_points: dict[int, np.ndarray] = {}
         self.retired_kfs: dict[int, np.ndarray] = {}  # id -> T_w_c of keyframes out of the window
+        #: id -> T_w_c of a retired keyframe in the map's current scale, where a scale correction
+        #: (:meth:`SemiDirectVO.rescale`) moved the map after it retired; BA's fixed cameras use it,
+        #: the outputs keep ``retired_kfs`` (where the keyframe was when it was made)
+        self.retired_ba: dict[int, np.ndarray] = {}
         self._next_pid = 0
         self._kf_seq = 0
 

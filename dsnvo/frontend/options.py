@@ -15,6 +15,7 @@ class                  stage                                       module
 ``RelocOptions``       relocalisation, keeping a map after a loss  :mod:`.relocalizer`
 ``InitOptions``        two-view / standby initialisation           :mod:`.initializer`
 ``BAExportOptions``    depth priors of the BA problem              :mod:`.ba_export`
+``ScaleOptions``       scale from the camera height over the map   :mod:`.ground_scale`
 =====================  ==========================================  ================================
 
 :class:`FrontendOptions` is their union (multiple inheritance of the
@@ -44,6 +45,7 @@ from dsnvo.core.errors import ConfigError
 from .ba_export import BA_PRIOR_MODES, BAExportOptions
 from .depth_filter import SEED_RULES, SeedOptions
 from .features import FeatureOptions
+from .ground_scale import ScaleOptions
 from .initializer import InitOptions
 from .mapping import KeyframeOptions
 from .pose_optimizer import ROBUST_KERNELS, PoseOptions
@@ -54,19 +56,19 @@ from .tracking import QualityOptions
 
 __all__ = [
     "FrontendOptions", "STAGE_OPTIONS", "AlignOptions", "FeatureOptions", "ReprojectOptions", "PoseOptions",
-    "KeyframeOptions", "SeedOptions", "QualityOptions", "RelocOptions", "InitOptions", "BAExportOptions",
+    "KeyframeOptions", "SeedOptions", "QualityOptions", "RelocOptions", "InitOptions", "BAExportOptions", "ScaleOptions",
     "SEED_RULES", "ROBUST_KERNELS", "BA_PRIOR_MODES",
 ]
 
 #: The stage option classes in the order of :class:`FrontendOptions`' fields.
 STAGE_OPTIONS = (AlignOptions, FeatureOptions, ReprojectOptions, PoseOptions, KeyframeOptions, SeedOptions,
-                 QualityOptions, RelocOptions, InitOptions, BAExportOptions)
+                 QualityOptions, RelocOptions, InitOptions, BAExportOptions, ScaleOptions)
 
 
 # A dataclass collects the fields of its bases from the last base to the first, so the bases are
 # listed in reverse to give the field order of STAGE_OPTIONS (alignment first).
 @dataclass
-class FrontendOptions(BAExportOptions, InitOptions, RelocOptions, QualityOptions, SeedOptions, KeyframeOptions,
+class FrontendOptions(ScaleOptions, BAExportOptions, InitOptions, RelocOptions, QualityOptions, SeedOptions, KeyframeOptions,
                       PoseOptions, ReprojectOptions, FeatureOptions, AlignOptions):
     """Every front-end parameter: the union of the per-stage option classes (flat keys).
 

@@ -38,6 +38,7 @@ from dsnvo.core.types import Frame, TrackStatus
 from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
 from .features import detect_features, grid_size_for
+from .ground_scale import HeightScale, fit_road_plane, road_region
 from .map import Map
 from .map_init import MapInitialiser
 from .mapping import Mapper
@@ -48,6 +49,13 @@ from .state import Event, StateMachine, VOState
 from .tracking import LastFrame, Tracker
 
 __all__ = ["SemiDirectVO", "FrameResult"]
+
+
+def _scaled_pose(T: np.ndarray, c: float, centre: np.ndarray) -> np.ndarray:
+    """``T`` (4, 4 camera-to-world) with its position scaled by ``c`` about ``centre`` (3,)."""
+    out = np.array(T, dtype=float, copy=True)
+    out[:3, 3] = centre + c * (out[:3, 3] - centre)
+    return out
 
 
 class SemiDirectVO:
@@ -91,6 +99,9 @@ class SemiDirectVO:
         self._two_view_gave_up = False  # first_map = two_view: the attempt failed, map from depth
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
+        #: the camera-height scale filter (:mod:`.ground_scale`), None when ``camera_height`` <= 0
+        self.height = HeightScale(self.o.camera_height, self.o) if self.o.camera_height > 0 else None
+        self._unsettled: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
         #: optional zero-argument callable returning the next frame if it has been read already
         #: (a :class:`~dsnvo.core.types.Frame`, else None; the pipeline's read-ahead sets it): the
         #: standby's KLT into that frame then starts as soon as this frame's tracks are known
@@ -132,7 +143,8 @@ class SemiDirectVO:
                 f"({self.camera.height}, {self.camera.width})"
             )
         if depth is not None:
-            depth = LazyDepth(depth, img.shape, frame.index)
+            # the depth of later frames is in the map's corrected scale (camera height)
+            depth = LazyDepth(depth, img.shape, frame.index, 1.0 if self.height is None else self.height.total)
             if not depth.is_callable:
                 depth.get()  # a given map is checked at once
         tm: dict[str, float] = {}
@@ -147,6 +159,13 @@ class SemiDirectVO:
         else:
             res, event = self._initialise(frame, pyr, depth, tm)
         self.machine.fire(event)
+        if res.recovered and self._unsettled:  # held frames whose pose the first map recovered
+            got = {int(i): T for i, T, _ in res.recovered}
+            self._unsettled = [(i, got.get(i, T)) for i, T in self._unsettled]
+        if res.is_keyframe and self.height is not None and self.machine.has_map:
+            t = time.perf_counter()
+            self._height_scale(res, depth is not None)
+            res.timings["height"] = time.perf_counter() - t
         if not np.all(np.isfinite(res.T_w_c)):  # never hand out a broken pose
             res.T_w_c, res.status = self._predict(), TrackStatus.LOST
         res.T_w_c = nearest_rigid(res.T_w_c)
@@ -154,7 +173,17 @@ class SemiDirectVO:
             self.velocity = nearest_rigid(inverse_matrix(self.T_w_last) @ res.T_w_c)
         self._last_tracked = res.status.tracked
         self.T_w_last = res.T_w_c.copy()
+        if self.scale_pending:
+            self._unsettled.append((res.index, res.T_w_c.copy()))
         return res
+
+    @property
+    def scale_pending(self) -> bool:
+        """True while the camera-height scale has not settled (and at most ``height_hold_frames``
+        frames have been held): the caller holds this frame's output until a later
+        :attr:`FrameResult.rescaled` gives its pose in the settled scale."""
+        return (self.height is not None and not self.height.settled
+                and len(self._unsettled) < self.o.height_hold_frames)
 
     @property
     def recoverable_from(self) -> int | None:
@@ -165,6 +194,73 @@ class SemiDirectVO:
         if not self.o.init_recover_poses or self.machine.has_map or not tv.started:
             return None
         return tv.first_index
+
+    def _height_scale(self, res: FrameResult, has_depth: bool) -> None:
+        """Fit the road plane under the keyframe ``height_lag`` keyframes back (its road is by now
+        seen from the later ones) to the active map's points observed in ``height_min_obs``
+        keyframes, and apply the height filter's correction (:mod:`.ground_scale`) as a similarity
+        about the newest keyframe's camera centre."""
+        kfs = list(self.map.keyframes.values())
+        if not kfs or not self.map.points:
+            return
+        o = self.o
+        kf = kfs[-1 - min(o.height_lag, len(kfs) - 1)]
+        T = kf.T_w_c
+        P = np.array([p.pos for p in self.map.points.values() if len(p.obs) >= o.height_min_obs]).reshape(-1, 3)
+        Pc = (P - T[:3, 3]) @ T[:3, :3]
+        unit = self.height.height_unit
+        if unit is None:  # no measurement yet: metres with a depth source, else the map's median depth
+            front = Pc[:, 2][Pc[:, 2] > 0]
+            if not has_depth and len(front) == 0:
+                return
+            unit = self.height.H if has_depth else float(np.median(front)) / o.height_median_depth
+        sel = road_region(Pc, unit, o.height_ahead, o.height_lateral)
+        fit = fit_road_plane(Pc[sel], max_tilt_deg=o.height_max_tilt_deg, inlier_rel=o.height_inlier_rel,
+                             iterations=o.height_iterations, min_inliers=o.height_min_inliers,
+                             min_inlier_frac=o.height_min_inlier_frac, lowest=o.height_pick == "lowest", rng=np.random.default_rng(res.index))
+        was_settled = self.height.settled
+        c = self.height.measure(res.index, fit, int(sel.sum()))
+        T = kfs[-1].T_w_c
+        if self.height.settled and not was_settled:  # the initial scale: the held frames take it too
+            C = T[:3, 3]
+            res.rescaled = [(i, _scaled_pose(Ti, c, C), self.height.total) for i, Ti in self._unsettled]
+            self._unsettled = []
+        if c != 1.0:
+            self.rescale(c, T[:3, 3].copy())
+            res.T_w_c = _scaled_pose(res.T_w_c, c, T[:3, 3])
+            res.recovered = [(i, _scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
+
+    def rescale(self, c: float, centre: np.ndarray) -> None:
+        """Scale the active map by ``c`` about the world point ``centre`` (3,): keyframe positions and
+        scene depths, points, seeds (inverse depths) and depth priors, the last frame, the velocity
+        and a pending initialisation's anchor. Retired keyframes keep their output pose (the past
+        trajectory); BA's fixed copy of them (``Map.retired_ba``) is scaled with the map."""
+        C = np.asarray(centre, float).reshape(3)
+        m = self.map
+        m.retired_ba = {k: _scaled_pose(m.retired_ba.get(k, T), c, C) for k, T in m.retired_kfs.items()}
+        for kf in self.map.keyframes.values():
+            kf.T_w_c = _scaled_pose(kf.T_w_c, c, C)
+            kf.depth_median *= c
+            kf.depth_min *= c
+        for p in self.map.points.values():
+            p.pos = C + c * (p.pos - C)
+            if p.prior is not None:
+                p.prior.depth *= c
+                p.prior.sigma *= c
+        df = self.df
+        df.mu = df.mu / c
+        df.sigma2 = df.sigma2 / (c * c)
+        df.z_range = df.z_range / c
+        df.prior_depth = df.prior_depth * c
+        df.prior_sigma = df.prior_sigma * c
+        if self.last is not None:
+            self.last = dataclasses.replace(self.last, T_w_c=_scaled_pose(self.last.T_w_c, c, C))
+        self.velocity = self.velocity.copy()
+        self.velocity[:3, 3] *= c
+        ini = self.initialiser
+        if ini.anchor is not None:
+            ini.anchor = _scaled_pose(ini.anchor, c, C)
+        ini.step *= c
 
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""

@@ -34,18 +34,14 @@ class DataConfig:
 class DepthConfig:
     """The depth provider of a run.
 
-    provider : Depth source: dsn[:CKPT], torchscript:FILE, folder:DIR, stereo, gt, none.
+    provider : Depth source: dsn[:CKPT], torchscript:FILE, onnx:FILE, folder:DIR, stereo, gt, lidar, none.
     device : Torch device of network providers (cpu, cuda).
     check_units : Stop when a provider's depth looks like millimetres or inverse depth.
-    camera_height : Camera height above the road (m; KITTI 1.65). > 0 rescales network depth (dsn, torchscript,
-        folder) so the road plane fitted in it lies at this height (dsnvo.depth.height); 0 = off. Also what
-        'scale=height' uses.
     """
 
     provider: str = "dsn"
     device: str = "cpu"
     check_units: bool = True
-    camera_height: float = 0.0
 
 
 @dataclass

@@ -142,6 +142,9 @@ class RunMetrics:
         SE(3) ATE of the online trajectory; Sim(3) ATE of the keyframes after BA.
     depth_scale : dict or None
         Camera-height adapter's scale estimates.
+    height_scale : dict or None
+        The map's scale from the camera height (:mod:`dsnvo.frontend.ground_scale`): per keyframe the
+        plane's height, the correction and the scale after it.
     extra : dict
         Keys added by others (``viz``) or unknown to this class, kept in order for round trips.
     """
@@ -171,6 +174,7 @@ class RunMetrics:
     ate_se3: dict | None = None
     ate_keyframes: dict | None = None
     depth_scale: dict | None = None
+    height_scale: dict | None = None
     extra: dict = field(default_factory=dict)
 
     @property

@@ -119,15 +119,21 @@ _LEARNED = {
 }
 
 
-def _frontend_options(cfg: PipelineConfig):
+def _frontend_options(cfg: PipelineConfig, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
     ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
     ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never"; and
-    ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without."""
-    from dsnvo.depth.providers import NETWORK_KINDS
+    ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without; and
+    ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
+    for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose
+    scale is the sensor's (a camera-height correction only adds the plane fit's noise to it)."""
+    from dsnvo.depth.providers import METRIC_SENSOR_KINDS, NETWORK_KINDS
 
     o = cfg.frontend
+    if o.camera_height < 0:
+        metric = provider_kind(cfg.depth.provider) in METRIC_SENSOR_KINDS
+        o = dataclasses.replace(o, camera_height=0.0 if metric else float(getattr(ds, "camera_height", 0.0) or 0.0))
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
     asked = [k for k in _LEARNED if getattr(o, k) == "learned"]
@@ -166,15 +172,15 @@ def _colour_for_provider(cfg: PipelineConfig, seq: str, ds, provider):
     """
     notes: list[str] = []
     if getattr(provider, "grey_input", True) is False and not cfg.data.color:
-        if (Path(ds.seq_dir) / "image_2").is_dir():
+        if ds.colour_dir.is_dir():
             cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, color=True))
             ds = open_sequence(cfg, seq)
-            notes.append(f"depth network {provider.name} takes colour: reading image_2 (camera P2)")
+            notes.append(f"depth network {provider.name} takes colour: reading {ds.colour_dir.name}")
         else:
             msg = (f"depth network {provider.name} was trained on colour images but {seq} has no "
-                   "image_2: it receives the grey image copied to 3 channels")
+                   f"{ds.colour_dir.name}: it receives the grey image copied to 3 channels")
             if cfg.run.strict:
-                raise DataError(f"{Path(ds.seq_dir) / 'image_2'}: missing; {msg} (--strict)")
+                raise DataError(f"{ds.colour_dir}: missing; {msg} (--strict)")
             notes.append(msg)
         print(f"dsnvo: warning: {notes[-1]}", file=sys.stderr)
     return cfg, ds, notes
@@ -219,6 +225,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     np.random.seed(cfg.run.seed % 2**32)
 
     ds, data_notes = _open_data(cfg, seq)
+    seq = ds.seq  # a raw drive's short form (2011_09_26/0009) names its run by the drive
     start, stop = parse_frames(frames, ds.num_frames)
     run_dir = Path(cfg.run.out) / seq / (name or run_name(cfg))
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -247,7 +254,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     if state is None:
         # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
-        vo = make_frontend(cfg.run.frontend, camera, _frontend_options(cfg), seed=int(cfg.run.seed))
+        vo = make_frontend(cfg.run.frontend, camera, _frontend_options(cfg, ds), seed=int(cfg.run.seed))
         state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
                           timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
     vo = state.vo
@@ -328,9 +335,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
             if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
                 t_front = max(t_front - t_depth, 0.0)
             row = [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name, res.n_tracked,
-                   int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}"]
+                   int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}",
+                   f"{getattr(getattr(vo, 'height', None), 'total', 1.0):.6f}"]
             # fsync at keyframes, every line flushed; lines of frames awaiting a two-view map wait for their pose
-            state.rows_written += held.add(res, row, getattr(vo, "recoverable_from", None))
+            state.rows_written += held.add(res, row, getattr(vo, "recoverable_from", None),
+                                           hold=getattr(vo, "scale_pending", False))
             rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
             state.next_index = res.index + 1
             tm = state.timing
@@ -369,6 +378,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                                      timing=state.timing, notes=notes, ba_log=ba_log, wall_s=wall))
     if hasattr(provider, "summary"):
         metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
+    if getattr(vo, "height", None) is not None:
+        metrics.height_scale = vo.height.summary()  # the map's camera-height scale, per keyframe
     doc = metrics.to_json()
     viz.after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
     atomic_write_text(metrics_path, json.dumps(doc, indent=2, default=float))

@@ -16,7 +16,9 @@ from dsnvo.core.fileio import atomic_write_text
 from dsnvo.core.types import TrackStatus, Trajectory
 
 #: Columns of ``frames.csv`` (times in seconds).
-FRAME_FIELDS = ["index", "timestamp", "status", "n_tracked", "keyframe", "t_read", "t_depth", "t_frontend", "t_ba"]
+#: ``scale_height``: the camera-height scale correction applied so far (1 = none or off)
+FRAME_FIELDS = ["index", "timestamp", "status", "n_tracked", "keyframe", "t_read", "t_depth", "t_frontend", "t_ba",
+                "scale_height"]
 
 
 class RunWriters:
@@ -73,7 +75,7 @@ class RunWriters:
 
 #: statuses of a frame whose pose a two-view map made later may recover
 _AWAITING = (TrackStatus.INITIALIZING, TrackStatus.LOST)
-_INDEX, _STATUS, _N_TRACKED = (FRAME_FIELDS.index(k) for k in ("index", "status", "n_tracked"))
+_INDEX, _STATUS, _N_TRACKED, _SCALE = (FRAME_FIELDS.index(k) for k in ("index", "status", "n_tracked", "scale_height"))
 
 
 class HeldRows:
@@ -84,20 +86,32 @@ class HeldRows:
     made, :attr:`~dsnvo.frontend.base.FrameResult.recovered` gives theirs (status RECOVERED).
     Their lines are held and written then, in frame order, or as soon as they can no longer be
     recovered (the attempt restarted after them, or was given up); at most
-    ``frontend.init_max_frames`` lines wait. Every other line is written at once.
+    ``frontend.init_max_frames`` lines wait. While the camera-height scale has not settled
+    (``hold``) every line waits, at most ``frontend.height_hold_frames``, and takes the pose the
+    settled scale gives it (:attr:`~dsnvo.frontend.base.FrameResult.rescaled`). Every other line
+    is written at once.
     """
 
     def __init__(self, writers: RunWriters):
         self.writers = writers
         self.rows: list[list] = []  # [timestamp, T_w_c, csv row]
 
-    def add(self, res, row: list, recoverable_from: int | None) -> int:
-        """Write (or hold) the line ``row`` of the result ``res``; the number of lines written."""
+    def add(self, res, row: list, recoverable_from: int | None, hold: bool = False) -> int:
+        """Write (or hold) the line ``row`` of the result ``res``; the number of lines written.
+        ``hold``: the front end's scale is not settled yet (``scale_pending``): every line waits
+        for :attr:`~dsnvo.frontend.base.FrameResult.rescaled`."""
         got = {int(i): (T, n) for i, T, n in getattr(res, "recovered", None) or []}
+        scaled = {int(i): (T, s) for i, T, s in getattr(res, "rescaled", None) or []}
         for r in self.rows:
             if r[2][_INDEX] in got:
                 T, n = got[r[2][_INDEX]]
                 r[1], r[2][_STATUS], r[2][_N_TRACKED] = T, TrackStatus.RECOVERED.name, n
+            if r[2][_INDEX] in scaled:
+                T, sc = scaled[r[2][_INDEX]]
+                r[1], r[2][_SCALE] = T, f"{sc:.6f}"
+        if hold:
+            self.rows.append([res.timestamp, res.T_w_c.copy(), row])
+            return 0
         waiting = recoverable_from is not None and res.status in _AWAITING and res.index > recoverable_from
         written = self._write_until(recoverable_from if waiting else None)
         if waiting:

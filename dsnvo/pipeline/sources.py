@@ -77,21 +77,11 @@ def run_name(cfg: PipelineConfig) -> str:
 
 
 def make_depth_provider(cfg: PipelineConfig, camera):
-    """The run's depth provider.
+    """The run's depth provider (``depth.provider``). The map's scale from the camera height is the
+    front end's (``frontend.camera_height``, :mod:`dsnvo.frontend.ground_scale`)."""
+    from dsnvo.depth.providers import make_provider
 
-    ``depth.provider``, wrapped in the camera-height scale adapter when
-    ``depth.camera_height`` > 0 and the source is a network or a folder of maps
-    (stereo and gt are metric by construction).
-    """
-    from dsnvo.depth.height import CameraHeightScale
-    from dsnvo.depth.providers import NETWORK_KINDS, make_provider
-
-    h = float(cfg.depth.camera_height or 0.0)
-    p = make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads,
-                      camera_height=h if h > 0 else None)
-    if h > 0 and not isinstance(p, CameraHeightScale) and provider_kind(cfg.depth.provider) in NETWORK_KINDS:
-        p = CameraHeightScale(p, h)
-    return p
+    return make_provider(cfg.depth.provider, camera=camera, device=cfg.depth.device, threads=cfg.run.threads)
 
 
 def validate_provider_spec(spec: str) -> None:
@@ -149,5 +139,8 @@ def open_sequence(cfg: PipelineConfig, seq: str):
         if drive is not None:
             lidar = provider_kind(cfg.depth.provider) in ("gt", "lidar")
             return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=lidar)
+    if provider_kind(cfg.depth.provider) == "lidar":
+        raise ConfigError(f"depth provider lidar: {seq} is not a KITTI raw drive under {root or 'the data root'} "
+                          "(LiDAR scans are read from DATE/DATE_drive_NNNN_sync/velodyne_points)")
     root = dataset_root(cfg, seq)
     return KittiOdometry(root, seq, color=cfg.data.color, stereo=stereo)

@@ -336,6 +336,31 @@ def _scale_fig(runs: dict[str, dict], colors: dict | None = None):
     return fig
 
 
+def _height_fig(hs: dict):
+    """The camera-height scale per keyframe (metrics.json's ``height_scale``): the scale each road
+    plane measured (camera height / plane height, in the scale of the corrections before it), the
+    scale applied after it, and the keyframes without an accepted plane."""
+    import plotly.graph_objects as go
+
+    log = hs.get("keyframes") or []
+    H = float(hs.get("camera_height") or 0.0)
+    ok = [e for e in log if e.get("height")]
+    fig = go.Figure()
+    fig.add_trace(go.Scatter(x=[e["frame"] for e in ok],
+                             y=_r([H / e["height"] * e["scale"] / e["correction"] for e in ok], 4),
+                             mode="markers", name="measured (camera height / plane height)", marker=dict(color="#1f77b4")))
+    fig.add_trace(go.Scatter(x=[e["frame"] for e in log], y=_r([e["scale"] for e in log], 4), mode="lines",
+                             line=dict(shape="hv", color="#d62728"), name="applied scale"))
+    miss = [e for e in log if not e.get("height")]
+    if miss:
+        fig.add_trace(go.Scatter(x=[e["frame"] for e in miss], y=_r([e["scale"] for e in miss], 4), mode="markers",
+                                 name="no road plane / gated", marker=dict(color="#7f7f7f", symbol="x")))
+    fig.update_layout(title=f"camera-height scale per keyframe (camera {H:.2f} m above the road)", xaxis_title="frame",
+                      yaxis_title="map scale correction", margin=dict(l=50, r=20, t=50, b=40),
+                      legend=dict(orientation="h", y=-0.22))
+    return fig
+
+
 def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory | None = None,
                      compress: bool = True) -> Path:
     """Write ``RUN_DIR/report.html`` from the run's files (and ``gt`` when known); returns its path."""
@@ -375,6 +400,12 @@ def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory 
         figs.append(("scale", _scale_fig({label: metrics})))
         if label.split(":")[0] in ("none", "classical"):
             body.append("<p class='note'>no depth prior: the scale is arbitrary, only its drift is meaningful.</p>")
+    hs = metrics.get("height_scale") or {}
+    if hs.get("keyframes"):
+        body.append("<h2>Camera-height scale</h2><div id='height' class='plot'></div>"
+                    f"<p class='note'>{hs.get('accepted', 0)} keyframes with a road plane, {hs.get('rejected', 0)} "
+                    f"without; final correction {float(hs.get('scale', 1.0)):.4f}.</p>")
+        figs.append(("height", _height_fig(hs)))
     notes = metrics.get("notes") or []
     ev_notes = (metrics.get("eval") or {}).get("notes") or []
     if notes or ev_notes:

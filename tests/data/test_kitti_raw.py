@@ -234,3 +234,39 @@ def test_run_on_raw_drive_equals_odometry_copy(raw_root, tmp_path):
     a, b = raw.eval.ate["rmse"], odom.eval.ate["rmse"]
     assert a == pytest.approx(b, rel=0.01)
     assert raw.height_scale["camera_height"] == pytest.approx(1.65)
+
+
+def test_lidar_provider(tmp_path):
+    """`lidar`: the projected scan where the frame has one, no depth (None) where it has none; on an
+    Odometry tree (no scans) a one-line configuration error."""
+    from dsnvo.core.errors import ConfigError
+    from dsnvo.depth.providers import make_provider
+    from dsnvo.pipeline.config import build_config
+    from dsnvo.pipeline.sources import open_sequence
+
+    pk = [[LAT0, LON0, 100.0, 0, 0, 0]] * 3
+    write_drive(tmp_path, pk, lidar={0: [[8.0, 0, 0, 1]], 2: [[6.0, 0, 0, 1]]})
+    cfg = build_config(overrides=[f"data.root={tmp_path}", "depth.provider=lidar"])
+    ds = open_sequence(cfg, f"{DATE}/0009")
+    p = make_provider("lidar")
+    assert p.metric and p.name == "lidar"
+    d0 = p.predict(ds.frame(0), ds.camera)
+    assert d0.depth[16, 32] == pytest.approx(8.0) and (d0.depth > 0).sum() == 1
+    assert p.predict(ds.frame(1), ds.camera) is None
+    odo = build_config(overrides=[f"data.root={tmp_path / 'elsewhere'}", "depth.provider=lidar"])
+    with pytest.raises(ConfigError, match="not a KITTI raw drive"):
+        open_sequence(odo, "06")
+
+
+def test_depth_eval_on_raw_lidar(raw_root):
+    """`dsnvo depth-eval --dataset kitti-raw`: the drive's LiDAR is the reference; SGBM stereo
+    against it on real frames is close (a scale error would show in the per-range ratios)."""
+    from dsnvo.depth.evaluate import depth_eval
+
+    rep = depth_eval(str(raw_root), dataset="kitti-raw", depth="stereo,corners=0", seq=f"{DATE}/0009", frames="0:3")
+    m = rep.metrics
+    print(f"stereo vs LiDAR on 0009 frames 0-2: AbsRel {m['abs_rel']:.3f}, d1 {m['d1']:.3f}")
+    assert "LiDAR" in rep.reference
+    assert m["abs_rel"] < 0.2 and m["d1"] > 0.8
+    near = [b for b in m["bins"] if b["hi"] <= 20 and b["n"] > 100]
+    assert near and all(0.9 < b["ratio"] < 1.1 for b in near)

@@ -76,7 +76,7 @@ def test_provider_spec_scale_height(tmp_path):
     p = make_provider(f"dsn:{path},scale=height,height=1.65")
     assert isinstance(p, CameraHeightScale) and p.camera_height == 1.65
     assert make_provider(f"dsn:{path},scale=height", camera_height=1.5).camera_height == 1.5
-    with pytest.raises(ConfigError, match="camera_height"):
+    with pytest.raises(ConfigError, match="needs the camera height: height=H"):
         make_provider(f"dsn:{path},scale=height")
     with pytest.raises(ConfigError, match="unknown option"):
         make_provider(f"dsn:{path},bogus=1")

@@ -14,7 +14,11 @@
 ``        [,zoom=Z[+Z2...]]``                           also on centre crops zoomed by Z, Z2, ...
                                                         (one inference each; :class:`DSNProvider`)
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
-``        [,scale=S][,size=HxW][,ref=stereo|gt]``
+``        [,scale=S][,size=HxW][,input=rgb|grey]``
+``        [,ref=stereo|gt]``
+``onnx:FILE[,input=rgb|grey][,size=WxH]``               any network exported to ONNX (ONNX Runtime;
+``        [,output=depth|inverse|disparity]``           the model's metadata apply unless an
+``        [,scale=S][,ref=stereo|gt]``                  option overrides them; :mod:`.onnx`)
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
 ``stereo[,corners=0|1][,scale=S][,lr=0|1]``             stereo matched at the front end's corners
@@ -23,6 +27,9 @@
                                                         (``corners=0``; S < 1: on images
                                                         downscaled by S; lr: left-right check)
 ``gt``                                                  the dataset's ground-truth depth
+``lidar``                                               a KITTI raw drive's LiDAR scans projected into
+                                                        the camera (sparse; a frame without a scan
+                                                        has no depth)
 ``none``                                                no depth prior (returns ``None``)
 =====================================================  ===========================================
 
@@ -33,18 +40,18 @@ inverse depth (:func:`check_depth_units`), raises :class:`DepthError` naming the
 provider.
 
 Scale: a provider is ``metric`` when its output is in metres by construction
-(``dsn``, ``stereo``, ``gt``, ``torchscript`` with ``output=depth`` or an explicit
-``scale``). Inverse depth or disparity with no ``scale`` and no camera baseline
+(``dsn``, ``stereo``, ``gt``, ``lidar``, ``torchscript`` / ``onnx`` with ``output=depth`` or an
+explicit ``scale``). Inverse depth or disparity with no ``scale`` and no camera baseline
 has an unknown scale: with ``ref=stereo|gt`` it is wrapped in an explicit
 :class:`ScaleAdapter` (per-frame median ratio against the metric reference);
 without a reference it is reported ``metric=False`` and its ``notes`` say the
 scale is unknown. The chosen treatment is always written to ``.notes``.
 
 Modules: :mod:`.base` (the :class:`DepthProvider` protocol, the checks and image
-helpers every provider shares), :mod:`.simple` (``none``, ``gt``, ``folder`` and
+helpers every provider shares), :mod:`.simple` (``none``, ``gt``, ``lidar``, ``folder`` and
 :class:`ScaleAdapter`), :mod:`.stereo` (``stereo``: dense SGBM), :mod:`.corner_stereo`
 (``stereo``: matched at the asked-for pixels), :mod:`.network` (``dsn``,
-``torchscript``), :mod:`.factory` (:func:`make_provider`,
+``torchscript``), :mod:`.onnx` (``onnx``), :mod:`.factory` (:func:`make_provider`,
 :func:`split_depth_specs`), :mod:`.provenance` (:func:`trained_overlap`).
 """
 
@@ -52,6 +59,7 @@ from __future__ import annotations
 
 from .base import (
     DEFAULT_CHECKPOINT,
+    METRIC_SENSOR_KINDS,
     NETWORK_KINDS,
     PROVIDER_KINDS,
     PROVIDER_NAMES,
@@ -64,11 +72,12 @@ from .base import (
 from .factory import make_provider, split_depth_specs
 from .network import DSNProvider, TorchScriptProvider
 from .provenance import trained_overlap
-from .simple import FolderProvider, GTProvider, NoneProvider, ScaleAdapter
+from .simple import FolderProvider, GTProvider, LidarProvider, NoneProvider, ScaleAdapter
 from .stereo import StereoProvider
 
 __all__ = [
     "DEFAULT_CHECKPOINT",
+    "METRIC_SENSOR_KINDS",
     "NETWORK_KINDS",
     "PROVIDER_KINDS",
     "PROVIDER_NAMES",
@@ -76,6 +85,7 @@ __all__ = [
     "DSNProvider",
     "FolderProvider",
     "GTProvider",
+    "LidarProvider",
     "NoneProvider",
     "ScaleAdapter",
     "StereoProvider",

@@ -12,7 +12,7 @@ from dsnvo.core.errors import ConfigError, DepthError
 
 from .base import PROVIDER_NAMES, DepthProvider
 from .network import DSNProvider, TorchScriptProvider
-from .simple import FolderProvider, GTProvider, NoneProvider, ScaleAdapter
+from .simple import FolderProvider, GTProvider, LidarProvider, NoneProvider, ScaleAdapter
 from .stereo import StereoProvider
 
 
@@ -82,7 +82,7 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         return inner
     h = _float_option(o, "height", spec, "a number of metres") if "height" in o else camera_height
     if h is None:
-        raise ConfigError(f"depth provider {spec!r}: scale=height needs depth.camera_height (or height=H in the spec)")
+        raise ConfigError(f"depth provider {spec!r}: scale=height needs the camera height: height=H (metres)")
     from ..height import CameraHeightScale
 
     return CameraHeightScale(inner, h)
@@ -163,8 +163,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     threads : int, optional
         Torch CPU threads of network providers.
     camera_height : float, optional
-        Metres (config ``depth.camera_height``): what ``scale=height`` rescales
-        to; ``height=H`` in the spec overrides it.
+        Metres: what ``scale=height`` rescales to; ``height=H`` in the spec overrides it.
 
     Returns
     -------
@@ -188,13 +187,15 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return NoneProvider()
     if spec == "gt":
         return GTProvider()
+    if spec == "lidar":
+        return LidarProvider()
     if spec == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
         _check_baseline(camera)
         return _stereo_provider({}, spec)
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
     if kind == "torchscript" and rest:
-        path, o = _parse_options(rest, {"output", "scale", "size", "ref"}, spec)
+        path, o = _parse_options(rest, {"output", "scale", "size", "ref", "input"}, spec)
         scale = _float_option(o, "scale", spec) if "scale" in o else None
         size = None
         if "size" in o:
@@ -202,7 +203,25 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
             if not m:
                 raise ConfigError(f"depth provider {spec!r}: size must be HxW, got {o['size']!r}")
             size = (int(m.group(1)), int(m.group(2)))
-        p = TorchScriptProvider(path, o.get("output", "depth"), scale, size, device, threads)
+        p = TorchScriptProvider(path, o.get("output", "depth"), scale, size, device, threads, o.get("input", "rgb"))
+        ref = _reference(o.get("ref"), spec)
+        if ref is not None:
+            return ScaleAdapter(p, ref)
+        if not p.metric:
+            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
+        return p
+    if kind == "onnx" and rest:
+        from .onnx import ONNX_OPTIONS, OnnxProvider
+
+        path, o = _parse_options(rest, ONNX_OPTIONS, spec)
+        size = None
+        if "size" in o:
+            m = re.fullmatch(r"(\d+)x(\d+)", o["size"])
+            if not m:
+                raise ConfigError(f"depth provider {spec!r}: size must be WxH, got {o['size']!r}")
+            size = (int(m.group(1)), int(m.group(2)))
+        scale = _float_option(o, "scale", spec) if "scale" in o else None
+        p = OnnxProvider(path, input=o.get("input"), size=size, output=o.get("output"), scale=scale, threads=threads)
         ref = _reference(o.get("ref"), spec)
         if ref is not None:
             return ScaleAdapter(p, ref)

@@ -256,7 +256,8 @@ class DSNProvider:
 class TorchScriptProvider:
     """Any network exported with ``torch.jit.trace``/``script``: ``net(image) -> map``.
 
-    The network gets (1, 3, h, w) float RGB in [0, 1], ``(h, w)`` = ``size`` or the
+    The network gets (1, 3, h, w) float RGB in [0, 1] (``input_mode="grey"``: the grey
+    image in the three channels), ``(h, w)`` = ``size`` or the
     frame size rounded down to a multiple of 32, and must return a map of that
     same ``h x w`` ((1,1,h,w), (1,h,w) or (h,w); a tuple's first item is used).
     Conversion to metres by ``output``:
@@ -283,11 +284,14 @@ class TorchScriptProvider:
         Torch device.
     threads : int, optional
         Torch CPU threads.
+    input_mode : str
+        ``"rgb"`` or ``"grey"``.
     """
 
     has_sigma = False
 
-    def __init__(self, path, output: str = "depth", scale: float | None = None, size=None, device="cpu", threads=None):
+    def __init__(self, path, output: str = "depth", scale: float | None = None, size=None, device="cpu", threads=None,
+                 input_mode: str = "rgb"):
         import torch
 
         from dsnvo.core.errors import CheckpointError
@@ -305,9 +309,12 @@ class TorchScriptProvider:
             raise CheckpointError(f"{self.path}: not a loadable TorchScript module ({first})") from None
         if output not in ("depth", "inverse", "disparity"):
             raise ConfigError(f"torchscript output must be depth, inverse or disparity, got {output!r}")
+        if input_mode not in ("rgb", "grey"):
+            raise ConfigError(f"torchscript input must be rgb or grey, got {input_mode!r}")
         self.output = output
         self.scale = scale
         self.size = size
+        self.grey_input = input_mode == "grey"
         self.device = device
         self.name = f"torchscript:{self.path}"
         self.metric = output == "depth" or scale is not None or output == "disparity"
@@ -337,7 +344,10 @@ class TorchScriptProvider:
         """
         h, w = frame.shape
         size = self.size or (_round32(h), _round32(w))
-        x = _to_tensor(frame_rgb(frame), size).to(self.device)
+        rgb = frame_rgb(frame)
+        if self.grey_input:  # a network trained on grey images: the grey image in all three channels
+            rgb = np.repeat(_grey(frame.color if frame.color is not None else frame.image)[..., None], 3, axis=2)
+        x = _to_tensor(rgb, size).to(self.device)
         with self._torch.no_grad():
             out = self.net(x)
         if isinstance(out, (tuple, list)):

@@ -63,6 +63,25 @@ class GTProvider:
         return DepthMap(d, None if sig is None else sanitize_depth(sig))
 
 
+class LidarProvider:
+    """A KITTI raw drive's LiDAR scan of the frame, projected into the camera (``frame.depth_gt`` of
+    :class:`~dsnvo.data.kitti_raw.KittiRaw` read with ``lidar=True``): the sparse metric oracle.
+    A frame without a scan (partial drives) has no depth (None), as with ``none``."""
+
+    name = "lidar"
+    metric = True
+    has_sigma = False
+    notes = ["LiDAR scans projected into the camera (sparse, nearest point per pixel)"]
+
+    def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
+        """The projected scan of ``frame`` (``camera`` is not used); None when the frame has none."""
+        if frame.depth_gt is None:
+            return None
+        d = sanitize_depth(frame.depth_gt.depth)
+        _check_size(d, frame, self.name)
+        return DepthMap(d, None)
+
+
 class FolderProvider:
     """Precomputed depth maps ``DIR/NNNNNN.npy`` (float metres) or ``DIR/NNNNNN.png`` (uint16, m*256).
 
