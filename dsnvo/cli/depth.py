@@ -99,3 +99,15 @@ def depth_export_cli(args: argparse.Namespace) -> str:
             f"{info['dsnvo.outputs']} in metres at the training focal length"
             + (f" {float(info['dsnvo.fx_px']):.1f}px" if "dsnvo.fx_px" in info else "")
             + f"; max difference to torch {info['check_max_abs_m']:.2e} m)\nrun it with --depth {spec}")
+
+
+def depth_list_cli(args: argparse.Namespace) -> str:
+    """``dsnvo depth list``: the built-in provider specs and the entry-point providers of installed packages."""
+    from dsnvo.depth.providers import PROVIDER_NAMES
+    from dsnvo.depth.providers.plugin import ENTRY_POINT_GROUP, registered_providers
+
+    lines = ["built in: " + ", ".join(PROVIDER_NAMES)]
+    named = registered_providers()
+    lines.append(f"registered ({ENTRY_POINT_GROUP}): " +
+                 (", ".join(f"{k} ({v})" for k, v in sorted(named.items())) if named else "none installed"))
+    return "\n".join(lines)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from dsnvo.core.errors import ConfigError
+from dsnvo.core.errors import ConfigError, DataError
 
 
 def eval_cli(args: argparse.Namespace) -> str:
@@ -32,6 +32,21 @@ def data_synth_cli(args: argparse.Namespace) -> str:
 
     path = synthesize_sequence(args.seq, args.out, n_frames=args.frames, size=parse_size(args.size), seed=args.seed)
     return f"wrote {path}"
+
+
+def data_check_cli(args: argparse.Namespace) -> str:
+    """``dsnvo data check``: every sequence under ``--data`` with its frames, cameras, GT and depth."""
+    from dsnvo.data.inspect import format_scan, scan_root
+
+    rows = scan_root(args.data)
+    text = format_scan(args.data, rows)
+    if not rows:
+        raise DataError(text)
+    bad = [r["seq"] for r in rows if "error" in r]
+    if bad:  # the table, then the one-line error and its exit code
+        print(text)
+        raise DataError(f"{args.data}: {len(bad)} of {len(rows)} sequences cannot be read: {', '.join(bad)}")
+    return text
 
 
 def view_cli(args: argparse.Namespace) -> str:

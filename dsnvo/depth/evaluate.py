@@ -212,12 +212,12 @@ def format_frame_ratio(fr: dict) -> str:
             f"p10 {fr['p10']:.3f}, median {fr['median']:.3f}, p90 {fr['p90']:.3f}")
 
 
-def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
+def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None, seq_dir=None) -> str | None:
     """A one-line warning when ``provider`` is a network trained on frames of ``seq``
-    under ``root`` (checkpoint ``meta["trained_on"]``), else None."""
+    under ``root`` (or of the folder ``seq_dir``; checkpoint ``meta["trained_on"]``), else None."""
     from .providers import trained_overlap
 
-    return trained_overlap(provider, root, seq, frames)
+    return trained_overlap(provider, root, seq, frames, seq_dir=seq_dir)
 
 
 def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", seq: str | None = None,
@@ -282,7 +282,8 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
         ref, gt_source = _odometry_reference(ds, reference, has_gt)
         items = _odometry_items(ds, ref, rng)  # the reference only for the frames evaluated
     m = evaluate_provider(provider, items, cap=cap, crop=crop, max_frames=max_frames, frames=rng, bins=True, corners=True)
-    seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng)
+    seen = seen_note(provider, data, seq if dataset != "kitti-depth" else "kitti-depth", rng,
+                     seq_dir=ds.seq_dir if dataset == "kitti-raw" else None)
     return DepthEvalReport(provider=provider.name, provider_notes=list(provider.notes), seen=seen, dataset=dataset,
                            data=str(data), seq=seq, reference=gt_source, crop=crop, cap=cap, metrics=m,
                            frames=frames if rng else None)

@@ -102,11 +102,12 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
         return SampleSet(out, [], f"kitti-depth {cfg.data} ({len(out)} frames)",
                          [{"root": str(Path(cfg.data).resolve()), "seq": "kitti-depth", "frames": [0, len(out)], "target": "lidar"}], {})
-    if cfg.dataset not in ("synthetic", "kitti-odometry"):
+    if cfg.dataset not in ("synthetic", "kitti-odometry", "kitti-raw"):
         raise ConfigError(f"unknown dataset {cfg.dataset!r}")
     if not cfg.seqs:
-        raise ConfigError("--seqs is required for synthetic / kitti-odometry training")
-    from dsnvo.data.kitti import KittiOdometry
+        raise ConfigError("--seqs is required for synthetic / kitti-odometry / kitti-raw training")
+    raw = cfg.dataset == "kitti-raw"
+    gt_kind = "LiDAR depth" if raw else "ground-truth depth"
 
     stereo = StereoProvider(max_depth=cfg.max_depth) if cfg.target in ("stereo", "auto") else None
     train_s: list[Sample] = []
@@ -115,7 +116,7 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     trained_on, kept = [], {}
     for spec in cfg.seqs:
         seq, stride = parse_seq_spec(spec)
-        ds = KittiOdometry(cfg.data, seq)
+        ds = _open_training_sequence(cfg, seq)
         cam = ds.camera
         n_total = len(ds)
         step = stride * max(1, cfg.frame_step)
@@ -127,14 +128,17 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
             if k % step or not hasattr(fr, "image"):
                 continue  # skipped by stride, or a DroppedFrame
             if cfg.target == "auto" and fr.depth_gt is not None:
-                target, kind = fr.depth_gt.depth, "ground-truth depth"
-            elif stereo is not None:
+                target, kind = fr.depth_gt.depth, gt_kind
+            elif stereo is not None and fr.right is not None:
                 target, kind = stereo.predict(fr, cam).depth, "SGBM stereo depth"
                 fracs.append(stereo.last_kept)
-            elif fr.depth_gt is not None:
-                target, kind = fr.depth_gt.depth, "ground-truth depth"
+            elif fr.depth_gt is not None and cfg.target != "stereo":
+                target, kind = fr.depth_gt.depth, gt_kind
+            elif raw and cfg.target in ("lidar", "gt"):
+                continue  # a raw drive's frame without a LiDAR scan: no target (partial drives)
             else:
-                raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no ground-truth depth (use --target stereo)")
+                raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no "
+                                f"{'right image for a stereo target' if stereo is not None else 'ground-truth depth (use --target stereo)'}")
             kinds_seq.add(kind)
             smp = _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)
             rv = None
@@ -153,12 +157,13 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         kinds |= kinds_seq
         if not items:
             continue
-        cut = cut_stereo if "SGBM stereo depth" in kinds_seq else n_total
+        # real targets (stereo, LiDAR) hold out the last val_frac; synthetic ground truth is all training
+        cut = cut_stereo if kinds_seq & {"SGBM stereo depth", "LiDAR depth"} else n_total
         tr = [smp for i, smp in items if i < cut]
         val_s += [smp for i, smp in items if i >= cut]
         train_s += tr
         last = max(i for i, _ in items if i < cut) + 1 if tr else 0
-        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": seq, "seq_dir": str(ds.seq_dir.resolve()),
+        trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": ds.seq, "seq_dir": str(ds.seq_dir.resolve()),
                            "frames": [0, last], "stride": step,
                            "target": " + ".join(sorted(kinds_seq)),
                            "views": "left + right" if any(smp.right_view for smp in tr) else "left"})
@@ -169,6 +174,22 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     tgt = " + ".join(sorted(kinds))
     src = f"{cfg.dataset} {cfg.data} seqs {','.join(cfg.seqs)} ({len(train_s)} training + {len(val_s)} validation frames, target {tgt})"
     return SampleSet(train_s, val_s, src, trained_on, kept)
+
+
+def _open_training_sequence(cfg: TrainConfig, seq: str):
+    """The reader of a training sequence: a KITTI Odometry / synthetic sequence, or for
+    ``kitti-raw`` the raw drive (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``) with its
+    LiDAR as ``depth_gt`` unless the target is stereo."""
+    from dsnvo.data.kitti import KittiOdometry
+
+    if cfg.dataset != "kitti-raw":
+        return KittiOdometry(cfg.data, seq)
+    from dsnvo.data.kitti_raw import KittiRaw, resolve_raw_drive
+
+    drive = resolve_raw_drive(cfg.data, seq)
+    if drive is None:
+        raise DataError(f"{cfg.data}: no KITTI raw drive {seq!r} (expected DATE/DATE_drive_NNNN_sync)")
+    return KittiRaw(drive, lidar=cfg.target != "stereo", stereo=None)
 
 
 def _grey_rgb(img: np.ndarray) -> np.ndarray:

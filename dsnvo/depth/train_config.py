@@ -20,8 +20,8 @@ class TrainConfig:
 
     data : Training root (KITTI-Depth folder or KITTI Odometry / synthetic root).
     out : Checkpoint directory (last.pt, model.pt, best.pt, log.csv, val.csv).
-    dataset : Layout of the training data: kitti-depth, kitti-odometry or synthetic.
-    seqs : Sequences for kitti-odometry/synthetic (SEQ or SEQ@STEP).
+    dataset : Layout of the training data: kitti-depth, kitti-odometry, kitti-raw or synthetic.
+    seqs : Sequences for kitti-odometry/synthetic, raw drives for kitti-raw (SEQ or SEQ@STEP).
     encoder : DSN encoder (dsnvo.depth.encoders.ENCODERS; dsnvo depth info lists them).
     decoder_width : Decoder channels, a multiple of 16 (default: the encoder's width in the paper's table).
     loss : SIDE loss (dsnvo.depth.losses.LOSSES: silog, silog+, huber, berhu, silog+rb, l1, l2, l1+, ...).
@@ -40,7 +40,8 @@ class TrainConfig:
     init : Initialise weights from this checkpoint (fine-tuning).
     seed : Seed of the permutation, augmentation and torch.
     threads : Torch CPU threads (fixed for repeatable runs).
-    target : Training target: gt (frame.depth_gt), stereo (SGBM pseudo ground truth), auto (gt where present,
+    target : Training target: gt (frame.depth_gt), lidar (a raw drive's projected LiDAR; frames without a scan
+        are skipped; the same as gt there), stereo (SGBM pseudo ground truth), auto (gt / LiDAR where present,
         else SGBM).
     max_frames : Frames per sequence.
     frame_step : Use every N-th frame.
@@ -61,7 +62,7 @@ class TrainConfig:
     silog_lambda : lambda of the scale-invariant losses (silog, silog+, silog+rb; the paper's 0.85):
         the weight ``1 - lambda`` of the squared mean log error, i.e. of a scale error of the whole
         batch; 0 penalises it as much as any per-pixel error (log-L2).
-    val_frac : Hold out the last fraction of every stereo-target (real) sequence for validation.
+    val_frac : Hold out the last fraction of every real sequence (stereo or LiDAR target) for validation.
     val_every : Steps between validations (val.csv; best.pt = lowest validation AbsRel).
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
     right_images : Also train on the right image of every stereo-target training frame (its SGBM depth from
@@ -124,8 +125,8 @@ class TrainConfig:
             raise ConfigError(f"--height/--width must be multiples of 32, got {self.height}x{self.width}")
         if self.batch_size < 1 or self.epochs < 0:
             raise ConfigError("--batch-size must be >= 1 and --epochs >= 0")
-        if self.target not in ("gt", "stereo", "auto"):
-            raise ConfigError(f"--target must be gt, stereo or auto, got {self.target!r}")
+        if self.target not in ("gt", "lidar", "stereo", "auto"):
+            raise ConfigError(f"--target must be gt, lidar, stereo or auto, got {self.target!r}")
         if not (self.aug_brightness >= 1.0 and self.aug_gamma >= 1.0):
             raise ConfigError(f"--aug-brightness and --aug-gamma must be >= 1, got {self.aug_brightness}, {self.aug_gamma}")
         if not 0.0 <= self.silog_lambda <= 1.0:

@@ -20,11 +20,15 @@ CNN-SVO has nothing of the kind. Here, at every keyframe:
 2. :class:`HeightScale`: the measurements ``log(H / h)`` (made absolute with the
    corrections already applied) enter a running median over ``height_window``
    keyframes. The first correction waits for ``height_settle`` measurements and is
-   their median, taken whole; the frames tracked until then are rescaled with it
+   their median, taken whole (the deadband below does not apply to it); the frames
+   tracked until then are rescaled with it
    (their output lines are held back meanwhile), so the whole trajectory has the
    settled scale. After that a measurement more than ``height_gate`` from the current
-   scale is rejected, and the correction towards the median is bounded by
-   ``height_max_step`` per keyframe; changes under ``height_deadband`` are not applied;
+   scale is rejected and, while the scale follows the median (``height_follow``: by
+   default only without a depth source, whose map's scale drifts; a depth prior,
+   rescaled by the first correction, holds it), the correction towards the median is
+   bounded by ``height_max_step`` per keyframe; changes under ``height_deadband`` are
+   not applied;
 3. the front end (:meth:`~dsnvo.frontend.vo.SemiDirectVO`) applies it as a
    similarity about the keyframe's camera centre to the active map (keyframe
    positions, points, seeds, depth priors) and to the depth of later frames, so the
@@ -76,6 +80,10 @@ class ScaleOptions:
     height_gate : After settling, a measurement more than this far (relative) from the current scale is
         another surface than the road and is rejected.
     height_hold_frames : Most frames held back while the scale settles (after that they are written as they are).
+    height_follow : After the first correction, keep correcting the scale towards the running median: "on",
+        "off", or "auto": on without a depth source (a monocular map's scale drifts), off with one (the depth
+        priors, rescaled by the first correction, hold the map's scale; later corrections only added the
+        plane fit's noise to it on KITTI 07). The measurements are logged either way.
     height_max_step : Largest correction per keyframe after the first measurements, relative (0.05 = 5 %).
     height_deadband : Corrections smaller than this (relative) are not applied.
     """
@@ -96,6 +104,7 @@ class ScaleOptions:
     height_settle: int = 5
     height_gate: float = 0.25
     height_hold_frames: int = 100
+    height_follow: str = "auto"
     height_max_step: float = 0.05
     height_deadband: float = 0.05
 
@@ -120,6 +129,8 @@ class ScaleOptions:
             raise ConfigError("frontend.height_gate must be > 0 and height_hold_frames >= 0")
         if self.height_window < 1 or self.height_settle < 0 or not self.height_max_step > 0 or self.height_deadband < 0:
             raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0, height_max_step > 0, height_deadband >= 0")
+        if self.height_follow not in ("auto", "on", "off"):
+            raise ConfigError(f"frontend.height_follow must be auto, on or off, got {self.height_follow!r}")
         if self.height_max_step < self.height_deadband:
             raise ConfigError(f"frontend.height_max_step ({self.height_max_step}) < height_deadband ({self.height_deadband}): "
                               "no correction after the first could ever be applied")
@@ -246,9 +257,9 @@ class HeightScale:
             return None
         return self.H / float(np.exp(np.median(self._abs[-self.o.height_window:]) - np.log(self.total)))
 
-    def measure(self, frame_index: int, fit: PlaneFit | None, candidates: int = 0) -> float:
+    def measure(self, frame_index: int, fit: PlaneFit | None, candidates: int = 0, follow: bool = True) -> float:
         """Take one keyframe's plane (None: no road in view; ``candidates``: the road region's point
-        count) and return the correction factor to apply now."""
+        count) and return the correction factor to apply now (``follow`` False: none after the first)."""
         if fit is None:
             self.rejected += 1
             self.log.append({"frame": int(frame_index), "height": None, "candidates": int(candidates),
@@ -268,8 +279,9 @@ class HeightScale:
         if len(self._abs) < o.height_settle:
             step = 0.0  # not settled: the first correction waits for height_settle measurements
         elif len(self._abs) > o.height_settle:
-            step = float(np.clip(step, -np.log1p(o.height_max_step), np.log1p(o.height_max_step)))
-        c = float(np.exp(step)) if abs(step) >= np.log1p(o.height_deadband) else 1.0
+            step = float(np.clip(step, -np.log1p(o.height_max_step), np.log1p(o.height_max_step))) if follow else 0.0
+        first = len(self._abs) == o.height_settle  # the settled scale: taken whole, however small
+        c = float(np.exp(step)) if first or abs(step) >= np.log1p(o.height_deadband) else 1.0
         self.total *= c
         self.log.append({"frame": int(frame_index), "height": float(fit.height), "inliers": fit.inliers,
                          "candidates": fit.candidates, "correction": c, "scale": self.total})

@@ -1,8 +1,10 @@
 """Map initialisation.
 
-* With depth (CNN-SVO, Loo et al. 2019): the first keyframe's FAST corners are
-  back-projected with the predicted depth, so the map is metric from frame 0
-  (:func:`init_from_depth`).
+* With depth, as CNN-SVO (Loo et al. 2019; its monodepth initialisation): the first
+  keyframe's FAST corners are back-projected with the predicted depth, so the map is
+  metric from frame 0 (:func:`init_from_depth`; ``first_map = "depth"``). dsnvo's own
+  default for network depth instead makes the first map with SVO's two-view
+  initialisation below and takes its scale from the depth (``first_map = "two_view"``).
 * Without depth: SVO's two-view initialisation (Forster et al. 2014,
   ``initialization.cpp``): corners of the first frame are tracked with pyramidal
   KLT until their median disparity exceeds a threshold, then the relative pose
@@ -96,8 +98,9 @@ class InitOptions:
         nearer than this, where learned depth is most reliable (0 = all).
     first_map : how the first map is made when there is a depth source. "depth": at the first
         frame, its corners at their predicted depth (metric at once, every frame has a pose).
-        "two_view": as CNN-SVO (``initialization.cpp``: SVO's KLT two-view initialisation; the
-        network depth only starts the seeds), with the map's scale from the depth
+        "depth" is CNN-SVO's initialisation. "two_view" is dsnvo's own: SVO's KLT two-view
+        initialisation (``initialization.cpp``; the network depth only starts the seeds), with
+        the map's scale from the depth
         (``init_depth_scale``); the frames before it
         have no pose (INITIALIZING), and an attempt that gives up (``init_max_frames``) hands
         over to a map from the depth. A network's wrong depths (a factor 2-3 on one corner in

@@ -266,7 +266,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
     rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
     notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
-    seen = trained_overlap(provider, ds.root, seq, (start, stop))
+    seen = trained_overlap(provider, ds.root, seq, (start, stop), seq_dir=ds.seq_dir)
     if seen:
         notes.append(seen)
     resolved = _resolved_note(cfg.frontend, vo)

@@ -54,8 +54,17 @@ def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
 
 
 def provider_kind(spec: str) -> str:
-    """The ``KIND`` of a provider spec ``KIND[:ARG][,OPTIONS]`` (``dsn:/x.pt,engine=onnx`` -> ``dsn``)."""
-    return re.split("[:,]", spec, maxsplit=1)[0]
+    """The ``KIND`` of a provider spec ``KIND[:ARG][,OPTIONS]`` (``dsn:/x.pt,engine=onnx`` -> ``dsn``);
+    the name of a provider registered by an installed package is of kind ``python``."""
+    from dsnvo.depth.providers import PROVIDER_KINDS
+
+    kind = re.split("[:,]", spec, maxsplit=1)[0]
+    if kind not in PROVIDER_KINDS:
+        from dsnvo.depth.providers.plugin import registered_providers
+
+        if kind in registered_providers():
+            return "python"
+    return kind
 
 
 def provider_label(spec: str) -> str:
@@ -89,7 +98,10 @@ def validate_provider_spec(spec: str) -> None:
     from dsnvo.depth.providers import PROVIDER_KINDS
 
     if provider_kind(spec) not in PROVIDER_KINDS:
-        raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(PROVIDER_KINDS)})")
+        from dsnvo.depth.providers.plugin import registered_providers
+
+        known = list(PROVIDER_KINDS) + sorted(registered_providers())
+        raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(known)})")
 
 
 def dataset_root(cfg: PipelineConfig, seq: str) -> Path:

@@ -270,3 +270,46 @@ def test_depth_eval_on_raw_lidar(raw_root):
     assert m["abs_rel"] < 0.2 and m["d1"] > 0.8
     near = [b for b in m["bins"] if b["hi"] <= 20 and b["n"] > 100]
     assert near and all(0.9 < b["ratio"] < 1.1 for b in near)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_data_check_lists_what_is_read(tmp_path, capsys):
+    """`dsnvo data check`: one row per drive with frames, cameras, GT and LiDAR; what a partial drive
+    lacks in its notes; a drive its reader refuses is an error row and a non-zero exit."""
+    from dsnvo.cli import main
+    from dsnvo.data.inspect import scan_root
+
+    pk = [[LAT0, LON0, 100.0, 0, 0, 0]] * 3
+    drive = write_drive(tmp_path, pk, right=False, oxts=False, lidar={0: [[8.0, 0, 0, 1]]})
+    (row,) = scan_root(tmp_path)
+    assert (row["layout"], row["seq"], row["frames"], row["cameras"]) == ("kitti-raw", DRIVE, 3, ["image_00"])
+    assert row["gt"] == "-" and row["depth"] == "LiDAR (1 scans)" and any("oxts" in n for n in row["notes"])
+    assert main(["data", "check", "--data", str(tmp_path)]) == 0
+    assert DRIVE in capsys.readouterr().out
+    (drive.parent / "calib_cam_to_cam.txt").write_text("R_rect_00: 1 0 0\n")  # no P_rect_00
+    assert main(["data", "check", "--data", str(tmp_path / DATE)]) != 0
+    out = capsys.readouterr()
+    assert "error: " + DRIVE in out.out and "cannot be read" in out.err
+
+
+def test_train_samples_from_raw_lidar(raw_root):
+    """`dsnvo train --dataset kitti-raw --target lidar|auto`: LiDAR targets (sparse, metric) from the
+    real drive, the last val_frac held out, the drive recorded in trained_on (and recognised as seen)."""
+    from dsnvo.depth.samples import load_samples
+    from dsnvo.depth.train_config import TrainConfig
+
+    cfg = TrainConfig(data=str(raw_root), out="", dataset="kitti-raw", seqs=[f"{DATE}/0009@10"], target="lidar",
+                      height=96, width=320, val_frac=0.2)
+    s = load_samples(cfg)
+    assert len(s.train) == 5 and len(s.val) == 1  # frames 0, 10, .., 40 train; 50 is past the cut at 41
+    d = s.train[0].depth
+    assert d.shape == (96, 320) and 0.02 < (d > 0).mean() < 0.5 and d.max() <= 120.0  # sparse LiDAR
+    t = s.trained_on[0]
+    assert t["seq"] == DRIVE and t["target"] == "LiDAR depth" and t["frames"] == [0, 41]
+    from dsnvo.depth.providers import trained_overlap
+
+    class Net:
+        meta = {"trained_on": s.trained_on}
+
+    assert "not held-out" in trained_overlap(Net(), raw_root, DRIVE, (0, 20), seq_dir=raw_root / DATE / DRIVE)
+    assert trained_overlap(Net(), raw_root, DRIVE, (45, 51), seq_dir=raw_root / DATE / DRIVE) is None

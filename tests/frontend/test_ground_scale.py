@@ -109,7 +109,16 @@ def test_filter_settles_then_gates_and_bounds():
     assert all(1 / 1.05 - 1e-12 <= c <= 1.0 for c in cs)
     assert s_map == pytest.approx(1.0, abs=0.01)
     g = HeightScale(H, ScaleOptions(height_settle=1, height_deadband=0.01))
-    assert g.measure(0, _Fit(H / 1.005)) == 1.0  # inside the deadband: nothing applied
+    assert g.measure(0, _Fit(H / 1.005)) == pytest.approx(1.005)  # the settled scale is taken however small
+    assert g.measure(1, _Fit(H / 1.005)) == 1.0  # later: inside the deadband, nothing applied
+    # not following (a depth prior holds the scale): measured and logged, never corrected after settling
+    n = HeightScale(H, ScaleOptions(height_settle=1))
+    assert n.measure(0, _Fit(H / 1.5), follow=False) == pytest.approx(1.5)
+    assert n.measure(1, _Fit(H / 1.2), follow=False) == 1.0 and n.log[-1]["height"] == pytest.approx(H / 1.2)
+    with pytest.raises(ConfigError):
+        ScaleOptions(height_max_step=0.02, height_deadband=0.05).validate()  # could never correct
+    with pytest.raises(ConfigError):
+        ScaleOptions(height_follow="sometimes").validate()
     with pytest.raises(ConfigError):
         HeightScale(0.0, ScaleOptions())
     with pytest.raises(ConfigError):

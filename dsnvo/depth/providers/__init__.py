@@ -19,6 +19,12 @@
 ``onnx:FILE[,input=rgb|grey][,size=WxH]``               any network exported to ONNX (ONNX Runtime;
 ``        [,output=depth|inverse|disparity]``           the model's metadata apply unless an
 ``        [,scale=S][,ref=stereo|gt]``                  option overrides them; :mod:`.onnx`)
+``python:MODULE:CALLABLE[,KEY=VALUE...]``              a user's provider class or depth function
+                                                        (a module or a ``.py`` file; :mod:`.plugin`);
+                                                        also any name an installed package registers
+                                                        in the ``dsnvo.depth_providers`` entry points
+``monodepth2:DIR[,scale=S|stereo][,min=M][,max=M]``     a Monodepth2 encoder.pth + depth.pth folder
+``        [,ref=stereo|gt]``                            (ResNet-18; :mod:`dsnvo.depth.monodepth2`)
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
 ``stereo[,corners=0|1][,scale=S][,lr=0|1]``             stereo matched at the front end's corners
@@ -51,7 +57,7 @@ Modules: :mod:`.base` (the :class:`DepthProvider` protocol, the checks and image
 helpers every provider shares), :mod:`.simple` (``none``, ``gt``, ``lidar``, ``folder`` and
 :class:`ScaleAdapter`), :mod:`.stereo` (``stereo``: dense SGBM), :mod:`.corner_stereo`
 (``stereo``: matched at the asked-for pixels), :mod:`.network` (``dsn``,
-``torchscript``), :mod:`.onnx` (``onnx``), :mod:`.factory` (:func:`make_provider`,
+``torchscript``), :mod:`.onnx` (``onnx``), :mod:`.plugin` (``python``, entry points), :mod:`.factory` (:func:`make_provider`,
 :func:`split_depth_specs`), :mod:`.provenance` (:func:`trained_overlap`).
 """
 

@@ -19,12 +19,13 @@ from dsnvo.core.types import DepthMap, Frame
 
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "weights" / "dsn_default.pt"
-PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "onnx:FILE", "folder:DIR", "stereo", "gt", "lidar", "none")
+PROVIDER_NAMES = ("dsn[:CHECKPOINT]", "torchscript:FILE", "onnx:FILE", "python:MODULE:CALLABLE", "monodepth2:DIR",
+                  "folder:DIR", "stereo", "gt", "lidar", "none")
 #: the ``KIND`` part of ``KIND[:ARG]`` specs
-PROVIDER_KINDS = ("dsn", "torchscript", "onnx", "folder", "stereo", "gt", "lidar", "none")
+PROVIDER_KINDS = ("dsn", "torchscript", "onnx", "python", "monodepth2", "folder", "stereo", "gt", "lidar", "none")
 #: kinds whose depth is a network's estimate (not a metric sensor): the camera-height adapter
 #: applies to them, and ``frontend.standby_with_depth = "learned"`` turns the standby maps on for them
-NETWORK_KINDS = ("dsn", "torchscript", "onnx", "folder")
+NETWORK_KINDS = ("dsn", "torchscript", "onnx", "python", "monodepth2", "folder")
 #: kinds whose depth is measured in metres (stereo matching, LiDAR / ground-truth depth): the map
 #: takes its scale from them, so the camera-height scale of the map is off for them by default
 METRIC_SENSOR_KINDS = ("stereo", "gt", "lidar")

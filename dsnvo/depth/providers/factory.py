@@ -30,6 +30,17 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     return head, opts
 
 
+def _free_options(text: str, spec: str) -> dict:
+    """``"K=V,K2=V2"`` -> ``{K: V, ...}`` (any key; a user provider's own options)."""
+    out = {}
+    for p in (x for x in text.split(",") if x):
+        k, eq, v = p.partition("=")
+        if not eq or not k:
+            raise ConfigError(f"depth provider {spec!r}: option {p!r} must be KEY=VALUE")
+        out[k] = v
+    return out
+
+
 def _check_baseline(camera) -> None:
     """DepthError when a known camera has no stereo baseline (None: not known yet, no check)."""
     if camera is not None and not camera.baseline > 0:
@@ -228,9 +239,36 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         if not p.metric:
             p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
         return p
+    if kind == "monodepth2" and rest:
+        from ..monodepth2 import Monodepth2Provider
+
+        path, o = _parse_options(rest, {"scale", "min", "max", "ref"}, spec)
+        sc = o.get("scale")
+        if sc is not None and sc != "stereo":
+            sc = _float_option(o, "scale", spec, "a number or 'stereo'")
+        p = Monodepth2Provider(path, scale=sc, threads=threads,
+                               min_depth=_float_option(o, "min", spec) if "min" in o else 0.1,
+                               max_depth=_float_option(o, "max", spec) if "max" in o else 100.0)
+        ref = _reference(o.get("ref"), spec)
+        if ref is not None:
+            return ScaleAdapter(p, ref)
+        if not p.metric:
+            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
+        return p
+    if kind == "python" and rest:
+        from .plugin import PythonProvider
+
+        target, _, opts = rest.partition(",")
+        return PythonProvider(target, _free_options(opts, spec), spec)
     if kind == "folder" and rest:
         path, o = _parse_options(rest, {"ref"}, spec)
         ref = _reference(o.get("ref"), spec)
         p = FolderProvider(path, metric=ref is None)
         return ScaleAdapter(p, ref) if ref is not None else p
-    raise ConfigError(f"unknown depth provider {spec!r}; valid: {', '.join(PROVIDER_NAMES)}")
+    from .plugin import PythonProvider, registered_providers
+
+    named = registered_providers()
+    head, _, opts = spec.partition(",")
+    if head in named:  # registered by an installed package (entry point group dsnvo.depth_providers)
+        return PythonProvider(named[head], _free_options(opts, spec), spec)
+    raise ConfigError(f"unknown depth provider {spec!r}; valid: {', '.join(list(PROVIDER_NAMES) + sorted(named))}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = None) -> str | None:
+def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = None, seq_dir=None) -> str | None:
     """Warning text when ``provider``'s network was trained on frames of sequence ``seq``.
 
     The checkpoint's ``meta["trained_on"]`` names the sequence directory
@@ -22,6 +22,8 @@ def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = N
         Sequence name (``"kitti-depth"``: ``root`` itself).
     frames : (int, int), optional
         Evaluated frame range ``[start, stop)``; default all frames.
+    seq_dir : str or Path, optional
+        The evaluated sequence's folder where it is not ``root/sequences/seq`` (a KITTI raw drive).
 
     Returns
     -------
@@ -34,7 +36,10 @@ def trained_overlap(provider, root, seq: str, frames: tuple[int, int] | None = N
     meta = getattr(inner, "meta", None)
     if not meta or not meta.get("trained_on"):
         return None
-    here = (Path(root) / "sequences" / seq).resolve() if seq != "kitti-depth" else Path(root).resolve()
+    if seq_dir is not None:
+        here = Path(seq_dir).resolve()
+    else:
+        here = (Path(root) / "sequences" / seq).resolve() if seq != "kitti-depth" else Path(root).resolve()
     for t in meta["trained_on"]:
         a, b = t.get("frames", [0, 0])
         lo, hi = frames if frames else (0, 10**9)
