@@ -37,15 +37,15 @@ PROVIDERS = ("none", "dsn", "stereo")
 KITTI_HEIGHT = 1.65
 
 
-def clips(shared: Path) -> list[tuple[str, str]]:
-    """``(data root, sequence)`` of every Odometry clip and raw drive under ``shared``."""
+def clips(shared: Path) -> list[tuple[str, str, bool]]:
+    """``(data root, sequence, has right images)`` of every Odometry clip and raw drive under ``shared``."""
     out = []
     odo = shared / "kitti" / "sequences"
     if odo.is_dir():
-        out += [(str(shared / "kitti"), p.name) for p in sorted(odo.iterdir()) if p.is_dir()]
+        out += [(str(shared / "kitti"), p.name, (p / "image_1").is_dir()) for p in sorted(odo.iterdir()) if p.is_dir()]
     raw = shared / "kitti_raw"
     if raw.is_dir():
-        out += [(str(raw), d.name) for day in sorted(raw.iterdir()) if day.is_dir()
+        out += [(str(raw), d.name, (d / "image_01" / "data").is_dir()) for day in sorted(raw.iterdir()) if day.is_dir()
                 for d in sorted(day.glob("*_drive_*")) if d.is_dir()]
     return out
 
@@ -53,6 +53,8 @@ def clips(shared: Path) -> list[tuple[str, str]]:
 def run_cell(job: tuple) -> dict:
     """One BA-on run: Sim(3) ATE (m), its scale, SE(3) ATE (m)."""
     from dsnvo.pipeline import PipelineConfig, run_sequence
+
+    from dsnvo.core.errors import DsnvoError
 
     root, seq, depth, height, seed, out = job
     cfg = PipelineConfig()
@@ -62,7 +64,11 @@ def run_cell(job: tuple) -> dict:
     cfg.run.progress = False
     cfg.depth.provider = depth
     cfg.frontend.camera_height = height
-    m = run_sequence(cfg, seq, name=f"{depth}-h{height:g}-s{seed}")
+    try:
+        m = run_sequence(cfg, seq, name=f"{depth}-h{height:g}-s{seed}")
+    except DsnvoError as exc:  # one failed cell does not lose the others
+        return {"seq": seq, "depth": depth, "height": height, "seed": seed, "ate": None, "scale": None, "se3": None,
+                "error": str(exc)}
     ev = m.eval
     return {"seq": m.sequence, "depth": depth, "height": height, "seed": seed,
             "ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
@@ -101,12 +107,17 @@ def main(argv=None) -> int:
         print(f"{args.shared}: no KITTI clip (kitti/sequences) or raw drive (kitti_raw); nothing measured", file=sys.stderr)
         return 2
     sha, t0 = commit(), time.perf_counter()
-    jobs = [(root, seq, d, h, s, args.out) for root, seq in todo for d in PROVIDERS for h in (KITTI_HEIGHT, 0.0)
-            for s in range(1 if d == "stereo" else args.seeds)]  # stereo's first map is from its depth: seed-free
+    jobs = [(root, seq, d, h, s, args.out) for root, seq, right in todo for d in PROVIDERS for h in (KITTI_HEIGHT, 0.0)
+            for s in range(1 if d == "stereo" else args.seeds)  # stereo's first map is from its depth: seed-free
+            if right or d != "stereo"]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
         res = []
         for r in ex.map(run_cell, jobs):
             res.append(r)
+            if r["ate"] is None:
+                print(f"{r['seq']} {r['depth']} h={r['height']:g} s{r['seed']}: failed: {r.get('error', 'no evaluation')}",
+                      flush=True)
+                continue
             print(f"{r['seq']} {r['depth']} h={r['height']:g} s{r['seed']}: Sim(3) {r['ate']:.3f} m, scale "
                   f"{r['scale']:.3f}, SE(3) {r['se3']:.3f} m", flush=True)
     wall = time.perf_counter() - t0

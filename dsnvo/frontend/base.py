@@ -73,12 +73,15 @@ class LazyDepth:
     src : a :class:`DepthMap`, or a zero-argument callable returning ``DepthMap | None``.
     shape : (H, W) the map must have. index : frame index, for the error message.
     scale : factor applied to the depth and its sigma (the map's camera-height correction).
+    factor : optional callable, depth (H, W) -> per-pixel factor applied after ``scale`` to the depth
+        and its sigma (the online range correction, :mod:`.depth_correction`).
     """
 
-    __slots__ = ("_src", "_value", "_done", "_shape", "_index", "_scale")
+    __slots__ = ("_src", "_value", "_done", "_shape", "_index", "_scale", "_factor")
 
-    def __init__(self, src, shape, index, scale: float = 1.0):
+    def __init__(self, src, shape, index, scale: float = 1.0, factor=None):
         self._src, self._shape, self._index, self._scale = src, shape, index, float(scale)
+        self._factor = factor
         self._done = False
         self._value = None
 
@@ -94,9 +97,11 @@ class LazyDepth:
             self._done = True
             if self._value is not None and self._value.shape != self._shape:
                 raise DataError(f"frame {self._index}: depth shape {self._value.shape} does not match the image {self._shape}")
-            if self._value is not None and self._scale != 1.0:
+            if self._value is not None and (self._scale != 1.0 or self._factor is not None):
                 d = self._value
-                self._value = DepthMap(d.depth * self._scale, None if d.sigma is None else d.sigma * self._scale)
+                f = self._scale if self._factor is None else self._scale * self._factor(d.depth * self._scale)
+                self._value = DepthMap((d.depth * f).astype(d.depth.dtype),
+                                       None if d.sigma is None else (d.sigma * f).astype(d.sigma.dtype))
         return self._value
 
 

@@ -16,6 +16,7 @@ class                  stage                                       module
 ``InitOptions``        two-view / standby initialisation           :mod:`.initializer`
 ``BAExportOptions``    depth priors of the BA problem              :mod:`.ba_export`
 ``ScaleOptions``       scale from the camera height over the map   :mod:`.ground_scale`
+``CorrectionOptions``  the network's depth corrected by the map    :mod:`.depth_correction`
 =====================  ==========================================  ================================
 
 :class:`FrontendOptions` is their union (multiple inheritance of the
@@ -45,6 +46,7 @@ from dsnvo.core.errors import ConfigError
 from .ba_export import BA_PRIOR_MODES, BAExportOptions
 from .depth_filter import SEED_RULES, SeedOptions
 from .features import FeatureOptions
+from .depth_correction import CorrectionOptions
 from .ground_scale import ScaleOptions
 from .initializer import InitOptions
 from .mapping import KeyframeOptions
@@ -57,19 +59,20 @@ from .tracking import QualityOptions
 __all__ = [
     "FrontendOptions", "STAGE_OPTIONS", "AlignOptions", "FeatureOptions", "ReprojectOptions", "PoseOptions",
     "KeyframeOptions", "SeedOptions", "QualityOptions", "RelocOptions", "InitOptions", "BAExportOptions", "ScaleOptions",
+    "CorrectionOptions",
     "SEED_RULES", "ROBUST_KERNELS", "BA_PRIOR_MODES",
 ]
 
 #: The stage option classes in the order of :class:`FrontendOptions`' fields.
 STAGE_OPTIONS = (AlignOptions, FeatureOptions, ReprojectOptions, PoseOptions, KeyframeOptions, SeedOptions,
-                 QualityOptions, RelocOptions, InitOptions, BAExportOptions, ScaleOptions)
+                 QualityOptions, RelocOptions, InitOptions, BAExportOptions, ScaleOptions, CorrectionOptions)
 
 
 # A dataclass collects the fields of its bases from the last base to the first, so the bases are
 # listed in reverse to give the field order of STAGE_OPTIONS (alignment first).
 @dataclass
-class FrontendOptions(ScaleOptions, BAExportOptions, InitOptions, RelocOptions, QualityOptions, SeedOptions, KeyframeOptions,
-                      PoseOptions, ReprojectOptions, FeatureOptions, AlignOptions):
+class FrontendOptions(CorrectionOptions, ScaleOptions, BAExportOptions, InitOptions, RelocOptions, QualityOptions,
+                      SeedOptions, KeyframeOptions, PoseOptions, ReprojectOptions, FeatureOptions, AlignOptions):
     """Every front-end parameter: the union of the per-stage option classes (flat keys).
 
     The fields and their documentation are those of :data:`STAGE_OPTIONS`; see

@@ -38,6 +38,7 @@ from dsnvo.core.types import Frame, TrackStatus
 from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
 from .features import detect_features, grid_size_for
+from .depth_correction import CorrectionOptions, RangeCorrection
 from .ground_scale import HeightScale, fit_road_plane, road_region
 from .map import Map
 from .map_init import MapInitialiser
@@ -102,6 +103,8 @@ class SemiDirectVO:
         #: the camera-height scale filter (:mod:`.ground_scale`), None when ``camera_height`` <= 0
         self.height = HeightScale(self.o.camera_height, self.o) if self.o.camera_height > 0 else None
         self._unsettled: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
+        #: the online range correction of the network's depth (:mod:`.depth_correction`), None when off
+        self.correction = RangeCorrection(self.o.stage(CorrectionOptions)) if self.o.depth_correction == "on" else None
         #: optional zero-argument callable returning the next frame if it has been read already
         #: (a :class:`~dsnvo.core.types.Frame`, else None; the pipeline's read-ahead sets it): the
         #: standby's KLT into that frame then starts as soon as this frame's tracks are known
@@ -144,7 +147,9 @@ class SemiDirectVO:
             )
         if depth is not None:
             # the depth of later frames is in the map's corrected scale (camera height)
-            depth = LazyDepth(depth, img.shape, frame.index, 1.0 if self.height is None else self.height.total)
+            cor = self.correction
+            depth = LazyDepth(depth, img.shape, frame.index, 1.0 if self.height is None else self.height.total,
+                              cor.factor if cor is not None and cor.active else None)
             if not depth.is_callable:
                 depth.get()  # a given map is checked at once
         tm: dict[str, float] = {}
@@ -166,6 +171,8 @@ class SemiDirectVO:
             t = time.perf_counter()
             self._height_scale(res, depth is not None)
             res.timings["height"] = time.perf_counter() - t
+        if res.is_keyframe and self.correction is not None and depth is not None and self.machine.has_map:
+            self._observe_range(res.index)
         if not np.all(np.isfinite(res.T_w_c)):  # never hand out a broken pose
             res.T_w_c, res.status = self._predict(), TrackStatus.LOST
         res.T_w_c = nearest_rigid(res.T_w_c)
@@ -231,6 +238,21 @@ class SemiDirectVO:
             res.T_w_c = _scaled_pose(res.T_w_c, c, T[:3, 3])
             res.recovered = [(i, _scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
 
+    def _observe_range(self, index: int) -> None:
+        """Hand the range correction this keyframe's pairs: the prior depth of the active map points
+        seen from ``correction_min_obs`` keyframes (priors made since its last update) and their
+        depth in the prior's keyframe."""
+        cor, kfs = self.correction, self.map.keyframes
+        pred, true = [], []
+        for p in self.map.points.values():
+            pr = p.prior
+            if pr is None or pr.kf_id <= cor.since or pr.kf_id not in kfs or len(p.obs) < cor.o.correction_min_obs:
+                continue
+            T = kfs[pr.kf_id].T_w_c
+            pred.append(pr.depth)
+            true.append(float((p.pos - T[:3, 3]) @ T[:3, 2]))
+        cor.observe(index, np.array(pred), np.array(true))
+
     def rescale(self, c: float, centre: np.ndarray) -> None:
         """Scale the active map by ``c`` about the world point ``centre`` (3,): keyframe positions and
         scene depths, points, seeds (inverse depths) and depth priors, the last frame, the velocity
@@ -262,6 +284,8 @@ class SemiDirectVO:
         if ini.anchor is not None:
             ini.anchor = _scaled_pose(ini.anchor, c, C)
         ini.step *= c
+        if self.correction is not None:
+            self.correction.x = self.correction.x + np.log(c)  # its knots are in the map's depth units
 
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""

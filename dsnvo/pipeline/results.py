@@ -145,6 +145,9 @@ class RunMetrics:
     height_scale : dict or None
         The map's scale from the camera height (:mod:`dsnvo.frontend.ground_scale`): per keyframe the
         plane's height, the correction and the scale after it.
+    depth_correction : dict or None
+        The online range correction of the network's depth (:mod:`dsnvo.frontend.depth_correction`):
+        the bins, the factor per bin and every update's residuals.
     extra : dict
         Keys added by others (``viz``) or unknown to this class, kept in order for round trips.
     """
@@ -175,6 +178,7 @@ class RunMetrics:
     ate_keyframes: dict | None = None
     depth_scale: dict | None = None
     height_scale: dict | None = None
+    depth_correction: dict | None = None
     extra: dict = field(default_factory=dict)
 
     @property

@@ -380,6 +380,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
     if getattr(vo, "height", None) is not None:
         metrics.height_scale = vo.height.summary()  # the map's camera-height scale, per keyframe
+    if getattr(vo, "correction", None) is not None:
+        metrics.depth_correction = vo.correction.summary()  # the online range correction, per update
     doc = metrics.to_json()
     viz.after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
     atomic_write_text(metrics_path, json.dumps(doc, indent=2, default=float))
