@@ -96,7 +96,7 @@ def depth_export_cli(args: argparse.Namespace) -> str:
     w, h = info["dsnvo.size"].split("x")
     spec = f"onnx:{path}" if args.format == "onnx" else f"torchscript:{path},size={h}x{w},input={info['dsnvo.input']}"
     return (f"wrote {path} ({args.format}; {info['dsnvo.input']} input {info['dsnvo.size']}, outputs "
-            f"{info['dsnvo.outputs']} in metres at the training focal length"
+            f"{info['dsnvo.outputs']}: depth in metres at the training focal length"
             + (f" {float(info['dsnvo.fx_px']):.1f}px" if "dsnvo.fx_px" in info else "")
             + f"; max difference to torch {info['check_max_abs_m']:.2e} m)\nrun it with --depth {spec}")
 

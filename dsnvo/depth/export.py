@@ -4,7 +4,8 @@ The exported network takes what any depth network of the ``onnx:`` / ``torchscri
 providers takes, a (1, 3, H, W) float RGB image in [0, 1] at the checkpoint's input
 size, and returns depth in metres for the training camera's focal length, with the
 checkpoint's range calibration inside the graph. With an uncertainty head it also
-returns ``sigma`` (metres, the DSN provider's ``sqrt(2) b depth``). The ONNX file
+returns ``sigma_rel``, the one-sigma relative to the depth (the DSN provider's ``sqrt(2) b``;
+the provider multiplies it by the depth after resizing both, as ``dsn`` does). The ONNX file
 carries what the ``onnx:`` provider needs as metadata (``dsnvo.input``: rgb or grey,
 ``dsnvo.output``: depth, ``dsnvo.fx_px``: the training focal length in input pixels,
 for the same focal-length correction as ``dsn``), so ``onnx:FILE`` gives the shipped
@@ -46,9 +47,9 @@ def _hinges(cal: dict | None) -> tuple[np.ndarray, np.ndarray, float, float]:
 
 
 class ExportedDSN(torch.nn.Module):
-    """``image (1, 3, H, W) RGB [0, 1] -> depth (1, 1, H, W) m [, sigma]``: the network, its range
-    calibration and (with an uncertainty head) its sigma, as the ``dsn`` provider computes them
-    before the focal-length correction and the resize to the frame."""
+    """``image (1, 3, H, W) RGB [0, 1] -> depth (1, 1, H, W) m [, sigma_rel]``: the network, its range
+    calibration and (with an uncertainty head) its relative sigma (sigma / depth), as the ``dsn``
+    provider computes them before the focal-length correction and the resize to the frame."""
 
     def __init__(self, net, calibration: dict | None, has_sigma: bool):
         super().__init__()
@@ -61,7 +62,7 @@ class ExportedDSN(torch.nn.Module):
         self.offset = y0 - x0
 
     def forward(self, image):
-        """(1, 3, H, W) RGB in [0, 1] -> depth (1, 1, H, W) metres, and sigma with an uncertainty head."""
+        """(1, 3, H, W) RGB in [0, 1] -> depth (1, 1, H, W) metres, and sigma / depth with an uncertainty head."""
         out = self.net(image)
         depth, log_b = (out[0], out[1]) if self.has_sigma else (out, None)
         if self.calibrated:
@@ -71,7 +72,7 @@ class ExportedDSN(torch.nn.Module):
             depth = torch.where(ok, torch.exp(lt), torch.zeros_like(depth))
         if log_b is None:
             return depth
-        return depth, 1.4142135623730951 * torch.exp(log_b) * depth
+        return depth, 1.4142135623730951 * torch.exp(log_b)  # sigma / depth
 
 
 def export_network(checkpoint=None, fmt: str = "onnx", out=None) -> tuple[Path, dict]:
@@ -104,7 +105,7 @@ def export_network(checkpoint=None, fmt: str = "onnx", out=None) -> tuple[Path, 
         ref = wrapped(x)
     ref = ref if isinstance(ref, tuple) else (ref,)
     info = {"dsnvo.input": "grey" if meta.get("input_mode") == "grey" else "rgb", "dsnvo.output": "depth",
-            "dsnvo.size": f"{w}x{h}", "dsnvo.outputs": "depth,sigma" if has_sigma else "depth",
+            "dsnvo.size": f"{w}x{h}", "dsnvo.outputs": "depth,sigma_rel" if has_sigma else "depth",
             "dsnvo.checkpoint": ckpt.name}
     if meta.get("fx_px"):
         info["dsnvo.fx_px"] = f"{float(meta['fx_px']):.6f}"
@@ -117,7 +118,7 @@ def export_network(checkpoint=None, fmt: str = "onnx", out=None) -> tuple[Path, 
             if fmt == "onnx":
                 import onnx
 
-                names = ["depth", "sigma"] if has_sigma else ["depth"]
+                names = ["depth", "sigma_rel"] if has_sigma else ["depth"]
                 torch.onnx.export(wrapped, (x,), str(tmp), input_names=["image"], output_names=names,
                                   opset_version=OPSET, do_constant_folding=True, dynamo=False)
                 m = onnx.load(str(tmp))

@@ -29,8 +29,8 @@ It corrects a global scale bias; it cannot fix a range-dependent compression
 camera height over the map instead (``frontend.camera_height``,
 :mod:`dsnvo.frontend.ground_scale`), which measures the plane in triangulated points
 rather than in the biased prediction: with this adapter the VO's Sim(3) scale was 1.15 on
-06, 0.83 on 07 and 1.06 on raw drive 0009 (seeds 0-2, BA on), against 0.99, 0.98 and
-1.01 with the map's. ``factors`` holds
+06, 0.83 on 07 and 1.06 on raw drive 0009 (median of seeds 0-2, BA on), against 0.99, 1.00
+and 1.01 with the map's (seeds 0-4, BENCHMARKS.md "Camera-height scale"). ``factors`` holds
 ``(frame index, raw, applied)`` per accepted frame, for metrics.json.
 """
 

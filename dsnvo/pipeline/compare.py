@@ -70,8 +70,10 @@ def run_cell(base: dict, cell: Cell, out: str, frames: str | None) -> CellResult
     """
     from .run import run_sequence
 
+    from .sources import run_seq_name
+
     out_p = Path(out)
-    run_dir = out_p / cell.seq / cell.name()
+    run_dir = out_p / run_seq_name((base.get("data") or {}).get("root"), cell.seq) / cell.name()
     mpath = run_dir / "metrics.json"
     if mpath.exists():
         m = RunMetrics.from_json(json.loads(mpath.read_text()))

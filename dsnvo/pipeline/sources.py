@@ -134,6 +134,16 @@ def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
     return Path(root)
 
 
+def run_seq_name(root, seq: str) -> str:
+    """The folder name a run of ``seq`` is written under: a raw drive's full name
+    (``2011_09_26/0009`` -> ``2011_09_26_drive_0009_sync``) when ``root`` holds it, else ``seq``."""
+    from dsnvo.data.kitti_raw import resolve_raw_drive
+
+    root = root or os.environ.get("DSNVO_DATA", "")
+    drive = resolve_raw_drive(root, seq) if root else None
+    return drive.name if drive is not None else seq
+
+
 def open_sequence(cfg: PipelineConfig, seq: str):
     """The reader of ``seq``: a KITTI raw drive (:class:`~dsnvo.data.kitti_raw.KittiRaw`) when the data
     root holds one by that name (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``), else the

@@ -313,3 +313,14 @@ def test_train_samples_from_raw_lidar(raw_root):
 
     assert "not held-out" in trained_overlap(Net(), raw_root, DRIVE, (0, 20), seq_dir=raw_root / DATE / DRIVE)
     assert trained_overlap(Net(), raw_root, DRIVE, (45, 51), seq_dir=raw_root / DATE / DRIVE) is None
+
+
+def test_compare_on_raw_drive_short_form(raw_root, tmp_path):
+    """`dsnvo compare --seqs 2011_09_26/0009`: the cell's run is found under the drive's name."""
+    from dsnvo.pipeline.compare import compare
+    from dsnvo.pipeline.config import build_config
+
+    cfg = build_config(overrides=[f"data.root={raw_root}", "run.progress=false"])
+    res = compare(cfg, seqs=[f"{DATE}/0009"], depths=["none"], out=str(tmp_path), runs=1, frames="0:15", jobs=1)
+    (cell,) = res.cells
+    assert not cell.failed and DRIVE in cell.run_dir and (tmp_path / DRIVE / "none-ba-r0" / "frames.csv").exists()

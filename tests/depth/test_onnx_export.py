@@ -53,10 +53,7 @@ def test_shipped_dsn_through_onnx_equals_dsn(shipped_onnx):
     ok = a.depth > 0
     assert ok.mean() > 0.9
     np.testing.assert_allclose(b.depth[ok], a.depth[ok], rtol=1e-3)
-    # sigma is resized after the product b * depth (dsn resizes b and multiplies at the frame size): equal
-    # but for the interpolation at depth edges
-    r = b.sigma[ok] / a.sigma[ok]
-    assert abs(np.median(r) - 1.0) < 1e-3 and np.abs(r - 1.0).max() < 0.05
+    np.testing.assert_allclose(b.sigma[ok], a.sigma[ok], rtol=1e-3)
     # the focal-length correction comes from the metadata: without a camera, depth at the training focal length
     c = p.predict(frame, None)
     f = make_provider("dsn").focal_factor(CAM)
@@ -124,3 +121,24 @@ def test_torchscript_export_runs_with_grey_input(tmp_path):
     da = a.predict(frame, CAM).depth
     ok = da > 0
     np.testing.assert_allclose(b.depth[ok] * a.focal_factor(CAM), da[ok], rtol=1e-3)
+
+
+def test_exported_dsn_gives_the_same_trajectory(shipped_onnx, tmp_path):
+    """`dsnvo run` with `onnx:` on the exported shipped DSN and with `dsn`: the same poses."""
+    from dataclasses import replace
+
+    from dsnvo.data import synthetic
+    from dsnvo.pipeline import run_sequence
+    from dsnvo.pipeline.config import build_config
+
+    path, _ = shipped_onnx
+    cfg_s = replace(synthetic.PRESETS["sim05"], n_frames=30, width=640, height=192, seed=0)
+    name = synthetic.synthesize_sequence(cfg_s, tmp_path / "data").name
+    P = {}
+    for spec in ("dsn", f"onnx:{path}"):
+        cfg = build_config(overrides=[f"data.root={tmp_path / 'data'}", f"depth.provider={spec}",
+                                      f"run.out={tmp_path / 'runs'}", "run.progress=false"])
+        run_sequence(cfg, name, name=spec.split(":")[0])
+        P[spec] = np.loadtxt(tmp_path / "runs" / name / spec.split(":")[0] / "trajectory.kitti.txt")
+    a, b = P.values()
+    assert a.shape == b.shape and np.abs(a - b).max() < 1e-3

@@ -7,7 +7,8 @@ H x W comes from the model's input shape when it is fixed, else from ``size=WxH`
 the frame size rounded down to a multiple of 32. The first output is the map
 (``output=depth|inverse|disparity``, converted to metres as by ``torchscript:``, with
 ``scale=S``); an output named ``sigma`` is taken as its per-pixel standard deviation in
-the same units.
+the same units; one named ``sigma_rel`` as its standard deviation relative to the depth
+(resized, then multiplied by the depth: what ``dsnvo depth export`` writes).
 
 What the model says about itself comes from its metadata (``dsnvo depth export`` writes
 them): ``dsnvo.input`` (rgb|grey), ``dsnvo.output``, ``dsnvo.scale``, ``dsnvo.mean`` /
@@ -95,7 +96,8 @@ class OnnxProvider:
         self.std = _triple(meta["dsnvo.std"], "dsnvo.std", self.path) if "dsnvo.std" in meta else None
         self.f_train = float(meta["dsnvo.fx_px"]) if "dsnvo.fx_px" in meta else None
         outs = [o.name for o in self.session.get_outputs()]
-        self.sigma_index = outs.index("sigma") if "sigma" in outs else None
+        self.sigma_rel = "sigma" not in outs and "sigma_rel" in outs
+        self.sigma_index = outs.index("sigma") if "sigma" in outs else outs.index("sigma_rel") if self.sigma_rel else None
         self.has_sigma = self.sigma_index is not None
         self.grey_input = self.input_mode == "grey"
         self.name = f"onnx:{self.path}"
@@ -107,7 +109,8 @@ class OnnxProvider:
         self.notes = [f"ONNX {self.path.name} ({ort.__version__} CPU), {self.input_mode} {size_txt}, "
                       f"output={self.output} ({how}, {sc})"
                       + (f"; depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length" if self.f_train else "")
-                      + ("; per-pixel sigma from its 'sigma' output" if self.has_sigma else "")
+                      + (f"; per-pixel sigma from its '{'sigma_rel' if self.sigma_rel else 'sigma'}' output"
+                         if self.has_sigma else "")
                       + ("; input normalised by the model's mean/std" if self.mean is not None else "")]
 
     def _input(self, frame: Frame) -> tuple[np.ndarray, tuple[int, int]]:
@@ -163,6 +166,9 @@ class OnnxProvider:
             check_depth_units(d, self.name)
         sigma = None
         if self.sigma_index is not None and self.output == "depth":
-            sg = np.squeeze(np.asarray(outs[self.sigma_index], np.float32)) * s
-            sigma = sanitize_depth(_resize_depth(sanitize_depth(sg), w, h))
+            sg = np.squeeze(np.asarray(outs[self.sigma_index], np.float32))
+            if self.sigma_rel:  # relative: resized, then times the (resized) depth
+                sigma = sanitize_depth(_resize_depth(sanitize_depth(sg), w, h) * d)
+            else:
+                sigma = sanitize_depth(_resize_depth(sanitize_depth(sg * s), w, h))
         return DepthMap(d, sigma)
