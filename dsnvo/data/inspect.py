@@ -22,6 +22,21 @@ def _count(d: Path, pattern: str) -> int:
     return sum(1 for _ in d.glob(pattern)) if d.is_dir() else 0
 
 
+def _opened(row: dict, reader) -> dict:
+    """``row`` with the frame count of the sequence ``reader()`` opens and its warnings as notes, or
+    the reader's one-line error."""
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ds = reader()
+        row["frames"] = ds.num_frames
+        row["notes"] = [str(w.message) for w in caught]
+    except DsnvoError as exc:
+        row["frames"] = 0
+        row["error"] = str(exc)
+    return row
+
+
 def _odometry_rows(root: Path) -> list[dict]:
     from dsnvo.data.kitti import KittiOdometry
 
@@ -33,16 +48,7 @@ def _odometry_rows(root: Path) -> list[dict]:
         row = {"layout": "kitti-odometry", "seq": sd.name, "path": str(sd), "cameras": cams,
                "gt": f"poses ({sum(1 for _ in open(poses))} lines)" if poses.is_file() else "-",
                "depth": f"depth_0 ({_count(sd / 'depth_0', '*.png')})" if (sd / "depth_0").is_dir() else "-"}
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                ds = KittiOdometry(root, sd.name)
-            row["frames"] = ds.num_frames
-            row["notes"] = [str(w.message) for w in caught]
-        except DsnvoError as exc:
-            row["frames"] = 0
-            row["error"] = str(exc)
-        rows.append(row)
+        rows.append(_opened(row, lambda: KittiOdometry(root, sd.name)))
     return rows
 
 
@@ -57,16 +63,7 @@ def _raw_rows(root: Path) -> list[dict]:
         n_oxts, n_velo = _count(d / "oxts" / "data", "*.txt"), _count(d / "velodyne_points" / "data", "*.bin")
         row = {"layout": "kitti-raw", "seq": d.name, "path": str(d), "cameras": cams,
                "gt": f"GPS/IMU ({n_oxts} packets)" if n_oxts else "-", "depth": f"LiDAR ({n_velo} scans)" if n_velo else "-"}
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                ds = KittiRaw(d)
-            row["frames"] = ds.num_frames
-            row["notes"] = [str(w.message) for w in caught]
-        except DsnvoError as exc:
-            row["frames"] = 0
-            row["error"] = str(exc)
-        rows.append(row)
+        rows.append(_opened(row, lambda: KittiRaw(d)))
     return rows
 
 

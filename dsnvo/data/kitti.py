@@ -24,7 +24,7 @@ from dsnvo.core.types import Frame, Trajectory
 from .kitti_depth import read_depth_png
 from .trajio import read_kitti_poses
 
-__all__ = ["read_calib", "read_times", "KittiOdometry", "DroppedFrame", "FrameReadError"]
+__all__ = ["read_calib", "read_times", "read_camera_images", "KittiOdometry", "DroppedFrame", "FrameReadError"]
 
 
 class FrameReadError(DataError):
@@ -124,6 +124,42 @@ def read_times(path) -> np.ndarray:
     return t
 
 
+def _read_image(path: Path, color: bool) -> np.ndarray:
+    if not path.exists():
+        raise FrameReadError(path, "image file is missing")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FrameReadError(path, "image file is corrupt or not a PNG")
+    return img
+
+
+def read_camera_images(left: Path, right: Path | None, color: bool, size_hw: tuple[int, int], what: str):
+    """``(grey, right grey or None, RGB or None)`` of one frame's left (and right) image files.
+
+    :class:`FrameReadError` (a dropped frame) for a missing, corrupt or wrongly sized left image; a
+    right image whose size differs from the left is a broken dataset for every stereo consumer, so
+    that one is a :class:`DataError` that stops the run. ``what`` names the image size's owner.
+    """
+    rgb = None
+    if color:
+        bgr = _read_image(left, True)
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    else:
+        grey = _read_image(left, False)
+    if grey.shape != tuple(size_hw):
+        raise FrameReadError(left, f"image size {grey.shape[1]}x{grey.shape[0]} differs from the {what}'s "
+                                   f"{size_hw[1]}x{size_hw[0]}")
+    r = None
+    if right is not None:
+        rb = _read_image(right, color)
+        r = cv2.cvtColor(rb, cv2.COLOR_BGR2GRAY) if color else rb
+        if r.shape != grey.shape:
+            raise file_error(right, f"right image size {r.shape[1]}x{r.shape[0]} differs from left image {left} "
+                                    f"size {grey.shape[1]}x{grey.shape[0]} (stereo needs equal sizes)")
+    return grey, r, rgb
+
+
 class KittiOdometry:
     """One KITTI Odometry sequence, read lazily.
 
@@ -213,43 +249,13 @@ class KittiOdometry:
             return None
         return read_kitti_poses(path, self.timestamps)
 
-    def _read_image(self, path: Path, color: bool) -> np.ndarray:
-        if not path.exists():
-            raise FrameReadError(path, "image file is missing")
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise FrameReadError(path, "image file is corrupt or not a PNG")
-        return img
-
     def frame(self, i: int) -> Frame:
         """Frame ``i`` (0 <= i < num_frames); :class:`FrameReadError` (a DataError) names a bad file."""
         if not 0 <= i < self.num_frames:
             raise IndexError(f"frame {i} out of range 0..{self.num_frames - 1} for {self.seq_dir}")
         lp = self.image_path(i)
-        color = None
-        if self.color:
-            bgr = self._read_image(lp, True)
-            color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        else:
-            grey = self._read_image(lp, False)
-        if grey.shape != (self.camera.height, self.camera.width):
-            raise FrameReadError(
-                lp, f"image size {grey.shape[1]}x{grey.shape[0]} differs from the sequence's "
-                f"{self.camera.width}x{self.camera.height}"
-            )
-        right = None
-        if self.has_right:
-            rp = self.image_path(i, right=True)
-            rb = self._read_image(rp, self.color)
-            right = cv2.cvtColor(rb, cv2.COLOR_BGR2GRAY) if self.color else rb
-            if right.shape != grey.shape:
-                # Not a dropped frame: a stereo pair that does not match is a broken
-                # dataset for every stereo consumer, so this stops the run.
-                raise file_error(
-                    rp, f"right image size {right.shape[1]}x{right.shape[0]} differs from left image {lp} "
-                    f"size {grey.shape[1]}x{grey.shape[0]} (stereo needs equal sizes)"
-                )
+        grey, right, color = read_camera_images(lp, self.image_path(i, right=True) if self.has_right else None,
+                                                self.color, (self.camera.height, self.camera.width), "sequence")
         depth = None
         if self.has_depth:
             dp = self.depth_dir / f"{i:06d}.png"

@@ -48,7 +48,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import DataError, file_error
 from dsnvo.core.types import DepthMap, Frame, Trajectory
 
-from .kitti import DroppedFrame, FrameReadError
+from .kitti import DroppedFrame, FrameReadError, read_camera_images
 
 __all__ = ["KittiRaw", "resolve_raw_drive", "is_raw_drive", "read_raw_calib", "read_raw_timestamps",
            "oxts_poses", "project_lidar", "KITTI_CAMERA_HEIGHT", "EARTH_RADIUS"]
@@ -377,37 +377,12 @@ class KittiRaw:
         poses = A @ T_imu @ np.linalg.inv(A)
         return Trajectory(self.timestamps[: len(poses)], poses)
 
-    def _read_image(self, path: Path, color: bool) -> np.ndarray:
-        if not path.exists():
-            raise FrameReadError(path, "image file is missing")
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise FrameReadError(path, "image file is corrupt or not a PNG")
-        return img
-
     def frame(self, i: int) -> Frame:
         """Frame ``i``; :class:`~dsnvo.data.kitti.FrameReadError` names a bad or missing file."""
         if not 0 <= i < self._n:
             raise IndexError(f"frame {i} out of range 0..{self._n - 1} for {self.seq_dir}")
-        lp = self.image_path(i)
-        color = None
-        if self.color:
-            bgr = self._read_image(lp, True)
-            color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        else:
-            grey = self._read_image(lp, False)
-        if grey.shape != (self.camera.height, self.camera.width):
-            raise FrameReadError(lp, f"image size {grey.shape[1]}x{grey.shape[0]} differs from the drive's "
-                                     f"{self.camera.width}x{self.camera.height}")
-        right = None
-        if self.has_right:
-            rp = self.image_path(i, right=True)
-            rb = self._read_image(rp, self.color)
-            right = cv2.cvtColor(rb, cv2.COLOR_BGR2GRAY) if self.color else rb
-            if right.shape != grey.shape:
-                raise file_error(rp, f"right image size {right.shape[1]}x{right.shape[0]} differs from left "
-                                     f"image {lp} size {grey.shape[1]}x{grey.shape[0]} (stereo needs equal sizes)")
+        grey, right, color = read_camera_images(self.image_path(i), self.image_path(i, right=True) if self.has_right
+                                                else None, self.color, (self.camera.height, self.camera.width), "drive")
         depth = None
         if self.lidar:
             d = self.lidar_depth(i)

@@ -42,7 +42,7 @@ __all__ = ["CorrectionOptions", "RangeCorrection"]
 class CorrectionOptions:
     """Online range correction of the network's depth (:mod:`dsnvo.frontend.depth_correction`).
 
-    depth_correction : "on" or "off": correct the network's depth per range bin from the map's own depth.
+    depth_correction : Correct the network's depth per range bin from the map's own depth.
     correction_edges : Range bins of the predicted depth, metres (edges; the last bin is open-ended).
     correction_min_pairs : Fewest map points in a bin for it to count.
     correction_min_obs : Fewest keyframes observing a point for its depth to count as the map's.
@@ -51,7 +51,7 @@ class CorrectionOptions:
     correction_max : Largest correction factor of a bin (and smallest, inverted).
     """
 
-    depth_correction: str = "off"
+    depth_correction: bool = False
     correction_edges: tuple[float, ...] = (0.0, 8.0, 16.0, 32.0, 64.0)
     correction_min_pairs: int = 15
     correction_min_obs: int = 3
@@ -61,8 +61,6 @@ class CorrectionOptions:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an out-of-range value."""
-        if self.depth_correction not in ("on", "off"):
-            raise ConfigError(f"frontend.depth_correction must be on or off, got {self.depth_correction!r}")
         e = tuple(self.correction_edges)
         if len(e) < 2 or any(b <= a for a, b in zip(e, e[1:])) or e[0] < 0:
             raise ConfigError(f"frontend.correction_edges must be increasing and >= 0, got {self.correction_edges}")

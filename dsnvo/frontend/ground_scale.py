@@ -84,6 +84,10 @@ class ScaleOptions:
         "off", or "auto": on without a depth source (a monocular map's scale drifts), off with one (the depth
         priors, rescaled by the first correction, hold the map's scale; later corrections only added the
         plane fit's noise to it on KITTI 07). The measurements are logged either way.
+    height_scale_depth : Multiply the depth of later frames (and the map's depth priors) by the scale correction
+        too, so the prior has the corrected map's scale; False keeps the provider's metres (measured worse with
+        the shipped DSN, BA on, seeds 0-1: 06 0.049 / 0.027 m against 0.033 / 0.024, 07 0.32 / 0.28 against
+        0.24 / 0.25 m Sim(3) ATE).
     height_max_step : Largest correction per keyframe after the first measurements, relative (0.05 = 5 %).
     height_deadband : Corrections smaller than this (relative) are not applied.
     """
@@ -105,6 +109,7 @@ class ScaleOptions:
     height_gate: float = 0.25
     height_hold_frames: int = 100
     height_follow: str = "auto"
+    height_scale_depth: bool = True
     height_max_step: float = 0.05
     height_deadband: float = 0.05
 

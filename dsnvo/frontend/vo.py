@@ -104,7 +104,7 @@ class SemiDirectVO:
         self.height = HeightScale(self.o.camera_height, self.o) if self.o.camera_height > 0 else None
         self._unsettled: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
         #: the online range correction of the network's depth (:mod:`.depth_correction`), None when off
-        self.correction = RangeCorrection(self.o.stage(CorrectionOptions)) if self.o.depth_correction == "on" else None
+        self.correction = RangeCorrection(self.o.stage(CorrectionOptions)) if self.o.depth_correction else None
         #: optional zero-argument callable returning the next frame if it has been read already
         #: (a :class:`~dsnvo.core.types.Frame`, else None; the pipeline's read-ahead sets it): the
         #: standby's KLT into that frame then starts as soon as this frame's tracks are known
@@ -148,7 +148,8 @@ class SemiDirectVO:
         if depth is not None:
             # the depth of later frames is in the map's corrected scale (camera height)
             cor = self.correction
-            depth = LazyDepth(depth, img.shape, frame.index, 1.0 if self.height is None else self.height.total,
+            scale = 1.0 if self.height is None or not self.o.height_scale_depth else self.height.total
+            depth = LazyDepth(depth, img.shape, frame.index, scale,
                               cor.factor if cor is not None and cor.active else None)
             if not depth.is_callable:
                 depth.get()  # a given map is checked at once
@@ -265,17 +266,18 @@ class SemiDirectVO:
             kf.T_w_c = _scaled_pose(kf.T_w_c, c, C)
             kf.depth_median *= c
             kf.depth_min *= c
+        prior_c = c if self.o.height_scale_depth else 1.0  # the priors are the provider's metres otherwise
         for p in self.map.points.values():
             p.pos = C + c * (p.pos - C)
             if p.prior is not None:
-                p.prior.depth *= c
-                p.prior.sigma *= c
+                p.prior.depth *= prior_c
+                p.prior.sigma *= prior_c
         df = self.df
         df.mu = df.mu / c
         df.sigma2 = df.sigma2 / (c * c)
         df.z_range = df.z_range / c
-        df.prior_depth = df.prior_depth * c
-        df.prior_sigma = df.prior_sigma * c
+        df.prior_depth = df.prior_depth * prior_c
+        df.prior_sigma = df.prior_sigma * prior_c
         if self.last is not None:
             self.last = dataclasses.replace(self.last, T_w_c=_scaled_pose(self.last.T_w_c, c, C))
         self.velocity = self.velocity.copy()

@@ -21,7 +21,7 @@ def _bias(z):
 
 def test_known_range_bias_recovered_per_bin():
     rng = np.random.default_rng(0)
-    c = RangeCorrection(CorrectionOptions(depth_correction="on", correction_every=1, correction_min_pairs=20))
+    c = RangeCorrection(CorrectionOptions(depth_correction=True, correction_every=1, correction_min_pairs=20))
     for it in range(14):
         true = np.exp(rng.uniform(np.log(3.0), np.log(90.0), 600))
         raw = true * _bias(true) * np.exp(rng.normal(0, 0.03, true.size))  # the network
@@ -42,7 +42,7 @@ def test_known_range_bias_recovered_per_bin():
 
 
 def test_no_update_without_two_populated_bins_and_bounds():
-    c = RangeCorrection(CorrectionOptions(depth_correction="on", correction_every=1, correction_max=1.2,
+    c = RangeCorrection(CorrectionOptions(depth_correction=True, correction_every=1, correction_max=1.2,
                                           correction_gain=1.0))
     assert not c.observe(1, np.full(50, 5.0), np.full(50, 5.0))  # one bin only: no shape to correct
     assert not c.active and np.all(c.factor(np.array([3.0, 30.0])) == 1.0)
@@ -53,8 +53,6 @@ def test_no_update_without_two_populated_bins_and_bounds():
     assert c.factor(centre[:1])[0] == pytest.approx(1.0) and c.factor(centre[3:])[0] == pytest.approx(1.2)
     assert c.since == 2  # only priors made after this update are compared from now on
     with pytest.raises(ConfigError):
-        CorrectionOptions(depth_correction="maybe").validate()
-    with pytest.raises(ConfigError):
         CorrectionOptions(correction_edges=(0.0, 10.0, 5.0)).validate()
 
 
@@ -63,7 +61,7 @@ def test_front_end_applies_it_to_later_depth():
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.base import LazyDepth
 
-    c = RangeCorrection(CorrectionOptions(depth_correction="on", correction_every=1, correction_gain=1.0))
+    c = RangeCorrection(CorrectionOptions(depth_correction=True, correction_every=1, correction_gain=1.0))
     c.observe(1, np.r_[np.full(30, 5.0), np.full(30, 40.0)], np.r_[np.full(30, 5.0), np.full(30, 60.0)])
     d = DepthMap(np.array([[5.0, 40.0]], np.float32), np.array([[0.5, 4.0]], np.float32))
     out = LazyDepth(d, (1, 2), 0, 2.0, c.factor).get()

@@ -30,6 +30,26 @@ def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
     return head, opts
 
 
+def _size_option(o: dict, spec: str, form: str) -> tuple[int, int] | None:
+    """``size=AxB`` as ``(A, B)`` (``form`` names the order for the message); None when absent."""
+    if "size" not in o:
+        return None
+    m = re.fullmatch(r"(\d+)x(\d+)", o["size"])
+    if not m:
+        raise ConfigError(f"depth provider {spec!r}: size must be {form}, got {o['size']!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _with_reference(p, o: dict, spec: str):
+    """``p`` wrapped in a :class:`ScaleAdapter` for ``ref=stereo|gt``; else ``p``, noting an unknown scale."""
+    ref = _reference(o.get("ref"), spec)
+    if ref is not None:
+        return ScaleAdapter(p, ref)
+    if not p.metric:
+        p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
+    return p
+
+
 def _free_options(text: str, spec: str) -> dict:
     """``"K=V,K2=V2"`` -> ``{K: V, ...}`` (any key; a user provider's own options)."""
     out = {}
@@ -208,37 +228,17 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     if kind == "torchscript" and rest:
         path, o = _parse_options(rest, {"output", "scale", "size", "ref", "input"}, spec)
         scale = _float_option(o, "scale", spec) if "scale" in o else None
-        size = None
-        if "size" in o:
-            m = re.fullmatch(r"(\d+)x(\d+)", o["size"])
-            if not m:
-                raise ConfigError(f"depth provider {spec!r}: size must be HxW, got {o['size']!r}")
-            size = (int(m.group(1)), int(m.group(2)))
+        size = _size_option(o, spec, "HxW")
         p = TorchScriptProvider(path, o.get("output", "depth"), scale, size, device, threads, o.get("input", "rgb"))
-        ref = _reference(o.get("ref"), spec)
-        if ref is not None:
-            return ScaleAdapter(p, ref)
-        if not p.metric:
-            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
-        return p
+        return _with_reference(p, o, spec)
     if kind == "onnx" and rest:
         from .onnx import ONNX_OPTIONS, OnnxProvider
 
         path, o = _parse_options(rest, ONNX_OPTIONS, spec)
-        size = None
-        if "size" in o:
-            m = re.fullmatch(r"(\d+)x(\d+)", o["size"])
-            if not m:
-                raise ConfigError(f"depth provider {spec!r}: size must be WxH, got {o['size']!r}")
-            size = (int(m.group(1)), int(m.group(2)))
+        size = _size_option(o, spec, "WxH")
         scale = _float_option(o, "scale", spec) if "scale" in o else None
         p = OnnxProvider(path, input=o.get("input"), size=size, output=o.get("output"), scale=scale, threads=threads)
-        ref = _reference(o.get("ref"), spec)
-        if ref is not None:
-            return ScaleAdapter(p, ref)
-        if not p.metric:
-            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
-        return p
+        return _with_reference(p, o, spec)
     if kind == "monodepth2" and rest:
         from ..monodepth2 import Monodepth2Provider
 
@@ -249,12 +249,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         p = Monodepth2Provider(path, scale=sc, threads=threads,
                                min_depth=_float_option(o, "min", spec) if "min" in o else 0.1,
                                max_depth=_float_option(o, "max", spec) if "max" in o else 100.0)
-        ref = _reference(o.get("ref"), spec)
-        if ref is not None:
-            return ScaleAdapter(p, ref)
-        if not p.metric:
-            p.notes.append("scale unknown and no ref= given: depth is relative (metric=False)")
-        return p
+        return _with_reference(p, o, spec)
     if kind == "python" and rest:
         from .plugin import PythonProvider
 

@@ -253,6 +253,21 @@ class DSNProvider:
         return DepthMap(depth, sigma)
 
 
+def output_scale(output: str, scale: float | None, camera, w_in: int, name: str) -> float | None:
+    """The factor of a network output's conversion to metres (:class:`TorchScriptProvider`): ``scale``
+    when given; 1 for depth; ``fx_in * baseline`` for disparity (``w_in``: the network input's width);
+    None (unknown) for inverse depth. DepthError for disparity without a baseline."""
+    if scale is not None:
+        return float(scale)
+    if output == "depth":
+        return 1.0
+    if output == "disparity":
+        if camera is None or not camera.baseline > 0:
+            raise DepthError(f"depth provider {name}: disparity output needs scale=fx*baseline or a stereo camera")
+        return camera.fx * (w_in / camera.width) * camera.baseline
+    return None
+
+
 class TorchScriptProvider:
     """Any network exported with ``torch.jit.trace``/``script``: ``net(image) -> map``.
 
@@ -324,15 +339,7 @@ class TorchScriptProvider:
         self._torch = torch
 
     def _scale(self, camera, w_in) -> float | None:
-        if self.scale is not None:
-            return float(self.scale)
-        if self.output == "depth":
-            return 1.0
-        if self.output == "disparity":
-            if camera is None or not camera.baseline > 0:
-                raise DepthError(f"depth provider {self.name}: disparity output needs scale=fx*baseline or a stereo camera")
-            return camera.fx * (w_in / camera.width) * camera.baseline
-        return None
+        return output_scale(self.output, self.scale, camera, w_in, self.name)
 
     def raw(self, frame: Frame):
         """The network's output on ``frame`` before conversion: ``(map (h, w), (h, w))``.

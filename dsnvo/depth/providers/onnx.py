@@ -29,6 +29,7 @@ from dsnvo.core.errors import CheckpointError, ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
 from .base import _grey, _resize_depth, _round32, check_depth_units, frame_rgb, sanitize_depth
+from .network import output_scale
 
 #: options of ``onnx:FILE,KEY=VALUE...``
 ONNX_OPTIONS = {"input", "size", "output", "scale", "ref"}
@@ -130,17 +131,6 @@ class OnnxProvider:
             x = x / self.std
         return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), size
 
-    def _scale(self, camera: PinholeCamera | None, w_in: int) -> float | None:
-        if self.scale is not None:
-            return float(self.scale)
-        if self.output == "depth":
-            return 1.0
-        if self.output == "disparity":
-            if camera is None or not camera.baseline > 0:
-                raise DepthError(f"depth provider {self.name}: disparity output needs scale=fx*baseline or a stereo camera")
-            return camera.fx * (w_in / camera.width) * camera.baseline
-        return None
-
     def focal_factor(self, camera: PinholeCamera | None, size_hw) -> float:
         """``f_in / fx_px`` for ``camera`` at the input size (1 without ``dsnvo.fx_px`` or camera)."""
         if not self.f_train or camera is None:
@@ -156,7 +146,7 @@ class OnnxProvider:
         out = np.squeeze(np.asarray(outs[0], np.float32))
         if out.shape != tuple(size):
             raise DepthError(f"depth provider {self.name}: network output shape {out.shape} != input size {tuple(size)}")
-        scale = self._scale(camera, size[1])
+        scale = output_scale(self.output, self.scale, camera, size[1], self.name)
         s = (1.0 if scale is None else scale) * self.focal_factor(camera, size)
         with np.errstate(divide="ignore", invalid="ignore"):
             d = s * out if self.output == "depth" else np.where(out > 0, s / out, 0.0)
