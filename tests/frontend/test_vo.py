@@ -54,7 +54,7 @@ def test_gt_depth_tracks_every_frame_metric(street, gt_run):
     length = gt.path_length()
     print(f"gt depth: ATE(SE3) {err['rmse']:.3f} m = {100 * err['rmse'] / length:.2f} % of {length:.1f} m, "
           f"{int(est.keyframe.sum())} keyframes, {len(vo.map_points())} points")
-    assert err["rmse"] <= 0.01 * length
+    assert err["rmse"] <= 1.3 * 0.269  # measured 0.269 m (0.14 % of 199.3 m) at 629388d; bound +30 %
     # metric scale from the depth: Sim(3) alignment finds a scale near 1
     assert abs(ate(gt, est, align="sim3")["scale"] - 1.0) < 0.02
     # outputs for the back end and the pipeline
@@ -85,7 +85,7 @@ def test_none_tracks_every_frame_up_to_scale(street):
     length = gt.path_length()
     print(f"none: ATE(Sim3) {err['rmse']:.3f} m = {100 * err['rmse'] / length:.2f} % of {length:.1f} m, "
           f"scale {err['scale']:.3f}, {int(est.keyframe.sum())} keyframes")
-    assert err["rmse"] <= 0.03 * length
+    assert err["rmse"] <= 1.3 * 0.414  # measured 0.414 m (0.21 % of 199.3 m) at 629388d; bound +30 %
 
 
 def test_deterministic(street, gt_run):
@@ -196,14 +196,14 @@ def kitti06_stereo():
     return ds, [p.predict(fr, ds.camera) for fr in ds.iter_frames()]
 
 
-# Measured at de806b1 (idle machine, OMP_NUM_THREADS=1) on the 51-frame, 59.9 m clip, front end alone:
+# Measured at 629388d on the 51-frame, 59.9 m clip, front end alone:
 #   rule      ATE SE3   ATE Sim3   Sim3 scale
-#   cnn       0.222 m   0.042 m    0.988
-#   provider  0.166 m   0.022 m    0.991
-# Bounds: 2x each measured error (scale: 2x its measured distance from 1).
+#   cnn       0.215 m   0.023 m    0.988
+#   provider  0.163 m   0.019 m    0.991
+# Bounds: each measured error + 30 % (scale: its measured distance from 1 + 30 %).
 KITTI06_STEREO_BOUNDS = {  # rule: (SE3 rmse m, Sim3 rmse m, |scale - 1|)
-    "cnn": (2 * 0.222, 2 * 0.042, 2 * 0.012),
-    "provider": (2 * 0.166, 2 * 0.022, 2 * 0.009),
+    "cnn": (1.3 * 0.215, 1.3 * 0.023, 1.3 * 0.012),
+    "provider": (1.3 * 0.163, 1.3 * 0.019, 1.3 * 0.009),
 }
 
 
@@ -227,8 +227,8 @@ def test_kitti06_stereo_depth(kitti06_stereo, rule):
 
 
 def test_kitti07_monocular_none():
-    """Measured at de806b1: 157/160 frames tracked (3 INITIALIZING at the start, no loss later),
-    ATE Sim3 0.710 m over 90.6 m. Bounds: 2x the startup frames, 2x the error."""
+    """Measured at 629388d: 157/160 frames tracked (3 INITIALIZING at the start, no loss later),
+    ATE Sim3 0.599 m over 90.6 m. Bounds: 2x the startup frames, the error + 30 %."""
     ds = _kitti("07")
     vo, results = _run_kitti(ds, None)
     statuses = [r.status for r in results]
@@ -240,7 +240,7 @@ def test_kitti07_monocular_none():
     length = gt.path_length()
     print(f"KITTI 07 none: ATE Sim3 {s3['rmse']:.3f} m ({100 * s3['rmse'] / length:.2f} %), "
           f"{n_tracked}/{len(results)} tracked, {int(est.keyframe.sum())} keyframes over {length:.1f} m")
-    assert s3["rmse"] <= 2 * 0.710, s3["rmse"]  # measured 0.710 m at de806b1; bound 2x
+    assert s3["rmse"] <= 1.3 * 0.599, s3["rmse"]  # measured 0.599 m at 629388d; bound +30 %
 
 
 def test_black_frame_and_exposure_change(street):
