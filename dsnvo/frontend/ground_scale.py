@@ -71,8 +71,9 @@ class ScaleOptions:
     height_median_depth : Before the first measurement, without a depth source (map units arbitrary): the
         keyframe's median point depth in camera heights, the road region's yardstick (KITTI: about 7).
     height_lag : The plane is fit under the keyframe this many keyframes back (0: the newest), whose road
-        region the later keyframes have seen and the keyframe BA has refined.
-    height_min_obs : Points observed in fewer keyframes than this are left out of the fit.
+        region the later keyframes have seen and the keyframe BA has refined (1-2 measured worse on 06, 07, 0009).
+    height_min_obs : Points observed in fewer keyframes than this are left out of the fit (2 measured worse: too
+        few road points on 07).
     height_window : Keyframe measurements in the running median of the scale.
     height_settle : Measurements before the first correction, which is their median applied whole (the
         initial scale; the frames tracked until then are held back and rescaled with it); later changes are

@@ -37,8 +37,8 @@ from dsnvo.core.types import Frame, TrackStatus
 
 from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
-from .features import detect_features, grid_size_for
 from .depth_correction import CorrectionOptions, RangeCorrection
+from .features import detect_features, grid_size_for
 from .ground_scale import HeightScale, fit_road_plane, road_region
 from .map import Map
 from .map_init import MapInitialiser
@@ -225,7 +225,8 @@ class SemiDirectVO:
         sel = road_region(Pc, unit, o.height_ahead, o.height_lateral)
         fit = fit_road_plane(Pc[sel], max_tilt_deg=o.height_max_tilt_deg, inlier_rel=o.height_inlier_rel,
                              iterations=o.height_iterations, min_inliers=o.height_min_inliers,
-                             min_inlier_frac=o.height_min_inlier_frac, lowest=o.height_pick == "lowest", rng=np.random.default_rng(res.index))
+                             min_inlier_frac=o.height_min_inlier_frac, lowest=o.height_pick == "lowest",
+                             rng=np.random.default_rng(res.index))
         was_settled = self.height.settled
         follow = o.height_follow == "on" or (o.height_follow == "auto" and not has_depth)
         c = self.height.measure(res.index, fit, int(sel.sum()), follow=follow)
