@@ -88,7 +88,8 @@ def compare_cli(args: argparse.Namespace) -> str:
     res = compare(cfg, seqs=parse_seqs(args.seqs), depths=depths, out=out, ba_modes=ba_modes, runs=args.runs,
                   frames=args.frames, executor=args.executor, jobs=args.jobs, address=args.address)
     return (f"ATE RMSE (m, Sim(3) aligned, median of {args.runs} runs)\n\n{res.tables['ate']}\n"
-            f"scale factors\n\n{res.tables['scale']}\n"
+            f"scale factors (1 = metric)\n\n{res.tables['scale']}\n"
+            f"ATE RMSE (m, SE(3) aligned: no scale correction)\n\n{res.tables['ate_se3']}\n"
             f"{len(res.cells)} cells ({res.reused} reused); tables and plots in {res.out}\n"
             f"report: {res.report}")
 
@@ -101,7 +102,8 @@ def demo_cli(args: argparse.Namespace) -> str:
     res = demo(args.out or "runs/demo", frames=args.frames, progress=not args.quiet)
     dt = time.perf_counter() - t0
     return (f"dsnvo demo on synthetic sequence {DEMO_SEQ} ({dt:.0f} s)\n\nATE RMSE (m, Sim(3) aligned)\n\n"
-            f"{res.tables['ate']}\nscale factors\n\n{res.tables['scale']}\n"
+            f"{res.tables['ate']}\nscale factors (1 = metric)\n\n{res.tables['scale']}\n"
+            f"ATE RMSE (m, SE(3) aligned: no scale correction)\n\n{res.tables['ate_se3']}\n"
             f"plots: {res.out}/trajectories_{DEMO_SEQ}.png, {res.out}/scale_drift.png; runs under {res.out}/{DEMO_SEQ}/\n"
             f"report: {res.report}")
 

@@ -131,7 +131,8 @@ def _summarise(seq: str, method: str, results: list[CellResult]) -> MethodSummar
         return MethodSummary(seq, method)
     ates = np.array([r.ate for r in ok])
     trel = [r.t_rel for r in ok if r.t_rel is not None]
-    return MethodSummary(seq, method, ate=float(np.median(ates)),
+    se3 = [r.ate_se3 for r in ok if r.ate_se3 is not None]
+    return MethodSummary(seq, method, ate=float(np.median(ates)), ate_se3=float(np.median(se3)) if se3 else None,
                          scale=float(np.median([r.scale for r in ok if r.scale is not None] or [np.nan])),
                          t_rel=float(np.median(trel)) if trel else None,
                          median_run=ok[int(np.argsort(ates)[len(ates) // 2])].run_dir)
@@ -151,7 +152,7 @@ def compare(base_cfg: PipelineConfig, *, seqs: list[str], depths: list[str], out
     depths : list of str
         Depth provider specs, or ``classical`` (the OpenCV baseline, BA off).
     out : str
-        Output directory: ``table_{ate,scale,t_rel}.{md,csv,tex}``, ``cells.json``, plots, ``report.html``.
+        Output directory: ``table_{ate,scale,t_rel,ate_se3}.{md,csv,tex}``, ``cells.json``, plots, ``report.html``.
     ba_modes : list of bool
         BA off / on per depth source (default on only).
     runs : int
@@ -193,7 +194,7 @@ def compare(base_cfg: PipelineConfig, *, seqs: list[str], depths: list[str], out
                                  for b in (list(ba_modes) if d != CLASSICAL else [False])))
     res = CompareResult(seqs=list(seqs), methods=methods, cells=results, out=str(out_p),
                         summaries=[_summarise(s, meth, results) for s in seqs for meth in methods])
-    for kind, fmt in (("ate", "{:.4f}"), ("scale", "{:.3f}"), ("t_rel", "{:.2f}")):
+    for kind, fmt in (("ate", "{:.4f}"), ("scale", "{:.3f}"), ("t_rel", "{:.2f}"), ("ate_se3", "{:.4f}")):
         rows = res.rows(kind)
         best = None if kind == "scale" else "min"
         md = tables.to_markdown(rows, best=best, fmt=fmt)

@@ -247,6 +247,8 @@ class CellResult:
         A finished run directory was reused.
     ate, scale, tracked, t_rel, r_rel : float or None
         ATE RMSE (m), Sim(3) scale, tracked fraction, KITTI t_rel (%) and r_rel (deg/100 m).
+    ate_se3 : float or None
+        ATE RMSE after an SE(3) alignment (m): no scale correction, what a metric trajectory is judged by.
     run_dir : str or None
         The run directory (None when the run raised).
     error : str or None
@@ -263,6 +265,7 @@ class CellResult:
     tracked: float | None = None
     t_rel: float | None = None
     r_rel: float | None = None
+    ate_se3: float | None = None
     run_dir: str | None = None
     error: str | None = None
     traceback: str | None = None
@@ -273,7 +276,8 @@ class CellResult:
         ev = m.eval
         return cls(cell=cell, failed=bool(ev.failed) if ev is not None else True, reused=reused, ate=m.ate_rmse,
                    scale=ev.ate_scale if ev else None, tracked=m.tracked_fraction,
-                   t_rel=ev.t_rel if ev else None, r_rel=ev.r_rel if ev else None, run_dir=run_dir)
+                   t_rel=ev.t_rel if ev else None, r_rel=ev.r_rel if ev else None,
+                   ate_se3=(m.ate_se3 or {}).get("rmse") if ev is not None and not ev.failed else None, run_dir=run_dir)
 
     def to_json(self) -> dict:
         """The ``cells.json`` entry."""
@@ -283,7 +287,8 @@ class CellResult:
         if self.run_dir is None:  # a crash
             return {"cell": c, "failed": True, "reused": False, "error": self.error, "traceback": self.traceback}
         return {"cell": c, "failed": self.failed, "reused": self.reused, "ate": self.ate, "scale": self.scale,
-                "tracked": self.tracked, "t_rel": self.t_rel, "r_rel": self.r_rel, "run_dir": self.run_dir}
+                "tracked": self.tracked, "t_rel": self.t_rel, "r_rel": self.r_rel, "ate_se3": self.ate_se3,
+                "run_dir": self.run_dir}
 
 
 @dataclass
@@ -294,8 +299,8 @@ class MethodSummary:
     ----------
     seq, method : str
         Sequence and table column.
-    ate, scale, t_rel : float or None
-        Median ATE RMSE (m), scale and t_rel (%); None ("-") when most runs failed.
+    ate, scale, t_rel, ate_se3 : float or None
+        Median ATE RMSE (m, Sim(3)), scale, t_rel (%) and SE(3) ATE RMSE (m); None ("-") when most runs failed.
     median_run : str or None
         Run directory of the median-ATE run.
     """
@@ -305,6 +310,7 @@ class MethodSummary:
     ate: float | None = None
     scale: float | None = None
     t_rel: float | None = None
+    ate_se3: float | None = None
     median_run: str | None = None
 
 
@@ -341,7 +347,7 @@ class CompareResult:
         return next((s for s in self.summaries if s.seq == seq and s.method == method), None)
 
     def rows(self, kind: str) -> dict:
-        """``{seq: {method: value}}`` of ``kind`` (``ate``, ``scale``, ``t_rel``), as :mod:`dsnvo.eval.tables` takes."""
+        """``{seq: {method: value}}`` of ``kind`` (``ate``, ``scale``, ``t_rel``, ``ate_se3``), as :mod:`dsnvo.eval.tables` takes."""
         out: dict = {s: {} for s in self.seqs}
         for sm in self.summaries:
             out[sm.seq][sm.method] = getattr(sm, kind)
