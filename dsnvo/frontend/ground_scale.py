@@ -57,7 +57,7 @@ class ScaleOptions:
 
     camera_height : Camera height above the road, m. -1: the dataset's rig height (KITTI Odometry and raw
         drives, the synthetic presets: 1.65 m; off where the dataset does not know it) with network depth or
-        none, off with the measured depth of stereo and gt; 0: off; > 0: this height, for every provider.
+        none, off with the measured depth of stereo, gt and lidar; 0: off; > 0: this height, for every provider.
     height_ahead : Road region ahead of the keyframe, [near, far] in camera heights along the optical axis
         (KITTI: 4-25 m).
     height_lateral : Road region's half width, camera heights from the optical axis (KITTI: 3 m).

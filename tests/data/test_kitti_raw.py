@@ -248,11 +248,16 @@ def test_lidar_provider(tmp_path):
     write_drive(tmp_path, pk, lidar={0: [[8.0, 0, 0, 1]], 2: [[6.0, 0, 0, 1]]})
     cfg = build_config(overrides=[f"data.root={tmp_path}", "depth.provider=lidar"])
     ds = open_sequence(cfg, f"{DATE}/0009")
-    p = make_provider("lidar")
+    p = make_provider("lidar,fill=0")
     assert p.metric and p.name == "lidar"
     d0 = p.predict(ds.frame(0), ds.camera)
     assert d0.depth[16, 32] == pytest.approx(8.0) and (d0.depth > 0).sum() == 1
     assert p.predict(ds.frame(1), ds.camera) is None
+    # the default fills a 7 x 7 window around each scan point with its depth (the corners need one)
+    filled = make_provider("lidar").predict(ds.frame(0), ds.camera).depth
+    assert (filled > 0).sum() == 49 and np.allclose(filled[13:20, 29:36], 8.0)
+    with pytest.raises(ConfigError, match="fill"):
+        make_provider("lidar,fill=-1")
     odo = build_config(overrides=[f"data.root={tmp_path / 'elsewhere'}", "depth.provider=lidar"])
     with pytest.raises(ConfigError, match="not a KITTI raw drive"):
         open_sequence(odo, "06")
@@ -324,3 +329,16 @@ def test_compare_on_raw_drive_short_form(raw_root, tmp_path):
     res = compare(cfg, seqs=[f"{DATE}/0009"], depths=["none"], out=str(tmp_path), runs=1, frames="0:15", jobs=1)
     (cell,) = res.cells
     assert not cell.failed and DRIVE in cell.run_dir and (tmp_path / DRIVE / "none-ba-r0" / "frames.csv").exists()
+
+
+def test_lidar_depth_runs_the_vo_on_the_real_drive(raw_root, tmp_path):
+    """`--depth lidar` on drive 0009: every frame tracked and the trajectory metric (the filled scan
+    gives the corners their depth; the sparse one left the first map without points)."""
+    from dsnvo.pipeline import run_sequence
+    from dsnvo.pipeline.config import build_config
+
+    cfg = build_config(overrides=[f"data.root={raw_root}", "depth.provider=lidar", f"run.out={tmp_path}",
+                                  "run.progress=false"])
+    m = run_sequence(cfg, f"{DATE}/0009", frames="0:25")
+    assert m.tracked_fraction == 1.0
+    assert abs(m.eval.ate["scale"] - 1.0) < 0.05 and m.eval.ate["rmse"] < 0.2

@@ -33,9 +33,10 @@
                                                         (``corners=0``; S < 1: on images
                                                         downscaled by S; lr: left-right check)
 ``gt``                                                  the dataset's ground-truth depth
-``lidar``                                               a KITTI raw drive's LiDAR scans projected into
-                                                        the camera (sparse; a frame without a scan
-                                                        has no depth)
+``lidar[,fill=K]``                                      a KITTI raw drive's LiDAR scans projected into
+                                                        the camera, empty pixels filled from the
+                                                        nearest point within K px (default 7; 0:
+                                                        sparse); a frame without a scan: no depth
 ``none``                                                no depth prior (returns ``None``)
 =====================================================  ===========================================
 

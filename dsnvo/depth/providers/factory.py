@@ -220,6 +220,12 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         return GTProvider()
     if spec == "lidar":
         return LidarProvider()
+    if kind == "lidar" or spec.startswith("lidar,"):
+        _, o = _parse_options(spec, {"fill"}, spec)
+        try:
+            return LidarProvider(int(o.get("fill", 7)))
+        except ValueError:
+            raise ConfigError(f"depth provider {spec!r}: fill must be a whole number of pixels") from None
     if spec == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
         _check_baseline(camera)
         return _stereo_provider({}, spec)

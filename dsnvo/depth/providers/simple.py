@@ -65,13 +65,25 @@ class GTProvider:
 
 class LidarProvider:
     """A KITTI raw drive's LiDAR scan of the frame, projected into the camera (``frame.depth_gt`` of
-    :class:`~dsnvo.data.kitti_raw.KittiRaw` read with ``lidar=True``): the sparse metric oracle.
-    A frame without a scan (partial drives) has no depth (None), as with ``none``."""
+    :class:`~dsnvo.data.kitti_raw.KittiRaw` read with ``lidar=True``): the metric oracle.
+    A frame without a scan (partial drives) has no depth (None), as with ``none``.
+
+    The projected scan covers a few per cent of the pixels, in rows some pixels apart, so the
+    corners the front end picks rarely fall on one: ``fill`` (pixels, default 7) gives every
+    empty pixel the nearest depth (the smallest, i.e. the foreground surface) within a
+    ``fill`` x ``fill`` window; ``fill=0`` keeps the scan as it is.
+    """
 
     name = "lidar"
     metric = True
     has_sigma = False
-    notes = ["LiDAR scans projected into the camera (sparse, nearest point per pixel)"]
+
+    def __init__(self, fill: int = 7):
+        if fill < 0:
+            raise ConfigError(f"depth provider lidar: fill must be >= 0 pixels, got {fill}")
+        self.fill = int(fill)
+        self.notes = [f"LiDAR scans projected into the camera (nearest point per pixel"
+                      + (f"; empty pixels take the nearest depth within {self.fill} px)" if self.fill else "; sparse)")]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
         """The projected scan of ``frame`` (``camera`` is not used); None when the frame has none."""
@@ -79,6 +91,12 @@ class LidarProvider:
             return None
         d = sanitize_depth(frame.depth_gt.depth)
         _check_size(d, frame, self.name)
+        if self.fill > 1:
+            import cv2
+
+            inv = np.where(d > 0, 1.0 / np.maximum(d, 1e-6), 0.0).astype(np.float32)
+            near = cv2.dilate(inv, np.ones((self.fill, self.fill), np.uint8))  # largest 1/z: the nearest surface
+            d = np.where(d > 0, d, np.where(near > 0, 1.0 / np.maximum(near, 1e-12), 0.0)).astype(np.float32)
         return DepthMap(d, None)
 
 
