@@ -49,6 +49,10 @@ class CorrectionOptions:
     correction_every : Keyframes between updates.
     correction_gain : Fraction of the measured residual applied per update (damping).
     correction_max : Largest correction factor of a bin (and smallest, inverted).
+    correction_relative : The bins relative to the nearest populated one (its factor stays 1: the correction
+        changes the depth's shape, not its level); False corrects the level too, towards the map's. The map's
+        point depths are not independent of the prior (its seeds start there and search within 2 sigma of
+        it): on drive 0009 they put the prior 4-9 % short where the LiDAR puts it 13 % long.
     """
 
     depth_correction: bool = False
@@ -58,6 +62,7 @@ class CorrectionOptions:
     correction_every: int = 3
     correction_gain: float = 0.5
     correction_max: float = 2.0
+    correction_relative: bool = True
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an out-of-range value."""
@@ -126,14 +131,15 @@ class RangeCorrection:
         b = self.bins(pred, true)
         if len(b) < 2:
             return False
-        base = b[0][2]  # the nearest populated bin: ratio 1 (the global scale is not this module's)
+        base = b[0][2] if self.o.correction_relative else 0.0  # relative: the nearest populated bin keeps ratio 1
         lim = np.log(self.o.correction_max)
         g = self.g.copy()
         idx = np.array([k for k, _, _ in b])
         res = np.array([r - base for _, _, r in b])
         # residual at the populated bins' centres, interpolated to every bin (constant beyond the ends)
         g += self.o.correction_gain * np.interp(np.arange(len(g)), idx, res)
-        g -= g[b[0][0]]  # keep the reference bin at 1
+        if self.o.correction_relative:
+            g -= g[b[0][0]]  # keep the reference bin at 1
         g = np.clip(g, -lim, lim)
         # monotone: corrected log depth x + g must not decrease with x
         y = np.maximum.accumulate(self.x + g)
