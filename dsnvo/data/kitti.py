@@ -9,6 +9,7 @@ into ``Frame.depth_gt``.
 
 from __future__ import annotations
 
+import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,12 @@ from dsnvo.core.types import Frame, Trajectory
 from .kitti_depth import read_depth_png
 from .trajio import read_kitti_poses
 
-__all__ = ["read_calib", "read_times", "read_camera_images", "KittiOdometry", "DroppedFrame", "FrameReadError"]
+__all__ = ["read_calib", "read_times", "read_camera_images", "KittiOdometry", "DroppedFrame", "FrameReadError",
+           "KITTI_CAMERA_HEIGHT"]
+
+
+#: height of the KITTI rig's cameras above the road, metres
+KITTI_CAMERA_HEIGHT = 1.65
 
 
 class FrameReadError(DataError):
@@ -216,8 +222,18 @@ class KittiOdometry:
         self.camera = PinholeCamera.from_kitti(self.calib[kl], w, h, self.calib[kr] if self.has_right else None)
 
     # ----------------------------------------------------------------------------------
-    #: height of the KITTI rig's cameras above the road, metres (the synthetic presets use it too)
-    camera_height = 1.65
+    @property
+    def camera_height(self) -> float:
+        """Height of the cameras above the road, metres: the one a synthetic sequence's
+        ``config.json`` records, else the KITTI rig's (:data:`KITTI_CAMERA_HEIGHT`)."""
+        cfg = self.seq_dir / "config.json"
+        if cfg.is_file():
+            try:
+                h = float(json.loads(cfg.read_text()).get("camera_height", KITTI_CAMERA_HEIGHT))
+            except (ValueError, TypeError, AttributeError):
+                return KITTI_CAMERA_HEIGHT
+            return h if h > 0 else KITTI_CAMERA_HEIGHT
+        return KITTI_CAMERA_HEIGHT
 
     @property
     def colour_dir(self) -> Path:

@@ -48,12 +48,11 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import DataError, file_error
 from dsnvo.core.types import DepthMap, Frame, Trajectory
 
-from .kitti import DroppedFrame, FrameReadError, read_camera_images
+from .kitti import KITTI_CAMERA_HEIGHT, DroppedFrame, FrameReadError, read_camera_images
 
 __all__ = ["KittiRaw", "resolve_raw_drive", "is_raw_drive", "read_raw_calib", "read_raw_timestamps",
            "oxts_poses", "project_lidar", "KITTI_CAMERA_HEIGHT", "EARTH_RADIUS"]
 
-KITTI_CAMERA_HEIGHT = 1.65  #: height of the KITTI rig's cameras above the road, metres
 EARTH_RADIUS = 6378137.0  #: metres, the devkit's ``er``
 
 _DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})(_sync|_extract)?$")

@@ -196,12 +196,12 @@ def test_pipeline_none_is_metric_from_the_camera_height(tmp_path):
 def test_camera_height_default_per_provider():
     """camera_height = -1 resolves to the reader's rig height for network depth and none, and to
     off for the measured depth of stereo, gt and lidar; an explicit height applies to every provider."""
-    from dsnvo.data.kitti import KittiOdometry
+    from dsnvo.data.kitti import KITTI_CAMERA_HEIGHT
     from dsnvo.pipeline.config import build_config
     from dsnvo.pipeline.run import _frontend_options
 
     class Reader:
-        camera_height = KittiOdometry.camera_height
+        camera_height = KITTI_CAMERA_HEIGHT
 
     for prov, want in [("dsn", 1.65), ("none", 1.65), ("torchscript:x.pt", 1.65), ("stereo", 0.0), ("gt", 0.0),
                        ("lidar", 0.0)]:
@@ -211,3 +211,18 @@ def test_camera_height_default_per_provider():
     assert _frontend_options(cfg, Reader()).camera_height == pytest.approx(1.2)
     cfg = build_config(overrides=["depth.provider=dsn"])
     assert _frontend_options(cfg, object()).camera_height == 0.0  # a reader that does not know its rig
+
+
+def test_reader_knows_a_synthetic_rigs_height(tmp_path):
+    """A synthetic sequence rendered with another camera height is read with it (config.json); an
+    Odometry tree without one has the KITTI rig's 1.65 m."""
+    from dataclasses import replace
+
+    from dsnvo.data import synthetic
+    from dsnvo.data.kitti import KittiOdometry
+
+    cfg_s = replace(synthetic.PRESETS["sim00"], n_frames=3, width=320, height=96, camera_height=2.1)
+    name = synthetic.synthesize_sequence(cfg_s, tmp_path / "data").name
+    assert KittiOdometry(tmp_path / "data", name).camera_height == pytest.approx(2.1)
+    (tmp_path / "data" / "sequences" / name / "config.json").unlink()
+    assert KittiOdometry(tmp_path / "data", name).camera_height == pytest.approx(1.65)
