@@ -116,7 +116,7 @@ class VO:
         """Track one frame: ``image`` (H, W) grey or (H, W, 3) RGB uint8 of the camera; ``right`` the
         right camera's image (``depth="stereo"``); ``timestamp`` seconds (default: the frame number)."""
         from dsnvo.pipeline.ba import ba_step
-        from dsnvo.pipeline.run import _lazy_depth
+        from dsnvo.pipeline.run import process_frame
 
         if self._closed:
             raise ConfigError("VO.track after close()")
@@ -125,13 +125,13 @@ class VO:
             raise DataError(f"frame {self._n}: image must be (H, W) or (H, W, 3) uint8, got {img.shape} {img.dtype}")
         color = img if img.ndim == 3 else None
         grey = img if img.ndim == 2 else _grey(img)
-        r = None if right is None else (np.asarray(right) if np.asarray(right).ndim == 2 else _grey(np.asarray(right)))
+        r = None if right is None else np.asarray(right)
+        if r is not None and r.ndim == 3:
+            r = _grey(r)
         frame = Frame(self._n, float(self._n if timestamp is None else timestamp), grey, r, color)
-        lazy = _lazy_depth(self.provider, frame, self.camera, self.cfg)
-        vo = self._vo
-        res = vo.process(frame, lazy if lazy is not None and vo.lazy_depth else (None if lazy is None else lazy()))
+        res, _ = process_frame(self._vo, frame, self.provider, self.camera, self.cfg)
         if res.is_keyframe and self.cfg.backend.enabled:
-            ba_step(vo, self.cfg)
+            ba_step(self._vo, self.cfg)
         self._poses.append(res.T_w_c.copy())
         updated = {int(i): T.copy() for i, T, _ in list(res.recovered or []) + list(getattr(res, "rescaled", None) or [])}
         for i, T in updated.items():
@@ -155,8 +155,7 @@ class VO:
     @property
     def scale(self) -> float:
         """The camera-height scale correction applied so far (1: none, or the scale is off)."""
-        h = getattr(self._vo, "height", None)
-        return 1.0 if h is None else float(h.total)
+        return float(getattr(self._vo, "scale_correction", 1.0))
 
     def close(self) -> None:
         """Release the depth provider's resources; later ``track`` calls raise."""

@@ -25,8 +25,8 @@ from dsnvo.core.types import Frame, Trajectory
 from .kitti_depth import read_depth_png
 from .trajio import read_kitti_poses
 
-__all__ = ["read_calib", "read_times", "read_camera_images", "KittiOdometry", "DroppedFrame", "FrameReadError",
-           "KITTI_CAMERA_HEIGHT"]
+__all__ = ["read_calib", "read_times", "read_camera_images", "FrameSequence", "KittiOdometry", "DroppedFrame",
+           "FrameReadError", "KITTI_CAMERA_HEIGHT"]
 
 
 #: height of the KITTI rig's cameras above the road, metres
@@ -166,7 +166,27 @@ def read_camera_images(left: Path, right: Path | None, color: bool, size_hw: tup
     return grey, r, rgb
 
 
-class KittiOdometry:
+class FrameSequence:
+    """What every sequence reader shares: iteration over its frames, a frame that cannot be read
+    yielded as a :class:`DroppedFrame`. A reader gives ``num_frames``, ``timestamps`` and ``frame(i)``."""
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame | DroppedFrame]:
+        """Lazily yield frames ``start..stop-1`` in order; unreadable ones as :class:`DroppedFrame`."""
+        stop = self.num_frames if stop is None else min(int(stop), self.num_frames)
+        for i in range(max(0, int(start)), stop):
+            try:
+                yield self.frame(i)
+            except FrameReadError as e:
+                yield DroppedFrame(i, float(self.timestamps[i]), e.path, e.reason)
+
+    def __iter__(self):
+        return self.iter_frames()
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+
+class KittiOdometry(FrameSequence):
     """One KITTI Odometry sequence, read lazily.
 
     Parameters
@@ -245,9 +265,6 @@ class KittiOdometry:
         """Number of frames = rows of times.txt."""
         return len(self.timestamps)
 
-    def __len__(self) -> int:
-        return self.num_frames
-
     def __repr__(self) -> str:
         return f"KittiOdometry({self.seq_dir}, frames={self.num_frames}, stereo={self.has_right}, color={self.color})"
 
@@ -283,14 +300,3 @@ class KittiOdometry:
                 raise FrameReadError(dp, f"depth size {depth.shape} differs from image {lp} size {grey.shape}")
         return Frame(i, float(self.timestamps[i]), grey, right=right, color=color, depth_gt=depth)
 
-    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame | DroppedFrame]:
-        """Lazily yield frames ``start..stop-1`` in order; unreadable ones as :class:`DroppedFrame`."""
-        stop = self.num_frames if stop is None else min(int(stop), self.num_frames)
-        for i in range(max(0, int(start)), stop):
-            try:
-                yield self.frame(i)
-            except FrameReadError as e:
-                yield DroppedFrame(i, float(self.timestamps[i]), e.path, e.reason)
-
-    def __iter__(self):
-        return self.iter_frames()

@@ -39,7 +39,6 @@ from __future__ import annotations
 import re
 import warnings
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -48,7 +47,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import DataError, file_error
 from dsnvo.core.types import DepthMap, Frame, Trajectory
 
-from .kitti import KITTI_CAMERA_HEIGHT, DroppedFrame, FrameReadError, read_camera_images
+from .kitti import KITTI_CAMERA_HEIGHT, FrameReadError, FrameSequence, read_camera_images
 
 __all__ = ["KittiRaw", "resolve_raw_drive", "is_raw_drive", "read_raw_calib", "read_raw_timestamps",
            "oxts_poses", "project_lidar", "KITTI_CAMERA_HEIGHT", "EARTH_RADIUS"]
@@ -192,7 +191,7 @@ def resolve_raw_drive(root, seq: str) -> Path | None:
     return None
 
 
-class KittiRaw:
+class KittiRaw(FrameSequence):
     """One KITTI raw drive, read lazily (the interface of :class:`~dsnvo.data.kitti.KittiOdometry`).
 
     Parameters
@@ -309,9 +308,6 @@ class KittiRaw:
         """Frames read: the smaller of the timestamps and the last image on disk (+1)."""
         return self._n
 
-    def __len__(self) -> int:
-        return self._n
-
     def __repr__(self) -> str:
         return (f"KittiRaw({self.seq_dir}, frames={self._n}, stereo={self.has_right}, color={self.color}, "
                 f"lidar={self.has_lidar})")
@@ -389,14 +385,3 @@ class KittiRaw:
                 depth = DepthMap(d)
         return Frame(i, float(self.timestamps[i]), grey, right=right, color=color, depth_gt=depth)
 
-    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame | DroppedFrame]:
-        """Lazily yield frames ``start..stop-1`` in order; unreadable ones as :class:`DroppedFrame`."""
-        stop = self._n if stop is None else min(int(stop), self._n)
-        for i in range(max(0, int(start)), stop):
-            try:
-                yield self.frame(i)
-            except FrameReadError as e:
-                yield DroppedFrame(i, float(self.timestamps[i]), e.path, e.reason)
-
-    def __iter__(self):
-        return self.iter_frames()

@@ -186,6 +186,11 @@ class SemiDirectVO:
         return res
 
     @property
+    def scale_correction(self) -> float:
+        """The camera-height scale correction applied so far (1: none, or the scale is off)."""
+        return 1.0 if self.height is None else float(self.height.total)
+
+    @property
     def scale_pending(self) -> bool:
         """True while the camera-height scale has not settled (and at most ``height_hold_frames``
         frames have been held): the caller holds this frame's output until a later

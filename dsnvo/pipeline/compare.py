@@ -69,7 +69,6 @@ def run_cell(base: dict, cell: Cell, out: str, frames: str | None) -> CellResult
         The summary; a cell that raised is a failed result, the sweep goes on.
     """
     from .run import run_sequence
-
     from .sources import run_seq_name
 
     out_p = Path(out)

@@ -109,6 +109,15 @@ def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | Non
     return _MemoDepth(provider, item, camera, cfg.depth.check_units)
 
 
+def process_frame(vo, item, provider, camera, cfg: PipelineConfig):
+    """``item`` through the front end with the provider's depth, computed where the front end
+    consumes it (:attr:`~dsnvo.frontend.base.FrontEnd.lazy_depth`) or up front; ``(result, the
+    memoised depth or None)``."""
+    lazy = _lazy_depth(provider, item, camera, cfg)
+    res = vo.process(item, lazy if lazy is not None and vo.lazy_depth else (None if lazy is None else lazy()))
+    return res, lazy
+
+
 #: ``frontend`` options whose ``"learned"`` value the pipeline resolves: (value for network
 #: depth, value otherwise).
 _LEARNED = {
@@ -314,9 +323,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res = vo.process_dropped(item.index, item.timestamp)
                 notes.append(f"frame {item.index} dropped: {item.reason}")
             else:
-                lazy = _lazy_depth(provider, item, camera, cfg)
-                res = vo.process(item, lazy if lazy is not None and lazy_ok else
-                                 (None if lazy is None else lazy()))
+                res, lazy = process_frame(vo, item, provider, camera, cfg)
                 t_depth = 0.0 if lazy is None else lazy.seconds
                 depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
                 if res.is_keyframe:
@@ -336,7 +343,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 t_front = max(t_front - t_depth, 0.0)
             row = [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name, res.n_tracked,
                    int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}",
-                   f"{getattr(getattr(vo, 'height', None), 'total', 1.0):.6f}"]
+                   f"{getattr(vo, 'scale_correction', 1.0):.6f}"]
             # fsync at keyframes, every line flushed; lines of frames awaiting a two-view map wait for their pose
             state.rows_written += held.add(res, row, getattr(vo, "recoverable_from", None),
                                            hold=getattr(vo, "scale_pending", False))

@@ -134,13 +134,18 @@ def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
     return Path(root)
 
 
-def run_seq_name(root, seq: str) -> str:
-    """The folder name a run of ``seq`` is written under: a raw drive's full name
-    (``2011_09_26/0009`` -> ``2011_09_26_drive_0009_sync``) when ``root`` holds it, else ``seq``."""
+def raw_drive(root, seq: str) -> Path | None:
+    """The KITTI raw drive folder ``seq`` names under ``root`` (else ``$DSNVO_DATA``); None when it is not one."""
     from dsnvo.data.kitti_raw import resolve_raw_drive
 
     root = root or os.environ.get("DSNVO_DATA", "")
-    drive = resolve_raw_drive(root, seq) if root else None
+    return resolve_raw_drive(root, seq) if root else None
+
+
+def run_seq_name(root, seq: str) -> str:
+    """The folder name a run of ``seq`` is written under: a raw drive's full name
+    (``2011_09_26/0009`` -> ``2011_09_26_drive_0009_sync``) when ``root`` holds it, else ``seq``."""
+    drive = raw_drive(root, seq)
     return drive.name if drive is not None else seq
 
 
@@ -149,20 +154,18 @@ def open_sequence(cfg: PipelineConfig, seq: str):
     root holds one by that name (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``), else the
     :class:`~dsnvo.data.kitti.KittiOdometry` sequence (or synthetic preset). Right images are read only
     for stereo depth, the LiDAR only for the ``gt`` / ``lidar`` providers."""
-    from dsnvo.data import synthetic
     from dsnvo.data.kitti import KittiOdometry
-    from dsnvo.data.kitti_raw import KittiRaw, resolve_raw_drive
+    from dsnvo.data.kitti_raw import KittiRaw
 
     # Mono providers never read the right images (faster, and unaffected by a broken right camera).
     stereo = "stereo" in cfg.depth.provider
-    root = cfg.data.root or os.environ.get("DSNVO_DATA", "")
-    if root and seq not in synthetic.PRESETS:
-        drive = resolve_raw_drive(root, seq)
-        if drive is not None:
-            lidar = provider_kind(cfg.depth.provider) in ("gt", "lidar")
-            return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=lidar)
+    drive = raw_drive(cfg.data.root, seq)  # the synthetic presets' names are not drive names
+    if drive is not None:
+        lidar = provider_kind(cfg.depth.provider) in ("gt", "lidar")
+        return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=lidar)
     if provider_kind(cfg.depth.provider) == "lidar":
-        raise ConfigError(f"depth provider lidar: {seq} is not a KITTI raw drive under {root or 'the data root'} "
+        root = cfg.data.root or os.environ.get("DSNVO_DATA", "") or "the data root"
+        raise ConfigError(f"depth provider lidar: {seq} is not a KITTI raw drive under {root} "
                           "(LiDAR scans are read from DATE/DATE_drive_NNNN_sync/velodyne_points)")
     root = dataset_root(cfg, seq)
     return KittiOdometry(root, seq, color=cfg.data.color, stereo=stereo)

@@ -168,6 +168,15 @@ def frame_rgb(frame: Frame) -> np.ndarray:
     return np.repeat(g[..., None], 3, axis=2)
 
 
+def network_rgb(frame: Frame, grey: bool) -> np.ndarray:
+    """(H, W, 3) uint8 input of a network: :func:`frame_rgb`, or for a network trained on grey
+    images (``grey``) the grey image (of the colour frame when there is one) in all three channels."""
+    if not grey:
+        return frame_rgb(frame)
+    g = _grey(frame.color) if frame.color is not None else np.asarray(frame.image)
+    return np.repeat(g[..., None], 3, axis=2)
+
+
 def _set_threads(threads):
     """``torch.set_num_threads(threads)`` when ``threads`` is given."""
     if threads:

@@ -15,13 +15,12 @@ from dsnvo.core.types import DepthMap, Frame
 from ..calibration import apply_range_calibration
 from .base import (
     DEFAULT_CHECKPOINT,
-    _grey,
     _resize_depth,
     _round32,
     _set_threads,
     _to_tensor,
     check_depth_units,
-    frame_rgb,
+    network_rgb,
     sanitize_depth,
 )
 from .simple import FolderProvider
@@ -229,10 +228,7 @@ class DSNProvider:
 
     def _predict_image(self, frame: Frame, camera: PinholeCamera | None) -> DepthMap:
         """The network on the whole of ``frame`` (no zoomed crops)."""
-        rgb = frame_rgb(frame)
-        if self.grey_input and frame.color is not None:
-            rgb = np.repeat(_grey(frame.color)[..., None], 3, axis=2)  # the net was trained on grey images
-        x = _to_tensor(rgb, self.input_size)
+        x = _to_tensor(network_rgb(frame, self.grey_input), self.input_size)
         if self.meta.get("sparse_input"):  # two inputs: eager torch (the engines take the image only)
             with self._torch.no_grad():
                 o = self.model(x.to(self.device), self._sparse(frame), return_all=True)
@@ -251,6 +247,14 @@ class DSNProvider:
             b = np.exp(log_b)
             sigma = sanitize_depth(np.sqrt(2.0) * _resize_depth(b, w, h) * depth)
         return DepthMap(depth, sigma)
+
+
+def output_note(output: str, scale: float | None) -> str:
+    """How a network output becomes metres, for the provider's notes: ``output=... (z = ..., scale=...)``."""
+    how = {"depth": "z = scale*out", "inverse": "z = scale/out", "disparity": "z = scale/out"}[output]
+    sc = (f"scale={scale:g}" if scale is not None else
+          {"depth": "scale=1", "disparity": "scale=fx_in*baseline", "inverse": "scale unknown"}[output])
+    return f"output={output} ({how}, {sc})"
 
 
 def output_scale(output: str, scale: float | None, camera, w_in: int, name: str) -> float | None:
@@ -333,9 +337,7 @@ class TorchScriptProvider:
         self.device = device
         self.name = f"torchscript:{self.path}"
         self.metric = output == "depth" or scale is not None or output == "disparity"
-        how = {"depth": "z = scale*out", "inverse": "z = scale/out", "disparity": "z = scale/out"}[output]
-        sc = f"scale={scale:g}" if scale is not None else ("scale=fx_in*baseline" if output == "disparity" else ("scale=1" if output == "depth" else "scale unknown"))
-        self.notes = [f"TorchScript {self.path.name}, output={output} ({how}, {sc})"]
+        self.notes = [f"TorchScript {self.path.name}, {output_note(output, scale)}"]
         self._torch = torch
 
     def _scale(self, camera, w_in) -> float | None:
@@ -351,10 +353,7 @@ class TorchScriptProvider:
         """
         h, w = frame.shape
         size = self.size or (_round32(h), _round32(w))
-        rgb = frame_rgb(frame)
-        if self.grey_input:  # a network trained on grey images: the grey image in all three channels
-            rgb = np.repeat(_grey(frame.color if frame.color is not None else frame.image)[..., None], 3, axis=2)
-        x = _to_tensor(rgb, size).to(self.device)
+        x = _to_tensor(network_rgb(frame, self.grey_input), size).to(self.device)
         with self._torch.no_grad():
             out = self.net(x)
         if isinstance(out, (tuple, list)):

@@ -28,8 +28,8 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import CheckpointError, ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import _grey, _resize_depth, _round32, check_depth_units, frame_rgb, sanitize_depth
-from .network import output_scale
+from .base import _resize_depth, _round32, check_depth_units, network_rgb, sanitize_depth
+from .network import output_note, output_scale
 
 #: options of ``onnx:FILE,KEY=VALUE...``
 ONNX_OPTIONS = {"input", "size", "output", "scale", "ref"}
@@ -103,12 +103,9 @@ class OnnxProvider:
         self.grey_input = self.input_mode == "grey"
         self.name = f"onnx:{self.path}"
         self.metric = self.output in ("depth", "disparity") or scale is not None
-        how = {"depth": "z = scale*out", "inverse": "z = scale/out", "disparity": "z = scale/out"}[self.output]
-        sc = (f"scale={scale:g}" if scale is not None else
-              {"depth": "scale=1", "disparity": "scale=fx_in*baseline", "inverse": "scale unknown"}[self.output])
         size_txt = (f"input {self.size_hw[1]}x{self.size_hw[0]}" if self.size_hw else "input: frame size rounded to 32")
         self.notes = [f"ONNX {self.path.name} ({ort.__version__} CPU), {self.input_mode} {size_txt}, "
-                      f"output={self.output} ({how}, {sc})"
+                      f"{output_note(self.output, scale)}"
                       + (f"; depth scaled by f_in/{self.f_train:.1f}px for the camera's focal length" if self.f_train else "")
                       + (f"; per-pixel sigma from its '{'sigma_rel' if self.sigma_rel else 'sigma'}' output"
                          if self.has_sigma else "")
@@ -119,9 +116,7 @@ class OnnxProvider:
 
         h, w = frame.shape
         size = self.size_hw or (_round32(h), _round32(w))
-        rgb = frame_rgb(frame)
-        if self.grey_input:
-            rgb = np.repeat(_grey(frame.color if frame.color is not None else frame.image)[..., None], 3, axis=2)
+        rgb = network_rgb(frame, self.grey_input)
         if rgb.shape[:2] != size:
             rgb = cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
         x = rgb.astype(np.float32) / 255.0
