@@ -81,8 +81,8 @@ class ScaleOptions:
     height_gate : After settling, a measurement more than this far (relative) from the current scale is
         another surface than the road and is rejected.
     height_hold_frames : Most frames held back while the scale settles (after that they are written as they are).
-    height_follow : After the first correction, keep correcting the scale towards the running median: "on",
-        "off", or "auto": on without a depth source (a monocular map's scale drifts), off with one (the depth
+    height_follow : After the first correction, keep correcting the scale towards the running median: "always",
+        "never", or "auto": always without a depth source (a monocular map's scale drifts), never with one (the depth
         priors, rescaled by the first correction, hold the map's scale; later corrections only added the
         plane fit's noise to it on KITTI 07). The measurements are logged either way.
     height_scale_depth : Multiply the depth of later frames (and the map's depth priors) by the scale correction
@@ -135,8 +135,8 @@ class ScaleOptions:
             raise ConfigError("frontend.height_gate must be > 0 and height_hold_frames >= 0")
         if self.height_window < 1 or self.height_settle < 0 or not self.height_max_step > 0 or self.height_deadband < 0:
             raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0, height_max_step > 0, height_deadband >= 0")
-        if self.height_follow not in ("auto", "on", "off"):
-            raise ConfigError(f"frontend.height_follow must be auto, on or off, got {self.height_follow!r}")
+        if self.height_follow not in ("auto", "always", "never"):
+            raise ConfigError(f"frontend.height_follow must be auto, always or never, got {self.height_follow!r}")
         if self.height_max_step < self.height_deadband:
             raise ConfigError(f"frontend.height_max_step ({self.height_max_step}) < height_deadband ({self.height_deadband}): "
                               "no correction after the first could ever be applied")

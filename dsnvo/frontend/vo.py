@@ -233,7 +233,7 @@ class SemiDirectVO:
                              min_inlier_frac=o.height_min_inlier_frac, lowest=o.height_pick == "lowest",
                              rng=np.random.default_rng(res.index))
         was_settled = self.height.settled
-        follow = o.height_follow == "on" or (o.height_follow == "auto" and not has_depth)
+        follow = o.height_follow == "always" or (o.height_follow == "auto" and not has_depth)
         c = self.height.measure(res.index, fit, int(sel.sum()), follow=follow)
         T = kfs[-1].T_w_c
         if self.height.settled and not was_settled:  # the initial scale: the held frames take it too

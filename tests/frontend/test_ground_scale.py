@@ -118,7 +118,8 @@ def test_filter_settles_then_gates_and_bounds():
     with pytest.raises(ConfigError):
         ScaleOptions(height_max_step=0.02, height_deadband=0.05).validate()  # could never correct
     with pytest.raises(ConfigError):
-        ScaleOptions(height_follow="sometimes").validate()
+        ScaleOptions(height_follow="on").validate()  # the values are auto, always, never
+    ScaleOptions(height_follow="always").validate()
     with pytest.raises(ConfigError):
         HeightScale(0.0, ScaleOptions())
     with pytest.raises(ConfigError):
