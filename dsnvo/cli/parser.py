@@ -31,8 +31,9 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
 
     opt("data", required=True)
     opt("dataset", choices=["kitti-depth", "kitti-odometry", "kitti-raw", "synthetic"])
-    opt("seqs", default=None, help="sequences for kitti-odometry/synthetic or raw drives for kitti-raw "
-                                   "(2011_09_26/0009), comma-separated (SEQ or SEQ@STEP)")
+    opt("seqs", default=None, help="sequences (KITTI Odometry / synthetic names or raw drives such as "
+                                   "2011_09_26/0009, under ROOT or beside its sequences/), comma-separated: "
+                                   "SEQ, SEQ@STEP or SEQ@STEPxN (each sample N times)")
     opt("encoder")
     opt("decoder-width", type=int)
     opt("loss")

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -57,16 +58,19 @@ def _resize_pair(rgb, depth, cam, height, width):
     return Sample(rgb_r, depth_r, (c.fx, c.fy, c.cx, c.cy))
 
 
-def parse_seq_spec(spec: str) -> tuple[str, int]:
-    """``SEQ`` or ``SEQ@STEP`` (use every STEP-th frame of that sequence, times ``--frame-step``)."""
-    name, _, step = spec.partition("@")
-    try:
-        k = int(step) if step else 1
-    except ValueError:
-        raise ConfigError(f"--seqs entry {spec!r}: the stride after @ must be an integer") from None
-    if k < 1 or not name:
-        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ or SEQ@STEP with STEP >= 1")
-    return name, k
+def parse_seq_spec(spec: str) -> tuple[str, int, int]:
+    """``SEQ``, ``SEQ@STEP`` or ``SEQ@STEPxN``: use every STEP-th frame of that sequence (times
+    ``--frame-step``), each training sample N times (a sampling weight: an exact but sparse LiDAR
+    target has few pixels per frame and is worth more than a dense SGBM one). Returns
+    (SEQ, STEP, N)."""
+    name, _, tail = spec.partition("@")
+    m = re.fullmatch(r"(\d+)(?:x(\d+))?", tail) if tail else None
+    if tail and m is None:
+        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ, SEQ@STEP or SEQ@STEPxN with integers")
+    k, rep = (int(m.group(1)), int(m.group(2) or 1)) if m else (1, 1)
+    if k < 1 or rep < 1 or not name:
+        raise ConfigError(f"--seqs entry {spec!r}: expected SEQ, SEQ@STEP or SEQ@STEPxN with STEP, N >= 1")
+    return name, k, rep
 
 
 @dataclass
@@ -106,8 +110,6 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
         raise ConfigError(f"unknown dataset {cfg.dataset!r}")
     if not cfg.seqs:
         raise ConfigError("--seqs is required for synthetic / kitti-odometry / kitti-raw training")
-    raw = cfg.dataset == "kitti-raw"
-    gt_kind = "LiDAR depth" if raw else "ground-truth depth"
 
     stereo = StereoProvider(max_depth=cfg.max_depth) if cfg.target in ("stereo", "auto") else None
     train_s: list[Sample] = []
@@ -115,8 +117,10 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     kinds: set[str] = set()
     trained_on, kept = [], {}
     for spec in cfg.seqs:
-        seq, stride = parse_seq_spec(spec)
+        seq, stride, repeat = parse_seq_spec(spec)
         ds = _open_training_sequence(cfg, seq)
+        raw = type(ds).__name__ == "KittiRaw"
+        gt_kind = "LiDAR depth" if raw else "ground-truth depth"
         cam = ds.camera
         n_total = len(ds)
         step = stride * max(1, cfg.frame_step)
@@ -159,12 +163,12 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
             continue
         # real targets (stereo, LiDAR) hold out the last val_frac; synthetic ground truth is all training
         cut = cut_stereo if kinds_seq & {"SGBM stereo depth", "LiDAR depth"} else n_total
-        tr = [smp for i, smp in items if i < cut]
+        tr = [smp for i, smp in items if i < cut for _ in range(repeat)]
         val_s += [smp for i, smp in items if i >= cut]
         train_s += tr
         last = max(i for i, _ in items if i < cut) + 1 if tr else 0
         trained_on.append({"root": str(Path(cfg.data).resolve()), "seq": ds.seq, "seq_dir": str(ds.seq_dir.resolve()),
-                           "frames": [0, last], "stride": step,
+                           "frames": [0, last], "stride": step, **({"repeat": repeat} if repeat > 1 else {}),
                            "target": " + ".join(sorted(kinds_seq)),
                            "views": "left + right" if any(smp.right_view for smp in tr) else "left"})
         if fracs:
@@ -177,19 +181,19 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
 
 
 def _open_training_sequence(cfg: TrainConfig, seq: str):
-    """The reader of a training sequence: a KITTI Odometry / synthetic sequence, or for
-    ``kitti-raw`` the raw drive (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``) with its
-    LiDAR as ``depth_gt`` unless the target is stereo."""
+    """The reader of a training sequence: a KITTI raw drive (``2011_09_26_drive_0009_sync`` or
+    ``2011_09_26/0009``, under the root or its date folder, with its LiDAR as ``depth_gt`` unless
+    the target is stereo), else a KITTI Odometry / synthetic sequence. A raw drive can sit beside
+    ``sequences/`` in a mixed training root, whatever ``--dataset`` says."""
     from dsnvo.data.kitti import KittiOdometry
-
-    if cfg.dataset != "kitti-raw":
-        return KittiOdometry(cfg.data, seq)
     from dsnvo.data.kitti_raw import KittiRaw, resolve_raw_drive
 
     drive = resolve_raw_drive(cfg.data, seq)
-    if drive is None:
+    if drive is not None:
+        return KittiRaw(drive, lidar=cfg.target != "stereo", stereo=None)
+    if cfg.dataset == "kitti-raw":
         raise DataError(f"{cfg.data}: no KITTI raw drive {seq!r} (expected DATE/DATE_drive_NNNN_sync)")
-    return KittiRaw(drive, lidar=cfg.target != "stereo", stereo=None)
+    return KittiOdometry(cfg.data, seq)
 
 
 def _grey_rgb(img: np.ndarray) -> np.ndarray:

@@ -342,3 +342,36 @@ def test_lidar_depth_runs_the_vo_on_the_real_drive(raw_root, tmp_path):
     m = run_sequence(cfg, f"{DATE}/0009", frames="0:25")
     assert m.tracked_fraction == 1.0
     assert abs(m.eval.ate["scale"] - 1.0) < 0.05 and m.eval.ate["rmse"] < 0.2
+
+
+def test_train_samples_mix_raw_drive_beside_sequences(tmp_path):
+    """A mixed training root: a raw drive (LiDAR targets) beside an Odometry tree's sequences/,
+    `SEQ@STEPxN` repeats that drive's samples N times; a bad spec is a ConfigError."""
+    from dsnvo.core.errors import ConfigError
+    from dsnvo.depth.samples import load_samples, parse_seq_spec
+    from dsnvo.depth.train_config import TrainConfig
+
+    pk = [[LAT0, LON0, 100.0, 0, 0, 0]] * 4
+    write_drive(tmp_path, pk, size=(64, 32), lidar={i: [[8.0, 0, 0, 1]] for i in range(4)})
+    seq = tmp_path / "sequences" / "00"
+    (seq / "image_0").mkdir(parents=True)
+    (seq / "image_1").mkdir()
+    rng = np.random.default_rng(1)
+    for i in range(4):
+        for cam in ("image_0", "image_1"):
+            cv2.imwrite(str(seq / cam / f"{i:06d}.png"), rng.integers(0, 255, (96, 320), dtype=np.uint8))
+    P = "P0: 200 0 160 0 0 200 48 0 0 0 1 0\nP1: 200 0 160 -100 0 200 48 0 0 0 1 0\n"
+    (seq / "calib.txt").write_text(P)
+    (seq / "times.txt").write_text("".join(f"{0.1 * i}\n" for i in range(4)))
+    cfg = TrainConfig(data=str(tmp_path), out="", dataset="kitti-odometry", seqs=["00", f"{DATE}/0009@1x3"],
+                      target="auto", height=32, width=64, val_frac=0.25)
+    s = load_samples(cfg)
+    raw = [t for t in s.trained_on if t["seq"] == DRIVE][0]
+    assert raw["target"] == "LiDAR depth" and raw["repeat"] == 3 and raw["frames"] == [0, 3]
+    odo = [t for t in s.trained_on if t["seq"] == "00"][0]
+    assert odo["target"] == "SGBM stereo depth" and "repeat" not in odo
+    assert len(s.train) == 3 + 3 * 3 and len(s.val) == 1 + 1  # the last quarter of each held out, once
+    assert parse_seq_spec("r26a") == ("r26a", 1, 1) and parse_seq_spec("sim00@4x2") == ("sim00", 4, 2)
+    for bad in ("sim00@x2", "sim00@0", "sim00@2x0", "@3"):
+        with pytest.raises(ConfigError):
+            parse_seq_spec(bad)
