@@ -8,7 +8,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.dsnvo-installed
 TORCH  ?= torch==2.13.0
 
-.PHONY: setup browser demo test bench clean
+.PHONY: setup browser demo test bench docs clean
 
 setup: $(STAMP)
 
@@ -44,6 +44,7 @@ test: setup browser
 # Regenerates every block of BENCHMARKS.md at HEAD; each benchmark writes its own block with
 # the commit it measured (benchmarks/_doc.py).
 bench: setup
+	OMP_NUM_THREADS=1 $(PY) benchmarks/results.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/real_clips.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/height_scale.py
 	$(PY) benchmarks/depth_quality.py
@@ -51,6 +52,10 @@ bench: setup
 	$(PY) benchmarks/speed.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py --size 640x192 --block long_drive_640
+
+# The generated configuration reference (tests/docs checks that it is current).
+docs: setup
+	$(VENV)/bin/dsnvo config doc --out docs/configuration.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache

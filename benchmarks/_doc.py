@@ -15,11 +15,14 @@ benchmarks report from a run directory.
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 BENCHMARKS = REPO / "BENCHMARKS.md"
+#: the folder of real KITTI clips the benchmarks read (``$DSNVO_SHARED_DATA``; the tests use the same)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or REPO.parent / "shared" / "data")
 
 
 def commit() -> str:

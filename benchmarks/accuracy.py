@@ -1,7 +1,7 @@
 """Accuracy benchmark: paper-style ATE tables over real KITTI clips and synthetic presets.
 
     python benchmarks/accuracy.py [--out runs/bench] [--runs-real 5] [--runs-synth 1] [--jobs 2]
-        [--kitti ../shared/data/kitti] [--synth sim00,sim01,sim02,sim03,sim04] [--quick]
+        [--kitti $DSNVO_SHARED_DATA/kitti] [--synth sim00,sim01,sim02,sim03,sim04] [--quick]
 
 Runs ``dsnvo.pipeline.compare`` (median of seeded runs per cell) for
 - the real KITTI clips (06 stereo, 07 mono) with depth sources dsn, stereo
@@ -34,7 +34,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
 from dsnvo.eval import tables  # noqa: E402
 from dsnvo.pipeline import PipelineConfig, compare  # noqa: E402
 
@@ -72,7 +72,8 @@ def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs:
 
         rows = {s: {m: float(np.median(v)) * 100 for m, v in row.items()} for s, row in tracked.items()}
         md += ["Tracked fraction (%):", "", tables.to_markdown(rows, best=None, fmt="{:.1f}"), ""]
-    md += [f"Plots: `{out}/trajectories_<seq>.png`, `{out}/scale_drift.png`.", ""]
+    rel = os.path.relpath(out, REPO)
+    md += [f"Plots: `{rel}/trajectories_<seq>.png`, `{rel}/scale_drift.png`.", ""]
     return md
 
 
@@ -103,7 +104,7 @@ def _robustness_root(out: Path) -> tuple[Path, list[str]]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "runs" / "bench"))
-    ap.add_argument("--kitti", default=str(REPO.parent / "shared" / "data" / "kitti"))
+    ap.add_argument("--kitti", default=str(SHARED / "kitti"))
     ap.add_argument("--synth", default="sim00,sim01,sim02,sim03,sim04")
     ap.add_argument("--runs-real", type=int, default=5)
     ap.add_argument("--runs-synth", type=int, default=1)

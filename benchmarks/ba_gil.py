@@ -1,4 +1,4 @@
-"""Does GTSAM's LM ``optimize()`` release the GIL? (issue 13: BA in a thread or a process)
+"""Does GTSAM's LM ``optimize()`` release the GIL? (the question behind running BA in a thread or a process)
 
     OMP_NUM_THREADS=1 python benchmarks/ba_gil.py [--reps 3]
 

@@ -13,16 +13,15 @@ perturbation) and ``warm`` (0.02 m / 0.2 deg, points 0.05 m: a sliding window
 that was optimised at the previous keyframe, the per-keyframe case in a run).
 ``default`` is ``BAOptions()`` (the ``schur`` solver, generic factors + range depth
 priors, every point, relative tolerance 1e-3, second LM pass only above 1 % outliers);
-``lm`` the same on GTSAM's ``LevenbergMarquardtOptimizer`` (the default before the
-twelfth session); ``[before]`` rows run GTSAM's LM with the settings before issue 13
-(1e-4, second LM pass after any outlier), in the same run; the last lines give the
+``lm`` the same on GTSAM's ``LevenbergMarquardtOptimizer``; ``[before]`` rows run GTSAM's LM
+with its plain settings (1e-4, second LM pass after any outlier), in the same run; the last lines give the
 median over all visibility / start cells of each variant. Without ``solver=`` a
 variant runs on the default solver (``smart`` variants on GTSAM: the Schur solver
 takes generic factors only).
 Reported: median and min wall time of ``optimize`` (problem build + LM + outlier
 pass) over ``--reps`` runs, LM iterations, mean pose error after BA.
 
-``--clips 07:none,07:dsn,06:stereo`` (with ``--kitti``, default ``../shared/data/kitti``)
+``--clips 07:none,07:dsn,06:stereo`` (with ``--kitti``, default ``$DSNVO_SHARED_DATA/kitti``)
 times the windows of real runs instead of the synthetic one: each clip is run once (BA on,
 seed 0) while every local window BA problem is recorded, then every recorded window is
 optimised again ``--reps`` times per variant; reported per clip and variant: windows, median
@@ -56,7 +55,10 @@ from dsnvo.backend import BAOptions, optimize  # noqa: E402
 from dsnvo.backend.ba import L, X, _build_graph  # noqa: E402
 from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
 
-#: the settings before issue 13 (GTSAM's LM, every point, relative tol 1e-4, second pass after any outlier)
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
+
+#: GTSAM's plain settings (GTSAM's LM, every point, relative tol 1e-4, second pass after any outlier)
 BEFORE = dict(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=0.0, solver="lm")
 
 VARIANTS = {
@@ -89,7 +91,7 @@ def main() -> None:
                     help="also report the mean pose error over this many scenes (measurement noise and "
                          "perturbation seeds 0..N-1): one noise draw cannot rank variants within ~2x")
     ap.add_argument("--clips", default="", help="SEQ:DEPTH,...: time the recorded windows of real runs instead")
-    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"),
+    ap.add_argument("--kitti", default=str(SHARED / "kitti"),
                     help="KITTI odometry root of --clips")
     args = ap.parse_args()
     if args.clips:

@@ -1,6 +1,6 @@
 """Depth quality of a DSN checkpoint on real frames: metrics, bias per range, uncertainty calibration.
 
-    python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared ../shared/data]
+    python benchmarks/depth_quality.py [--ckpt dsnvo/depth/weights/dsn_default.pt] [--shared $DSNVO_SHARED_DATA]
         [--zoom 1.4+2] [--height 1.65] [--json out.json] [--no-write]
 
 Rewrites the ``depth_quality`` block of BENCHMARKS.md (with the commit; not with
@@ -33,6 +33,7 @@ factor starts anew on each drive).
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 import time
@@ -40,6 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 def sparsification(rel_err: np.ndarray, unc: np.ndarray, steps: int = 10) -> dict:
     """AbsRel after removing the most uncertain fractions 0, 1/steps, ...; oracle; AUSE."""
@@ -80,7 +84,7 @@ def evaluate(provider, items, name: str) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ckpt", default=None)
-    ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    ap.add_argument("--shared", default=str(SHARED))
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--zoom", default="1.4+2", help="also evaluate dsn,zoom=THIS (empty: only the whole image)")

@@ -28,7 +28,7 @@ runs, the median of ``--repeats`` timed forward passes gives frames/s. Engines
 ``rel50`` / ``rel95`` the median / 95th percentile of ``|d / d_torch - 1|``.
 Then the shipped checkpoint (``dsnvo/depth/weights/dsn_default.pt``) at its own
 input size (320x96) with every engine, timed on a real KITTI 07 frame when
-``../shared/data`` has one (else a random image); its differences are over every
+``$DSNVO_SHARED_DATA`` has one (else a random image); its differences are over every
 fifth frame of the real 06 and 07 clips (43 frames) when present. CUDA (torch eager) is measured
 too when available (``--device all``). The paper's goal: Model 1 >= 10 fps at
 352x704 on the CPU; this project's: >= 8 fps, the shipped model >= 60 fps.
@@ -45,6 +45,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 REPO = Path(__file__).resolve().parents[1]
 ENGINES = ("torch", "channels_last", "torch-int8", "bf16", "onnx", "onnx-int8", "openvino", "openvino-bf16",
@@ -135,7 +138,7 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
 
     model, meta = load_checkpoint(DEFAULT_CHECKPOINT)
     h, w = (int(v) for v in meta["input_size"])
-    seqs = REPO.parent / "shared" / "data" / "kitti" / "sequences"
+    seqs = SHARED / "kitti" / "sequences"
     files = sorted((seqs / "06" / "image_0").glob("*.png"))[::5] + sorted((seqs / "07" / "image_0").glob("*.png"))[::5]
     first = seqs / "07" / "image_0" / "000000.png"
     if first.is_file():

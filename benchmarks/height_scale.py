@@ -1,6 +1,6 @@
 """Camera-height scale table of BENCHMARKS.md: every shared real clip with and without it.
 
-    python benchmarks/height_scale.py [--shared ../shared/data] [--seeds 5] [--jobs 2]
+    python benchmarks/height_scale.py [--shared $DSNVO_SHARED_DATA] [--seeds 5] [--jobs 2]
         [--out runs/bench/height] [--benchmarks BENCHMARKS.md | --no-write]
 
 Runs ``dsnvo.pipeline.run_sequence`` (BA on) on the KITTI Odometry clips under
@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from benchmarks._doc import commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
 
 PROVIDERS = ("none", "dsn", "stereo")
 KITTI_HEIGHT = 1.65
@@ -51,27 +51,31 @@ def clips(shared: Path) -> list[tuple[str, str, bool]]:
 
 
 def run_cell(job: tuple) -> dict:
-    """One BA-on run: Sim(3) ATE (m), its scale, SE(3) ATE (m)."""
+    """One run: Sim(3) ATE (m), its scale, SE(3) ATE (m). ``job`` = (root, seq, depth, camera
+    height (None: the default), seed, out[, BA on])."""
     from dsnvo.pipeline import PipelineConfig, run_sequence
 
     from dsnvo.core.errors import DsnvoError
 
-    root, seq, depth, height, seed, out = job
+    root, seq, depth, height, seed, out, *rest = job
+    ba = rest[0] if rest else True
     cfg = PipelineConfig()
     cfg.data.root = root
     cfg.run.out = out
     cfg.run.seed = seed
     cfg.run.progress = False
     cfg.depth.provider = depth
-    cfg.frontend.camera_height = height
+    cfg.backend.enabled = ba
+    if height is not None:
+        cfg.frontend.camera_height = height
+    name = f"{depth}-{'h' + format(height, 'g') + '-' if height is not None else ''}{'ba' if ba else 'noba'}-s{seed}"
+    row = {"seq": seq, "depth": depth, "height": height, "seed": seed, "ba": ba}
     try:
-        m = run_sequence(cfg, seq, name=f"{depth}-h{height:g}-s{seed}")
+        m = run_sequence(cfg, seq, name=name)
     except DsnvoError as exc:  # one failed cell does not lose the others
-        return {"seq": seq, "depth": depth, "height": height, "seed": seed, "ate": None, "scale": None, "se3": None,
-                "error": str(exc)}
+        return {**row, "ate": None, "scale": None, "se3": None, "error": str(exc)}
     ev = m.eval
-    return {"seq": m.sequence, "depth": depth, "height": height, "seed": seed,
-            "ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
+    return {**row, "seq": m.sequence, "ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
             "se3": (m.ate_se3 or {}).get("rmse")}
 
 
@@ -95,7 +99,7 @@ def table(res: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shared", default=str(REPO.parent / "shared" / "data"))
+    ap.add_argument("--shared", default=str(SHARED))
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one thread each)")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "height"))

@@ -1,4 +1,4 @@
-"""Long synthetic drive of issue 12 (a 4 km loop at KITTI's image size), regenerated at the current commit.
+"""Long synthetic drive (a 4 km loop at KITTI's image size), regenerated at the current commit.
 
     python benchmarks/long_drive.py [--preset sim03] [--frames 4000] [--size 1241x376]
         [--depths gt,dsn,none] [--jobs 2] [--data DIR] [--out runs/bench/long] [--block NAME] [--no-write]
@@ -12,7 +12,7 @@ run: Sim(3) ATE, its scale, KITTI t_rel / r_rel, the share of WEAK frames, new m
 keyframes and fps. The table replaces the ``--block`` block of BENCHMARKS.md (``long_drive``)
 and names the commit it was measured at. The size defaults to KITTI's, the size the front
 end's feature counts (``quality_min_good`` 50 inliers, 30 px grid) come from; at the presets'
-own 640x192 the grid is finer (``frontend.grid_size = 0``: 20 px), issue 12's drive as it
+own 640x192 the grid is finer (``frontend.grid_size = 0``: 20 px), the drive as it
 states it (``long_drive_640`` block). Runs side by side share the two cores, so their fps
 are lower than alone.
 """

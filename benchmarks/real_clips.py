@@ -1,6 +1,6 @@
 """Real-clip VO table of BENCHMARKS.md, regenerated at the current commit (``make bench``).
 
-    python benchmarks/real_clips.py [--kitti ../shared/data/kitti] [--seeds 5] [--out runs/bench/real]
+    python benchmarks/real_clips.py [--kitti $DSNVO_SHARED_DATA/kitti] [--seeds 5] [--out runs/bench/real]
         [--benchmarks BENCHMARKS.md | --no-write]
 
 Runs ``dsnvo.pipeline.run_sequence`` (BA on) on every clip of the KITTI tree with
@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from benchmarks._doc import commit, weak_fraction, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, weak_fraction, write_block  # noqa: E402
 from dsnvo.pipeline import PipelineConfig, run_sequence  # noqa: E402
 
 
@@ -86,7 +86,7 @@ def table(rows: list[tuple[str, str, list[dict]]]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kitti", default=str(REPO.parent / "shared" / "data" / "kitti"))
+    ap.add_argument("--kitti", default=str(SHARED / "kitti"))
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "real"))
     ap.add_argument("--benchmarks", default=str(REPO / "BENCHMARKS.md"), help="file whose real_clips block is rewritten")

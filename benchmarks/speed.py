@@ -1,7 +1,7 @@
 """Speed benchmark: front end, per stage, DSN inference, BA, rendering, memory.
 
     python benchmarks/speed.py [--out runs/bench] [--repeats 3] [--long sim03] [--quick]
-        [--data ../shared/data/kitti] [--e2e-only] [--before DIR]
+        [--data $DSNVO_SHARED_DATA/kitti] [--e2e-only] [--before DIR]
 
 Collects, in one run on this machine:
 - end to end: ``fps.total`` of ``dsnvo run`` on KITTI 07 (``dsn``, ``none``) and 06
@@ -34,6 +34,9 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -179,7 +182,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--long", default="sim03", help="synthetic preset for the memory / flat-time run")
     ap.add_argument("--quick", action="store_true", help="short versions of every measurement (smoke test)")
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "kitti"), help="KITTI root (06, 07)")
+    ap.add_argument("--data", default=str(SHARED / "kitti"), help="KITTI root (06, 07)")
     ap.add_argument("--e2e-only", action="store_true", help="only the end-to-end ratio table")
     ap.add_argument("--before", help="another source tree (e.g. an export of the previous commit) to run side by side")
     ap.add_argument("--no-write", action="store_true", help="do not rewrite BENCHMARKS.md's speed block")
@@ -242,7 +245,7 @@ def main(argv=None) -> int:
 
     body, dt = _run([PY, "benchmarks/ba_speed.py", "--reps", "2" if args.quick else "5", "--skip-custom"], env=env1)
     lines += _section("Bundle adjustment per window (10 keyframes, ~1,000 points)", body, dt)
-    kitti = REPO.parent / "shared" / "data" / "kitti"
+    kitti = SHARED / "kitti"
     if kitti.is_dir():
         body, dt = _run([PY, "benchmarks/ba_speed.py", "--reps", "2" if args.quick else "3", "--kitti", str(kitti),
                          "--clips", "07:none,07:dsn,06:stereo"], env=env1)

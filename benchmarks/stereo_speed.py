@@ -1,6 +1,6 @@
 """Stereo depth speed and accuracy on the real KITTI 06 clip: SGBM full / half resolution, StereoBM.
 
-    OMP_NUM_THREADS=1 python benchmarks/stereo_speed.py [--data ../shared/data/kitti] [--frames 51] [--reps 3]
+    OMP_NUM_THREADS=1 python benchmarks/stereo_speed.py [--data $DSNVO_SHARED_DATA/kitti] [--frames 51] [--reps 3]
 
 Methods (all OpenCV, 1 thread, grey 1241x376 frames):
 
@@ -26,6 +26,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,7 +58,7 @@ def main() -> None:
     from dsnvo.depth.providers import StereoProvider
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "kitti"))
+    ap.add_argument("--data", default=str(SHARED / "kitti"))
     ap.add_argument("--seq", default="06")
     ap.add_argument("--frames", type=int, default=51)
     ap.add_argument("--reps", type=int, default=3)

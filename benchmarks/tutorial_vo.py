@@ -1,6 +1,6 @@
-"""A tutorial-style monocular VO (ORB + essential matrix + recoverPose, OpenCV), the speed yardstick of issue 13.
+"""A tutorial-style monocular VO (ORB + essential matrix + recoverPose, OpenCV), the speed yardstick of dsnvo.
 
-    OMP_NUM_THREADS=1 python benchmarks/tutorial_vo.py [--data ../shared/data/kitti] [--seq 07] [--frames 160] [--reps 3]
+    OMP_NUM_THREADS=1 python benchmarks/tutorial_vo.py [--data $DSNVO_SHARED_DATA/kitti] [--seq 07] [--frames 160] [--reps 3]
 
 What the public tutorials do, written here from the OpenCV API: per frame, read
 the grey image, detect and describe ORB features (``cv2.ORB_create(2000)``),
@@ -22,6 +22,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+#: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
+SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or Path(__file__).resolve().parents[1].parent / "shared" / "data")
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -66,7 +69,7 @@ def run(seq_dir: Path, n_frames: int, seed: int = 0) -> tuple[float, list[np.nda
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "kitti"))
+    ap.add_argument("--data", default=str(SHARED / "kitti"))
     ap.add_argument("--seq", default="07")
     ap.add_argument("--frames", type=int, default=160)
     ap.add_argument("--reps", type=int, default=3)

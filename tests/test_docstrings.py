@@ -1,4 +1,4 @@
-"""Docstrings (issue 14): every public module, class, function, method and property of dsnvo/ has
+"""Docstrings: every public module, class, function, method and property of dsnvo/ has
 one, and every configuration field is documented the one way :mod:`dsnvo.core.config` reads."""
 
 from __future__ import annotations

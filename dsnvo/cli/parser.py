@@ -76,7 +76,8 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     """Options shared by ``run`` (depth, BA, config layers, output, seed)."""
     p.add_argument("--data", help="dataset root (else $DSNVO_DATA, else config data.root)")
-    p.add_argument("--depth", default=None, help="depth provider: dsn[:CKPT], torchscript:FILE, folder:DIR, stereo, gt, none")
+    p.add_argument("--depth", default=None, help="depth provider (dsnvo depth list): dsn[:CKPT], onnx:FILE, torchscript:FILE, python:MOD:FN, "
+                   "monodepth2:DIR, folder:DIR, stereo, lidar, gt, none")
     p.add_argument("--ba", dest="ba", action="store_true", default=None, help="bundle adjustment after each keyframe (default)")
     p.add_argument("--no-ba", dest="ba", action="store_false", help="disable bundle adjustment")
     p.add_argument("--final-ba", action="store_true", default=None, help="full BA over all keyframes at the end")
@@ -101,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("run", help="run visual odometry on one sequence")
-    p.add_argument("--seq", required=True, help="KITTI id (00..21) or synthetic preset (sim00..)")
+    p.add_argument("--seq", required=True, help="KITTI Odometry sequence (07), raw drive (2011_09_26/0009) or synthetic preset (sim00..sim06)")
     p.add_argument("--frames", help="frame range A:B")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in the same output directory")
     p.add_argument("--name", help="run name (default: <depth>-<ba|noba>-s<seed>)")
@@ -172,9 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     q = dsub.add_parser("calibrate", help="fit a range calibration of a checkpoint on its training or held-out frames")
     q.add_argument("--ckpt", required=True, help="checkpoint to calibrate")
     q.add_argument("--data", required=True, help="the training root (as given to dsnvo train)")
-    q.add_argument("--dataset", choices=["kitti-odometry", "synthetic"], default="kitti-odometry")
-    q.add_argument("--seqs", required=True, help="the training sequences (SEQ or SEQ@STEP, as given to dsnvo train)")
-    q.add_argument("--target", choices=["gt", "stereo", "auto"], default="auto")
+    q.add_argument("--dataset", choices=["kitti-odometry", "kitti-raw", "synthetic"], default="kitti-odometry")
+    q.add_argument("--seqs", required=True, help="the training sequences (as given to dsnvo train)")
+    q.add_argument("--target", choices=["gt", "lidar", "stereo", "auto"], default="auto")
     q.add_argument("--val-frac", type=float, default=0.2, help="held-out fraction of the real sequences (as in training)")
     q.add_argument("--fit-on", choices=["train", "val"], default="train",
                    help="fit on the training frames or on the held-out validation frames (the bias on unseen frames)")
@@ -218,4 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--config")
     q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     q.set_defaults(func=pipeline.config_show_cli)
+    q = csub.add_parser("doc", help="write the configuration reference (Markdown, docs/configuration.md)")
+    q.add_argument("--out", help="file to write (default: print it)")
+    q.set_defaults(func=pipeline.config_doc_cli)
     return parser

@@ -114,3 +114,16 @@ def config_show_cli(args: argparse.Namespace) -> str:
     from dsnvo.pipeline import load_config
 
     return cfgmod.describe(load_config(args.config, args.set))
+
+
+def config_doc_cli(args: argparse.Namespace) -> str:
+    """``dsnvo config doc``: the configuration reference generated from the option classes."""
+    from dsnvo.pipeline.config import config_reference
+
+    text = config_reference()
+    if not args.out:
+        return text.rstrip("\n")
+    from dsnvo.core.fileio import atomic_write_text
+
+    atomic_write_text(args.out, text)
+    return f"wrote {args.out}"

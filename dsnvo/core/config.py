@@ -359,3 +359,59 @@ def describe(obj, prefix: str = "") -> str:
             doc = docs.get(f.name, "")
             rows.append(f"{key} = {json.dumps(to_dict(v) if dataclasses.is_dataclass(v) else (list(v) if isinstance(v, tuple) else v))}" + (f"  # {doc}" if doc else ""))
     return "\n".join(rows)
+
+
+def _type_name(tp: Any) -> str:
+    """A field type as the reference page shows it (``int``, ``float | None``, ``tuple[int, ...]``)."""
+    if isinstance(tp, type) and not get_args(tp):
+        return tp.__name__
+    return re.sub(r"\b(typing|builtins|pathlib)\.", "", str(tp)).replace("NoneType", "None")
+
+
+def reference(obj, title: str = "Configuration reference", intro: str = "") -> str:
+    """The Markdown reference of a configuration tree: one table per section with every key,
+    its type, its default (the value in ``obj``) and its documentation (:func:`field_docs`).
+
+    Sections follow the nesting of the dataclasses (``[frontend]``, ``[backend.ba]``, ...);
+    keys are written as ``--set`` takes them.
+    """
+    out = [f"# {title}", ""]
+    if intro:
+        out += [intro.strip(), ""]
+
+    def declaring(cls, name: str):
+        for base in cls.__mro__:
+            if dataclasses.is_dataclass(base) and name in base.__dict__.get("__annotations__", {}):
+                return base
+        return cls
+
+    def section(o, prefix: str, heading: str, doc: str) -> None:
+        docs = field_docs(type(o))
+        hints = _resolved_hints(type(o))
+        groups: dict[type, list[str]] = {}
+        subs = []
+        for f in dataclasses.fields(o):
+            v = getattr(o, f.name)
+            if dataclasses.is_dataclass(v):
+                subs.append((v, f"{prefix}{f.name}.", f"{prefix}{f.name}", docs.get(f.name, "")))
+                continue
+            val = list(v) if isinstance(v, tuple) else v
+            text = docs.get(f.name, "").replace("|", "\\|")
+            groups.setdefault(declaring(type(o), f.name), []).append(
+                f"| `{prefix}{f.name}` | `{_type_name(hints.get(f.name, f.type))}` | `{json.dumps(val)}` | {text} |")
+        if groups:
+            out.extend([f"## `[{heading}]`", ""] + ([doc, ""] if doc else []))
+        for cls, rows in groups.items():
+            if len(groups) > 1:  # a section composed of per-stage option classes: one table per stage
+                first = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ")
+                out.extend([f"### {cls.__name__} (`{cls.__module__}`)", ""] + ([first, ""] if first else []))
+            out.extend(["| key | type | default | meaning |", "|---|---|---|---|"] + rows + [""])
+        for sub in subs:
+            section(*sub)
+
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            section(v, f"{f.name}.", f.name, field_docs(type(obj)).get(f.name, ""))
+    return "\n".join(out).rstrip() + "\n"
+

@@ -162,7 +162,7 @@ class TorchEngine:
 
 
 class OnnxEngine:
-    """ONNX Runtime session on an exported (cached) model of fixed input shape."""
+    """ONNX Runtime (an ``InferenceSession``) on an exported (cached) model of fixed input shape."""
 
     def __init__(self, path, threads: int | None = None, int8: bool = False):
         import onnxruntime as ort
@@ -432,7 +432,7 @@ def make_engine(model, input_size, engine: str = "auto", *, threads: int | None 
         try:
             return make_engine(model, input_size, "onnx", threads=threads, device=device, checkpoint=checkpoint,
                                cache_dir=cache_dir)
-        except Exception as exc:  # export or session failure: torch still works
+        except Exception as exc:  # export or InferenceSession failure: torch still works
             if notes is not None:
                 notes.append(f"ONNX engine unavailable ({type(exc).__name__}: {str(exc)[:100]}); using torch")
             return TorchEngine(model, device)

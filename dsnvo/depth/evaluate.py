@@ -3,7 +3,7 @@
 Datasets:
 
 * ``kitti-depth``: a KITTI-Depth style folder (``rgb/``, ``depth/`` uint16 m*256,
-  ``test_annotations.json``), e.g. ``../shared/data/kitti_depth_samples`` - real
+  ``test_annotations.json``), e.g. a folder of KITTI Depth annotated frames - real
   annotated LiDAR depth; the camera is the annotation's intrinsics.
 * ``kitti-odometry`` / ``synthetic``: a KITTI Odometry root and ``--seq``; the
   reference (``reference="auto"``) is ``frame.depth_gt`` when the dataset has it

@@ -34,8 +34,8 @@ class BAExportOptions:
         together carry the information of ONE scale prior: each sigma is
         inflated by sqrt(number of priors of that keyframe), since network
         errors are spatially correlated and converged seeds already contain
-        the prior (no double counting); "point": independent per-point priors
-        (dsnvo before issue 12); "none": no depth priors.
+        the prior (no double counting); "point": independent per-point priors;
+        "none": no depth priors.
     ba_prior_range_ref : metres; without a provider sigma, a prior's sigma is
         d / seed_cnn_divisor * max(1, d / this), so far points (where networks
         are biased short) weigh less (0 disables the range weighting).
@@ -173,7 +173,7 @@ def apply_result(map_: Map, problem: BAProblem, result: BAResult, snapshot_next_
         kf = map_.keyframes.get(int(kid))
         if kf is not None and not problem.kf_fixed[i]:
             kf.T_w_c = np.array(result.kf_poses[i], dtype=float)
-    # --- asynchronous BA (issue 13; pipeline backend.async_merge_frames > 0) -------------------
+    # --- asynchronous BA (pipeline backend.async_merge_frames > 0) -----------------------------
     # The problem may be a few frames old: keyframes made since (ids above the problem's newest)
     # and the points first seen by them are moved rigidly with the correction of the problem's
     # newest keyframe; the last frame follows (the caller). Removed points / keyframes are skipped

@@ -1,7 +1,7 @@
 """Classical feature-based monocular VO built from OpenCV: the baseline.
 
 This is the VO a user would otherwise write in an afternoon, and what the
-benchmark compares dsnvo against (issue 8): FAST corners tracked with
+benchmark compares dsnvo against: FAST corners tracked with
 pyramidal Lucas-Kanade, a two-view essential-matrix initialisation
 (``cv2.findEssentialMat`` + ``cv2.recoverPose``), then PnP with RANSAC
 (``cv2.solvePnPRansac``) against triangulated points, and new points

@@ -55,8 +55,7 @@ class SeedOptions:
 
     seed_rule : "provider" (default: the provider's depth sigma propagated,
         sigma_rho = sigma_d / d**2; falls back to "cnn" where the provider has no
-        sigma, e.g. ``gt``), "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO; the
-        default before the shipped DSN had an uncertainty head) or "none" (SVO's
+        sigma, e.g. ``gt``), "cnn" (sigma_rho = mu / seed_cnn_divisor, CNN-SVO) or "none" (SVO's
         default: mu = 1 / median scene depth, sigma = z_range / 6, depth ignored).
         The shipped DSN's sigma grows with range and where it is unsure, so its far
         and doubtful seeds start wide. Measured with it, BA on, median Sim(3) ATE over
@@ -65,7 +64,7 @@ class SeedOptions:
         -> 0.62, sim03 8.52 -> 7.39, sim04 1.22 -> 1.05 m; seeds 0-2: sim00 0.176 ->
         0.234, sim05 1.50 -> 1.71 m; ``stereo`` (corner sigma z^2 / (f b) * 0.5 px)
         on 06: 0.021 -> 0.022 m. Inflating or shrinking the provider's sigma by 2 made
-        06 and 07 worse (docs/benchmarks/frontend_issue12.md).
+        06 and 07 worse (docs/design.md).
     seed_cnn_divisor : divisor of the CNN-SVO rule (6).
     none_seed_neighbours : without depth, a new seed's mean is the median depth
         of this many nearest tracked features of the keyframe (within 3 grid
@@ -118,7 +117,7 @@ class SeedOptions:
     seed_max_per_frame : at most this many seeds are updated per frame: the least-updated of
         those whose mean depth projects into the frame (``seed_budget_in_view``) ...
     seed_budget_in_view : ... when True (default); False: the least-updated of all, in view or
-        not (dsnvo before the seventh session). Seeds that left the view are never searched, so
+        not. Seeds that left the view are never searched, so
         they stay least-updated and, in a turn, took the whole budget: on the 4 km synthetic
         drive at 1241x376 a non-keyframe frame selected 400 of ~1,000 seeds, searched ~100 and
         updated 2-11 of them.

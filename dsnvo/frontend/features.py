@@ -24,7 +24,7 @@ def auto_grid_size(width: int, height: int) -> int:
 
     At the presets' 640x192 a 30 px grid holds 126 cells and the 50 inliers of a GOOD frame are
     most of them: 54 % of the frames of the 4,000-frame synthetic drive were WEAK with ``gt``
-    depth, 4 % at 20 px (docs/benchmarks/frontend_issue12.md, ninth session).
+    depth, 4 % at 20 px (``benchmarks/long_drive.py``).
     """
     return int(min(30, max(20, np.floor(np.sqrt(width * height / AUTO_GRID_CELLS)))))
 
@@ -50,7 +50,7 @@ class FeatureOptions:
         corners on the ``corner_n_levels`` finest pyramid levels, the best
         Shi-Tomasi score per cell, kept above ``corner_min_score``; rejects
         edge-like corners along which 2-D alignment slides; used by ``--preset
-        paper``). Not the default because it measured worse here (docs/benchmarks/frontend_issue12.md:
+        paper``). Not the default because it measured worse here (docs/design.md:
         KITTI 06 stereo 0.025 -> 0.058 m, 07 none 0.170 -> 0.329 m).
     corner_n_levels : pyramid levels searched for corners ("shi_tomasi").
     corner_min_score : Shi-Tomasi threshold (SVO ``triang_min_corner_score``: 20;

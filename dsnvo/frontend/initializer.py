@@ -57,7 +57,7 @@ class InitOptions:
         too few pass (``standby_min_points``, ``standby_min_parallax``) the attempt goes on,
         and the map is swapped only once fewer than ``mono_standby_swap_below`` features are
         tracked. "swap": the map is replaced by the two-view map, scaled to the old map's
-        measured motion (dsnvo before, with ``mono_standby_below = 60``). In a turn the KLT
+        measured motion. In a turn the KLT
         disparity is mostly rotation, so that map was built on a few tenths of a degree of
         parallax, and each swap changed the scale by 5-25 % (KITTI 07). "auto" (default):
         "points" with the keyframe BA on, "swap" without, resolved by the pipeline (a front
@@ -65,7 +65,7 @@ class InitOptions:
         keyframe observation, and without BA nothing but structure refinement corrects them.
         The standby's tracks are not filtered by a two-view RANSAC in "points" (the poses are
         known; the triangulation's reprojection test rejects wrong tracks). Measured with
-        ``--depth none``, median Sim(3) ATE over seeds 0-4 (docs/benchmarks/frontend_issue12.md),
+        ``--depth none``, median Sim(3) ATE over seeds 0-4 (docs/design.md),
         BA on, swap -> points: 07 0.479 -> 0.296 m, 06 0.107 -> 0.059 m, synthetic (seed 0)
         sim00 0.559 -> 0.263, sim01 3.72 -> 0.43, sim02 2.77 -> 0.72 m; but 07 runs at 24
         instead of 37 frames/s (the standby's KLT on most frames, more keyframes). BA off, 07:
@@ -80,7 +80,7 @@ class InitOptions:
         keyframes' seeds from the depth); "learned": the pipeline turns it on for
         network depth (providers dsn, torchscript, folder) and off for metric sensors
         (stereo, gt). Measured with the shipped DSN, BA on, median Sim(3) ATE over seeds
-        0-4 (docs/benchmarks/frontend_issue12.md): it repairs the fragile first map on
+        0-4 (docs/design.md): it repairs the fragile first map on
         KITTI 06 (0.459 -> 0.080 m; ``none`` 0.103 m) but is worse on 07 (0.381 ->
         0.425 m) and on a 4,000-frame synthetic drive (17.4 -> 84.7 m: the two-view
         rotation of each swap adds heading error), hence off by default. With the "points"
@@ -144,7 +144,7 @@ class InitOptions:
         (but 4 of 5 worse at seed 0 alone, and the 4 km synthetic drive 7.60 -> 10.71 m).
         Without depth 06 improves too (0.052 -> 0.021 m) but 07 ``none`` had two failed runs
         (2.2 and 13.5 m) in 10 seeds where RANSAC had none: hence "ransac" there
-        (docs/benchmarks/frontend_issue12.md).
+        (docs/design.md).
     init_max_frames : give up a two-view attempt after this many frames and
         restart it from the current frame.
     init_recover_poses : once a two-view map is made (the first map, or a new one after a

@@ -109,7 +109,7 @@ def unpack_pyramid(packed):
 
 
 class Map:
-    """The map of one tracking session (a new map is started after a loss)."""
+    """The map of one tracking run (a new map is started after a loss)."""
 
     def __init__(self, window: int):
         self.window = int(window)

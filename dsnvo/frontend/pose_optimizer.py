@@ -38,7 +38,7 @@ class PoseOptions:
     pose_scale_rule : "svo" (default): the robust scale is the MAD of the initial
         errors, kept fixed, forced to 0.85 px after 5 iterations, and a step that
         raises the robust cost is rolled back (SVO ``pose_optimizer``); "irls":
-        the MAD scale re-estimated every iteration, no rollback (dsnvo before issue 12).
+        the MAD scale re-estimated every iteration, no rollback.
     pose_fix_scale_iter : with "svo", the iteration from which the scale is 0.85 px.
     structure_n_points : points whose position is refined from all their
         observations after each frame (SVO: 20).

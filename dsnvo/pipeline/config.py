@@ -182,3 +182,23 @@ def build_config(*, preset: str | None = None, file: str | None = None, extra: d
     data = cfgmod.merge(data, extra or {})
     data = cfgmod.merge(data, cfgmod.parse_overrides(overrides or []))
     return cfgmod.build(PipelineConfig, data)
+
+
+#: The introduction of the generated reference page (docs/configuration.md).
+REFERENCE_INTRO = """\
+Every option of `dsnvo run` / `dsnvo compare`, generated from the option classes by
+`dsnvo config doc --out docs/configuration.md` (a test fails when this page and the code
+disagree). Set a key in a TOML or YAML file given with `--config` (`[frontend]` then
+`kf_min_dist = 0.1`), or on the command line with `--set frontend.kf_min_dist=0.1`; the order
+is defaults, `--preset`, `--config`, flags, `--set`. Unknown keys and wrong types stop with
+exit code 2 naming the key. `dsnvo config show` prints the resolved tree of a configuration;
+every run writes its own as `config.toml`. Lengths are in metres, image quantities in pixels
+at full resolution unless a row says otherwise."""
+
+
+def config_reference() -> str:
+    """The Markdown configuration reference of :class:`PipelineConfig` at its defaults."""
+    from dsnvo.core.config import reference
+
+    return reference(PipelineConfig(), intro=REFERENCE_INTRO)
+

@@ -1,8 +1,8 @@
-"""Shared fixtures of the front-end tests: one synthetic street rendered once per session.
+"""Shared fixtures of the front-end tests: one synthetic street rendered once per test run.
 
 The sequence is rendered by :mod:`dsnvo.data.synthetic` (ray-cast street with
 ground-truth poses and z-depth) at 640x192 with KITTI intrinsics scaled to that
-size; renders are kept in memory for the whole session.
+size; renders are kept in memory for the whole test run.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""CNN-SVO behaviours of the front end (issue 12): warp geometry, seed convergence, corners."""
+"""CNN-SVO behaviours of the front end: warp geometry, seed convergence, corners."""
 
 from __future__ import annotations
 
@@ -171,7 +171,7 @@ def test_highway_preset_tracked():
     """The synthetic highway (2.7 m/frame, guard rails, sparse roadside), 30 frames at its
     640x192 size: every frame tracked with ground-truth depth, front end alone (no BA).
     (``none`` without BA loses this clip after ~20 frames; with BA, in ``dsnvo run``, all 150
-    frames of FE_RESULTS.md are tracked at a 20 px grid; not asserted here.)"""
+    frames are tracked at a 20 px grid; not asserted here.)"""
     from dataclasses import replace
 
     from dsnvo.core.types import DepthMap, Frame, Trajectory

@@ -84,7 +84,7 @@ def test_make_frontend_and_the_protocol():
 
 def test_the_callers_seed_reaches_the_two_view_initialisation(street):
     """Without depth the seed orders RANSAC's correspondences: another seed gives another
-    trajectory, the same seed the same bytes (issue 14 item 3, at the front end)."""
+    trajectory, the same seed the same bytes, at the front end."""
     from dsnvo.core.types import Frame
 
     def poses(seed):

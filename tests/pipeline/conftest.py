@@ -1,4 +1,4 @@
-"""Small synthetic sequences shared by the pipeline tests (rendered once per session)."""
+"""Small synthetic sequences shared by the pipeline tests (rendered once per test run)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 5 through the whole pipeline: local BA lowers the ATE against --no-ba."""
+"""Through the whole pipeline: local BA lowers the ATE against --no-ba."""
 
 import json
 

@@ -22,7 +22,7 @@ def _base(root):
     cfg.run.progress = False
     # 480x144 frames: a 20 px grid gives about the feature density of the default 30 px grid at
     # KITTI's 1241x376, as the front-end tests use. With 30 px only ~25 features are tracked, and
-    # since WEAK keyframes no longer get unfiltered depth points (issue 12, CNN-SVO) the S-curve's
+    # since WEAK keyframes no longer get unfiltered depth points (CNN-SVO) the S-curve's
     # gt run starts 1-2 new maps in 25 frames and its cell is reported failed.
     cfg.frontend.grid_size = 20
     return cfg

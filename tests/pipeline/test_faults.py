@@ -1,4 +1,4 @@
-"""Issue 7 fault suite, through the real CLI: each row of the README's fault table."""
+"""The fault suite, through the real CLI: each row of the fault table in docs/reliability.md."""
 
 from __future__ import annotations
 

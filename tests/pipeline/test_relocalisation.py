@@ -50,9 +50,9 @@ def _run(data, out, name):
 
 def test_two_black_frames_keep_the_map_and_tracking_resumes(synth_root, tmp_path):
     """No jump: the constant-velocity pose after the drop-out is right, so tracking resumes on the
-    same map. (Before the reprojector fix, each black frame's 6 relocalisation attempts counted as
-    failed matches of every map point, two black frames deleted the young points and the next
-    frame started a new map.)"""
+    same map. (Were each black frame's 6 relocalisation attempts counted as failed matches of every map
+    point, two black frames would delete the young points and the next frame would start a
+    new map.)"""
     root, names = synth_root
     name = names[0]
     gt = _spliced_copy(root, name, tmp_path / "data", jump_to=20)

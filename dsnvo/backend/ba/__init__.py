@@ -40,7 +40,7 @@ camera's new keyframe observes most of the window's points, so iSAM2
 re-eliminates almost the whole Bayes tree anyway, and its relinearisation
 thresholds stop short of the batch optimum; a sliding window would also need
 the marginalisation of ``IncrementalFixedLagSmoother``, and the stateless
-``BAProblem`` contract would have to become a stateful session.
+``BAProblem`` contract would have to become stateful.
 
 Speed notes: the projection factors of the variable keyframes are inserted
 in C++ (``gtsam.utilities.insertProjectionFactors``), points are eliminated

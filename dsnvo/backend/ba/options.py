@@ -81,7 +81,7 @@ class BAOptions:
         300 / 500: 0.0075 / 0.0147 / 0.0065 m with full visibility, 0.0079 /
         0.0102 / 0.0115 m with ``track4``, while the window is 1.6-2.2x faster
         (one noise draw, as before, ranked them wrongly); the selection needs more
-        work before it can be a default (issue 13).
+        work before it can be a default.
     grid : Columns x rows of the cells of ``max_points``.
     """
 

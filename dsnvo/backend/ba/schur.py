@@ -3,8 +3,8 @@
 Why dsnvo has its own solver next to GTSAM: a local window is a few free
 keyframes and up to a thousand points. GTSAM eliminates every point as its own
 clique through its generic multifrontal machinery, which costs ~15 ms per
-linear solve and ~6 ms per linearisation at 1,000 points (issue 13,
-``docs/benchmarks/speed_issue13.md``), so a window takes 120-260 ms. The
+linear solve and ~6 ms per linearisation at 1,000 points
+(``benchmarks/ba_speed.py``), so a window takes 120-260 ms. The
 classical BA structure (Triggs et al., "Bundle Adjustment - A Modern
 Synthesis", 2000, section 6.1) needs far less: every point's 3x3 block is
 inverted on its own and the poses solve a dense ``6F x 6F`` reduced camera

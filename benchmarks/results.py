@@ -1,0 +1,102 @@
+"""The results table of README.md and BENCHMARKS.md: every shared real clip with dsnvo's defaults.
+
+    python benchmarks/results.py [--shared $DSNVO_SHARED_DATA] [--seeds 5] [--jobs 2]
+        [--out runs/bench/results] [--no-write]
+
+Runs ``dsnvo.pipeline.run_sequence`` with the defaults on the KITTI Odometry clips under
+``SHARED/kitti`` and the raw drives under ``SHARED/kitti_raw`` (ground truth from their GPS/IMU),
+with ``none``, ``dsn`` (the shipped network; seeds 0..N-1) and ``stereo`` (seed 0: its first map
+comes from its depth, so every seed gives the same run) where the clip has right images, BA on
+and off. Per cell: the median Sim(3) ATE with its range over seeds, the median Sim(3) scale
+(1 = metric) and the median SE(3) ATE (no scale alignment). The table replaces the ``results``
+block of BENCHMARKS.md and of README.md and names the commit it was measured at.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks.height_scale import clips, run_cell  # noqa: E402
+
+PROVIDERS = ("none", "dsn", "stereo")
+
+
+def _cell(runs: list[dict]) -> str:
+    """``Sim(3) median (range) / scale / SE(3)`` of one cell's runs."""
+    ok = [r for r in runs if r["ate"] is not None]
+    if not ok:
+        return "failed"
+    ate = [r["ate"] for r in ok]
+    rng = f" ({min(ate):.3f}-{max(ate):.3f})" if len(ate) > 1 else ""
+    failed = f", {len(runs) - len(ok)} failed" if len(ok) < len(runs) else ""
+    return (f"{np.median(ate):.3f}{rng} / {np.median([r['scale'] for r in ok]):.3f} / "
+            f"{np.median([r['se3'] for r in ok]):.3f}{failed}")
+
+
+def table(res: list[dict]) -> str:
+    """Markdown: one row per (clip, depth), BA on and off side by side."""
+    out = ["| clip | depth | runs | BA on: Sim(3) ATE m (range) / scale / SE(3) ATE m | BA off: the same |",
+           "|---|---|---|---|---|"]
+    for seq in sorted({r["seq"] for r in res}):
+        for d in PROVIDERS:
+            on = [r for r in res if r["seq"] == seq and r["depth"] == d and r["ba"]]
+            off = [r for r in res if r["seq"] == seq and r["depth"] == d and not r["ba"]]
+            if on or off:
+                out.append(f"| {seq} | `{d}` | {len(on)} | {_cell(on)} | {_cell(off)} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shared", default=str(SHARED))
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one thread each)")
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "results"))
+    ap.add_argument("--no-write", action="store_true", help="print the table only")
+    args = ap.parse_args(argv)
+    todo = clips(Path(args.shared))
+    if not todo:
+        print(f"{args.shared}: no KITTI clip (kitti/sequences) or raw drive (kitti_raw); nothing measured", file=sys.stderr)
+        return 2
+    sha, t0 = commit(), time.perf_counter()
+    jobs = [(root, seq, d, None, s, args.out, ba) for root, seq, right in todo for d in PROVIDERS for ba in (True, False)
+            for s in range(1 if d == "stereo" else args.seeds) if right or d != "stereo"]
+    res = []
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
+        for r in ex.map(run_cell, jobs):
+            res.append(r)
+            tag = f"{r['seq']} {r['depth']} {'ba' if r['ba'] else 'noba'} s{r['seed']}"
+            print(f"{tag}: failed: {r.get('error', 'no evaluation')}" if r["ate"] is None else
+                  f"{tag}: Sim(3) {r['ate']:.3f} m, scale {r['scale']:.3f}, SE(3) {r['se3']:.3f} m", flush=True)
+    wall = time.perf_counter() - t0
+    text = "\n".join([
+        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"`python benchmarks/results.py --seeds {args.seeds} --jobs {args.jobs}` ({wall:.0f} s). Defaults "
+        f"(the camera-height scale on for `none` and `dsn`), `none` and `dsn` seeds 0..{args.seeds - 1}, `stereo` "
+        "seed 0 (its runs do not depend on the seed). Raw drives: ground truth from their GPS/IMU. The defaults "
+        "were chosen on these clips.",
+        "",
+        table(res),
+    ])
+    print(text)
+    if not args.no_write:
+        for doc in (REPO / "BENCHMARKS.md", REPO / "README.md"):
+            write_block("results", "benchmarks/results.py", text, doc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
