@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from dsnvo.configs import presets
+
 from . import depth, pipeline, tools
 
 
@@ -82,8 +84,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ba", dest="ba", action="store_false", help="disable bundle adjustment")
     p.add_argument("--final-ba", action="store_true", default=None, help="full BA over all keyframes at the end")
     p.add_argument("--config", help="TOML or YAML config file")
-    p.add_argument("--preset", choices=["paper"], default=None,
-                   help="configuration layer under --config: 'paper' = CNN-SVO's vo_kitti.yaml parameters, no BA depth priors")
+    p.add_argument("--preset", choices=sorted(presets()), default=None,
+                   help="configuration layer under --config (dsnvo/configs): 'cnn-svo' (alias 'paper') = CNN-SVO as "
+                        "the paper ran it")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--out", help="output directory (default ./runs)")
     p.add_argument("--seed", type=int, default=None)

@@ -480,15 +480,25 @@ def _tau(T_ref_cur, f0, f1, f2, z, px_error_angle):
 
 
 @njit(cache=True, inline="always")
-def _update_seed(mu, sigma2, a, b, z_range, x, tau2):
+def _update_seed(mu, sigma2, a, b, z_range, x, tau2, outlier_model=0):
     """One Gaussian x Beta update of a seed with the inverse-range measurement ``x`` of variance
-    ``tau2`` (Vogiatzis & Hernandez 2011, moment matching as SVO ``updateSeed``): (mu, sigma2, a, b)."""
+    ``tau2`` (Vogiatzis & Hernandez 2011, moment matching as SVO ``updateSeed``): (mu, sigma2, a, b).
+
+    ``outlier_model`` 0: the outlier density is uniform over the inverse-range interval, 1 / z_range
+    (SVO). 1: CNN-SVO's term, which draws a depth in metres uniformly between the seed's
+    1-sigma bounds (the far one capped at 150 m) and uses it as the density; here its expected
+    value, the midpoint of those bounds, so the update stays deterministic.
+    """
     norm_scale = np.sqrt(sigma2 + tau2)
     s2 = 1.0 / (1.0 / sigma2 + 1.0 / tau2)
     m = s2 * (mu / sigma2 + x / tau2)
     gauss = np.exp(-0.5 * ((x - mu) / norm_scale) ** 2) / (norm_scale * np.sqrt(2.0 * np.pi))
     C1 = a / (a + b) * gauss
-    C2 = b / (a + b) / z_range
+    if outlier_model == 1:
+        sig = np.sqrt(sigma2)
+        C2 = b / (a + b) * 0.5 * (1.0 / (mu + sig) + 1.0 / max(mu - sig, 1.0 / 150.0))
+    else:
+        C2 = b / (a + b) / z_range
     nrm = C1 + C2
     C1 = C1 / nrm
     C2 = C2 / nrm
@@ -503,20 +513,20 @@ def _update_seed(mu, sigma2, a, b, z_range, x, tau2):
 
 
 @njit(cache=True)
-def update_seeds_batch(mu, sigma2, a, b, z_range, x, tau2):
+def update_seeds_batch(mu, sigma2, a, b, z_range, x, tau2, outlier_model=0):
     """:func:`_update_seed` of N seeds (all (N,) arrays): the new (mu, sigma2, a, b)."""
     n = mu.shape[0]
     out = np.empty((4, n))
     for i in range(n):
         out[0, i], out[1, i], out[2, i], out[3, i] = _update_seed(mu[i], sigma2[i], a[i], b[i], z_range[i], x[i],
-                                                                  tau2[i])
+                                                                  tau2[i], outlier_model)
     return out[0], out[1], out[2], out[3]
 
 
 @njit(cache=True)
 def update_seed_group(cur_pyr, ref_img, T_cur_ref, T_ref_cur, idx, uv, f, mu, sigma2, a, b, z_range, n_upd,
                       search_sigmas, fx, fy, cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length,
-                      ratio, half, px_error_angle):
+                      ratio, half, px_error_angle, outlier_model=0):
     """Update the seeds ``idx`` of one reference keyframe with the current frame, in place
     (:meth:`dsnvo.frontend.depth_filter.DepthFilter.update`).
 
@@ -563,7 +573,7 @@ def update_seed_group(cur_pyr, ref_img, T_cur_ref, T_ref_cur, idx, uv, f, mu, si
         if not (np.isfinite(tau_inv) and tau_inv > 0):
             continue
         mu[i], sigma2[i], a[i], b[i] = _update_seed(mu[i], sigma2[i], a[i], b[i], z_range[i], 1.0 / z,
-                                                    tau_inv * tau_inv)
+                                                    tau_inv * tau_inv, outlier_model)
         n_upd[i] += 1
         n_updated += 1
     return n_searched, n_found, n_updated

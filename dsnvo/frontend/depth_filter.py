@@ -48,6 +48,9 @@ if TYPE_CHECKING:  # the filter reads the patch / pyramid and BA-prior fields of
 #: ``seed_rule`` values.
 SEED_RULES = ("cnn", "provider", "none")
 
+#: ``seed_outlier_model`` values, in the order of the kernel's ``outlier_model`` codes
+OUTLIER_MODELS = ("uniform", "cnnsvo")
+
 
 @dataclass
 class SeedOptions:
@@ -100,8 +103,15 @@ class SeedOptions:
         against repeated texture; 1 disables it).
     seed_max_epi_length : longest epipolar segment searched (px at the search level).
     seed_epi_step : step along the epipolar segment (px at the search level).
-    n_backward_keyframes : a new keyframe's seeds are also updated from this
-        many previous keyframes (backward filtering, CNN-SVO / SVO Pro).
+    seed_outlier_model : the outlier density of the seed update: "uniform" (default, SVO:
+        1 / z_range over the inverse-range interval) or "cnnsvo" (CNN-SVO's C++ draws a depth in
+        metres uniformly between the seed's 1-sigma bounds, the far one capped at 150 m, and
+        uses it as the density, a unit mix-up that makes the outlier term far larger; here the
+        expected value of that draw, so runs stay deterministic).
+    n_backward_keyframes : after a new keyframe, seeds are also updated from this
+        many previous keyframes (backward filtering; CNN-SVO: 5, ``core_n_kfs_df``) ...
+    backward_seeds : ... "new" (default): only the new keyframe's seeds; "all": every seed but
+        those of the keyframe that updates them (CNN-SVO).
     weak_depth_points : on a keyframe taken while tracking is WEAK and depth is
         given, new corners with valid depth become map points at once (as at
         initialisation) instead of seeds. Off by default: CNN-SVO puts
@@ -142,7 +152,9 @@ class SeedOptions:
     seed_match_ratio: float = 0.8
     seed_max_epi_length: float = 200.0
     seed_epi_step: float = 0.7
+    seed_outlier_model: str = "uniform"
     n_backward_keyframes: int = 2
+    backward_seeds: str = "new"
     weak_depth_points: bool = False
     depth_point_max_rel_sigma: float = 0.0
     depth_point_min_count: int = 100
@@ -157,6 +169,11 @@ class SeedOptions:
         """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
         if self.seed_rule not in SEED_RULES:
             raise ConfigError(f"frontend.seed_rule must be one of {SEED_RULES}, got {self.seed_rule!r}")
+        if self.backward_seeds not in ("new", "all"):
+            raise ConfigError(f"frontend.backward_seeds must be 'new' or 'all', got {self.backward_seeds!r}")
+        if self.seed_outlier_model not in OUTLIER_MODELS:
+            raise ConfigError(f"frontend.seed_outlier_model must be one of {OUTLIER_MODELS}, got "
+                              f"{self.seed_outlier_model!r}")
         if self.seed_convergence_rule not in ("cnn", "svo"):
             raise ConfigError(f"frontend.seed_convergence_rule must be 'cnn' or 'svo', got {self.seed_convergence_rule!r}")
 
@@ -217,15 +234,15 @@ def prior_sigma_from_range(d: np.ndarray, options: "FrontendOptions", sigma: np.
     return np.where(np.isfinite(sz) & (sz > 0), sz, s)
 
 
-def update_seeds(mu, sigma2, a, b, z_range, x, tau2):
+def update_seeds(mu, sigma2, a, b, z_range, x, tau2, outlier_model: str = "uniform"):
     """One Gaussian x Beta update of seeds with measurements ``x`` (inverse range) of variance ``tau2``.
 
-    All arguments are (N,) arrays; returns the new ``(mu, sigma2, a, b)``.
-    Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``);
+    All arguments are (N,) arrays; returns the new ``(mu, sigma2, a, b)``. ``outlier_model`` is
+    :attr:`SeedOptions.seed_outlier_model`. Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``);
     :meth:`DepthFilter.update` applies the same per seed inside its kernel (:func:`._kernels._update_seed`).
     """
     args = [np.ascontiguousarray(v, dtype=np.float64) for v in (mu, sigma2, a, b, z_range, x, tau2)]
-    return update_seeds_batch(*args)
+    return update_seeds_batch(*args, OUTLIER_MODELS.index(outlier_model))
 
 
 def converged(sigma2: np.ndarray, z_range: np.ndarray, threshold: float, mu: np.ndarray | None = None,
@@ -408,7 +425,8 @@ class DepthFilter:
                 pyr_t, kf.pyr[0], T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.f, self.mu, self.sigma2,
                 self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
                 o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh,
-                o.seed_max_epi_length, o.seed_match_ratio, _HALF, self.px_error_angle)
+                o.seed_max_epi_length, o.seed_match_ratio, _HALF, self.px_error_angle,
+                OUTLIER_MODELS.index(o.seed_outlier_model))
             self.stats["selected"] += len(idx)
             self.stats["searched"] += int(searched)
             self.stats["found"] += int(found)

@@ -157,10 +157,13 @@ class Mapper:
             self.add_depth_points(map_, kf, pyr, depth, uv)
         else:
             self.add_seeds(map_, kf, pyr, depth, uv, pid)
-        # backward filtering: update the new seeds from the previous keyframes
+        # backward filtering: update the new seeds (or all, CNN-SVO) from the previous keyframes
         prev = [k for k in map_.keyframes.values() if k.id != kf.id and k.pyr is not None]
         for k in prev[-o.n_backward_keyframes:][::-1] if o.n_backward_keyframes > 0 else []:
-            self.absorb(map_, self.df.update(k.pyr, k.T_w_c, map_.keyframes, only_kf=kf.id))
+            if o.backward_seeds == "all":
+                self.absorb(map_, self.df.update(k.pyr, k.T_w_c, map_.keyframes, skip_kf=k.id))
+            else:
+                self.absorb(map_, self.df.update(k.pyr, k.T_w_c, map_.keyframes, only_kf=kf.id))
         return kf
 
     def _seed_rel(self, status) -> float:

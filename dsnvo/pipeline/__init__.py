@@ -34,8 +34,8 @@ Run directory layout (``OUT/<seq>/<run-name>/``)::
 from __future__ import annotations
 
 from .compare import CLASSICAL, compare, parse_seqs, run_cell
-from .config import (PRESETS, BackendConfig, DataConfig, DepthConfig, PipelineConfig, RunConfig, build_config,
-                     load_config)
+from .config import (BackendConfig, DataConfig, DepthConfig, PipelineConfig, RunConfig, build_config,
+                     load_config, preset_layer, presets)
 from .demo import DEMO_SEQ, demo
 from .finish import format_run_summary
 from .results import Cell, CellResult, CompareResult, EvalReport, MethodSummary, RunMetrics
@@ -45,8 +45,8 @@ from .sources import dataset_root, make_depth_provider, open_sequence, parse_fra
 
 __all__ = [
     "BackendConfig", "CLASSICAL", "Cell", "CellResult", "CompareResult", "DEMO_SEQ", "DataConfig", "DepthConfig",
-    "EvalReport", "FRAME_FIELDS", "MethodSummary", "PRESETS", "PipelineConfig", "RunConfig", "RunMetrics",
+    "EvalReport", "FRAME_FIELDS", "MethodSummary", "PipelineConfig", "RunConfig", "RunMetrics",
     "build_config", "compare", "dataset_root", "demo", "format_run_summary", "load_config", "make_depth_provider",
-    "open_sequence", "parse_frames", "parse_seqs", "provider_label", "read_run_trajectory", "run_cell", "run_name",
+    "open_sequence", "parse_frames", "parse_seqs", "preset_layer", "presets", "provider_label", "read_run_trajectory", "run_cell", "run_name",
     "run_sequence", "write_map",
 ]

@@ -2,7 +2,7 @@
 
 Each field is documented by a ``name : text`` entry of its class's docstring (what
 :func:`dsnvo.core.config.field_docs` reads, and ``dsnvo config show`` prints).
-Layers, lowest first: defaults <- ``preset`` (:data:`PRESETS`) <- config file <-
+Layers, lowest first: defaults <- ``preset`` (``dsnvo/configs/*.toml``) <- config file <-
 ``extra`` (explicit CLI flags) <- ``--set key=value`` overrides (:func:`build_config`).
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from dsnvo.backend.ba import BAOptions
+from dsnvo.configs import presets
 from dsnvo.core import config as cfgmod
 from dsnvo.core.errors import ConfigError
 from dsnvo.frontend.options import FrontendOptions
@@ -116,24 +117,15 @@ class PipelineConfig:
     run: RunConfig = field(default_factory=RunConfig)
 
 
-#: ``--preset NAME``: a configuration layer between the defaults and the ``--config`` file.
-#: "paper": CNN-SVO as the paper ran it (rpg_svo's vo_kitti.yaml of yan99033/CNN-SVO: 30 px
-#: grid, 4 pyramid levels, 200 features, quality 50 / drop 150, keyframe distance 0.01,
-#: Shi-Tomasi score 30, 2 px thresholds, 10 iterations everywhere, BA over 5 core
-#: keyframes; CNN-SVO seed initialisation and convergence) and no depth priors in BA.
-PRESETS: dict[str, dict] = {
-    "paper": {
-        "frontend": {
-            "grid_size": 30, "n_pyr_levels": 4, "align_max_level": 3, "align_min_level": 2,
-            "max_features": 200, "quality_min_good": 50, "quality_max_drop_fts": 150, "quality_max_drop": 1.0,
-            "kf_min_dist": 0.01, "pose_outlier_px": 2.0, "align_max_iter": 10, "feature_align_max_iter": 10,
-            "structure_max_iter": 10, "reproject_n_keyframes": 20, "seed_rule": "cnn", "seed_cnn_divisor": 6.0,
-            "seed_convergence_rule": "cnn", "seed_convergence_cnn": 50.0, "weak_depth_points": False,
-            "weak_seed_convergence_rel": 0.0, "corner_score": "shi_tomasi", "corner_min_score": 30.0,
-        },
-        "backend": {"window": 5, "depth_priors": False, "ba": {"max_iterations": 10}},
-    },
-}
+def preset_layer(name: str) -> dict:
+    """The configuration layer of preset ``name`` (:func:`dsnvo.configs.presets`); ConfigError when
+    unknown."""
+    known = presets()
+    if name not in known:
+        raise ConfigError(f"--preset: unknown preset {name!r}; presets: {', '.join(sorted(known))}")
+    data = dict(cfgmod.load_file(known[name]))
+    data.pop("aliases", None)
+    return data
 
 
 def load_config(file: str | None = None, overrides: list[str] | None = None, extra: dict | None = None) -> PipelineConfig:
@@ -163,7 +155,7 @@ def build_config(*, preset: str | None = None, file: str | None = None, extra: d
     Parameters
     ----------
     preset : str, optional
-        Name in :data:`PRESETS` (``paper``), applied right above the defaults.
+        A preset of :func:`dsnvo.configs.presets` (``cnn-svo``, alias ``paper``), applied right above the defaults.
     file, extra, overrides
         As in :func:`load_config`.
 
@@ -174,9 +166,7 @@ def build_config(*, preset: str | None = None, file: str | None = None, extra: d
     """
     if not preset:
         return load_config(file, overrides, extra)
-    if preset not in PRESETS:
-        raise ConfigError(f"--preset: unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
-    data = cfgmod.merge({}, PRESETS[preset])
+    data = cfgmod.merge({}, preset_layer(preset))
     if file:
         data = cfgmod.merge(data, cfgmod.load_file(file))
     data = cfgmod.merge(data, extra or {})

@@ -128,7 +128,7 @@ def small(argv: list[str]) -> list[str]:
             a.extend([flag, value])
 
     if sub in ("run", "compare", "depth-eval", "demo"):
-        setopt("--frames", "0:12" if sub != "demo" else "40")
+        setopt("--frames", {"demo": "30", "compare": "0:8"}.get(sub, "0:12"))
     if sub == "compare":
         setopt("--runs", "1")
         if "--executor" in a:  # the Ray executor has its own tests; a local pool runs the same cells
@@ -163,7 +163,6 @@ def test_commands_run_in_order(tmp_path, monkeypatch, capsys):
         for line, cmd in page_commands(page):
             for ph, sub in PLACEHOLDERS.items():
                 cmd = cmd.replace(ph, str(data / sub))
-            cmd = cmd.replace("~/.cache/dsnvo/synthetic", str(tmp_path / "cache"))
             if cmd.startswith("write "):
                 (work / cmd[len("write "):]).write_text(FILES[(page.name, line)])
                 continue

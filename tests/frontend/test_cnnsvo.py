@@ -199,3 +199,146 @@ def test_highway_preset_tracked():
             e = ate(gt, est, align="se3")["rmse"]
             print(f"highway gt depth: ATE SE3 {e:.3f} m over {gt.path_length():.0f} m")
             assert e < 0.01 * gt.path_length()  # measured 0.287 m over 61.6 m (0.47 %): ~2x margin
+
+
+# --- the options of `--preset cnn-svo`, each against what CNN-SVO's C++ does --------------------
+
+def _cnnsvo_inlier_weight(mu, sigma2, a, b, x, tau2):
+    """C1 of CNN-SVO's ``DepthFilter::updateSeed`` (rpg_svo/svo/src/depth_filter.cpp), written
+    from the C++: the Gaussian evidence against ``b / (a + b)`` times a depth in metres drawn
+    uniformly between ``1 / (mu + sigma)`` and ``1 / max(mu - sigma, 1 / 150)``, here the draw's
+    expected value."""
+    s = np.sqrt(sigma2)
+    ns = np.sqrt(sigma2 + tau2)
+    c1 = a / (a + b) * np.exp(-0.5 * ((x - mu) / ns) ** 2) / (ns * np.sqrt(2 * np.pi))
+    c2 = b / (a + b) * 0.5 * (1.0 / (mu + s) + 1.0 / max(mu - s, 1.0 / 150.0))
+    return c1 / (c1 + c2)
+
+
+def test_outlier_model_cnnsvo_is_the_cpp_expected_draw():
+    """A seed at 10 m (sigma = mu / 6, CNN-SVO's start), d_min 4 m, a measurement of sigma 0.002
+    at mu, mu + 1 sigma, mu + 2 sigma: the update's inlier weight C1 (recovered from the new mean,
+    mu' = C1 m + (1 - C1) mu) is the C++'s, 0.70 / 0.59 / 0.24, and SVO's uniform term keeps more
+    (0.86 / 0.78 / 0.45)."""
+    from dsnvo.frontend.depth_filter import update_seeds
+
+    mu, a, b, z_range, tau2 = 0.1, 10.0, 10.0, 1 / 4.0, 0.002 ** 2
+    sigma2 = (mu / 6) ** 2
+    weights = {}
+    for model in ("uniform", "cnnsvo"):
+        w = []
+        for k in (1, 2):
+            x = mu + k * np.sqrt(sigma2)
+            one = lambda v: np.array([v], float)  # noqa: E731
+            mu_new, s2_new, a_new, b_new = update_seeds(one(mu), one(sigma2), one(a), one(b), one(z_range), one(x),
+                                                        one(tau2), model)
+            s2 = 1 / (1 / sigma2 + 1 / tau2)
+            m = s2 * (mu / sigma2 + x / tau2)
+            w.append((mu_new[0] - mu) / (m - mu))
+        weights[model] = w
+    ref = [_cnnsvo_inlier_weight(mu, sigma2, a, b, mu + k * np.sqrt(sigma2), tau2) for k in (0, 1, 2)]
+    assert np.allclose(ref, [0.70, 0.59, 0.24], atol=0.01)
+    assert np.allclose(weights["cnnsvo"], ref[1:], atol=1e-6)
+    assert weights["uniform"][0] > ref[1] + 0.1 and weights["uniform"][1] > ref[2] + 0.1
+
+
+def test_search_over_one_sigma_misses_a_seed_two_sigma_finds(street):
+    """CNN-SVO searches the epipolar segment of mu +- 1 sigma (findEpipolarMatchDirect between
+    1 / (mu + sigma) and 1 / (mu - sigma)); dsnvo's default 2 sigma. Seeds started 25 % too far
+    (the truth at mu + 1.5 sigma with sigma = mu / 6) are found within 2 sigma and pulled to the
+    truth; within 1 sigma fewer match, and those that do stay off it (the match is not there)."""
+    from dsnvo.core.types import DepthMap
+    from dsnvo.frontend.depth_filter import DepthFilter
+    from dsnvo.frontend.features import detect_corners
+    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.map import Keyframe
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    cam = street.camera
+    pyr0 = build_pyramid(street.images[0], 5)
+    found = {}
+    for sig in (1.0, 2.0):
+        o = FrontendOptions(grid_size=20, seed_search_sigmas=sig, seed_match_ratio=1.0)
+        uv, _ = detect_corners(pyr0, o)
+        d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
+        ok = np.isfinite(d) & (d > 2) & (d < 40)
+        uv, d = uv[ok], d[ok]
+        df = DepthFilter(cam, o)
+        df.add_seeds(0, 0, uv, 1.25 * d, None, 10.0, 2.0, "cnn")
+        n0 = len(df)
+        rng = np.linalg.norm(cam.backproject(uv, d), axis=1)  # seeds hold inverse range along the ray
+        truth = {tuple(p): 1.0 / r for p, r in zip(np.round(df.uv, 3), rng)}
+        out = df.update(build_pyramid(street.images[3], 5), street.poses[3],
+                        {0: Keyframe(0, street.poses[0], pyr0, set(), 10.0, 2.0)})
+        upd = df.n_upd > 0  # updated and still seeds, and the converged ones
+        mu = np.concatenate([df.mu[upd], 1.0 / np.linalg.norm(out.p_ref, axis=1)])
+        px = np.concatenate([df.uv[upd], out.uv])
+        true_mu = np.array([truth[tuple(p)] for p in np.round(px, 3)])
+        err = np.abs(mu - true_mu) / true_mu
+        found[sig] = (df.stats["updated"] / n0, float(np.median(err)))
+    assert found[2.0][0] > 1.3 * found[1.0][0], found
+    assert found[2.0][1] < 0.06 < found[1.0][1], found  # started 20 % off in inverse depth
+
+
+def test_seed_lifetime_and_backward_filtering_of_all_seeds(street):
+    """CNN-SVO drops a seed once its keyframe is more than 3 keyframes old (DepthFilter
+    ``max_n_kfs``), and after each keyframe the previous keyframes (``core_n_kfs_df``) update every
+    seed (``backward_seeds = all``), where dsnvo's default updates only the new keyframe's."""
+    from dsnvo.frontend.depth_filter import DepthFilter
+    from dsnvo.frontend.map import Keyframe, Map
+    from dsnvo.frontend.mapping import Mapper
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    o = FrontendOptions(seed_max_kf_age=3)
+    df = DepthFilter(street.camera, o)
+    for k in range(5):
+        df.add_seeds(k, k, np.array([[100.0 + k, 50.0]]), np.array([10.0]), None, 10.0, 4.0, "cnn")
+    df.remove_old(4)
+    assert sorted(df.kf_id.tolist()) == [1, 2, 3, 4]
+
+    calls = {}
+    for mode in ("new", "all"):
+        class Spy(DepthFilter):
+            def update(self, pyr, T_w_c, keyframes, only_kf=None, skip_kf=None, rel=None):
+                calls.setdefault(mode, []).append((only_kf, skip_kf))
+                return super().update(pyr, T_w_c, keyframes, only_kf=only_kf, skip_kf=skip_kf, rel=rel)
+
+        opts = FrontendOptions(grid_size=20, n_backward_keyframes=2, backward_seeds=mode)
+        mapper = Mapper(street.camera, opts)
+        mapper.df = Spy(street.camera, opts)
+        map_ = Map(window=10)
+        for i in (0, 2, 4):
+            pyr = build_pyramid(street.images[i], 5)
+            from dsnvo.core.types import DepthMap
+
+            mapper.add_keyframe(map_, i, street.poses[i], pyr, DepthMap(street.depths[i]), np.zeros(0, np.int64),
+                                np.zeros((0, 2)), np.zeros(0, np.int64))
+        assert isinstance(map_.last_keyframe, Keyframe)
+    # the third keyframe: one forward update, then the two previous keyframes backwards
+    last_new, last_all = calls["new"][-3:], calls["all"][-3:]
+    new_kf = max(k for k, _ in last_new[1:])
+    assert [c[0] for c in last_new[1:]] == [new_kf, new_kf] and all(c[1] is None for c in last_new[1:])
+    assert all(c[0] is None for c in last_all[1:]) and len({c[1] for c in last_all[1:]}) == 2
+
+
+def test_keyframe_and_failure_rules_of_the_preset(street):
+    """CNN-SVO takes a keyframe when at most ``min_num_features_kf`` (100) features are tracked,
+    also right next to the last keyframe, and treats fewer than ``quality_min_fts`` (50) inliers
+    as a failure (INSUFFICIENT: relocalise); the preset's ``kf_min_tracked = 101`` and
+    ``quality_min_tracked = 50`` are those rules, dsnvo's defaults (< 50, < 20) are not."""
+    from dsnvo.frontend.map import Keyframe, Map
+    from dsnvo.frontend.mapping import Mapper
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.pipeline import build_config
+
+    cnn = build_config(preset="cnn-svo").frontend
+    assert cnn.kf_min_tracked == 101 and cnn.quality_min_tracked == cnn.quality_min_good == 50
+    for opts, want in ((cnn, True), (FrontendOptions(), False)):
+        mapper = Mapper(street.camera, opts)
+        map_ = Map(window=10)
+        map_.add_keyframe(Keyframe(0, street.poses[0], None, set(), 10.0, 4.0))
+        T_near = street.poses[0].copy()
+        T_near[2, 3] += 0.01  # 1 cm from the keyframe: the distance rule does not fire
+        assert mapper.need_keyframe(map_, 1, T_near, np.zeros(0, np.int64), 100) is want

@@ -63,12 +63,22 @@ def test_old_flat_keys_still_work_from_set_and_toml(tmp_path):
         cfgmod.resolve(_Root, overrides=["frontend.rng_seed=3"])
 
 
-def test_paper_preset_keys_are_frontend_fields():
-    from dsnvo.pipeline import PRESETS, PipelineConfig
+def test_presets_are_data_files_and_apply_every_key():
+    """`--preset` layers are dsnvo/configs/*.toml; `paper` is an alias of `cnn-svo`; every key
+    of the layer lands in the resolved configuration; an unknown preset is a ConfigError."""
+    from dsnvo.pipeline import PipelineConfig, build_config, preset_layer, presets
 
-    cfg = cfgmod.build(PipelineConfig, PRESETS["paper"])
-    for k, v in PRESETS["paper"]["frontend"].items():
-        assert getattr(cfg.frontend, k) == v
+    known = presets()
+    assert known["paper"] == known["cnn-svo"] and known["cnn-svo"].suffix == ".toml"
+    layer = preset_layer("paper")
+    assert "aliases" not in layer
+    cfg = build_config(preset="cnn-svo")
+    for k, v in layer["frontend"].items():
+        assert getattr(cfg.frontend, k) == v, k
+    assert cfg.backend.window == 5 and cfg.backend.depth_priors is False and cfg.backend.ba.max_iterations == 10
+    assert cfgmod.build(PipelineConfig, layer).frontend.first_map == "depth"
+    with pytest.raises(ConfigError, match="unknown preset"):
+        build_config(preset="nope")
 
 
 def test_make_frontend_and_the_protocol():
