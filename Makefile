@@ -45,6 +45,7 @@ test: setup browser
 # the commit it measured (benchmarks/_doc.py).
 bench: setup
 	OMP_NUM_THREADS=1 $(PY) benchmarks/results.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/results.py --preset cnn-svo
 	OMP_NUM_THREADS=1 $(PY) benchmarks/real_clips.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/height_scale.py
 	$(PY) benchmarks/depth_quality.py

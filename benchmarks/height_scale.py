@@ -52,14 +52,15 @@ def clips(shared: Path) -> list[tuple[str, str, bool]]:
 
 def run_cell(job: tuple) -> dict:
     """One run: Sim(3) ATE (m), its scale, SE(3) ATE (m). ``job`` = (root, seq, depth, camera
-    height (None: the default), seed, out[, BA on])."""
-    from dsnvo.pipeline import PipelineConfig, run_sequence
+    height (None: the default), seed, out[, BA on[, preset]])."""
+    from dsnvo.pipeline import build_config, run_sequence
 
     from dsnvo.core.errors import DsnvoError
 
     root, seq, depth, height, seed, out, *rest = job
     ba = rest[0] if rest else True
-    cfg = PipelineConfig()
+    preset = rest[1] if len(rest) > 1 else None
+    cfg = build_config(preset=preset)
     cfg.data.root = root
     cfg.run.out = out
     cfg.run.seed = seed
@@ -68,8 +69,9 @@ def run_cell(job: tuple) -> dict:
     cfg.backend.enabled = ba
     if height is not None:
         cfg.frontend.camera_height = height
-    name = f"{depth}-{'h' + format(height, 'g') + '-' if height is not None else ''}{'ba' if ba else 'noba'}-s{seed}"
-    row = {"seq": seq, "depth": depth, "height": height, "seed": seed, "ba": ba}
+    name = (f"{depth}-{preset + '-' if preset else ''}{'h' + format(height, 'g') + '-' if height is not None else ''}"
+            f"{'ba' if ba else 'noba'}-s{seed}")
+    row = {"seq": seq, "depth": depth, "height": height, "seed": seed, "ba": ba, "preset": preset}
     try:
         m = run_sequence(cfg, seq, name=name)
     except DsnvoError as exc:  # one failed cell does not lose the others

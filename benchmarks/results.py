@@ -2,6 +2,7 @@
 
     python benchmarks/results.py [--shared $DSNVO_SHARED_DATA] [--seeds 5] [--jobs 2]
         [--out runs/bench/results] [--no-write]
+    python benchmarks/results.py --preset cnn-svo     # the cnn_svo_preset block: the preset beside the defaults
 
 Runs ``dsnvo.pipeline.run_sequence`` with the defaults on the KITTI Odometry clips under
 ``SHARED/kitti`` and the raw drives under ``SHARED/kitti_raw`` (ground truth from their GPS/IMU),
@@ -9,7 +10,9 @@ with ``none``, ``dsn`` (the shipped network; seeds 0..N-1) and ``stereo`` (seed 
 comes from its depth, so every seed gives the same run) where the clip has right images, BA on
 and off. Per cell: the median Sim(3) ATE with its range over seeds, the median Sim(3) scale
 (1 = metric) and the median SE(3) ATE (no scale alignment). The table replaces the ``results``
-block of BENCHMARKS.md and of README.md and names the commit it was measured at.
+block of BENCHMARKS.md and of README.md and names the commit it was measured at. With
+``--preset NAME`` every cell also runs under that preset (``dsnvo run --preset NAME``), the
+table has a row per configuration, and the block is ``cnn_svo_preset`` (BENCHMARKS.md only).
 """
 
 from __future__ import annotations
@@ -47,15 +50,19 @@ def _cell(runs: list[dict]) -> str:
 
 
 def table(res: list[dict]) -> str:
-    """Markdown: one row per (clip, depth), BA on and off side by side."""
-    out = ["| clip | depth | runs | BA on: Sim(3) ATE m (range) / scale / SE(3) ATE m | BA off: the same |",
-           "|---|---|---|---|---|"]
+    """Markdown: one row per (clip, depth[, configuration]), BA on and off side by side."""
+    presets = sorted({r.get("preset") for r in res}, key=lambda p: (p is not None, p or ""))
+    multi = len(presets) > 1
+    out = ["| clip | depth |" + (" configuration |" if multi else "") + " runs | BA on: Sim(3) ATE m (range) / scale / "
+           "SE(3) ATE m | BA off: the same |", "|---|---|" + ("---|" if multi else "") + "---|---|---|"]
     for seq in sorted({r["seq"] for r in res}):
         for d in PROVIDERS:
-            on = [r for r in res if r["seq"] == seq and r["depth"] == d and r["ba"]]
-            off = [r for r in res if r["seq"] == seq and r["depth"] == d and not r["ba"]]
-            if on or off:
-                out.append(f"| {seq} | `{d}` | {len(on)} | {_cell(on)} | {_cell(off)} |")
+            for p in presets:
+                cell = [r for r in res if r["seq"] == seq and r["depth"] == d and r.get("preset") == p]
+                on, off = [r for r in cell if r["ba"]], [r for r in cell if not r["ba"]]
+                if on or off:
+                    conf = f" {'`--preset ' + p + '`' if p else 'defaults'} |" if multi else ""
+                    out.append(f"| {seq} | `{d}` |{conf} {len(on)} | {_cell(on)} | {_cell(off)} |")
     return "\n".join(out)
 
 
@@ -65,6 +72,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one thread each)")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "results"))
+    ap.add_argument("--preset", default=None, help="also run every cell under this preset (block cnn_svo_preset)")
     ap.add_argument("--no-write", action="store_true", help="print the table only")
     args = ap.parse_args(argv)
     todo = clips(Path(args.shared))
@@ -72,29 +80,37 @@ def main(argv=None) -> int:
         print(f"{args.shared}: no KITTI clip (kitti/sequences) or raw drive (kitti_raw); nothing measured", file=sys.stderr)
         return 2
     sha, t0 = commit(), time.perf_counter()
-    jobs = [(root, seq, d, None, s, args.out, ba) for root, seq, right in todo for d in PROVIDERS for ba in (True, False)
+    confs = [None] + ([args.preset] if args.preset else [])
+    jobs = [(root, seq, d, None, s, args.out, ba, p) for root, seq, right in todo for d in PROVIDERS
+            for ba in (True, False) for p in confs
             for s in range(1 if d == "stereo" else args.seeds) if right or d != "stereo"]
     res = []
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
         for r in ex.map(run_cell, jobs):
             res.append(r)
-            tag = f"{r['seq']} {r['depth']} {'ba' if r['ba'] else 'noba'} s{r['seed']}"
+            tag = f"{r['seq']} {r['depth']} {r.get('preset') or 'defaults'} {'ba' if r['ba'] else 'noba'} s{r['seed']}"
             print(f"{tag}: failed: {r.get('error', 'no evaluation')}" if r["ate"] is None else
                   f"{tag}: Sim(3) {r['ate']:.3f} m, scale {r['scale']:.3f}, SE(3) {r['se3']:.3f} m", flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
         f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
-        f"`python benchmarks/results.py --seeds {args.seeds} --jobs {args.jobs}` ({wall:.0f} s). Defaults "
+        f"`python benchmarks/results.py --seeds {args.seeds} --jobs {args.jobs}"
+        f"{' --preset ' + args.preset if args.preset else ''}` ({wall:.0f} s). Defaults "
         f"(the camera-height scale on for `none` and `dsn`), `none` and `dsn` seeds 0..{args.seeds - 1}, `stereo` "
         "seed 0 (its runs do not depend on the seed). Raw drives: ground truth from their GPS/IMU. The defaults "
-        "were chosen on these clips.",
+        "were chosen on these clips."
+        + (f" `--preset {args.preset}` runs the same cells with that configuration layer (docs/design.md)."
+           if args.preset else ""),
         "",
         table(res),
     ])
     print(text)
     if not args.no_write:
-        for doc in (REPO / "BENCHMARKS.md", REPO / "README.md"):
-            write_block("results", "benchmarks/results.py", text, doc)
+        if args.preset:
+            write_block("cnn_svo_preset", "benchmarks/results.py", text, REPO / "BENCHMARKS.md")
+        else:
+            for doc in (REPO / "BENCHMARKS.md", REPO / "README.md"):
+                write_block("results", "benchmarks/results.py", text, doc)
     return 0
 
 
