@@ -14,7 +14,7 @@ import os
 def init_worker() -> None:
     """Process initialiser: one BLAS / OpenMP thread, the BA imported and its compiled kernels loaded once."""
     os.environ["OMP_NUM_THREADS"] = "1"
-    from dsnvo.backend.ba.schur import warm_up
+    from dsnvo.backend.ba.solve import warm_up
 
     warm_up()
 

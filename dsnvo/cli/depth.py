@@ -67,7 +67,7 @@ def depth_calibrate_cli(args: argparse.Namespace) -> str:
     """``dsnvo depth calibrate``: fit a range calibration of a checkpoint on its training or validation frames."""
     import numpy as np
 
-    from dsnvo.depth.calibration import calibrate_checkpoint
+    from dsnvo.depth.train import calibrate_checkpoint
     from dsnvo.depth.checkpoint import read_checkpoint
     from dsnvo.depth.train_config import TrainConfig
 

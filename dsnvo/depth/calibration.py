@@ -9,11 +9,12 @@ piecewise-linear map ``m_k -> t_k`` (``t_k`` = median true log-depth of the bin)
 in log space, identity-sloped beyond the end knots. Because the map is monotone,
 after it the median pred/true of each bin is ~1 on the fitting data; on other
 data it corrects what is systematic in the bias (held-out figures in
-``dsnvo/depth/weights/README.md``).
+``docs/models.md``).
 
 The knots live in the checkpoint (``meta["calibration"]``) and
 :class:`dsnvo.depth.providers.DSNProvider` applies them to the network's output
 at its input size, before the focal-length correction.
+:func:`dsnvo.depth.train.calibrate_checkpoint` fits it on a checkpoint's frames.
 """
 
 from __future__ import annotations
@@ -58,32 +59,3 @@ def apply_range_calibration(depth: np.ndarray, cal: dict | None) -> np.ndarray:
     mid = np.where(ld > x[-1], ld + (y[-1] - x[-1]), mid)
     out[ok] = np.exp(mid)
     return out.astype(np.float32)
-
-
-def calibrate_checkpoint(ckpt, cfg, out, fit_on: str = "train", lo: float = 2.0) -> dict:
-    """Fit the calibration of ``ckpt`` on the frames of ``cfg`` (a TrainConfig) and write the
-    checkpoint with ``meta["calibration"]`` to ``out``.
-
-    ``fit_on="train"``: the training frames (the validation split left out): undoes a bias the
-    network keeps on what it saw. ``fit_on="val"``: the held-out validation split of the real
-    sequences (never trained on, never evaluation data): undoes the bias the network has on
-    frames it has *not* seen, which is what it meets in use (a network that fits its training
-    frames shows no bias there; see ``dsnvo/depth/weights/README.md``). ``lo``: true depths
-    below it are left out of the fit (below the first knot the map keeps its end factor)."""
-    from .checkpoint import load_checkpoint, save_model
-    from .samples import load_samples
-    from .train import predict_samples
-
-    if fit_on not in ("train", "val"):
-        raise ValueError(f"fit_on must be 'train' or 'val', not {fit_on!r}")
-    model, meta = load_checkpoint(ckpt)
-    data = load_samples(cfg)
-    samples = data.train if fit_on == "train" else data.val
-    if not samples:
-        raise ValueError(f"no {fit_on} frames to fit the calibration on (val needs a real sequence and --val-frac > 0)")
-    pred, gt, _ = predict_samples(model, samples, cfg)
-    cal = fit_range_calibration(pred, gt, lo=lo)
-    cal["fitted_on"] = f"{fit_on} frames of {data.source}"
-    meta = dict(meta, calibration=cal)
-    save_model(out, model, meta)
-    return cal

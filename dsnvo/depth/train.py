@@ -372,3 +372,31 @@ def train(cfg: TrainConfig) -> dict:
         "out": str(out),
         "device": str(device),
     }
+
+
+def calibrate_checkpoint(ckpt, cfg, out, fit_on: str = "train", lo: float = 2.0) -> dict:
+    """Fit the calibration of ``ckpt`` on the frames of ``cfg`` (a TrainConfig) and write the
+    checkpoint with ``meta["calibration"]`` to ``out``.
+
+    ``fit_on="train"``: the training frames (the validation split left out): undoes a bias the
+    network keeps on what it saw. ``fit_on="val"``: the held-out validation split of the real
+    sequences (never trained on, never evaluation data): undoes the bias the network has on
+    frames it has *not* seen, which is what it meets in use (a network that fits its training
+    frames shows no bias there; see ``docs/models.md``). ``lo``: true depths
+    below it are left out of the fit (below the first knot the map keeps its end factor)."""
+    from .calibration import fit_range_calibration
+    from .checkpoint import load_checkpoint, save_model
+
+    if fit_on not in ("train", "val"):
+        raise ValueError(f"fit_on must be 'train' or 'val', not {fit_on!r}")
+    model, meta = load_checkpoint(ckpt)
+    data = load_samples(cfg)
+    samples = data.train if fit_on == "train" else data.val
+    if not samples:
+        raise ValueError(f"no {fit_on} frames to fit the calibration on (val needs a real sequence and --val-frac > 0)")
+    pred, gt, _ = predict_samples(model, samples, cfg)
+    cal = fit_range_calibration(pred, gt, lo=lo)
+    cal["fitted_on"] = f"{fit_on} frames of {data.source}"
+    meta = dict(meta, calibration=cal)
+    save_model(out, model, meta)
+    return cal

@@ -28,16 +28,24 @@ def _methods(rows: Rows) -> list[str]:
     return out
 
 
-def _is_num(v) -> bool:
+def method_label(depth: str, ba: bool) -> str:
+    """A table column: ``<depth>`` or ``<depth> + BA``."""
+    return f"{depth}{' + BA' if ba else ''}"
+
+
+def is_number(v) -> bool:
+    """A finite real number (not a bool, not None): a cell that can be formatted and ranked."""
     return v is not None and isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
-def _best(row: dict, methods: list[str], best: str | None) -> set[str]:
+def best_methods(row: dict, methods: list[str], best: str | None) -> set[str]:
+    """The methods of ``row`` with the lowest (``best = "min"``) or highest (``"max"``) value; none
+    for ``best = None``."""
     if best is None:
         return set()
     if best not in ("min", "max"):
         raise EvalError(f"best must be 'min', 'max' or None, got {best!r}")
-    vals = {m: float(row[m]) for m in methods if _is_num(row.get(m))}
+    vals = {m: float(row[m]) for m in methods if is_number(row.get(m))}
     if not vals:
         return set()
     target = (min if best == "min" else max)(vals.values())
@@ -48,11 +56,11 @@ def _cells(rows: Rows, best: str | None, fmt: str, bold) -> tuple[list[str], lis
     methods = _methods(rows)
     body = []
     for seq, row in rows.items():
-        winners = _best(row, methods, best)
+        winners = best_methods(row, methods, best)
         cells = [str(seq)]
         for m in methods:
             v = row.get(m)
-            if not _is_num(v):
+            if not is_number(v):
                 cells.append("-")
             else:
                 s = fmt.format(float(v))

@@ -5,6 +5,7 @@ one named by ``run.frontend`` ("semidirect": :class:`~dsnvo.frontend.vo.SemiDire
 "classical": :class:`~dsnvo.frontend.classical.ClassicalVO`).
 """
 
-from .base import FRONTENDS, FrameResult, FrontEnd, make_frontend
+from .base import FRONTENDS, FrameResult, FrontEnd
+from .factory import make_frontend
 
 __all__ = ["FRONTENDS", "FrameResult", "FrontEnd", "make_frontend"]

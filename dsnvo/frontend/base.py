@@ -1,10 +1,10 @@
-"""What every front end offers the pipeline: :class:`FrontEnd`, :class:`FrameResult`, :func:`make_frontend`.
+"""What every front end offers the pipeline: :class:`FrontEnd` and :class:`FrameResult`.
 
 Two front ends implement :class:`FrontEnd`: the semi-direct CNN-SVO
 (:class:`dsnvo.frontend.vo.SemiDirectVO`, ``run.frontend = "semidirect"``) and
 the OpenCV baseline (:class:`dsnvo.frontend.classical.ClassicalVO`,
 ``"classical"``, no depth prior, no bundle adjustment). The pipeline builds
-one with :func:`make_frontend` and only calls the protocol's methods.
+one with :func:`dsnvo.frontend.factory.make_frontend` and only calls the protocol's methods.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 
 from dsnvo.core.bundle import BAProblem, BAResult
 from dsnvo.core.camera import PinholeCamera
-from dsnvo.core.errors import ConfigError, DataError
+from dsnvo.core.errors import DataError
 from dsnvo.core.types import DepthMap, Frame, TrackStatus
 
 #: ``run.frontend`` values understood by :func:`make_frontend`.
@@ -147,31 +147,3 @@ class FrontEnd(Protocol):
     def apply_ba(self, problem: BAProblem, result: BAResult, snapshot_next_pid: int | None = None) -> None:
         """Write a bundle-adjustment result back into the map."""
         ...
-
-
-def make_frontend(name: str, camera: PinholeCamera, options=None, *, seed: int = 0) -> FrontEnd:
-    """The front end named by ``run.frontend``.
-
-    Parameters
-    ----------
-    name : "semidirect" (:class:`~dsnvo.frontend.vo.SemiDirectVO`) or "classical"
-        (:class:`~dsnvo.frontend.classical.ClassicalVO`).
-    camera : the camera of the sequence.
-    options : the ``frontend`` section (:class:`~dsnvo.frontend.options.FrontendOptions`)
-        for "semidirect"; the baseline has its own defaults and ignores it.
-    seed : the run seed (``run.seed``): the only seed of the front end's random choices.
-
-    Raises
-    ------
-    ConfigError
-        For an unknown name.
-    """
-    if name == "semidirect":
-        from .vo import SemiDirectVO
-
-        return SemiDirectVO(camera, options, seed=seed)
-    if name == "classical":
-        from .classical import ClassicalVO
-
-        return ClassicalVO(camera, seed=seed)
-    raise ConfigError(f"config key 'run.frontend': {name!r} is not one of {', '.join(FRONTENDS)}")

@@ -10,7 +10,7 @@ prior, so its scale is arbitrary (evaluate it with Sim(3) alignment).
 
 It implements the :class:`dsnvo.frontend.base.FrontEnd` protocol like
 :class:`dsnvo.frontend.vo.SemiDirectVO` (``run.frontend = "classical"``,
-:func:`dsnvo.frontend.base.make_frontend`), and has no bundle adjustment
+:func:`dsnvo.frontend.factory.make_frontend`), and has no bundle adjustment
 (``ba_problem`` returns ``None``).
 """
 

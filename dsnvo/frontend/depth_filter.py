@@ -18,8 +18,10 @@ Seed initialisation (:func:`init_seeds`), the point of dsnvo:
   ``sigma = mu / 6`` (in inverse depth);
 * ``provider`` — the provider's own one-sigma depth uncertainty, propagated
   to inverse depth to first order: ``sigma_rho = sigma_d / d^2``;
-* ``none`` — SVO's default: ``mu = 1 / median scene depth``,
-  ``sigma = z_range / 6`` with ``z_range = 1 / minimum scene depth``.
+* ``none`` — SVO's form of the seed without depth: ``mu = 1 / median scene depth``,
+  ``sigma = z_range / 6`` with ``z_range = 1 / minimum scene depth`` (dsnvo's range: SVO passes
+  half the minimum depth, a range and a starting sigma twice as large, and a convergence test
+  twice as loose).
 
 Convergence (``seed_convergence_rule``): a seed started from a predicted depth
 converges as in CNN-SVO, ``sigma < z_range / seed_convergence_cnn`` (50) with
@@ -39,7 +41,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import inverse_matrix, transform_points
 
-from ._kernels import update_seed_group, update_seeds_batch
+from .kernels.seeds import update_seed_group, update_seeds_batch
 from .matcher import _HALF
 
 if TYPE_CHECKING:  # the filter reads the patch / pyramid and BA-prior fields of other stages too
@@ -86,7 +88,7 @@ class SeedOptions:
         use SVO's rule below. "svo" applies SVO's rule to every seed.
     seed_convergence_cnn : divisor of the CNN-SVO rule (CNN-SVO: 50).
     seed_convergence : SVO's rule: a seed converges when sigma_rho < z_range /
-        this (SVO: 200), z_range = 1 / minimum scene depth ...
+        this (SVO: 200), z_range = 1 / minimum scene depth (SVO: 1 / (0.5 minimum depth)) ...
     seed_convergence_rel : ... or when sigma_rho < this * mu (relative depth
         uncertainty; SVO's absolute rule alone is too strict for the short
         baselines of forward motion, where near points rarely reach it).
@@ -239,7 +241,7 @@ def update_seeds(mu, sigma2, a, b, z_range, x, tau2, outlier_model: str = "unifo
 
     All arguments are (N,) arrays; returns the new ``(mu, sigma2, a, b)``. ``outlier_model`` is
     :attr:`SeedOptions.seed_outlier_model`. Moment matching of Vogiatzis & Hernandez (2011), supplementary eqs. (as SVO ``updateSeed``);
-    :meth:`DepthFilter.update` applies the same per seed inside its kernel (:func:`._kernels._update_seed`).
+    :meth:`DepthFilter.update` applies the same per seed inside its kernel (:func:`.kernels.seeds.update_seed`).
     """
     args = [np.ascontiguousarray(v, dtype=np.float64) for v in (mu, sigma2, a, b, z_range, x, tau2)]
     return update_seeds_batch(*args, OUTLIER_MODELS.index(outlier_model))

@@ -16,7 +16,7 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import inverse_matrix
 
-from ._kernels import affine_warp_batch, align_features_kernel, clip_batch, epipolar_match_kernel
+from .kernels.patches import affine_warp_batch, align_features_kernel, clip_batch, epipolar_match_kernel
 
 _HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO: halfpatch_size + 1)
 
@@ -34,7 +34,7 @@ def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray
     ``getWarpMatrixAffine`` with ``f_ref * depth_ref``), so a point that
     structure refinement or BA moved off its observation ray does not skew the
     warp; the patch is fronto-parallel at that point's z-depth. (The matchers
-    below compute it per point inside their kernels, :func:`._kernels._affine_warp_one`.)
+    below compute it per point inside their kernels, :func:`.kernels.patches.affine_warp_one`.)
     """
     c = camera
     return affine_warp_batch(c.fx, c.fy, c.cx, c.cy, _f64(T_cur_ref), _f64(ref_uv), _f64(p_ref), _HALF)
@@ -122,7 +122,7 @@ def epipolar_match(
     Returns (uv (N, 2) level-0 match, found (N,) bool, searched (N,) bool);
     ``searched`` is False when the segment left the image or was too long, so
     no measurement (not even a failed one) was made. (The depth filter runs the
-    same per seed inside :func:`._kernels.update_seed_group`.)
+    same per seed inside :func:`.kernels.seeds.update_seed_group`.)
     """
     c = camera
     return epipolar_match_kernel(tuple(cur_pyr), ref_image, _f64(T_cur_ref), _f64(ref_uv), _f64(f_ref), _f64(r_mu),

@@ -20,7 +20,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import SE3, transform_points
 
-from ._kernels import pose_normal_equations
+from .kernels.pose import pose_normal_equations
 
 #: ``robust_kernel`` values.
 ROBUST_KERNELS = ("tukey", "huber")

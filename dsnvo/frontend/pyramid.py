@@ -12,7 +12,7 @@ import numpy as np
 
 from dsnvo.core.errors import DataError
 
-from ._kernels import half_sample  # (H, W) float32 -> the 2x2 box mean, (H // 2, W // 2)
+from .kernels.image import half_sample  # (H, W) float32 -> the 2x2 box mean, (H // 2, W // 2)
 
 
 def build_pyramid(image: np.ndarray, n_levels: int) -> list[np.ndarray]:

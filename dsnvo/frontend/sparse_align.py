@@ -21,7 +21,8 @@ import numpy as np
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 
-from ._kernels import align_level, sample_bilinear
+from .kernels.align import align_level
+from .kernels.image import sample_bilinear
 from .pyramid import to_level
 
 @dataclass

@@ -1,6 +1,6 @@
 """Load the front end's numba kernels before the first real frame.
 
-The kernels (:mod:`._kernels`) are compiled once and cached on disk, but each
+The kernels (:mod:`.kernels`) are compiled once and cached on disk, but each
 process still loads every one of them at its first call: on KITTI 07 that put
 0.14 s into frame 0 and 0.38 s into the first keyframe (1.1 s over the first
 frames of a 160-frame run, 20 % of its front-end time), a stall a live system

@@ -39,7 +39,7 @@ from .config import (BackendConfig, DataConfig, DepthConfig, PipelineConfig, Run
 from .demo import DEMO_SEQ, demo
 from .finish import format_run_summary
 from .results import Cell, CellResult, CompareResult, EvalReport, MethodSummary, RunMetrics
-from .rundir import FRAME_FIELDS, read_run_trajectory, write_map
+from dsnvo.data.rundir import FRAME_FIELDS, read_run_trajectory, write_map
 from .run import run_sequence
 from .sources import dataset_root, make_depth_provider, open_sequence, parse_frames, provider_label, run_name
 

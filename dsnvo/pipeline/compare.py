@@ -18,7 +18,7 @@ from dsnvo.core.fileio import atomic_write_text
 from .config import PipelineConfig
 from .finish import aligned_for_plot
 from .results import Cell, CellResult, CompareResult, MethodSummary, RunMetrics
-from .rundir import read_run_trajectory
+from dsnvo.data.rundir import read_run_trajectory
 from .sources import open_sequence, validate_provider_spec
 
 CLASSICAL = "classical"
@@ -204,7 +204,7 @@ def compare(base_cfg: PipelineConfig, *, seqs: list[str], depths: list[str], out
     cells_json = [r.to_json() for r in results]
     atomic_write_text(out_p / "cells.json", json.dumps(cells_json, indent=2, default=float))
     _compare_plots(res, base_cfg)
-    from dsnvo.viz import after_compare
+    from .hooks import after_compare
 
     res.report = after_compare(out_p, base_cfg, seqs=seqs, methods=methods,
                                tables={"ate": res.ate, "scale": res.scale, "t_rel": res.t_rel},

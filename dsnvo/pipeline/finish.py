@@ -15,7 +15,7 @@ from dsnvo.core.types import TrackStatus, Trajectory
 
 from .config import PipelineConfig
 from .results import EvalReport, RunMetrics
-from .rundir import keyframe_trajectory, read_run_trajectory, reanchored_on_keyframes, write_map, write_trajectory_pair
+from dsnvo.data.rundir import keyframe_trajectory, read_run_trajectory, reanchored_on_keyframes, write_map, write_trajectory_pair
 from .sources import provider_label
 
 

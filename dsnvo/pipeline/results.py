@@ -224,7 +224,9 @@ class Cell:
     @property
     def method(self) -> str:
         """Table column: ``<depth>`` or ``<depth> + BA``."""
-        return f"{self.depth}{' + BA' if self.ba else ''}"
+        from dsnvo.eval.tables import method_label
+
+        return method_label(self.depth, self.ba)
 
     def name(self) -> str:
         """Run directory name of the cell."""

@@ -29,7 +29,7 @@ from .ba import AsyncBA, BAJob, ba_step
 from .config import PipelineConfig
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
-from .rundir import HeldRows, RunWriters
+from dsnvo.data.rundir import HeldRows, RunWriters
 from .sources import (make_depth_provider, open_sequence, parse_frames, provider_kind, provider_label, run_name,
                       set_threads)
 
@@ -273,6 +273,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     held = HeldRows(writers)
     from dsnvo import viz
 
+    from .hooks import after_run
+
     rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
     notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
     seen = trained_overlap(provider, ds.root, seq, (start, stop), seq_dir=ds.seq_dir)
@@ -294,7 +296,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
 
         warm_up()  # the numba kernels load here, not inside the first frames' timings
     if cfg.backend.enabled and cfg.backend.ba.solver == "schur":
-        from dsnvo.backend.ba.schur import warm_up as warm_up_ba
+        from dsnvo.backend.ba.solve import warm_up as warm_up_ba
 
         warm_up_ba()
     t_wall = t_snap = time.perf_counter()
@@ -390,7 +392,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     if getattr(vo, "correction", None) is not None:
         metrics.depth_correction = vo.correction.summary()  # the online range correction, per update
     doc = metrics.to_json()
-    viz.after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
+    after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
     atomic_write_text(metrics_path, json.dumps(doc, indent=2, default=float))
     state_path.unlink(missing_ok=True)
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")

@@ -381,7 +381,7 @@ class Recorder:
 
 
 def _last_pose(run_dir: Path) -> np.ndarray:
-    from dsnvo.pipeline import read_run_trajectory
+    from dsnvo.data.rundir import read_run_trajectory
 
     est, _ = read_run_trajectory(Path(run_dir))
     return est.poses[-1] if len(est) else np.eye(4)
@@ -395,7 +395,7 @@ def gt_onto_estimate(run_dir: Path, gt) -> np.ndarray | None:
     from dsnvo.eval.metrics import associate_tracked
     from evo.core import geometry
 
-    from dsnvo.pipeline import read_run_trajectory
+    from dsnvo.data.rundir import read_run_trajectory
 
     est, _ = read_run_trajectory(Path(run_dir))
     try:

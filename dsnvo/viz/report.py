@@ -147,7 +147,7 @@ def _write(path: Path, text: str) -> Path:
 
 # ============================================================================ data
 def _read_frames(run_dir: Path) -> tuple[Trajectory, list[dict]]:
-    from dsnvo.pipeline import read_run_trajectory
+    from dsnvo.data.rundir import read_run_trajectory
 
     return read_run_trajectory(Path(run_dir))
 
@@ -419,15 +419,15 @@ def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory 
 
 # ============================================================================ compare report
 def _cell_table(rows: dict, methods: list[str], links: dict, fmt: str, best: str | None) -> str:
-    from dsnvo.eval.tables import _best, _is_num
+    from dsnvo.eval.tables import best_methods, is_number
 
     out = []
     for seq, row in rows.items():
-        winners = _best(row, methods, best)
+        winners = best_methods(row, methods, best)
         cells = [html.escape(str(seq))]
         for m in methods:
             v = row.get(m)
-            s = fmt.format(float(v)) if _is_num(v) else "-"
+            s = fmt.format(float(v)) if is_number(v) else "-"
             if m in winners:
                 s = f"<b>{s}</b>"
             runs = links.get(seq, {}).get(m) or []
@@ -453,6 +453,13 @@ def _ordered_links(runs: list, best: str | None, out: Path) -> list[str]:
     return order
 
 
+def cell_method(cell: dict) -> str:
+    """The table column of a ``cells.json`` cell (:func:`dsnvo.eval.tables.method_label`)."""
+    from dsnvo.eval.tables import method_label
+
+    return method_label(cell["depth"], cell["ba"])
+
+
 def write_compare_report(out: Path, *, seqs: list[str], methods: list[str], tables: dict, results: list[dict],
                          median_run, gt_for=None, compress: bool = True) -> Path:
     """``OUT/report.html``: the tables with links to each cell's report, all methods overlaid per sequence.
@@ -461,17 +468,15 @@ def write_compare_report(out: Path, *, seqs: list[str], methods: list[str], tabl
     ``median_run(seq, method)`` -> run directory of the median run (None for a failed cell);
     ``gt_for(seq)`` -> GT or None.
     """
-    from dsnvo.pipeline import Cell
-
     out = Path(out)
     links: dict = {}  # seq -> method -> [report links], the median run's first
     for r in results:
         rd = r.get("run_dir")
         if not rd:
             continue
-        c = Cell(**r["cell"])
+        c = r["cell"]
         rel = os.path.relpath(Path(rd) / REPORT_NAME, out)
-        links.setdefault(c.seq, {}).setdefault(c.method, []).append((c.run, rel))
+        links.setdefault(c["seq"], {}).setdefault(cell_method(c), []).append((c["run"], rel))
     for seq, per_method in links.items():
         for meth, lst in per_method.items():
             per_method[meth] = _ordered_links(lst, median_run(seq, meth), out)
@@ -497,7 +502,7 @@ def write_compare_report(out: Path, *, seqs: list[str], methods: list[str], tabl
             rd = median_run(s, meth)
             label = meth
             if not rd:  # a failed cell: its first run that finished, drawn as failed
-                rd = next((r["run_dir"] for r in results if r["cell"]["seq"] == s and Cell(**r["cell"]).method == meth
+                rd = next((r["run_dir"] for r in results if r["cell"]["seq"] == s and cell_method(r["cell"]) == meth
                            and r.get("run_dir") and (Path(r["run_dir"]) / "metrics.json").exists()), None)
                 label = f"{meth} (failed)"
             if not rd:

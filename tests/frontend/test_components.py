@@ -9,7 +9,7 @@ import pytest
 
 from dsnvo.core.errors import ConfigError, DataError
 from dsnvo.core.lie import SE3
-from dsnvo.frontend._kernels import align2d_batch, warp_patches
+from dsnvo.frontend.kernels import align2d_batch, warp_patches
 from dsnvo.frontend.depth_filter import converged, init_seeds, update_seeds
 from dsnvo.frontend.features import detect_features
 from dsnvo.core.lie import inverse_matrix as inv_T, transform_points as transform
@@ -363,7 +363,7 @@ def test_network_prior_sigma_is_range_weighted_only_when_asked():
 def test_alignment_kernels_exp_and_solve_match_numpy():
     """The sparse-alignment kernel's SE(3) exponential and SPD solve against dsnvo.core.lie / numpy."""
     from dsnvo.core.numba_linalg import cholesky_solve
-    from dsnvo.frontend._kernels import _se3_exp
+    from dsnvo.frontend.kernels.image import se3_exp as _se3_exp
 
     rng = np.random.default_rng(3)
     for xi in (rng.normal(size=6), 1e-10 * rng.normal(size=6), np.r_[rng.normal(size=3), 0.0, 0.0, 0.0]):

@@ -22,7 +22,7 @@ def _poses(street, n=12):
 
 
 def test_warm_up_calls_every_kernel_in_a_fresh_process():
-    code = ("from dsnvo.frontend.warmup import warm_up; from dsnvo.frontend import _kernels as K; "
+    code = ("from dsnvo.frontend.warmup import warm_up; from dsnvo.frontend import kernels as K; "
             f"warm_up(); print([k for k in {KERNELS!r} if not getattr(K, k).signatures])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -9,7 +9,7 @@ import numpy as np
 from dsnvo.cli import main
 from dsnvo.core.types import TrackStatus
 from dsnvo.data.trajio import read_kitti_poses
-from dsnvo.pipeline.rundir import HeldRows
+from dsnvo.data.rundir import HeldRows
 
 
 class _Writers:

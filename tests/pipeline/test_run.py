@@ -160,7 +160,8 @@ def test_run_seed_reaches_ransac_of_none_runs(synth_root, tmp_path):
 
 
 def test_preset_paper_layers_under_flags_and_set():
-    """``--preset paper``: CNN-SVO's parameters and no BA depth priors; --set still wins."""
+    """``--preset paper`` (the alias of ``cnn-svo``): CNN-SVO's parameters and no BA depth priors;
+    --set still wins."""
     from dsnvo.cli import build_parser
     from dsnvo.cli.pipeline import config_from_args
 
@@ -168,7 +169,8 @@ def test_preset_paper_layers_under_flags_and_set():
     cfg = config_from_args(args)
     assert cfg.backend.depth_priors is False and cfg.backend.window == 5
     assert cfg.frontend.kf_min_dist == 0.01 and cfg.frontend.corner_score == "shi_tomasi"
-    assert cfg.frontend.corner_min_score == 30.0 and cfg.frontend.n_pyr_levels == 4
+    assert cfg.frontend.corner_min_score == 30.0 and cfg.frontend.corner_n_levels == 4
+    assert cfg.frontend.align_max_level == 4 and cfg.frontend.first_map == "depth"
     assert cfg.frontend.max_features == 150  # --set over the preset
     plain = config_from_args(build_parser().parse_args(["run", "--seq", "07"]))
     assert plain.backend.depth_priors is True and plain.frontend.kf_min_dist != 0.01

@@ -398,13 +398,3 @@ def schur_lm(problem: BAProblem, options: BAOptions, sel: Selection, active: np.
     out = poses.copy()
     out[:, :3, :3], out[:, :3, 3] = R, t
     return out, pts, done
-
-
-def warm_up() -> None:
-    """Load the compiled kernels (numba's on-disk cache) with a toy window, so the first real BA does not."""
-    from dsnvo.backend.synthetic import make_scene, perturb
-
-    from .solve import optimize
-
-    sc = make_scene(seed=0, n_keyframes=3, n_points=20)
-    optimize(perturb(sc, seed=1, keep=np.arange(3) < 2), BAOptions(solver="schur"))

@@ -226,3 +226,12 @@ def full_ba(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     opts = replace(options or BAOptions(), n_gauge_kfs=1)
     p = replace(problem, kf_fixed=np.zeros(problem.num_keyframes, bool))
     return optimize(p, opts)
+
+
+def warm_up() -> None:
+    """Load the compiled kernels of the Schur solver (numba's on-disk cache) with a toy window, so
+    the first real BA does not."""
+    from dsnvo.backend.synthetic import make_scene, perturb
+
+    sc = make_scene(seed=0, n_keyframes=3, n_points=20)
+    optimize(perturb(sc, seed=1, keep=np.arange(3) < 2), BAOptions(solver="schur"))
