@@ -19,8 +19,9 @@ from dsnvo.core.lie import inverse_matrix
 
 from .map import Map
 
-#: ``ba_prior_mode`` values.
-BA_PRIOR_MODES = ("keyframe", "point", "none")
+#: ``ba_prior_mode`` values ("learned" is resolved per provider by the pipeline; a front end
+#: used without it reads it as "keyframe").
+BA_PRIOR_MODES = ("keyframe", "point", "none", "learned")
 #: ``ba_prior_range_provider`` values ("learned" is resolved per provider by the pipeline;
 #: a front end used without it reads it as "never").
 BA_PRIOR_RANGE_PROVIDER = ("always", "never", "learned")
@@ -30,12 +31,15 @@ BA_PRIOR_RANGE_PROVIDER = ("always", "never", "learned")
 class BAExportOptions:
     """Depth priors of bundle adjustment (built by :func:`map_problem`).
 
-    ba_prior_mode : "keyframe" (default): the per-point priors of one keyframe
-        together carry the information of ONE scale prior: each sigma is
-        inflated by sqrt(number of priors of that keyframe), since network
-        errors are spatially correlated and converged seeds already contain
-        the prior (no double counting); "point": independent per-point priors;
-        "none": no depth priors.
+    ba_prior_mode : "keyframe": the per-point priors of one keyframe together carry the
+        information of ONE scale prior: each sigma is inflated by sqrt(number of priors of that
+        keyframe), since network errors are spatially correlated and converged seeds already
+        contain the prior (no double counting); "point": independent per-point priors, as a
+        measured depth's errors are; "none": no depth priors; "learned" (default): "keyframe"
+        for network depth, "point" for the measured depth of stereo, LiDAR and ground truth.
+        Stereo, BA on, "keyframe" -> "point": SE(3) ATE KITTI 06 0.166 -> 0.126 m, drive 0009
+        0.267 -> 0.192 m; Sim(3) ATE 0.0216 -> 0.0248 m and 0.1014 -> 0.1001 m (no BA: SE(3)
+        0.163 and 0.221 m).
     ba_prior_range_ref : metres; without a provider sigma, a prior's sigma is
         d / seed_cnn_divisor * max(1, d / this), so far points (where networks
         are biased short) weigh less (0 disables the range weighting).
@@ -47,7 +51,7 @@ class BAExportOptions:
         modelled from the disparity.
     """
 
-    ba_prior_mode: str = "keyframe"
+    ba_prior_mode: str = "learned"
     ba_prior_range_ref: float = 20.0
     ba_prior_range_provider: str = "learned"
 
@@ -125,7 +129,7 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
     if not point_ids:
         return None
     pri_s = np.array(pri_s, float)
-    if options.ba_prior_mode == "keyframe" and len(pri_s):
+    if options.ba_prior_mode in ("keyframe", "learned") and len(pri_s):
         # one keyframe's priors together weigh as one scale prior: network errors are
         # correlated across the image, and converged seeds already contain the prior
         k_of = np.array(pri_kf, np.int64)

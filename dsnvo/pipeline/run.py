@@ -125,14 +125,16 @@ _LEARNED = {
     "first_map": ("two_view", "depth"),
     "init_ransac_method": ("usac_accurate", "ransac"),
     "ba_prior_range_provider": ("always", "never"),
+    "ba_prior_mode": ("keyframe", "point"),
 }
 
 
 def _frontend_options(cfg: PipelineConfig, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
-    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
-    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never"; and
+    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"``,
+    ``ba_prior_range_provider = "always"`` and ``ba_prior_mode = "keyframe"``, else "never",
+    "depth", "ransac", "never" and "point"; and
     ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without; and
     ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
     for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose

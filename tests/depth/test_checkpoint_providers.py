@@ -360,5 +360,5 @@ def test_corner_stereo_matches_ground_truth_at_corners_and_stays_sparse():
     sky = np.array([[320.0, 5.0 + 6.0]])  # the top rows are sky (no texture): rejected
     assert gt[11, 320] == 0 and np.isnan(dm.sample(sky)[0][0])
     assert dm.depth.shape == left.shape and dm._dense is not None  # the dense map, on demand
-    with pytest.raises(ConfigError, match="corners= applies to stereo only"):
+    with pytest.raises(ConfigError, match="corners= must be 0 or 1"):
         make_provider("stereo,corners=2", camera=cam)

@@ -196,5 +196,5 @@ def test_openvino_int8_calibration_folder_keys_the_cache_and_bad_input(cache, tm
         make_engine(m, (64, 128), "openvino-int8", threads=1, calib=tmp_path / "bad")
     with pytest.raises(ConfigError, match="calib= applies to engine=openvino-int8 only"):
         make_engine(m, (64, 128), "onnx", threads=1, calib=d1)
-    with pytest.raises(ConfigError, match="applies to dsn only"):
+    with pytest.raises(ConfigError, match="unknown option 'calib'; valid: corners, height, lr, scale"):
         make_provider(f"stereo,calib={d1}")

@@ -90,9 +90,10 @@ def test_provider_spec_scale_height(tmp_path):
     assert (p.downscale, p.lr_check) == (0.5, False) and make_provider("stereo,lr=1").dense.lr_check
     hs = make_provider("stereo,scale=height,height=1.6,lr=0")
     assert isinstance(hs, CameraHeightScale) and hs.inner.dense.lr_check is False
-    for bad in ("stereo,lr=2", f"dsn:{path},lr=0"):
-        with pytest.raises(ConfigError, match="lr= applies to stereo only"):
-            make_provider(bad)
+    with pytest.raises(ConfigError, match="lr= must be 0 or 1"):
+        make_provider("stereo,lr=2")
+    with pytest.raises(ConfigError, match="unknown option 'lr'; valid: calib, engine, height, scale, sparse, zoom"):
+        make_provider(f"dsn:{path},lr=0")  # the message lists what dsn takes
 
 
 def test_log_output_spans_its_range():

@@ -213,6 +213,13 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     for spec, want in (("dsn", "always"), ("torchscript:/x.pt", "always"), ("stereo", "never"), ("gt", "never")):
         cfg.depth.provider = spec
         assert _frontend_options(cfg).ba_prior_range_provider == want, spec
+    # ba_prior_mode = "learned": one scale prior per keyframe for a network's correlated errors,
+    # independent per-point priors for a sensor's
+    assert PipelineConfig().frontend.ba_prior_mode == "learned"
+    for spec, want in (("dsn", "keyframe"), ("onnx:/x.onnx", "keyframe"), ("stereo", "point"), ("lidar", "point"),
+                       ("gt", "point")):
+        cfg.depth.provider = spec
+        assert _frontend_options(cfg).ba_prior_mode == want, spec
 
 
 def test_mono_standby_mode_auto_is_resolved_by_the_backend():

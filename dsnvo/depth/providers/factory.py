@@ -75,6 +75,11 @@ def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float
         raise ConfigError(f"depth provider {spec!r}: {key} must be {what}, got {o[key]!r}") from None
 
 
+#: the options ``_with_options`` takes per kind (``gt`` and others: the camera-height adapter only)
+_KIND_OPTIONS = {"dsn": {"scale", "height", "sparse", "engine", "zoom", "calib"},
+                 "stereo": {"scale", "height", "lr", "corners"}}
+
+
 def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
     """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...``. Options:
 
@@ -88,14 +93,11 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
       :class:`~.network.DSNProvider`) and ``calib=DIR`` (images calibrating
       ``engine=openvino-int8``): dsn only.
     """
-    _, o = _parse_options("x," + opts, {"scale", "height", "sparse", "engine", "lr", "corners", "zoom", "calib"}, spec)
     kind, _, rest = head.partition(":")
-    for key in ("sparse", "engine", "zoom", "calib"):
-        if key in o and kind != "dsn":
-            raise ConfigError(f"depth provider {spec!r}: {key}= applies to dsn only")
+    _, o = _parse_options("x," + opts, _KIND_OPTIONS.get(kind, {"scale", "height"}), spec)
     for key in ("lr", "corners"):
-        if key in o and (kind != "stereo" or o[key] not in ("0", "1")):
-            raise ConfigError(f"depth provider {spec!r}: {key}= applies to stereo only and must be 0 or 1, got {o[key]!r}")
+        if key in o and o[key] not in ("0", "1"):
+            raise ConfigError(f"depth provider {spec!r}: {key}= must be 0 or 1, got {o[key]!r}")
     height_scale = o.get("scale") == "height"
     if "height" in o and not height_scale:
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
