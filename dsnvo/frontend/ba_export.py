@@ -34,9 +34,12 @@ class BAExportOptions:
     ba_prior_mode : "keyframe": the per-point priors of one keyframe together carry the
         information of ONE scale prior: each sigma is inflated by sqrt(number of priors of that
         keyframe), since network errors are spatially correlated and converged seeds already
-        contain the prior (no double counting); "point": independent per-point priors, as a
-        measured depth's errors are; "none": no depth priors; "learned" (default): "keyframe"
-        for network depth, "point" for the measured depth of stereo, LiDAR and ground truth.
+        contain the prior (no double counting); "point": independent per-point priors, as the
+        errors of stereo matching are; "none": no depth priors; "learned" (default): "point"
+        for stereo, whose sigma comes from its disparity model, "keyframe" for everything else
+        (network depth; and ground truth and LiDAR, whose priors take the range rule's sigma
+        below, not a measurement model: independent, they weigh N times more, and on the
+        synthetic test clips ``gt`` got worse).
         Stereo, BA on, "keyframe" -> "point": SE(3) ATE KITTI 06 0.166 -> 0.126 m, drive 0009
         0.267 -> 0.192 m; Sim(3) ATE 0.0216 -> 0.0248 m and 0.1014 -> 0.1001 m (no BA: SE(3)
         0.163 and 0.221 m).

@@ -125,16 +125,16 @@ _LEARNED = {
     "first_map": ("two_view", "depth"),
     "init_ransac_method": ("usac_accurate", "ransac"),
     "ba_prior_range_provider": ("always", "never"),
-    "ba_prior_mode": ("keyframe", "point"),
 }
 
 
 def _frontend_options(cfg: PipelineConfig, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
-    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"``,
-    ``ba_prior_range_provider = "always"`` and ``ba_prior_mode = "keyframe"``, else "never",
-    "depth", "ransac", "never" and "point"; and
+    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
+    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never";
+    ``ba_prior_mode = "learned"``: "point" for stereo (a sigma from its disparity model, errors
+    independent per pixel), else "keyframe"; and
     ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without; and
     ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
     for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose
@@ -145,6 +145,8 @@ def _frontend_options(cfg: PipelineConfig, ds=None):
     if o.camera_height < 0:
         metric = provider_kind(cfg.depth.provider) in METRIC_SENSOR_KINDS
         o = dataclasses.replace(o, camera_height=0.0 if metric else float(getattr(ds, "camera_height", 0.0) or 0.0))
+    if o.ba_prior_mode == "learned":
+        o = dataclasses.replace(o, ba_prior_mode="point" if provider_kind(cfg.depth.provider) == "stereo" else "keyframe")
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
     asked = [k for k in _LEARNED if getattr(o, k) == "learned"]

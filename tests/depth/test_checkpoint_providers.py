@@ -245,7 +245,7 @@ def test_dsn_zoomed_centre_crop_replaces_the_depth_inside_and_blends_at_its_bord
         make_provider(f"dsn:{path},zoom=2+1.5")
     with pytest.raises(ConfigError, match="zoom"):
         make_provider(f"dsn:{path},zoom=big")
-    with pytest.raises(ConfigError, match="dsn only"):
+    with pytest.raises(ConfigError, match="unknown option 'zoom'"):
         make_provider("stereo,zoom=2")
 
 

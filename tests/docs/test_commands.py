@@ -7,7 +7,8 @@ run in the order the page shows them, in one scratch folder, on small inputs: th
 of ``$DSNVO_SHARED_DATA`` stand for ``/path/to/...`` (commands on them are skipped where the
 data are absent), runs and evaluations are cut to a few frames, trainings to one step and
 comparisons to one run. A command whose input exists only on a user's machine (their own
-model file) is parsed and checked, not run.
+model file) is parsed and checked, not run; so is ``dsnvo demo``, which renders a 300-frame
+synthetic street first (``make demo`` runs it).
 """
 
 from __future__ import annotations
@@ -128,9 +129,10 @@ def small(argv: list[str]) -> list[str]:
             a.extend([flag, value])
 
     if sub in ("run", "compare", "depth-eval", "demo"):
-        setopt("--frames", {"demo": "30", "compare": "0:8"}.get(sub, "0:12"))
+        setopt("--frames", {"demo": "30", "compare": "0:8"}.get(sub, "0:10"))
     if sub == "compare":
         setopt("--runs", "1")
+        setopt("--jobs", "1")  # the cells in this process: no worker start-up per command
         if "--executor" in a:  # the Ray executor has its own tests; a local pool runs the same cells
             setopt("--executor", "local")
     depth = a[a.index("--depth") + 1] if "--depth" in a else ""
@@ -173,6 +175,9 @@ def test_commands_run_in_order(tmp_path, monkeypatch, capsys):
             cmd = cmd.replace(" /tmp/", f" {tmp_path}/tmp/").replace(":/tmp/", f":{tmp_path}/tmp/")
             argv = [os.path.expandvars(t) for t in shlex.split(cmd)[1:]]
             missing = [p for p in input_paths(argv) if not Path(p).exists()]
+            if argv[0] == "demo":
+                skipped.append(f"{page.name}:{line}: {cmd} (renders a 300-frame sequence)")
+                continue
             if missing or (str(data) in cmd and not data.is_dir()):
                 skipped.append(f"{page.name}:{line}: {cmd} (no {missing[0] if missing else data})")
                 continue

@@ -214,10 +214,10 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
         cfg.depth.provider = spec
         assert _frontend_options(cfg).ba_prior_range_provider == want, spec
     # ba_prior_mode = "learned": one scale prior per keyframe for a network's correlated errors,
-    # independent per-point priors for a sensor's
+    # independent per-point priors for stereo's
     assert PipelineConfig().frontend.ba_prior_mode == "learned"
-    for spec, want in (("dsn", "keyframe"), ("onnx:/x.onnx", "keyframe"), ("stereo", "point"), ("lidar", "point"),
-                       ("gt", "point")):
+    for spec, want in (("dsn", "keyframe"), ("onnx:/x.onnx", "keyframe"), ("stereo", "point"),
+                       ("stereo,corners=0", "point"), ("lidar", "keyframe"), ("gt", "keyframe")):
         cfg.depth.provider = spec
         assert _frontend_options(cfg).ba_prior_mode == want, spec
 
