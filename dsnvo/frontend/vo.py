@@ -18,8 +18,7 @@ predicted pose; an unusable frame (black, saturated) is LOST without
 dropping the map. A two-view initialisation runs in standby while tracking
 is weak, and its map replaces the weak one (scaled to the motion measured
 meanwhile, checked against the depth when there is one) before the old one
-is lost. It never raises on bad
-tracking; only malformed input raises :class:`DataError`.
+is lost. It never raises on bad tracking; only malformed input raises :class:`DataError`.
 """
 
 from __future__ import annotations
@@ -39,9 +38,10 @@ from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
 from .depth_correction import CorrectionOptions, RangeCorrection
 from .features import detect_features, grid_size_for
-from .ground_scale import HeightScale, fit_road_plane, road_region
+from .ground_scale import HeightScale
 from .map import Map
 from .map_init import MapInitialiser
+from .map_scale import height_scale_step, observe_range, rescale_map
 from .mapping import Mapper
 from .options import FrontendOptions
 from .pyramid import build_pyramid
@@ -50,13 +50,6 @@ from .state import Event, StateMachine, VOState
 from .tracking import LastFrame, Tracker
 
 __all__ = ["SemiDirectVO", "FrameResult"]
-
-
-def _scaled_pose(T: np.ndarray, c: float, centre: np.ndarray) -> np.ndarray:
-    """``T`` (4, 4 camera-to-world) with its position scaled by ``c`` about ``centre`` (3,)."""
-    out = np.array(T, dtype=float, copy=True)
-    out[:3, 3] = centre + c * (out[:3, 3] - centre)
-    return out
 
 
 class SemiDirectVO:
@@ -102,11 +95,10 @@ class SemiDirectVO:
         self._old_kf_poses: dict[int, np.ndarray] = {}
         #: the camera-height scale filter (:mod:`.ground_scale`), None when ``camera_height`` <= 0
         self.height = HeightScale(self.o.camera_height, self.o) if self.o.camera_height > 0 else None
-        self._unsettled: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
+        self.held_poses: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
         #: the online range correction of the network's depth (:mod:`.depth_correction`), None when off
         self.correction = RangeCorrection(self.o.stage(CorrectionOptions)) if self.o.depth_correction else None
-        #: optional zero-argument callable returning the next frame if it has been read already
-        #: (a :class:`~dsnvo.core.types.Frame`, else None; the pipeline's read-ahead sets it): the
+        #: optional callable: the next Frame if the pipeline's read-ahead has it, else None; the
         #: standby's KLT into that frame then starts as soon as this frame's tracks are known
         self.peek_next = None
 
@@ -148,8 +140,7 @@ class SemiDirectVO:
         if depth is not None:
             # the depth of later frames is in the map's corrected scale (camera height)
             cor = self.correction
-            scale = 1.0 if self.height is None or not self.o.height_scale_depth else self.height.total
-            depth = LazyDepth(depth, img.shape, frame.index, scale,
+            depth = LazyDepth(depth, img.shape, frame.index, self.depth_scale,
                               cor.factor if cor is not None and cor.active else None)
             if not depth.is_callable:
                 depth.get()  # a given map is checked at once
@@ -165,15 +156,15 @@ class SemiDirectVO:
         else:
             res, event = self._initialise(frame, pyr, depth, tm)
         self.machine.fire(event)
-        if res.recovered and self._unsettled:  # held frames whose pose the first map recovered
+        if res.recovered and self.held_poses:  # held frames whose pose the first map recovered
             got = {int(i): T for i, T, _ in res.recovered}
-            self._unsettled = [(i, got.get(i, T)) for i, T in self._unsettled]
+            self.held_poses = [(i, got.get(i, T)) for i, T in self.held_poses]
         if res.is_keyframe and self.height is not None and self.machine.has_map:
             t = time.perf_counter()
-            self._height_scale(res, depth is not None)
+            height_scale_step(self, res, depth is not None)
             res.timings["height"] = time.perf_counter() - t
         if res.is_keyframe and self.correction is not None and depth is not None and self.machine.has_map:
-            self._observe_range(res.index)
+            observe_range(self, res.index)
         if not np.all(np.isfinite(res.T_w_c)):  # never hand out a broken pose
             res.T_w_c, res.status = self._predict(), TrackStatus.LOST
         res.T_w_c = nearest_rigid(res.T_w_c)
@@ -182,7 +173,7 @@ class SemiDirectVO:
         self._last_tracked = res.status.tracked
         self.T_w_last = res.T_w_c.copy()
         if self.scale_pending:
-            self._unsettled.append((res.index, res.T_w_c.copy()))
+            self.held_poses.append((res.index, res.T_w_c.copy()))
         return res
 
     @property
@@ -191,12 +182,17 @@ class SemiDirectVO:
         return 1.0 if self.height is None else float(self.height.total)
 
     @property
+    def depth_scale(self) -> float:
+        """The factor the provider's depth is multiplied by to enter the map (its units per provider metre)."""
+        return self.scale_correction if self.o.height_scale_depth else 1.0
+
+    @property
     def scale_pending(self) -> bool:
         """True while the camera-height scale has not settled (and at most ``height_hold_frames``
         frames have been held): the caller holds this frame's output until a later
         :attr:`FrameResult.rescaled` gives its pose in the settled scale."""
         return (self.height is not None and not self.height.settled
-                and len(self._unsettled) < self.o.height_hold_frames)
+                and len(self.held_poses) < self.o.height_hold_frames)
 
     @property
     def recoverable_from(self) -> int | None:
@@ -208,92 +204,9 @@ class SemiDirectVO:
             return None
         return tv.first_index
 
-    def _height_scale(self, res: FrameResult, has_depth: bool) -> None:
-        """Fit the road plane under the keyframe ``height_lag`` keyframes back (its road is by now
-        seen from the later ones) to the active map's points observed in ``height_min_obs``
-        keyframes, and apply the height filter's correction (:mod:`.ground_scale`) as a similarity
-        about the newest keyframe's camera centre."""
-        kfs = list(self.map.keyframes.values())
-        if not kfs or not self.map.points:
-            return
-        o = self.o
-        kf = kfs[-1 - min(o.height_lag, len(kfs) - 1)]
-        T = kf.T_w_c
-        P = np.array([p.pos for p in self.map.points.values() if len(p.obs) >= o.height_min_obs]).reshape(-1, 3)
-        Pc = (P - T[:3, 3]) @ T[:3, :3]
-        unit = self.height.height_unit
-        if unit is None:  # no measurement yet: metres with a depth source, else the map's median depth
-            front = Pc[:, 2][Pc[:, 2] > 0]
-            if not has_depth and len(front) == 0:
-                return
-            unit = self.height.H if has_depth else float(np.median(front)) / o.height_median_depth
-        sel = road_region(Pc, unit, o.height_ahead, o.height_lateral)
-        fit = fit_road_plane(Pc[sel], max_tilt_deg=o.height_max_tilt_deg, inlier_rel=o.height_inlier_rel,
-                             iterations=o.height_iterations, min_inliers=o.height_min_inliers,
-                             min_inlier_frac=o.height_min_inlier_frac, lowest=o.height_pick == "lowest",
-                             rng=np.random.default_rng(res.index))
-        was_settled = self.height.settled
-        follow = o.height_follow == "always" or (o.height_follow == "auto" and not has_depth)
-        c = self.height.measure(res.index, fit, int(sel.sum()), follow=follow)
-        T = kfs[-1].T_w_c
-        if self.height.settled and not was_settled:  # the initial scale: the held frames take it too
-            C = T[:3, 3]
-            res.rescaled = [(i, _scaled_pose(Ti, c, C), self.height.total) for i, Ti in self._unsettled]
-            self._unsettled = []
-        if c != 1.0:
-            self.rescale(c, T[:3, 3].copy())
-            res.T_w_c = _scaled_pose(res.T_w_c, c, T[:3, 3])
-            res.recovered = [(i, _scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
-
-    def _observe_range(self, index: int) -> None:
-        """Hand the range correction this keyframe's pairs: the prior depth of the active map points
-        seen from ``correction_min_obs`` keyframes (priors made since its last update) and their
-        depth in the prior's keyframe."""
-        cor, kfs = self.correction, self.map.keyframes
-        pred, true = [], []
-        for p in self.map.points.values():
-            pr = p.prior
-            if pr is None or pr.kf_id <= cor.since or pr.kf_id not in kfs or len(p.obs) < cor.o.correction_min_obs:
-                continue
-            T = kfs[pr.kf_id].T_w_c
-            pred.append(pr.depth)
-            true.append(float((p.pos - T[:3, 3]) @ T[:3, 2]))
-        cor.observe(index, np.array(pred), np.array(true))
-
     def rescale(self, c: float, centre: np.ndarray) -> None:
-        """Scale the active map by ``c`` about the world point ``centre`` (3,): keyframe positions and
-        scene depths, points, seeds (inverse depths) and depth priors, the last frame, the velocity
-        and a pending initialisation's anchor. Retired keyframes keep their output pose (the past
-        trajectory); BA's fixed copy of them (``Map.retired_ba``) is scaled with the map."""
-        C = np.asarray(centre, float).reshape(3)
-        m = self.map
-        m.retired_ba = {k: _scaled_pose(m.retired_ba.get(k, T), c, C) for k, T in m.retired_kfs.items()}
-        for kf in self.map.keyframes.values():
-            kf.T_w_c = _scaled_pose(kf.T_w_c, c, C)
-            kf.depth_median *= c
-            kf.depth_min *= c
-        prior_c = c if self.o.height_scale_depth else 1.0  # the priors are the provider's metres otherwise
-        for p in self.map.points.values():
-            p.pos = C + c * (p.pos - C)
-            if p.prior is not None:
-                p.prior.depth *= prior_c
-                p.prior.sigma *= prior_c
-        df = self.df
-        df.mu = df.mu / c
-        df.sigma2 = df.sigma2 / (c * c)
-        df.z_range = df.z_range / c
-        df.prior_depth = df.prior_depth * prior_c
-        df.prior_sigma = df.prior_sigma * prior_c
-        if self.last is not None:
-            self.last = dataclasses.replace(self.last, T_w_c=_scaled_pose(self.last.T_w_c, c, C))
-        self.velocity = self.velocity.copy()
-        self.velocity[:3, 3] *= c
-        ini = self.initialiser
-        if ini.anchor is not None:
-            ini.anchor = _scaled_pose(ini.anchor, c, C)
-        ini.step *= c
-        if self.correction is not None:
-            self.correction.x = self.correction.x + np.log(c)  # its knots are in the map's depth units
+        """Scale the active map by ``c`` about the world point ``centre`` (3,) (:func:`.map_scale.rescale_map`)."""
+        rescale_map(self, c, centre)
 
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""

@@ -148,6 +148,9 @@ class RunMetrics:
     depth_correction : dict or None
         The online range correction of the network's depth (:mod:`dsnvo.frontend.depth_correction`):
         the bins, the factor per bin and every update's residuals.
+    depth_adapt : dict or None
+        The online adaptation of the network (:mod:`dsnvo.depth.adapt`): its options and one entry
+        per job.
     extra : dict
         Keys added by others (``viz``) or unknown to this class, kept in order for round trips.
     """
@@ -179,6 +182,7 @@ class RunMetrics:
     depth_scale: dict | None = None
     height_scale: dict | None = None
     depth_correction: dict | None = None
+    depth_adapt: dict | None = None
     extra: dict = field(default_factory=dict)
 
     @property

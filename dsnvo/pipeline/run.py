@@ -309,6 +309,7 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     if cfg.run.snapshot_min_s < 0:
         raise ConfigError(f"run.snapshot_min_s must be >= 0, got {cfg.run.snapshot_min_s}")
     it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
+    adapting = hasattr(provider, "after_frame")  # the network adapted online (dsnvo.depth.adapt)
     if isinstance(it, Prefetcher) and hasattr(vo, "peek_next"):
         vo.peek_next = it.peek  # the standby's KLT into the next frame can start early (same result)
     try:
@@ -332,6 +333,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
                 res, lazy = process_frame(vo, item, provider, camera, cfg)
                 t_depth = 0.0 if lazy is None else lazy.seconds
                 depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
+                if adapting:
+                    provider.after_frame(item, camera, res, vo)
                 if res.is_keyframe:
                     state.n_keyframes += 1
                     if async_ba is not None:
@@ -380,6 +383,8 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
         writers.close()
         if async_ba is not None:
             async_ba.close()
+        if adapting:
+            provider.close()
 
     if cfg.backend.final_ba:
         info = ba_step(vo, cfg, full=True)
@@ -389,7 +394,11 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     wall = time.perf_counter() - t_wall
     metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg, frame_range=(start, stop),
                                      timing=state.timing, notes=notes, ba_log=ba_log, wall_s=wall))
-    if hasattr(provider, "summary"):
+    if adapting:
+        metrics.depth_adapt = provider.summary()["adapt"]
+        provider.save(run_dir / "dsn_adapted.pt", {"root": str(ds.root), "seq": seq, "frames": [start, stop],
+                                                   **({"seq_dir": str(ds.seq_dir)} if ds.seq_dir else {})})
+    elif hasattr(provider, "summary"):
         metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
     if getattr(vo, "height", None) is not None:
         metrics.height_scale = vo.height.summary()  # the map's camera-height scale, per keyframe

@@ -14,20 +14,17 @@ overlaid per sequence.
 
 from __future__ import annotations
 
-import base64
-import functools
-import gzip
 import html
 import json
-import math
 import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from dsnvo.core.fileio import atomic_write_text
 from dsnvo.core.types import TrackStatus, Trajectory
+
+from .html import fmt, page, rounded, table, write_page
 
 REPORT_NAME = "report.html"
 
@@ -37,113 +34,6 @@ STATUS_COLORS = {
 }
 METHOD_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"]
 GT_STYLE = dict(color="#444", width=2, dash="dash")
-
-CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.2em auto;max-width:1280px;color:#222;padding:0 1em}
-h1{font-size:1.5em;margin-bottom:.2em} h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
-.sub{color:#666;font-size:.9em} table{border-collapse:collapse;margin:.6em 0;font-size:.92em}
-td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right} th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
-.grid{display:grid;grid-template-columns:1fr 1fr;gap:.6em} .plot{min-height:380px}
-.fail{color:#b00} .note{color:#666;font-size:.85em} a{color:#0b5cad}
-@media (max-width:900px){.grid{grid-template-columns:1fr}}
-"""
-
-# Records any script error, and any element that failed to load (capture phase), into the DOM
-# (read by the tests, shown to a reader).
-ERROR_TRAP = ("<script>window.__dsnvoErrors=[];function __dsnvoErr(m){window.__dsnvoErrors.push(String(m));"
-              "var d=document.getElementById('js-errors');if(d){d.textContent=window.__dsnvoErrors.join('\\n');"
-              "d.style.display='block';}}"
-              "window.addEventListener('error',function(e){var t=e.target;if(t&&t!==window&&(t.src||t.href)){"
-              "__dsnvoErr('failed to load '+(t.src||t.href));}else{__dsnvoErr(e.message);}},true);"
-              "window.addEventListener('unhandledrejection',function(e){__dsnvoErr('unhandled rejection: '+String(e.reason));});"
-              "</script>")
-
-
-# ============================================================================ page
-@functools.lru_cache(maxsize=1)
-def plotly_js() -> str:
-    """The plotly.js bundle shipped with the installed plotly (cached), to inline in a report page."""
-    from plotly.offline import get_plotlyjs
-
-    return get_plotlyjs()
-
-
-@functools.lru_cache(maxsize=1)
-def plotly_js_packed() -> str:
-    """plotly.js, gzip (deterministic: mtime 0) + base64."""
-    return base64.b64encode(gzip.compress(plotly_js().encode("utf-8"), 9, mtime=0)).decode("ascii")
-
-
-def _page(title: str, body: list[str], figures: list[tuple[str, object]], compress: bool = True) -> str:
-    """Whole HTML page; ``figures`` are (div id, plotly Figure) drawn into ``<div id=...>``.
-
-    With ``compress`` plotly.js is stored gzip+base64 and unpacked by the browser's
-    DecompressionStream (about 2.9 MB smaller); without it, it is inlined as plain text.
-    """
-    specs = []
-    for div_id, fig in figures:
-        specs.append({"id": div_id, "fig": json.loads(fig.to_json())})
-    data = json.dumps(specs, separators=(",", ":")).replace("</", "<\\/")
-    draw = ("function __dsnvoDraw(){var S=JSON.parse(document.getElementById('figs').textContent);"
-            "S.forEach(function(s){var el=document.getElementById(s.id);if(!el)return;"
-            "var L=s.fig.layout||{};L.modebar={orientation:'v'};"
-            "Plotly.newPlot(el,s.fig.data,L,{responsive:true,displaylogo:false});});"
-            "document.body.setAttribute('data-plots-drawn',String(S.length));"
-            # every resource the page fetched from anywhere but itself (0 for a self-contained report)
-            "var R=(performance.getEntriesByType('resource')||[]).filter(function(r){"
-            "return !/^(data|blob):/.test(r.name);});"
-            "document.body.setAttribute('data-external-resources',String(R.length));}")
-    if compress:
-        packed = plotly_js_packed()
-        loader = (
-            f"<script id='plotly-gz' type='application/octet-stream'>{packed}</script>\n<script>{draw}\n"
-            "(function(){var b=atob(document.getElementById('plotly-gz').textContent.trim());"
-            "var u=new Uint8Array(b.length);for(var i=0;i<b.length;i++)u[i]=b.charCodeAt(i);"
-            "if(typeof DecompressionStream==='undefined'){document.getElementById('js-errors').textContent="
-            "'this browser cannot unpack the embedded plotly.js (no DecompressionStream); regenerate the report '"
-            "+'with compress=False';document.getElementById('js-errors').style.display='block';return;}"
-            "new Response(new Blob([u]).stream().pipeThrough(new DecompressionStream('gzip'))).text()"
-            ".then(function(t){var s=document.createElement('script');s.text=t;document.head.appendChild(s);"
-            "__dsnvoDraw();});})();</script>")
-    else:
-        loader = f"<script>{plotly_js()}</script>\n<script>{draw}\n__dsnvoDraw();</script>"
-    return "\n".join([
-        "<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
-        f"<title>{html.escape(title)}</title>", f"<style>{CSS}</style>", ERROR_TRAP, "</head><body>",
-        "<pre id='js-errors' style='display:none;color:#b00;border:1px solid #b00;padding:.5em'></pre>",
-        *body,
-        f"<script id='figs' type='application/json'>{data}</script>",
-        loader, "</body></html>"])
-
-
-def _fmt(v, fmt: str = "{:.4f}", suffix: str = "") -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    try:
-        return fmt.format(float(v)) + suffix
-    except (TypeError, ValueError):
-        return html.escape(str(v))
-
-
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    th = "".join(f"<th>{h}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
-
-
-def _r(a, nd: int = 3) -> list:
-    """Rounded plain list (smaller pages)."""
-    return np.round(np.asarray(a, float), nd).tolist()
-
-
-def _write(path: Path, text: str) -> Path:
-    """Atomic write, readable like any file the user creates (the temporary file is 0600)."""
-    atomic_write_text(path, text)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-    return path
-
 
 # ============================================================================ data
 def _read_frames(run_dir: Path) -> tuple[Trajectory, list[dict]]:
@@ -191,26 +81,26 @@ def _metrics_table(m: dict) -> str:
     rpe = ev.get("rpe") or {}
     fps = m.get("fps") or {}
     rows = [
-        ["ATE RMSE, Sim(3) aligned", _fmt(ate.get("rmse"), suffix=" m")],
-        ["ATE RMSE, SE(3) aligned", _fmt((m.get("ate_se3") or {}).get("rmse"), suffix=" m")],
-        ["ATE RMSE, keyframes (Sim(3))", _fmt((m.get("ate_keyframes") or {}).get("rmse"), suffix=" m")],
+        ["ATE RMSE, Sim(3) aligned", fmt(ate.get("rmse"), suffix=" m")],
+        ["ATE RMSE, SE(3) aligned", fmt((m.get("ate_se3") or {}).get("rmse"), suffix=" m")],
+        ["ATE RMSE, keyframes (Sim(3))", fmt((m.get("ate_keyframes") or {}).get("rmse"), suffix=" m")],
         [f"RPE translation RMSE (delta {rpe.get('delta', '-')} {rpe.get('unit', '')})",
-         _fmt(rpe.get("trans_rmse"), suffix=" m")],
-        ["RPE rotation RMSE", _fmt(rpe.get("rot_rmse_deg"), "{:.3f}", " deg")],
-        ["t_rel (KITTI segments)", _fmt(k.get("t_rel"), "{:.3f}", " %")],
-        ["r_rel (KITTI segments)", _fmt(k.get("r_rel"), "{:.3f}", " deg/100 m")],
-        ["scale (Sim(3) factor, 1 = metric)", _fmt(ev.get("scale"), "{:.4f}")],
-        ["tracked fraction", _fmt(m.get("tracked_fraction"), "{:.1%}") if m.get("tracked_fraction") is not None else "-"],
-        ["fps total (read+depth+front end+BA)", _fmt(fps.get("total"), "{:.2f}")],
-        ["fps front end", _fmt(fps.get("frontend"), "{:.2f}")],
+         fmt(rpe.get("trans_rmse"), suffix=" m")],
+        ["RPE rotation RMSE", fmt(rpe.get("rot_rmse_deg"), "{:.3f}", " deg")],
+        ["t_rel (KITTI segments)", fmt(k.get("t_rel"), "{:.3f}", " %")],
+        ["r_rel (KITTI segments)", fmt(k.get("r_rel"), "{:.3f}", " deg/100 m")],
+        ["scale (Sim(3) factor, 1 = metric)", fmt(ev.get("scale"), "{:.4f}")],
+        ["tracked fraction", fmt(m.get("tracked_fraction"), "{:.1%}") if m.get("tracked_fraction") is not None else "-"],
+        ["fps total (read+depth+front end+BA)", fmt(fps.get("total"), "{:.2f}")],
+        ["fps front end", fmt(fps.get("frontend"), "{:.2f}")],
         ["frames / keyframes / map points", f"{m.get('frames', '-')} / {m.get('keyframes', '-')} / {m.get('map_points', '-')}"],
         ["lost / dropped / new maps / relocalised",
          f"{m.get('lost_frames', '-')} / {m.get('dropped_frames', '-')} / {m.get('new_maps', '-')} / {m.get('relocalized', '-')}"],
         ["BA runs / mean final reprojection error",
-         f"{(m.get('ba') or {}).get('runs', '-')} / {_fmt((m.get('ba') or {}).get('mean_final_px'), '{:.3f}', ' px')}"],
+         f"{(m.get('ba') or {}).get('runs', '-')} / {fmt((m.get('ba') or {}).get('mean_final_px'), '{:.3f}', ' px')}"],
         ["depth / BA / seed", f"{html.escape(str(m.get('depth', '-')))} / {'on' if m.get('ba_enabled') else 'off'} / {m.get('seed', '-')}"],
     ]
-    out = _table(["metric", "value"], rows)
+    out = table(["metric", "value"], rows)
     if ev.get("failed"):
         out += "<p class='fail'>FAILED: tracking lost on too many frames; figures cover the tracked frames only.</p>"
     elif ev.get("error"):
@@ -234,15 +124,15 @@ def _trajectory_figs(gt: Trajectory | None, ests: dict[str, Trajectory], title: 
     top, side = go.Figure(), go.Figure()
     if gt is not None and len(gt):
         P = gt.positions
-        top.add_trace(go.Scatter(x=_r(P[:, 0]), y=_r(P[:, 2]), mode="lines", name="ground truth", line=GT_STYLE))
-        side.add_trace(go.Scatter(x=_r(_distances(P), 2), y=_r(-P[:, 1]), mode="lines", name="ground truth",
+        top.add_trace(go.Scatter(x=rounded(P[:, 0]), y=rounded(P[:, 2]), mode="lines", name="ground truth", line=GT_STYLE))
+        side.add_trace(go.Scatter(x=rounded(_distances(P), 2), y=rounded(-P[:, 1]), mode="lines", name="ground truth",
                                   line=GT_STYLE))
     for j, (name, est) in enumerate(ests.items()):
         P = est.positions
         c = _color(name, j, colors)
-        top.add_trace(go.Scatter(x=_r(P[:, 0]), y=_r(P[:, 2]), mode="lines", name=name, line=dict(color=c, width=2),
+        top.add_trace(go.Scatter(x=rounded(P[:, 0]), y=rounded(P[:, 2]), mode="lines", name=name, line=dict(color=c, width=2),
                                  text=[f"frame ts {t:.2f}s" for t in est.timestamps], hoverinfo="x+y+text+name"))
-        side.add_trace(go.Scatter(x=_r(_distances(P), 2), y=_r(-P[:, 1]), mode="lines", name=name,
+        side.add_trace(go.Scatter(x=rounded(_distances(P), 2), y=rounded(-P[:, 1]), mode="lines", name=name,
                                   line=dict(color=c, width=2)))
     top.update_layout(title=f"{title}: top-down (x-z, Sim(3) aligned)", xaxis_title="x [m]", yaxis_title="z [m]",
                       yaxis=dict(scaleanchor="x", scaleratio=1), margin=dict(l=50, r=20, t=50, b=40),
@@ -258,7 +148,7 @@ def _error_fig(gt: Trajectory | None, ests: dict[str, tuple], title: str, colors
     fig = go.Figure()
     for j, (name, (al, g)) in enumerate(ests.items()):
         err = np.linalg.norm(al.positions - g.positions, axis=1)
-        fig.add_trace(go.Scatter(x=_r(_distances(g.positions), 2), y=_r(err), mode="lines", name=name,
+        fig.add_trace(go.Scatter(x=rounded(_distances(g.positions), 2), y=rounded(err), mode="lines", name=name,
                                  line=dict(color=_color(name, j, colors))))
     fig.update_layout(title=f"{title}: translation error along the path (Sim(3) aligned)",
                       xaxis_title="distance along the ground-truth path [m]", yaxis_title="|t_est - t_gt| [m]",
@@ -306,7 +196,7 @@ def _timing_fig(rows: list[dict]):
                           ("t_frontend", "front end", "#1f77b4"), ("t_ba", "BA", "#d62728")):
         v = np.array([float(r.get(key) or 0.0) for r in rows]) * 1000.0
         mean = float(v.mean()) if len(v) else 0.0
-        fig.add_trace(go.Scatter(x=idx, y=_r(v, 2), mode="lines", stackgroup="t", name=f"{label} ({mean:.1f} ms)",
+        fig.add_trace(go.Scatter(x=idx, y=rounded(v, 2), mode="lines", stackgroup="t", name=f"{label} ({mean:.1f} ms)",
                                  line=dict(color=c, width=0.5)))
     fig.update_layout(title="per-stage time per frame (stacked; mean in the legend)", xaxis_title="frame",
                       yaxis_title="ms", margin=dict(l=50, r=20, t=50, b=40), legend=dict(orientation="h", y=-0.22))
@@ -347,13 +237,13 @@ def _height_fig(hs: dict):
     ok = [e for e in log if e.get("height")]
     fig = go.Figure()
     fig.add_trace(go.Scatter(x=[e["frame"] for e in ok],
-                             y=_r([H / e["height"] * e["scale"] / e["correction"] for e in ok], 4),
+                             y=rounded([H / e["height"] * e["scale"] / e["correction"] for e in ok], 4),
                              mode="markers", name="measured (camera height / plane height)", marker=dict(color="#1f77b4")))
-    fig.add_trace(go.Scatter(x=[e["frame"] for e in log], y=_r([e["scale"] for e in log], 4), mode="lines",
+    fig.add_trace(go.Scatter(x=[e["frame"] for e in log], y=rounded([e["scale"] for e in log], 4), mode="lines",
                              line=dict(shape="hv", color="#d62728"), name="applied scale"))
     miss = [e for e in log if not e.get("height")]
     if miss:
-        fig.add_trace(go.Scatter(x=[e["frame"] for e in miss], y=_r([e["scale"] for e in miss], 4), mode="markers",
+        fig.add_trace(go.Scatter(x=[e["frame"] for e in miss], y=rounded([e["scale"] for e in miss], 4), mode="markers",
                                  name="no road plane / gated", marker=dict(color="#7f7f7f", symbol="x")))
     fig.update_layout(title=f"camera-height scale per keyframe (camera {H:.2f} m above the road)", xaxis_title="frame",
                       yaxis_title="map scale correction", margin=dict(l=50, r=20, t=50, b=40),
@@ -414,7 +304,7 @@ def write_run_report(run_dir: Path, metrics: dict | None = None, gt: Trajectory 
     if (run_dir / "recording.rrd").exists():
         body.append(f"<p class='note'>3-D recording: <code>dsnvo view {html.escape(str(run_dir))}</code> "
                     f"(or <code>rerun recording.rrd</code> in this folder).</p>")
-    return _write(run_dir / REPORT_NAME, _page(f"dsnvo {title}", body, figs, compress=compress))
+    return write_page(run_dir / REPORT_NAME, page(f"dsnvo {title}", body, figs, compress=compress))
 
 
 # ============================================================================ compare report
@@ -439,7 +329,7 @@ def _cell_table(rows: dict, methods: list[str], links: dict, fmt: str, best: str
                         f"<a href='{html.escape(l)}'>r{i}</a>" for i, l in enumerate(runs)) + "</span>"
             cells.append(s)
         out.append(cells)
-    return _table(["Sequence"] + [html.escape(m) for m in methods], out)
+    return table(["Sequence"] + [html.escape(m) for m in methods], out)
 
 
 def _ordered_links(runs: list, best: str | None, out: Path) -> list[str]:
@@ -532,4 +422,4 @@ def write_compare_report(out: Path, *, seqs: list[str], methods: list[str], tabl
             # scale drift of metric methods only: without a depth prior (none, classical) the scale is arbitrary
             metric = {k: v for k, v in runs.items() if k.split(" ")[0] not in ("none", "classical")}
             figs += [(f"{sid}_err", _error_fig(gt, errs, s, cmap)), (f"{sid}_scale", _scale_fig(metric, cmap))]
-    return _write(out / REPORT_NAME, _page("dsnvo compare", body, figs, compress=compress))
+    return write_page(out / REPORT_NAME, page("dsnvo compare", body, figs, compress=compress))

@@ -76,7 +76,8 @@ def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float
 
 
 #: the options ``_with_options`` takes per kind (``gt`` and others: the camera-height adapter only)
-_KIND_OPTIONS = {"dsn": {"scale", "height", "sparse", "engine", "zoom", "calib"},
+_KIND_OPTIONS = {"dsn": {"scale", "height", "sparse", "engine", "zoom", "calib", "adapt", "adapt_steps", "adapt_every",
+                         "adapt_lr", "adapt_sparse", "adapt_sources", "adapt_level"},
                  "stereo": {"scale", "height", "lr", "corners"}}
 
 
@@ -91,7 +92,10 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
       samples (:mod:`.corner_stereo`), dense SGBM only where a map is read; 0: dense SGBM;
     * ``engine=E``, ``sparse=DIR|none``, ``zoom=Z[+Z2...]`` (zoomed centre crops, see
       :class:`~.network.DSNProvider`) and ``calib=DIR`` (images calibrating
-      ``engine=openvino-int8``): dsn only.
+      ``engine=openvino-int8``): dsn only;
+    * ``adapt=0|1`` (+ ``adapt_steps=N``, ``adapt_every=K``, ``adapt_lr=X``, ``adapt_sparse=W``,
+      ``adapt_sources=keyframes|frames|both``):
+      the network adapted online to the drive (:mod:`dsnvo.depth.adapt`; runs it in torch), dsn only.
     """
     kind, _, rest = head.partition(":")
     _, o = _parse_options("x," + opts, _KIND_OPTIONS.get(kind, {"scale", "height"}), spec)
@@ -102,8 +106,14 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     if "height" in o and not height_scale:
         raise ConfigError(f"depth provider {spec!r}: height= needs scale=height")
     if kind == "dsn":
-        inner = DSNProvider(rest or None, device=device, threads=threads, engine=o.get("engine", "auto"),
+        adapt = _adapt_options(o, spec)
+        engine = o.get("engine", "torch" if adapt is not None else "auto")
+        inner = DSNProvider(rest or None, device=device, threads=threads, engine=engine,
                             sparse=o.get("sparse"), zoom=_zoom_option(o, spec), calib=o.get("calib"))
+        if adapt is not None:
+            from ..adapt import AdaptiveDSN
+
+            inner = AdaptiveDSN(inner, adapt)
     elif kind == "stereo":
         _check_baseline(camera)
         inner = _stereo_provider(o, spec, numeric_scale=not height_scale)
@@ -119,6 +129,40 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
     from ..height import CameraHeightScale
 
     return CameraHeightScale(inner, h)
+
+
+_ADAPT_WHAT = {int: "a whole number", float: "a number", str: "keyframes, frames or both"}
+
+
+def _adapt_options(o: dict, spec: str):
+    """The :class:`~dsnvo.depth.adapt.AdaptOptions` of ``adapt=1`` and its ``adapt_*`` keys; None for
+    ``adapt=0`` or absent (an ``adapt_*`` key without ``adapt=1`` is an error)."""
+    from ..adapt import AdaptOptions
+
+    if o.get("adapt", "0") not in ("0", "1"):
+        raise ConfigError(f"depth provider {spec!r}: adapt= must be 0 or 1, got {o['adapt']!r}")
+    keys = {"adapt_steps": ("steps", int), "adapt_every": ("every", int), "adapt_lr": ("lr", float),
+            "adapt_sparse": ("sparse_weight", float), "adapt_sources": ("sources", str),
+            "adapt_level": ("keep_level", lambda v: {"0": False, "1": True}[v])}
+    given = [k for k in keys if k in o]
+    if o.get("adapt", "0") == "0":
+        if given:
+            raise ConfigError(f"depth provider {spec!r}: {given[0]}= needs adapt=1")
+        return None
+    kw = {}
+    for k in given:
+        field, typ = keys[k]
+        try:
+            kw[field] = typ(o[k])
+        except (ValueError, KeyError):
+            raise ConfigError(f"depth provider {spec!r}: {k} must be {_ADAPT_WHAT.get(typ, '0 or 1')}, "
+                              f"got {o[k]!r}") from None
+    a = AdaptOptions(**kw)
+    try:
+        a.validate()
+    except ConfigError as e:
+        raise ConfigError(f"depth provider {spec!r}: {e}") from None
+    return a
 
 
 def _zoom_option(o: dict, spec: str) -> tuple:
