@@ -1,4 +1,5 @@
-"""The import graph of dsnvo: no cycles between modules, and the layering the packages promise.
+"""The import graph of dsnvo: no cycles between modules, the layering the packages promise, and the
+size limits of modules and pipeline functions.
 
 Every import statement counts, also those inside functions (they run when the function does);
 imports under ``if TYPE_CHECKING:`` do not, since they never run. Importing a module's own
@@ -126,3 +127,25 @@ def test_layering():
             assert not [t for t in graph[m] if not t.startswith("dsnvo.core")], f"{m} imports above core"
         if m.startswith("dsnvo.viz"):
             assert not [t for t in graph[m] if t.startswith(("dsnvo.pipeline", "dsnvo.cli"))], f"{m} imports the pipeline"
+
+
+#: the largest module (lines) and the longest pipeline function (lines, decorators and docstring included)
+MAX_MODULE_LINES = 500
+MAX_PIPELINE_FUNCTION_LINES = 80
+
+
+def test_no_module_is_over_500_lines():
+    big = {str(p.relative_to(PKG.parent)): n for p in PKG.rglob("*.py")
+           if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not big, f"modules over {MAX_MODULE_LINES} lines: {big}"
+
+
+def test_no_pipeline_function_is_over_80_lines():
+    long = {}
+    for p in (PKG / "pipeline").rglob("*.py"):
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_PIPELINE_FUNCTION_LINES:
+                    long[f"{p.name}:{node.name}"] = n
+    assert not long, f"pipeline functions over {MAX_PIPELINE_FUNCTION_LINES} lines: {long}"

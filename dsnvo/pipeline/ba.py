@@ -64,6 +64,39 @@ class BAJob:
     next_pid: int | None = None
 
 
+class InlineBA:
+    """Keyframe BA in the run's own thread, at every keyframe: the scheduler interface of :class:`AsyncBA`."""
+
+    def restore(self, state, cfg: PipelineConfig) -> None:
+        """Nothing is in flight between frames."""
+
+    def step(self, vo, cfg: PipelineConfig, state, index: int, is_keyframe: bool | None) -> list[dict]:
+        """After a keyframe (``is_keyframe`` True) the window BA, applied at once; its log entry."""
+        if not is_keyframe:
+            return []
+        info = ba_step(vo, cfg)
+        return [info] if info else []
+
+    def finish(self, vo, cfg: PipelineConfig, state) -> list[dict]:
+        """Nothing is left at the end."""
+        return []
+
+    def close(self) -> None:
+        """No worker to stop."""
+
+
+def ba_scheduler(cfg: PipelineConfig):
+    """The run's keyframe BA: :class:`AsyncBA` with ``backend.async_merge_frames`` > 0, else
+    :class:`InlineBA`; None with BA off."""
+    from dsnvo.core.errors import ConfigError
+
+    if cfg.backend.async_merge_frames < 0:
+        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {cfg.backend.async_merge_frames}")
+    if not cfg.backend.enabled:
+        return None
+    return AsyncBA(cfg.backend.async_merge_frames) if cfg.backend.async_merge_frames > 0 else InlineBA()
+
+
 class AsyncBA:
     """Keyframe BA in one worker process, merged at a fixed frame (``backend.async_merge_frames`` = K).
 

@@ -25,7 +25,7 @@ from dsnvo.core.fileio import atomic_write_text
 from dsnvo.core.snapshot import load_snapshot, save_snapshot
 from dsnvo.core.types import TrackStatus
 
-from .ba import AsyncBA, BAJob, ba_step
+from .ba import BAJob, ba_scheduler, ba_step
 from .config import PipelineConfig
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
@@ -225,189 +225,238 @@ def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, na
     RunMetrics
         The metrics, also written to ``OUT/<seq>/<name>/metrics.json``.
     """
-    from dsnvo.data.kitti import DroppedFrame
-    from dsnvo.depth.providers import trained_overlap
-    from dsnvo.frontend import make_frontend
-
-    from .prefetch import Prefetcher, read_ahead
-
-    set_threads(cfg.run.threads)
-    import cv2
-
-    cv2.setRNGSeed(int(cfg.run.seed))
-    np.random.seed(cfg.run.seed % 2**32)
-
-    ds, data_notes = _open_data(cfg, seq)
-    seq = ds.seq  # a raw drive's short form (2011_09_26/0009) names its run by the drive
-    start, stop = parse_frames(frames, ds.num_frames)
-    run_dir = Path(cfg.run.out) / seq / (name or run_name(cfg))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    state_path = run_dir / "state" / "snapshot.pkl"
-    metrics_path = run_dir / "metrics.json"
-
-    provider = make_depth_provider(cfg, ds.camera)
-    cfg, ds, colour_notes = _colour_for_provider(cfg, seq, ds, provider)
-    camera = ds.camera
-
-    state: _RunState | None = None
-    if resume and metrics_path.exists() and not state_path.exists():
-        return RunMetrics.from_json(json.loads(metrics_path.read_text()))
-    if resume and state_path.exists():
-        state = load_snapshot(state_path)
-        if not isinstance(state, _RunState):
-            raise DataError(f"{state_path}: not a dsnvo run snapshot")
-    if not resume and state_path.exists():
-        state_path.unlink()
-    metrics_path.unlink(missing_ok=True)
-
-    atomic_write_text(run_dir / "config.toml", cfgmod.dump_toml(cfg))
-    meta = {"dsnvo_version": __version__, "sequence": seq, "frames": [start, stop], "command": command,
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state)}
-    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
-
-    if state is None:
-        # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
-        vo = make_frontend(cfg.run.frontend, camera, _frontend_options(cfg, ds), seed=int(cfg.run.seed))
-        state = _RunState(next_index=start, rows_written=0, vo=vo, n_keyframes=0,
-                          timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
-    vo = state.vo
-    # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
-    lazy_ok = vo.lazy_depth
-    writers = RunWriters(run_dir, truncate_to=state.rows_written)
-    held = HeldRows(writers)
-    from dsnvo import viz
-
-    from .hooks import after_run
-
-    rec = viz.open_recorder(record, run_dir, camera, ds, name=f"{seq}/{run_dir.name}")
-    notes: list[str] = data_notes + colour_notes + list(getattr(provider, "notes", []) or [])
-    seen = trained_overlap(provider, ds.root, seq, (start, stop), seq_dir=ds.seq_dir)
-    if seen:
-        notes.append(seen)
-    resolved = _resolved_note(cfg.frontend, vo)
-    if resolved:
-        notes.append(resolved)
-    ba_log: list[dict] = []
-    progress = _Progress(stop - state.next_index, cfg.run.progress, f"{seq} {provider_label(cfg.depth.provider)}")
-    if cfg.backend.async_merge_frames < 0:
-        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {cfg.backend.async_merge_frames}")
-    async_ba = None
-    if cfg.backend.enabled and cfg.backend.async_merge_frames > 0:
-        async_ba = AsyncBA(cfg.backend.async_merge_frames)
-        async_ba.restore(state, cfg)
-    if cfg.run.frontend == "semidirect":
-        from dsnvo.frontend.warmup import warm_up
-
-        warm_up()  # the numba kernels load here, not inside the first frames' timings
-    if cfg.backend.enabled and cfg.backend.ba.solver == "schur":
-        from dsnvo.backend.ba.solve import warm_up as warm_up_ba
-
-        warm_up_ba()
-    t_wall = t_snap = time.perf_counter()
-    if cfg.run.prefetch < 0:
-        raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
-    if cfg.run.snapshot_min_s < 0:
-        raise ConfigError(f"run.snapshot_min_s must be >= 0, got {cfg.run.snapshot_min_s}")
-    it = read_ahead(ds.iter_frames(state.next_index, stop), cfg.run.prefetch)
-    adapting = hasattr(provider, "after_frame")  # the network adapted online (dsnvo.depth.adapt)
-    if isinstance(it, Prefetcher) and hasattr(vo, "peek_next"):
-        vo.peek_next = it.peek  # the standby's KLT into the next frame can start early (same result)
+    run = SequenceRun(cfg, seq, frames=frames, name=name, resume=resume, command=command)
+    if run.finished is not None:
+        return run.finished
+    run.start(record)
     try:
+        for item in run.frames():
+            run.step(item)
+        run.end_of_frames()
+    finally:
+        run.close()
+    return run.finish()
+
+
+class SequenceRun:
+    """One run of :func:`run_sequence`: opened (or resumed) by the constructor, then :meth:`start`,
+    :meth:`step` for every item of :meth:`frames`, :meth:`end_of_frames`, :meth:`close` (always) and
+    :meth:`finish` (final BA, evaluation, metrics.json, report).
+
+    ``finished`` is the metrics of a run that ``resume`` found already finished (nothing to do), else None.
+    """
+
+    def __init__(self, cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
+                 resume: bool = False, command: str = ""):
+        from dsnvo.frontend import make_frontend
+
+        set_threads(cfg.run.threads)
+        import cv2
+
+        cv2.setRNGSeed(int(cfg.run.seed))
+        np.random.seed(cfg.run.seed % 2**32)
+
+        ds, self.data_notes = _open_data(cfg, seq)
+        self.seq = seq = ds.seq  # a raw drive's short form (2011_09_26/0009) names its run by the drive
+        self.start_index, self.stop_index = parse_frames(frames, ds.num_frames)
+        self.run_dir = run_dir = Path(cfg.run.out) / seq / (name or run_name(cfg))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.state_path = run_dir / "state" / "snapshot.pkl"
+        self.metrics_path = run_dir / "metrics.json"
+
+        self.provider = make_depth_provider(cfg, ds.camera)
+        self.cfg, self.ds, self.colour_notes = _colour_for_provider(cfg, seq, ds, self.provider)
+        cfg, ds = self.cfg, self.ds
+        self.camera = ds.camera
+        self.finished: RunMetrics | None = None
+
+        state: _RunState | None = None
+        if resume and self.metrics_path.exists() and not self.state_path.exists():
+            self.finished = RunMetrics.from_json(json.loads(self.metrics_path.read_text()))
+            return
+        if resume and self.state_path.exists():
+            state = load_snapshot(self.state_path)
+            if not isinstance(state, _RunState):
+                raise DataError(f"{self.state_path}: not a dsnvo run snapshot")
+        if not resume and self.state_path.exists():
+            self.state_path.unlink()
+        self.metrics_path.unlink(missing_ok=True)
+
+        atomic_write_text(run_dir / "config.toml", cfgmod.dump_toml(cfg))
+        self.meta = {"dsnvo_version": __version__, "sequence": seq, "frames": [self.start_index, self.stop_index],
+                     "command": command, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state)}
+        atomic_write_text(run_dir / "meta.json", json.dumps(self.meta, indent=2))
+
+        if state is None:
+            # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
+            vo = make_frontend(cfg.run.frontend, self.camera, _frontend_options(cfg, ds), seed=int(cfg.run.seed))
+            state = _RunState(next_index=self.start_index, rows_written=0, vo=vo, n_keyframes=0,
+                              timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
+        self.state = state
+        self.vo = state.vo
+        #: the network adapted online (:mod:`dsnvo.depth.adapt`) is told every frame
+        self.adapting = hasattr(self.provider, "after_frame")
+
+    def start(self, record=False) -> None:
+        """Open the outputs and the recording, note what this run is, start BA and the read-ahead."""
+        from dsnvo import viz
+        from dsnvo.depth.providers import trained_overlap
+
+        from .prefetch import Prefetcher, read_ahead
+
+        cfg, ds, vo, state, seq = self.cfg, self.ds, self.vo, self.state, self.seq
+        # the semi-direct front end asks for depth only where it consumes it (keyframes, new maps)
+        self.lazy_ok = vo.lazy_depth
+        self.writers = RunWriters(self.run_dir, truncate_to=state.rows_written)
+        self.held = HeldRows(self.writers)
+        self.rec = viz.open_recorder(record, self.run_dir, self.camera, ds, name=f"{seq}/{self.run_dir.name}")
+        self.notes = self.data_notes + self.colour_notes + list(getattr(self.provider, "notes", []) or [])
+        seen = trained_overlap(self.provider, ds.root, seq, (self.start_index, self.stop_index), seq_dir=ds.seq_dir)
+        if seen:
+            self.notes.append(seen)
+        resolved = _resolved_note(cfg.frontend, vo)
+        if resolved:
+            self.notes.append(resolved)
+        self.ba_log: list[dict] = []
+        self.progress = _Progress(self.stop_index - state.next_index, cfg.run.progress,
+                                  f"{seq} {provider_label(cfg.depth.provider)}")
+        self.ba = ba_scheduler(cfg)
+        if self.ba is not None:
+            self.ba.restore(state, cfg)
+        if cfg.run.frontend == "semidirect":
+            from dsnvo.frontend.warmup import warm_up
+
+            warm_up()  # the numba kernels load here, not inside the first frames' timings
+        if cfg.backend.enabled and cfg.backend.ba.solver == "schur":
+            from dsnvo.backend.ba.solve import warm_up as warm_up_ba
+
+            warm_up_ba()
+        self.t_wall = self.t_snap = time.perf_counter()
+        if cfg.run.prefetch < 0:
+            raise ConfigError(f"run.prefetch must be >= 0, got {cfg.run.prefetch}")
+        if cfg.run.snapshot_min_s < 0:
+            raise ConfigError(f"run.snapshot_min_s must be >= 0, got {cfg.run.snapshot_min_s}")
+        self.it = read_ahead(ds.iter_frames(state.next_index, self.stop_index), cfg.run.prefetch)
+        self._prefetcher = isinstance(self.it, Prefetcher)
+        if self._prefetcher and hasattr(vo, "peek_next"):
+            vo.peek_next = self.it.peek  # the standby's KLT into the next frame can start early (same result)
+
+    def frames(self):
+        """The frames still to process, each with the seconds its reading took (``self.t_read``)."""
         while True:
             t0 = time.perf_counter()
             try:
-                item = next(it)
+                item = next(self.it)
             except StopIteration:
-                break
-            t_read = time.perf_counter() - t0
-            t_depth = t_ba = 0.0
-            depth = info = None
-            if async_ba is not None:  # merge a BA result due at this frame, before the frame is tracked
-                t2 = time.perf_counter()
-                ba_log += async_ba.step(vo, cfg, state, item.index, None)
-                t_ba += time.perf_counter() - t2
-            if isinstance(item, DroppedFrame):
-                res = vo.process_dropped(item.index, item.timestamp)
-                notes.append(f"frame {item.index} dropped: {item.reason}")
-            else:
-                res, lazy = process_frame(vo, item, provider, camera, cfg)
-                t_depth = 0.0 if lazy is None else lazy.seconds
-                depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
-                if adapting:
-                    provider.after_frame(item, camera, res, vo)
-                if res.is_keyframe:
-                    state.n_keyframes += 1
-                    if async_ba is not None:
-                        t2 = time.perf_counter()
-                        async_ba.step(vo, cfg, state, item.index, True)
-                        t_ba += time.perf_counter() - t2
-                    elif cfg.backend.enabled:
-                        t2 = time.perf_counter()
-                        info = ba_step(vo, cfg)
-                        t_ba = time.perf_counter() - t2
-                        if info:
-                            ba_log.append(info)
-            t_front = float(sum(res.timings.values())) if res.timings else 0.0
-            if lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
-                t_front = max(t_front - t_depth, 0.0)
-            row = [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name, res.n_tracked,
-                   int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}",
-                   f"{getattr(vo, 'scale_correction', 1.0):.6f}"]
-            # fsync at keyframes, every line flushed; lines of frames awaiting a two-view map wait for their pose
-            state.rows_written += held.add(res, row, getattr(vo, "recoverable_from", None),
-                                           hold=getattr(vo, "scale_pending", False))
-            rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
-            state.next_index = res.index + 1
-            tm = state.timing
-            tm["read"] += t_read
-            tm["depth"] += t_depth
-            tm["frontend"] += t_front
-            tm["ba"] += t_ba
-            tm["frames"] += 1
-            progress.update(TrackStatus(res.status).name, state.n_keyframes, res.n_tracked)
-            if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0
-                    and time.perf_counter() - t_snap >= cfg.run.snapshot_min_s):
-                save_snapshot(state_path, state)
-                t_snap = time.perf_counter()
-        if async_ba is not None:  # the BA still in flight is merged (and timed) before the end
-            t2 = time.perf_counter()
-            ba_log += async_ba.finish(vo, cfg, state)
-            state.timing["ba"] += time.perf_counter() - t2
-    finally:
-        if isinstance(it, Prefetcher):
-            it.close()
-        if hasattr(vo, "peek_next"):
-            vo.peek_next = None
-        progress.close()
-        state.rows_written += held.flush()
-        writers.close()
-        if async_ba is not None:
-            async_ba.close()
-        if adapting:
-            provider.close()
+                return
+            self.t_read = time.perf_counter() - t0
+            yield item
 
-    if cfg.backend.final_ba:
-        info = ba_step(vo, cfg, full=True)
-        if info:
-            info["final"] = True
-            ba_log.append(info)
-    wall = time.perf_counter() - t_wall
-    metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg, frame_range=(start, stop),
-                                     timing=state.timing, notes=notes, ba_log=ba_log, wall_s=wall))
-    if adapting:
-        metrics.depth_adapt = provider.summary()["adapt"]
-        provider.save(run_dir / "dsn_adapted.pt", {"root": str(ds.root), "seq": seq, "frames": [start, stop],
-                                                   **({"seq_dir": str(ds.seq_dir)} if ds.seq_dir else {})})
-    elif hasattr(provider, "summary"):
-        metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
-    if getattr(vo, "height", None) is not None:
-        metrics.height_scale = vo.height.summary()  # the map's camera-height scale, per keyframe
-    if getattr(vo, "correction", None) is not None:
-        metrics.depth_correction = vo.correction.summary()  # the online range correction, per update
-    doc = metrics.to_json()
-    after_run(ds, vo, run_dir, doc, rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
-    atomic_write_text(metrics_path, json.dumps(doc, indent=2, default=float))
-    state_path.unlink(missing_ok=True)
-    meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    atomic_write_text(run_dir / "meta.json", json.dumps(meta, indent=2))
-    return RunMetrics.from_json(doc)
+    def step(self, item) -> None:
+        """One frame: due BA merges, the front end (with the provider's depth), the keyframe's BA,
+        its output rows, timings, the recording and, at keyframes, the resume snapshot."""
+        from dsnvo.data.kitti import DroppedFrame
+
+        cfg, vo, state, sched = self.cfg, self.vo, self.state, self.ba
+        t_read, t_depth, t_ba = self.t_read, 0.0, 0.0
+        depth = info = None
+        if sched is not None:  # merge a BA result due at this frame, before the frame is tracked
+            t2 = time.perf_counter()
+            self.ba_log += sched.step(vo, cfg, state, item.index, None)
+            t_ba += time.perf_counter() - t2
+        if isinstance(item, DroppedFrame):
+            res = vo.process_dropped(item.index, item.timestamp)
+            self.notes.append(f"frame {item.index} dropped: {item.reason}")
+        else:
+            res, lazy = process_frame(vo, item, self.provider, self.camera, cfg)
+            t_depth = 0.0 if lazy is None else lazy.seconds
+            depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
+            if self.adapting:
+                self.provider.after_frame(item, self.camera, res, vo)
+            if res.is_keyframe:
+                state.n_keyframes += 1
+                if sched is not None:
+                    t2 = time.perf_counter()
+                    infos = sched.step(vo, cfg, state, item.index, True)
+                    t_ba += time.perf_counter() - t2
+                    self.ba_log += infos
+                    info = infos[-1] if infos else None
+        t_front = float(sum(res.timings.values())) if res.timings else 0.0
+        if self.lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
+            t_front = max(t_front - t_depth, 0.0)
+        row = [res.index, f"{res.timestamp:.6f}", TrackStatus(res.status).name, res.n_tracked,
+               int(res.is_keyframe), f"{t_read:.5f}", f"{t_depth:.5f}", f"{t_front:.5f}", f"{t_ba:.5f}",
+               f"{getattr(vo, 'scale_correction', 1.0):.6f}"]
+        # fsync at keyframes, every line flushed; lines of frames awaiting a two-view map wait for their pose
+        state.rows_written += self.held.add(res, row, getattr(vo, "recoverable_from", None),
+                                            hold=getattr(vo, "scale_pending", False))
+        self.rec.frame(item, depth, res, vo, times_s={"read": t_read, "depth": t_depth, "ba": t_ba}, ba=info)
+        state.next_index = res.index + 1
+        tm = state.timing
+        tm["read"] += t_read
+        tm["depth"] += t_depth
+        tm["frontend"] += t_front
+        tm["ba"] += t_ba
+        tm["frames"] += 1
+        self.progress.update(TrackStatus(res.status).name, state.n_keyframes, res.n_tracked)
+        if (res.is_keyframe and cfg.run.snapshot_every > 0 and state.n_keyframes % cfg.run.snapshot_every == 0
+                and time.perf_counter() - self.t_snap >= cfg.run.snapshot_min_s):
+            save_snapshot(self.state_path, state)
+            self.t_snap = time.perf_counter()
+
+    def end_of_frames(self) -> None:
+        """The BA still in flight is merged (and timed) before the end."""
+        if self.ba is not None:
+            t2 = time.perf_counter()
+            self.ba_log += self.ba.finish(self.vo, self.cfg, self.state)
+            self.state.timing["ba"] += time.perf_counter() - t2
+
+    def close(self) -> None:
+        """Stop the read-ahead, the BA worker and the adaptation; flush the held rows and close the files
+        (also after an error: what was computed stays written)."""
+        if getattr(self, "_prefetcher", False):
+            self.it.close()
+        if hasattr(self.vo, "peek_next"):
+            self.vo.peek_next = None
+        if hasattr(self, "progress"):
+            self.progress.close()
+        if hasattr(self, "held"):
+            self.state.rows_written += self.held.flush()
+            self.writers.close()
+        if getattr(self, "ba", None) is not None:
+            self.ba.close()
+        if self.adapting:
+            self.provider.close()
+
+    def finish(self) -> RunMetrics:
+        """The final BA, the evaluation, metrics.json, the report; the run's :class:`RunMetrics`."""
+        from .hooks import after_run
+
+        cfg, ds, vo, seq, run_dir, provider = self.cfg, self.ds, self.vo, self.seq, self.run_dir, self.provider
+        if cfg.backend.final_ba:
+            info = ba_step(vo, cfg, full=True)
+            if info:
+                info["final"] = True
+                self.ba_log.append(info)
+        wall = time.perf_counter() - self.t_wall
+        metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg,
+                                         frame_range=(self.start_index, self.stop_index), timing=self.state.timing,
+                                         notes=self.notes, ba_log=self.ba_log, wall_s=wall))
+        if self.adapting:
+            metrics.depth_adapt = provider.summary()["adapt"]
+            provider.save(run_dir / "dsn_adapted.pt", {"root": str(ds.root), "seq": seq,
+                                                       "frames": [self.start_index, self.stop_index],
+                                                       **({"seq_dir": str(ds.seq_dir)} if ds.seq_dir else {})})
+        elif hasattr(provider, "summary"):
+            metrics.depth_scale = provider.summary()  # camera-height adapter: estimated factors (not resumed)
+        if getattr(vo, "height", None) is not None:
+            metrics.height_scale = vo.height.summary()  # the map's camera-height scale, per keyframe
+        if getattr(vo, "correction", None) is not None:
+            metrics.depth_correction = vo.correction.summary()  # the online range correction, per update
+        doc = metrics.to_json()
+        after_run(ds, vo, run_dir, doc, self.rec)  # report.html (+ closes recording.rrd); adds doc["viz"]
+        atomic_write_text(self.metrics_path, json.dumps(doc, indent=2, default=float))
+        self.state_path.unlink(missing_ok=True)
+        self.meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        atomic_write_text(run_dir / "meta.json", json.dumps(self.meta, indent=2))
+        return RunMetrics.from_json(doc)
