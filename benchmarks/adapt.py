@@ -18,6 +18,7 @@ median scale, median SE(3) ATE. Rewrites the ``depth_adapt`` block of BENCHMARKS
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import sys
 import time
@@ -99,7 +100,8 @@ def main(argv=None) -> int:
     drows = depth_rows(shared, args.spec, args.out)
     specs = ["dsn", "dsn,engine=torch", f"dsn,engine=torch,{args.spec}"]
     jobs = [(root, seq, d, None, s, args.out) for root, seq, _ in clips(shared) for d in specs for s in range(args.seeds)]
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
+    # spawn: the parent has run torch (its OpenMP pool would deadlock a forked child)
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
         res = []
         for r in ex.map(run_cell, jobs):
             res.append(r)
