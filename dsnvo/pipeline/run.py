@@ -30,7 +30,7 @@ from .config import PipelineConfig
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
 from dsnvo.data.rundir import HeldRows, RunWriters
-from .sources import (make_depth_provider, open_sequence, parse_frames, provider_kind, provider_label, run_name,
+from .sources import (depth_spec, make_depth_provider, open_sequence, parse_frames, provider_label, run_name,
                       set_threads)
 
 
@@ -139,20 +139,19 @@ def _frontend_options(cfg: PipelineConfig, ds=None):
     ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
     for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose
     scale is the sensor's (a camera-height correction only adds the plane fit's noise to it)."""
-    from dsnvo.depth.providers import METRIC_SENSOR_KINDS, NETWORK_KINDS
-
+    spec = depth_spec(cfg.depth.provider)
     o = cfg.frontend
     if o.camera_height < 0:
-        metric = provider_kind(cfg.depth.provider) in METRIC_SENSOR_KINDS
-        o = dataclasses.replace(o, camera_height=0.0 if metric else float(getattr(ds, "camera_height", 0.0) or 0.0))
+        h = 0.0 if spec.is_metric_sensor else float(getattr(ds, "camera_height", 0.0) or 0.0)
+        o = dataclasses.replace(o, camera_height=h)
     if o.ba_prior_mode == "learned":
-        o = dataclasses.replace(o, ba_prior_mode="point" if provider_kind(cfg.depth.provider) == "stereo" else "keyframe")
+        o = dataclasses.replace(o, ba_prior_mode="point" if spec.kind == "stereo" else "keyframe")
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
     asked = [k for k in _LEARNED if getattr(o, k) == "learned"]
     if not asked:
         return o
-    pick = 0 if provider_kind(cfg.depth.provider) in NETWORK_KINDS else 1
+    pick = 0 if spec.is_network else 1
     return dataclasses.replace(o, **{k: _LEARNED[k][pick] for k in asked})
 
 

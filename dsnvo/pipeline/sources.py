@@ -53,31 +53,25 @@ def parse_frames(spec: str | None, n: int) -> tuple[int, int]:
     return a, b
 
 
+def depth_spec(spec: str):
+    """The parsed provider spec (:class:`~dsnvo.depth.providers.spec.DepthSpec`); ConfigError when malformed."""
+    from dsnvo.depth.providers.spec import DepthSpec
+
+    return DepthSpec.parse(spec)
+
+
 def provider_kind(spec: str) -> str:
     """The ``KIND`` of a provider spec ``KIND[:ARG][,OPTIONS]`` (``dsn:/x.pt,engine=onnx`` -> ``dsn``);
     the name of a provider registered by an installed package is of kind ``python``."""
-    from dsnvo.depth.providers import PROVIDER_KINDS
-
-    kind = re.split("[:,]", spec, maxsplit=1)[0]
-    if kind not in PROVIDER_KINDS:
-        from dsnvo.depth.providers.plugin import registered_providers
-
-        if kind in registered_providers():
-            return "python"
-    return kind
+    return depth_spec(spec).kind
 
 
 def provider_label(spec: str) -> str:
-    """File-system friendly short name of a provider spec.
+    """File-system friendly short name of a provider spec (:attr:`~dsnvo.depth.providers.spec.DepthSpec.label`).
 
     Examples: ``dsn:/x/m.pt`` -> ``dsn-m``, ``dsn,scale=height`` -> ``dsn-scale_height``.
     """
-    head, _, opts = spec.partition(",")
-    kind, _, arg = head.partition(":")
-    label = kind if not arg else f"{kind}-{Path(arg).stem or 'x'}"
-    if opts:
-        label += "-" + opts.replace("=", "_").replace(",", "-")
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", label)
+    return depth_spec(spec).label
 
 
 def run_name(cfg: PipelineConfig) -> str:
@@ -94,14 +88,8 @@ def make_depth_provider(cfg: PipelineConfig, camera):
 
 
 def validate_provider_spec(spec: str) -> None:
-    """:class:`ConfigError` when the kind of provider ``spec`` is unknown."""
-    from dsnvo.depth.providers import PROVIDER_KINDS
-
-    if provider_kind(spec) not in PROVIDER_KINDS:
-        from dsnvo.depth.providers.plugin import registered_providers
-
-        known = list(PROVIDER_KINDS) + sorted(registered_providers())
-        raise ConfigError(f"unknown depth provider {spec!r} (known: {', '.join(known)})")
+    """:class:`ConfigError` when the kind of provider ``spec`` is unknown or an option is malformed."""
+    depth_spec(spec)
 
 
 def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
@@ -158,12 +146,12 @@ def open_sequence(cfg: PipelineConfig, seq: str):
     from dsnvo.data.kitti_raw import KittiRaw
 
     # Mono providers never read the right images (faster, and unaffected by a broken right camera).
-    stereo = "stereo" in cfg.depth.provider
+    spec = depth_spec(cfg.depth.provider)
+    stereo = spec.needs_right
     drive = raw_drive(cfg.data.root, seq)  # the synthetic presets' names are not drive names
     if drive is not None:
-        lidar = provider_kind(cfg.depth.provider) in ("gt", "lidar")
-        return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=lidar)
-    if provider_kind(cfg.depth.provider) == "lidar":
+        return KittiRaw(drive, color=cfg.data.color, stereo=stereo, lidar=spec.needs_lidar)
+    if spec.kind == "lidar":
         root = cfg.data.root or os.environ.get("DSNVO_DATA", "") or "the data root"
         raise ConfigError(f"depth provider lidar: {seq} is not a KITTI raw drive under {root} "
                           "(LiDAR scans are read from DATE/DATE_drive_NNNN_sync/velodyne_points)")

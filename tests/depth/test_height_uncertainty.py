@@ -92,7 +92,7 @@ def test_provider_spec_scale_height(tmp_path):
     assert isinstance(hs, CameraHeightScale) and hs.inner.dense.lr_check is False
     with pytest.raises(ConfigError, match="lr= must be 0 or 1"):
         make_provider("stereo,lr=2")
-    with pytest.raises(ConfigError, match="unknown option 'lr'; valid: calib, engine, height, scale, sparse, zoom"):
+    with pytest.raises(ConfigError, match="unknown option 'lr'; valid: adapt, adapt_every, adapt_level, adapt_lr, adapt_sources, adapt_sparse, adapt_steps, calib, engine, height, scale, sparse, zoom"):
         make_provider(f"dsn:{path},lr=0")  # the message lists what dsn takes
 
 

@@ -13,6 +13,9 @@
                                                         a synthetic drive)
 ``        [,zoom=Z[+Z2...]]``                           also on centre crops zoomed by Z, Z2, ...
                                                         (one inference each; :class:`DSNProvider`)
+``        [,adapt=1][,adapt_steps=N][,adapt_every=K]``  adapted online to the drive (torch;
+``        [,adapt_lr=X][,adapt_sources=S]``             :mod:`dsnvo.depth.adapt`)
+``        [,adapt_level=0|1][,adapt_sparse=W]``
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,input=rgb|grey]``
 ``        [,ref=stereo|gt]``

@@ -1,6 +1,7 @@
-"""``--depth`` specs to providers: :func:`make_provider`, :func:`split_depth_specs` and option parsing.
+"""``--depth`` specs to providers: :func:`make_provider`, :func:`split_depth_specs` and option checking.
 
-The spec grammar is in :mod:`dsnvo.depth.providers`.
+The grammar is parsed by :class:`~.spec.DepthSpec`; the kinds and their options are in
+:mod:`dsnvo.depth.providers`.
 """
 
 from __future__ import annotations
@@ -10,24 +11,11 @@ import re
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 
-from .base import PROVIDER_NAMES, DepthProvider
+from .base import DepthProvider
 from .network import DSNProvider, TorchScriptProvider
 from .simple import FolderProvider, GTProvider, LidarProvider, NoneProvider, ScaleAdapter
+from .spec import DepthSpec
 from .stereo import StereoProvider
-
-
-def _parse_options(text: str, allowed: set[str], spec: str) -> tuple[str, dict]:
-    """``"HEAD,K=V,..."`` -> ``(HEAD, {K: V})``; ConfigError for a part without ``=`` or a key not in ``allowed``."""
-    parts = text.split(",")
-    head, opts = parts[0], {}
-    for p in parts[1:]:
-        if "=" not in p:
-            raise ConfigError(f"depth provider {spec!r}: option {p!r} must be KEY=VALUE")
-        k, v = p.split("=", 1)
-        if k not in allowed:
-            raise ConfigError(f"depth provider {spec!r}: unknown option {k!r}; valid: {', '.join(sorted(allowed))}")
-        opts[k] = v
-    return head, opts
 
 
 def _size_option(o: dict, spec: str, form: str) -> tuple[int, int] | None:
@@ -50,17 +38,6 @@ def _with_reference(p, o: dict, spec: str):
     return p
 
 
-def _free_options(text: str, spec: str) -> dict:
-    """``"K=V,K2=V2"`` -> ``{K: V, ...}`` (any key; a user provider's own options)."""
-    out = {}
-    for p in (x for x in text.split(",") if x):
-        k, eq, v = p.partition("=")
-        if not eq or not k:
-            raise ConfigError(f"depth provider {spec!r}: option {p!r} must be KEY=VALUE")
-        out[k] = v
-    return out
-
-
 def _check_baseline(camera) -> None:
     """DepthError when a known camera has no stereo baseline (None: not known yet, no check)."""
     if camera is not None and not camera.baseline > 0:
@@ -81,7 +58,7 @@ _KIND_OPTIONS = {"dsn": {"scale", "height", "sparse", "engine", "zoom", "calib",
                  "stereo": {"scale", "height", "lr", "corners"}}
 
 
-def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, camera_height):
+def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
     """``dsn[:CKPT],KEY=V,...`` / ``stereo,...`` / ``gt,...``. Options:
 
     * ``scale=height`` (+ ``height=H``): the camera-height scale adapter (any of the three);
@@ -97,8 +74,8 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
       ``adapt_sources=keyframes|frames|both``):
       the network adapted online to the drive (:mod:`dsnvo.depth.adapt`; runs it in torch), dsn only.
     """
-    kind, _, rest = head.partition(":")
-    _, o = _parse_options("x," + opts, _KIND_OPTIONS.get(kind, {"scale", "height"}), spec)
+    kind, rest, spec = ds.kind, ds.arg, ds.text
+    o = ds.checked(_KIND_OPTIONS.get(kind, {"scale", "height"}))
     for key in ("lr", "corners"):
         if key in o and o[key] not in ("0", "1"):
             raise ConfigError(f"depth provider {spec!r}: {key}= must be 0 or 1, got {o[key]!r}")
@@ -118,7 +95,7 @@ def _with_options(head: str, opts: str, spec: str, *, camera, device, threads, c
         _check_baseline(camera)
         inner = _stereo_provider(o, spec, numeric_scale=not height_scale)
     else:
-        inner = make_provider(head, camera=camera, device=device, threads=threads)
+        inner = make_provider(spec.partition(",")[0], camera=camera, device=device, threads=threads)
     if not height_scale:
         if "scale" in o and kind != "stereo":
             raise ConfigError(f"depth provider {spec!r}: scale must be 'height' here, got {o['scale']!r}")
@@ -255,67 +232,67 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     DepthError
         For a stereo provider on a camera without baseline, a missing folder.
     """
-    spec = (spec or "").strip()
-    head, _, opts = spec.partition(",")
-    if head.partition(":")[0] in ("dsn", "stereo", "gt") and opts:
-        return _with_options(head, opts, spec, camera=camera, device=device, threads=threads, camera_height=camera_height)
-    kind, _, rest = spec.partition(":")
-    if spec == "none":
+    ds = DepthSpec.parse(spec)
+    spec, kind, rest = ds.text, ds.kind, ds.arg
+    if kind in ("dsn", "stereo", "gt") and ds.options:
+        return _with_options(ds, camera=camera, device=device, threads=threads, camera_height=camera_height)
+    if kind in ("none", "gt", "stereo", "lidar") and rest:
+        raise ConfigError(f"depth provider {spec!r}: {kind} takes no {kind}:ARG")
+    if kind in ("none", "gt"):
+        ds.checked(set())
+    if kind == "none":
         return NoneProvider()
-    if spec == "gt":
+    if kind == "gt":
         return GTProvider()
-    if spec == "lidar":
-        return LidarProvider()
-    if kind == "lidar" or spec.startswith("lidar,"):
-        _, o = _parse_options(spec, {"fill"}, spec)
+    if kind == "lidar":
+        o = ds.checked({"fill"})
         try:
             return LidarProvider(int(o.get("fill", 7)))
         except ValueError:
             raise ConfigError(f"depth provider {spec!r}: fill must be a whole number of pixels") from None
-    if spec == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
+    if kind == "stereo":  # with options (scale=S, lr=, corners=, scale=height): _with_options
         _check_baseline(camera)
         return _stereo_provider({}, spec)
     if kind == "dsn":
         return DSNProvider(rest or None, device=device, threads=threads)
-    if kind == "torchscript" and rest:
-        path, o = _parse_options(rest, {"output", "scale", "size", "ref", "input"}, spec)
+    if not rest and not ds.registered:
+        raise ConfigError(f"depth provider {spec!r}: {kind} needs {kind}:{_ARG_NAMES[kind]}")
+    if kind == "torchscript":
+        o = ds.checked({"output", "scale", "size", "ref", "input"})
         scale = _float_option(o, "scale", spec) if "scale" in o else None
         size = _size_option(o, spec, "HxW")
-        p = TorchScriptProvider(path, o.get("output", "depth"), scale, size, device, threads, o.get("input", "rgb"))
+        p = TorchScriptProvider(rest, o.get("output", "depth"), scale, size, device, threads, o.get("input", "rgb"))
         return _with_reference(p, o, spec)
-    if kind == "onnx" and rest:
+    if kind == "onnx":
         from .onnx import ONNX_OPTIONS, OnnxProvider
 
-        path, o = _parse_options(rest, ONNX_OPTIONS, spec)
+        o = ds.checked(ONNX_OPTIONS)
         size = _size_option(o, spec, "WxH")
         scale = _float_option(o, "scale", spec) if "scale" in o else None
-        p = OnnxProvider(path, input=o.get("input"), size=size, output=o.get("output"), scale=scale, threads=threads)
+        p = OnnxProvider(rest, input=o.get("input"), size=size, output=o.get("output"), scale=scale, threads=threads)
         return _with_reference(p, o, spec)
-    if kind == "monodepth2" and rest:
+    if kind == "monodepth2":
         from ..monodepth2 import Monodepth2Provider
 
-        path, o = _parse_options(rest, {"scale", "min", "max", "ref"}, spec)
+        o = ds.checked({"scale", "min", "max", "ref"})
         sc = o.get("scale")
         if sc is not None and sc != "stereo":
             sc = _float_option(o, "scale", spec, "a number or 'stereo'")
-        p = Monodepth2Provider(path, scale=sc, threads=threads,
+        p = Monodepth2Provider(rest, scale=sc, threads=threads,
                                min_depth=_float_option(o, "min", spec) if "min" in o else 0.1,
                                max_depth=_float_option(o, "max", spec) if "max" in o else 100.0)
         return _with_reference(p, o, spec)
-    if kind == "python" and rest:
-        from .plugin import PythonProvider
-
-        target, _, opts = rest.partition(",")
-        return PythonProvider(target, _free_options(opts, spec), spec)
-    if kind == "folder" and rest:
-        path, o = _parse_options(rest, {"ref"}, spec)
+    if kind == "folder":
+        o = ds.checked({"ref"})
         ref = _reference(o.get("ref"), spec)
-        p = FolderProvider(path, metric=ref is None)
+        p = FolderProvider(rest, metric=ref is None)
         return ScaleAdapter(p, ref) if ref is not None else p
     from .plugin import PythonProvider, registered_providers
 
-    named = registered_providers()
-    head, _, opts = spec.partition(",")
-    if head in named:  # registered by an installed package (entry point group dsnvo.depth_providers)
-        return PythonProvider(named[head], _free_options(opts, spec), spec)
-    raise ConfigError(f"unknown depth provider {spec!r}; valid: {', '.join(list(PROVIDER_NAMES) + sorted(named))}")
+    if ds.registered:  # registered by an installed package (entry point group dsnvo.depth_providers)
+        return PythonProvider(registered_providers()[ds.registered], ds.opts, spec)
+    return PythonProvider(rest, ds.opts, spec)
+
+
+#: what ``KIND:`` must be followed by, for the message of a spec without it
+_ARG_NAMES = {"torchscript": "FILE", "onnx": "FILE", "monodepth2": "DIR", "folder": "DIR", "python": "MODULE:CALLABLE"}
