@@ -51,8 +51,11 @@ def test_affine_warp_exact_for_point_off_its_observation_ray():
 
 def test_seed_convergence_follows_cnn_svo_rule(street):
     """Seeds started from the (ground-truth) depth of a synthetic street keyframe, updated by the
-    next frames: they converge by CNN-SVO's rule sigma < z_range / 50 with z_range = 1 / (0.5 d_min)
-    (not SVO's 200 with 1 / d_min), the converged points are right, and SVO's rule converges far fewer."""
+    next frames, converge by CNN-SVO's rule as its C++ has it: ``Seed(ftr, mean, min, depth_real)``
+    sets ``sigma2 = 1 / (36 depth_real^2)`` and ``z_range = 1 / depth_min``, FrameHandlerMono passes
+    ``0.5 * depth_min``, and depth_filter.h's ``seed_convergence_sigma2_thresh`` is 50 (SVO's 200).
+    dsnvo's own addition, ``z_range >= 1.5 mu`` (a seed nearer than half the keyframe's nearest
+    depth keeps a range of its own), binds only for such seeds. SVO's rule converges far fewer."""
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
@@ -76,7 +79,12 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
         d_min = 4.0
         df.add_seeds(0, 0, uv, d, None, 10.0, d_min, "cnn")
         if rule == "cnn":
-            assert np.allclose(df.z_range, np.maximum(2.0 / d_min, 1.5 * df.mu))
+            cpp_z_range = 1.0 / (0.5 * d_min)
+            cpp_sigma = np.sqrt(1.0 / (36.0 * (1.0 / df.mu) ** 2))  # inverse-depth sigma from depth_real = 1/mu
+            assert np.allclose(np.sqrt(df.sigma2), cpp_sigma)
+            near = 1.5 * df.mu > cpp_z_range  # dsnvo's floor binds (seeds nearer than d_min / 3)
+            assert np.allclose(df.z_range[~near], cpp_z_range) and np.allclose(df.z_range[near], 1.5 * df.mu[near])
+            assert near.mean() < 0.2, near.mean()
             assert np.all(df.conv_div == 50.0) and np.all(df.conv_rel == 0.0)
         else:
             assert np.all(df.conv_div == 200.0)
@@ -94,6 +102,46 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
             assert np.all(p[:, 2] > 0)
     print(f"converged seeds: CNN-SVO rule {counts['cnn']}, SVO rule {counts['svo']}")
     assert counts["cnn"] > 2 * max(counts["svo"], 1)
+
+
+def test_converged_seed_depths_match_ground_truth_from_a_biased_start(street):
+    """Seeds started 8 % too far or 7 % too near (alternately) on a synthetic street keyframe, updated
+    by the next frames with the true poses: the seeds that converge sit within 5 % of the true depth
+    at their pixel (the median), closer than they started (CNN-SVO's rule, sigma < z_range / 50,
+    lets a seed converge with an inverse-depth sigma of a few per cent at this range, so not all
+    the way)."""
+    from dsnvo.core.types import DepthMap
+    from dsnvo.frontend.depth_filter import DepthFilter
+    from dsnvo.frontend.features import detect_corners
+    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.map import Keyframe
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    cam = street.camera
+    pyr0 = build_pyramid(street.images[0], 5)
+    o = FrontendOptions(grid_size=20)
+    df = DepthFilter(cam, o)
+    kf = Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0)
+    uv, _ = detect_corners(pyr0, o)
+    d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
+    ok = np.isfinite(d) & (d > 0)
+    uv, d = uv[ok], d[ok]
+    start = d * np.where(np.arange(len(d)) % 2 == 0, 1.08, 0.93)
+    df.add_seeds(0, 0, uv, start, None, 10.0, 4.0, "cnn")
+    got_uv, got_z = [], []
+    for i in (2, 4, 6, 8):
+        out = df.update(build_pyramid(street.images[i], 5), street.poses[i], {0: kf})
+        got_uv.append(out.uv)
+        got_z.append(out.p_ref[:, 2])
+    uv_c, z_c = np.concatenate(got_uv), np.concatenate(got_z)
+    assert len(z_c) > 0.3 * len(d), (len(z_c), len(d))
+    truth, _ = sample_depth(DepthMap(street.depths[0]), uv_c, 0)
+    rel = np.abs(z_c / truth - 1)
+    closer = rel < 0.07  # both starts were at least 7 % off
+    print(f"{len(z_c)} of {len(d)} seeds converged: |z/true - 1| median {np.median(rel):.4f}, 80th pct "
+          f"{np.percentile(rel, 80):.4f}, closer than the start {closer.mean():.2f}")
+    assert np.median(rel) < 0.05 and closer.mean() > 0.75  # measured 0.029 and 0.80
 
 
 def test_seed_budget_goes_to_seeds_in_view(street):
