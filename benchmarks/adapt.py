@@ -41,7 +41,7 @@ ADAPT_FRAMES = (0, 36)
 
 def depth_rows(shared: Path, spec: str, out: str) -> list[str]:
     """The depth table's rows: shipped and adapted network on the drive's later frames and other drives."""
-    from dsnvo.depth.evaluate import _odometry_items, _open_reader, evaluate_provider, kitti_depth_items
+    from dsnvo.depth.eval.evaluate import _odometry_items, _open_reader, evaluate_provider, kitti_depth_items
     from dsnvo.depth.providers import make_provider
     from dsnvo.pipeline import build_config, run_sequence
 

@@ -13,7 +13,7 @@ Evaluation sets (all real, none trained on by the shipped checkpoint):
   out), against SGBM stereo depth with the left-right check;
 * KITTI odometry 06 (51 frames) against the same SGBM depth;
 * KITTI odometry 07 (160 frames, monocular) against depth triangulated at
-  tracked corners from its ground-truth poses (:mod:`dsnvo.depth.pose_depth`,
+  tracked corners from its ground-truth poses (:mod:`dsnvo.depth.eval.pose_depth`,
   sparse: the pixels the VO tracks).
 
 For each: AbsRel, delta1, the median pred/true per range bin (all pixels and
@@ -58,8 +58,8 @@ def sparsification(rel_err: np.ndarray, unc: np.ndarray, steps: int = 10) -> dic
 
 
 def evaluate(provider, items, name: str) -> dict:
-    from dsnvo.depth.evaluate import evaluate_provider
-    from dsnvo.depth.metrics import eval_mask
+    from dsnvo.depth.eval.evaluate import evaluate_provider
+    from dsnvo.depth.eval.metrics import eval_mask
 
     items = list(items)
     m = evaluate_provider(provider, items, bins=True, corners=True)
@@ -94,7 +94,7 @@ def main() -> None:
     t0 = time.perf_counter()
 
     from dsnvo.data.kitti import KittiOdometry
-    from dsnvo.depth.evaluate import _odometry_items, _open_reader, kitti_depth_items
+    from dsnvo.depth.eval.evaluate import _odometry_items, _open_reader, kitti_depth_items
     from dsnvo.depth.providers import StereoProvider, make_provider
 
     shared = Path(args.shared)
@@ -113,7 +113,7 @@ def main() -> None:
     if (k06 / "sequences" / "06" / "image_1").is_dir():
         sets.append(("KITTI 06 frames 0-50 (SGBM)", list(_odometry_items(KittiOdometry(k06, "06"), ref))))
     if (k06 / "poses" / "07.txt").is_file() and (k06 / "sequences" / "07").is_dir():
-        from dsnvo.depth.pose_depth import PoseDepthReference
+        from dsnvo.depth.eval.pose_depth import PoseDepthReference
 
         tri = PoseDepthReference(KittiOdometry(k06, "07"))
         sets.append(("KITTI 07 frames 0-159 (GT poses, triangulated)", list(_odometry_items(KittiOdometry(k06, "07"), tri))))

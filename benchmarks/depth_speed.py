@@ -7,7 +7,7 @@
 Each encoder is built with its paper decoder width (256, 128 for MobileNetV2-50),
 random weights (seed 0), eval mode, batch 1, float32 input; after ``--warmup``
 runs, the median of ``--repeats`` timed forward passes gives frames/s. Engines
-(``dsnvo.depth.engine``):
+(``dsnvo.depth.net.engine``):
 
 * ``torch``: eager under ``torch.inference_mode`` (the reference);
 * ``channels_last``: eager, model and input in NHWC memory format;
@@ -59,7 +59,7 @@ def _engine(model, name: str, size, threads: int, checkpoint=None, cache_dir=Non
 
     import torch
 
-    from dsnvo.depth.engine import TorchEngine, make_engine
+    from dsnvo.depth.net.engine import TorchEngine, make_engine
 
     if name == "torch-int8":
         q = torch.ao.quantization.quantize_dynamic(copy.deepcopy(model), {torch.nn.Linear}, dtype=torch.qint8)
@@ -87,7 +87,7 @@ def bench(name: str, width: int | None, height: int, w: int, device: str, repeat
           engines=("torch",), threads: int = 2, cache_dir=None) -> list[dict]:
     import torch
 
-    from dsnvo.depth.dsn import build_dsn, count_parameters
+    from dsnvo.depth.net.dsn import build_dsn, count_parameters
 
     torch.manual_seed(0)
     model = build_dsn(name, width).eval().to(device)
@@ -132,8 +132,8 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
     import cv2
     import torch
 
-    from dsnvo.depth.checkpoint import load_checkpoint
-    from dsnvo.depth.dsn import count_parameters
+    from dsnvo.depth.net.checkpoint import load_checkpoint
+    from dsnvo.depth.net.dsn import count_parameters
     from dsnvo.depth.providers import DEFAULT_CHECKPOINT, _to_tensor
 
     model, meta = load_checkpoint(DEFAULT_CHECKPOINT)
@@ -167,7 +167,7 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
 def main(argv=None) -> int:
     import torch
 
-    from dsnvo.depth.encoders import ENCODERS
+    from dsnvo.depth.net.encoders import ENCODERS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=int, default=352)

@@ -33,7 +33,7 @@ def kitti_root(shared_data) -> Path:
 
 @pytest.fixture(scope="session", autouse=True)
 def _onnx_cache(tmp_path_factory):
-    """ONNX exports of the DSN engine (dsnvo.depth.engine) go to a session directory, not ~/.cache."""
+    """ONNX exports of the DSN engine (dsnvo.depth.net.engine) go to a session directory, not ~/.cache."""
     old = os.environ.get("DSNVO_ONNX_CACHE")
     os.environ["DSNVO_ONNX_CACHE"] = str(tmp_path_factory.mktemp("onnx_cache"))
     yield

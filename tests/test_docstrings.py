@@ -62,7 +62,7 @@ def _config_classes() -> list[type]:
     (with the front end's stage classes and BAOptions), ``dsnvo train``'s options, the synthetic
     sequence settings and the recording options."""
     from dsnvo.data.synthetic.presets import PhotometricFaults, SynthConfig
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.config import TrainConfig
     from dsnvo.frontend.options import STAGE_OPTIONS
     from dsnvo.pipeline.config import PipelineConfig
     from dsnvo.viz.record import RecordOptions

@@ -9,12 +9,12 @@ from pathlib import Path
 
 
 def train_config_from_args(args: argparse.Namespace):
-    """The :class:`~dsnvo.depth.train_config.TrainConfig` of a parsed ``dsnvo train`` command line.
+    """The :class:`~dsnvo.depth.train.config.TrainConfig` of a parsed ``dsnvo train`` command line.
 
     Every option of the ``train`` parser is a field of the same name (its default comes from
     there); ``--seqs`` is split at commas and the equivalent command line is recorded.
     """
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.config import TrainConfig
 
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     kw = {k: v for k, v in vars(args).items() if k in names and k not in ("seqs", "command")}
@@ -35,7 +35,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 def train_cli(args: argparse.Namespace) -> str:
     """``dsnvo train``: check the options, train, return a summary."""
-    from dsnvo.depth import train as T
+    from dsnvo.depth.train import loop as T
 
     cfg = train_config_from_args(args)
     cfg.check()
@@ -50,7 +50,7 @@ def depth_eval_cli(args: argparse.Namespace) -> str:
     """``dsnvo depth-eval``: metrics of a provider against ground-truth depth (and ``--json``)."""
     import json
 
-    from dsnvo.depth.evaluate import depth_eval
+    from dsnvo.depth.eval.evaluate import depth_eval
 
     rep = depth_eval(args.data, dataset=args.dataset, depth=args.depth, seq=args.seq, cap=args.cap, crop=args.crop,
                      max_frames=args.max_frames, frames=args.frames, threads=args.threads,
@@ -67,9 +67,9 @@ def depth_calibrate_cli(args: argparse.Namespace) -> str:
     """``dsnvo depth calibrate``: fit a range calibration of a checkpoint on its training or validation frames."""
     import numpy as np
 
-    from dsnvo.depth.train import calibrate_checkpoint
-    from dsnvo.depth.checkpoint import read_checkpoint
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.loop import calibrate_checkpoint
+    from dsnvo.depth.net.checkpoint import read_checkpoint
+    from dsnvo.depth.train.config import TrainConfig
 
     meta = read_checkpoint(args.ckpt)["meta"]
     h, w = meta["input_size"]
@@ -83,14 +83,14 @@ def depth_calibrate_cli(args: argparse.Namespace) -> str:
 
 def depth_info_cli(args: argparse.Namespace) -> str:
     """``dsnvo depth info``: parameter counts against the paper's encoder table."""
-    from dsnvo.depth.info import format_depth_info
+    from dsnvo.depth.net.info import format_depth_info
 
     return format_depth_info(args.encoder, decoder_width=args.decoder_width, height=args.height, width=args.width)
 
 
 def depth_export_cli(args: argparse.Namespace) -> str:
     """``dsnvo depth export``: the DSN as ONNX / TorchScript, checked against torch; the spec to run it."""
-    from dsnvo.depth.export import export_network
+    from dsnvo.depth.net.export import export_network
 
     path, info = export_network(args.ckpt, args.format, args.out)
     w, h = info["dsnvo.size"].split("x")

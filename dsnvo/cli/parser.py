@@ -3,7 +3,7 @@
 Parsing only: no work is done here. Each subcommand's ``func`` is an adapter in
 :mod:`dsnvo.cli.pipeline`, :mod:`dsnvo.cli.depth` or :mod:`dsnvo.cli.tools`
 (``args -> text``). The ``train`` options take their defaults and help from
-:class:`dsnvo.depth.train_config.TrainConfig`, the one place they are written.
+:class:`dsnvo.depth.train.config.TrainConfig`, the one place they are written.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from . import depth, pipeline, tools
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    """``dsnvo train`` options; defaults and help from :class:`~dsnvo.depth.train_config.TrainConfig`."""
+    """``dsnvo train`` options; defaults and help from :class:`~dsnvo.depth.train.config.TrainConfig`."""
     from dsnvo.core.config import field_docs
-    from dsnvo.depth.train_config import TrainConfig, train_default
+    from dsnvo.depth.train.config import TrainConfig, train_default
 
     docs = field_docs(TrainConfig)
 
@@ -98,7 +98,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The ``dsnvo`` parser; ``args.func(args)`` is the chosen subcommand's adapter (returns the text to print)."""
     from dsnvo import __version__
-    from dsnvo.depth.evaluate import REFERENCES
+    from dsnvo.depth.eval.evaluate import REFERENCES
 
     parser = argparse.ArgumentParser(prog="dsnvo", description="Monocular VO with a learned depth prior (DSN + CNN-SVO + BA)")
     parser.add_argument("--version", action="version", version=f"dsnvo {__version__}")

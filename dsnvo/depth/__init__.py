@@ -1,17 +1,12 @@
-"""dsnvo.depth: the only package that imports torch.
+"""dsnvo.depth: the only package that imports torch, by role (import the modules directly; nothing
+is imported here so ``import dsnvo.depth`` stays cheap):
 
-Modules (import them directly; nothing is imported here so ``import dsnvo.depth``
-stays cheap):
-
-* :mod:`~dsnvo.depth.encoders`, :mod:`~dsnvo.depth.dsn` - the DSN (``build_dsn``,
-  ``ENCODERS``, ``count_parameters``);
-* :mod:`~dsnvo.depth.losses` - SIDE losses (``get_loss``);
-* :mod:`~dsnvo.depth.normals` - surface-normals head, GT normals (Eq. MMQ2), 2.5D loss;
-* :mod:`~dsnvo.depth.sparse` - sparse-depth sampling (Eq. prob1) and closing densification;
-* :mod:`~dsnvo.depth.metrics`, :mod:`~dsnvo.depth.evaluate` - depth metrics, ``dsnvo depth-eval``;
-* :mod:`~dsnvo.depth.train_config` (options, torch-free), :mod:`~dsnvo.depth.samples` (data,
-  augmentation, batches), :mod:`~dsnvo.depth.train` (the loop), :mod:`~dsnvo.depth.checkpoint` -
-  ``dsnvo train`` (its adapter is :mod:`dsnvo.cli.depth`), checkpoints;
-* :mod:`~dsnvo.depth.providers` - ``DepthProvider`` protocol and ``make_provider``;
-* :mod:`~dsnvo.depth.info` - ``dsnvo depth info``.
+* :mod:`~dsnvo.depth.net` - the DSN (:mod:`~dsnvo.depth.net.dsn`, its encoders, the surface-normals
+  head), checkpoints and their range calibration, the inference engines, export, ``dsnvo depth info``;
+* :mod:`~dsnvo.depth.train` - ``dsnvo train``: options (:mod:`~dsnvo.depth.train.config`, torch-free),
+  samples and augmentation, sparse-depth sampling, the SIDE and photometric losses, the loop
+  (:mod:`~dsnvo.depth.train.loop`; its CLI adapter is :mod:`dsnvo.cli.depth`);
+* :mod:`~dsnvo.depth.eval` - depth metrics, ``dsnvo depth-eval``, reference depth from poses;
+* :mod:`~dsnvo.depth.providers` - the ``DepthProvider`` protocol, the ``--depth`` grammar, one
+  module per provider kind and the adapters (camera-height scale, online adaptation).
 """

@@ -23,7 +23,7 @@ keyframe, :class:`RangeCorrection`
    depth priors made from then on.
 
 The correction is a knot list in the format of the offline range calibration
-(:func:`dsnvo.depth.calibration.apply_range_calibration`: piecewise linear in log depth,
+(:func:`dsnvo.depth.net.calibration.apply_range_calibration`: piecewise linear in log depth,
 constant ratio beyond the end knots) and is logged per update for metrics.json.
 """
 

@@ -149,7 +149,7 @@ class RunMetrics:
         The online range correction of the network's depth (:mod:`dsnvo.frontend.depth_correction`):
         the bins, the factor per bin and every update's residuals.
     depth_adapt : dict or None
-        The online adaptation of the network (:mod:`dsnvo.depth.adapt`): its options and one entry
+        The online adaptation of the network (:mod:`dsnvo.depth.providers.adapt`): its options and one entry
         per job.
     extra : dict
         Keys added by others (``viz``) or unknown to this class, kept in order for round trips.

@@ -293,7 +293,7 @@ class SequenceRun:
                               timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
         self.state = state
         self.vo = state.vo
-        #: the network adapted online (:mod:`dsnvo.depth.adapt`) is told every frame
+        #: the network adapted online (:mod:`dsnvo.depth.providers.adapt`) is told every frame
         self.adapting = hasattr(self.provider, "after_frame")
 
     def start(self, record=False) -> None:

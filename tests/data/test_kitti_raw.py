@@ -266,7 +266,7 @@ def test_lidar_provider(tmp_path):
 def test_depth_eval_on_raw_lidar(raw_root):
     """`dsnvo depth-eval --dataset kitti-raw`: the drive's LiDAR is the reference; SGBM stereo
     against it on real frames is close (a scale error would show in the per-range ratios)."""
-    from dsnvo.depth.evaluate import depth_eval
+    from dsnvo.depth.eval.evaluate import depth_eval
 
     rep = depth_eval(str(raw_root), dataset="kitti-raw", depth="stereo,corners=0", seq=f"{DATE}/0009", frames="0:3")
     m = rep.metrics
@@ -300,8 +300,8 @@ def test_data_check_lists_what_is_read(tmp_path, capsys):
 def test_train_samples_from_raw_lidar(raw_root):
     """`dsnvo train --dataset kitti-raw --target lidar|auto`: LiDAR targets (sparse, metric) from the
     real drive, the last val_frac held out, the drive recorded in trained_on (and recognised as seen)."""
-    from dsnvo.depth.samples import load_samples
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.samples import load_samples
+    from dsnvo.depth.train.config import TrainConfig
 
     cfg = TrainConfig(data=str(raw_root), out="", dataset="kitti-raw", seqs=[f"{DATE}/0009@10"], target="lidar",
                       height=96, width=320, val_frac=0.2)
@@ -348,8 +348,8 @@ def test_train_samples_mix_raw_drive_beside_sequences(tmp_path):
     """A mixed training root: a raw drive (LiDAR targets) beside an Odometry tree's sequences/,
     `SEQ@STEPxN` repeats that drive's samples N times; a bad spec is a ConfigError."""
     from dsnvo.core.errors import ConfigError
-    from dsnvo.depth.samples import load_samples, parse_seq_spec
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.samples import load_samples, parse_seq_spec
+    from dsnvo.depth.train.config import TrainConfig
 
     pk = [[LAT0, LON0, 100.0, 0, 0, 0]] * 4
     write_drive(tmp_path, pk, size=(64, 32), lidar={i: [[8.0, 0, 0, 1]] for i in range(4)})

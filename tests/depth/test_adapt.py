@@ -1,4 +1,4 @@
-"""Online adaptation of the DSN (dsnvo.depth.adapt): the photometric loss with known poses finds
+"""Online adaptation of the DSN (dsnvo.depth.providers.adapt): the photometric loss with known poses finds
 the depth of a synthetic scene, the auto-mask drops what does not move, jobs are reproducible, and
 the ``adapt=`` options of ``--depth`` are checked."""
 
@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from dsnvo.core.errors import ConfigError  # noqa: E402
-from dsnvo.depth.adapt import AdaptiveDSN, AdaptOptions, photometric_adaptation_loss  # noqa: E402
+from dsnvo.depth.providers.adapt import AdaptiveDSN, AdaptOptions, photometric_adaptation_loss  # noqa: E402
 
 H, W, F = 64, 128, 100.0
 K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])

@@ -12,8 +12,8 @@ import torch
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import CheckpointError, ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
-from dsnvo.depth.checkpoint import export_torchscript, load_checkpoint, model_meta, save_model
-from dsnvo.depth.dsn import build_dsn
+from dsnvo.depth.net.checkpoint import export_torchscript, load_checkpoint, model_meta, save_model
+from dsnvo.depth.net.dsn import build_dsn
 from dsnvo.depth.providers import (
     StereoProvider,
     DEFAULT_CHECKPOINT,
@@ -265,7 +265,7 @@ def test_shipped_dsn_depth_quality_on_real_kitti_lidar(data_root):
     Measured at de806b1: AbsRel 0.1828, delta1 0.6540, RMSE 7.525 m, coverage 1.0 over 264220 px.
     Bounds: measured + 0.015 AbsRel, - 0.03 delta1, + 0.75 m RMSE (about 10 % of each; the
     ONNX and torch engines differ by < 1e-4 m, so only a changed network or preprocessing moves these)."""
-    from dsnvo.depth.evaluate import evaluate_provider, kitti_depth_items
+    from dsnvo.depth.eval.evaluate import evaluate_provider, kitti_depth_items
 
     root = data_root / "kitti_depth_samples"
     if not (root / "test_annotations.json").exists():

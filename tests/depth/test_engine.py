@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from dsnvo.core.errors import ConfigError
-from dsnvo.depth.checkpoint import model_meta, save_model
-from dsnvo.depth.dsn import build_dsn
-from dsnvo.depth.engine import make_engine, onnx_cache_dir
+from dsnvo.depth.net.checkpoint import model_meta, save_model
+from dsnvo.depth.net.dsn import build_dsn
+from dsnvo.depth.net.engine import make_engine, onnx_cache_dir
 from dsnvo.depth.providers import DEFAULT_CHECKPOINT, DSNProvider, make_provider
 
 ort = pytest.importorskip("onnxruntime")
@@ -29,7 +29,7 @@ def test_onnx_provider_equals_torch_on_the_shipped_checkpoint_real_frame(cache, 
     ox = make_provider("dsn,engine=onnx", threads=1)
     assert pt.engine.name == "torch" and ox.engine.name == "onnx"
     exported = list(cache.glob("*.onnx"))
-    from dsnvo.depth.engine import file_sha256
+    from dsnvo.depth.net.engine import file_sha256
 
     key = file_sha256(DEFAULT_CHECKPOINT)[:16]  # the cache is keyed by the checkpoint's sha256
     assert len(exported) == 1 and key in exported[0].name and "96x320" in exported[0].name
@@ -136,7 +136,7 @@ def test_openvino_int8_on_the_shipped_checkpoint_real_frame(cache, kitti06, monk
     """NNCF int8 of the shipped DSN, default (synthetic) calibration: close to f32 on a real frame; cached."""
     pytest.importorskip("openvino")
     nncf = pytest.importorskip("nncf")
-    import dsnvo.depth.engine as engine
+    import dsnvo.depth.net.engine as engine
 
     monkeypatch.setattr(engine, "CALIB_FRAMES", 6)  # a 12-frame synthetic drive instead of 64 frames: test time
     frames, cam = kitti06
@@ -165,7 +165,7 @@ def test_openvino_int8_calibration_folder_keys_the_cache_and_bad_input(cache, tm
     pytest.importorskip("openvino")
     pytest.importorskip("nncf")
     from dsnvo.core.errors import DepthError
-    from dsnvo.depth.engine import calibration_key, calibration_inputs
+    from dsnvo.depth.net.engine import calibration_key, calibration_inputs
 
     torch.manual_seed(0)
     m = build_dsn("grasp", 32).eval()

@@ -9,7 +9,7 @@ import torch
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import DepthError
 from dsnvo.core.types import DepthMap, Frame
-from dsnvo.depth.height import CameraHeightScale, fit_ground_plane
+from dsnvo.depth.providers.height import CameraHeightScale, fit_ground_plane
 
 
 class _Fixed:
@@ -67,8 +67,8 @@ def test_camera_height_adapter_bounds_the_change_per_frame(synth_frames):
 
 def test_provider_spec_scale_height(tmp_path):
     from dsnvo.core.errors import ConfigError
-    from dsnvo.depth.checkpoint import model_meta, save_model
-    from dsnvo.depth.dsn import build_dsn
+    from dsnvo.depth.net.checkpoint import model_meta, save_model
+    from dsnvo.depth.net.dsn import build_dsn
     from dsnvo.depth.providers import make_provider
 
     net = build_dsn("grasp", 32)
@@ -97,7 +97,7 @@ def test_provider_spec_scale_height(tmp_path):
 
 
 def test_log_output_spans_its_range():
-    from dsnvo.depth.dsn import build_dsn
+    from dsnvo.depth.net.dsn import build_dsn
 
     net = build_dsn("model1", 32, max_depth=80.0, output="log", min_depth=0.5)
     d = net.to_depth(torch.tensor([-50.0, 0.0, 50.0]))
@@ -106,11 +106,11 @@ def test_log_output_spans_its_range():
 
 
 def test_uncertainty_head_nll_decreases_and_reaches_the_provider(tmp_path, synth_frames):
-    from dsnvo.depth.checkpoint import model_meta, save_model
-    from dsnvo.depth.losses import laplace_nll
+    from dsnvo.depth.net.checkpoint import model_meta, save_model
+    from dsnvo.depth.train.losses import laplace_nll
     from dsnvo.depth.providers import make_provider
-    from dsnvo.depth.train import TrainConfig, compute_loss, make_batch, make_model, make_optimizer, Sample, _resize_pair
-    from dsnvo.depth.losses import get_loss
+    from dsnvo.depth.train.loop import TrainConfig, compute_loss, make_batch, make_model, make_optimizer, Sample, _resize_pair
+    from dsnvo.depth.train.losses import get_loss
 
     frames, cam = synth_frames
     torch.manual_seed(0)
@@ -142,8 +142,8 @@ def test_uncertainty_head_nll_decreases_and_reaches_the_provider(tmp_path, synth
 
 
 def test_sparse_input_model_refuses_to_run_without_sparse_input(tmp_path, synth_frames):
-    from dsnvo.depth.checkpoint import model_meta, save_model
-    from dsnvo.depth.dsn import build_dsn
+    from dsnvo.depth.net.checkpoint import model_meta, save_model
+    from dsnvo.depth.net.dsn import build_dsn
     from dsnvo.depth.providers import make_provider
 
     frames, cam = synth_frames
@@ -166,7 +166,7 @@ def test_sparse_input_model_refuses_to_run_without_sparse_input(tmp_path, synth_
 
 
 def test_zoom_crop_keeps_apparent_size_and_depth_consistent():
-    from dsnvo.depth.train import zoom_crop
+    from dsnvo.depth.train.loop import zoom_crop
 
     h, w = 96, 320
     K = (185.0, 185.0, 160.0, 48.0)
@@ -193,8 +193,8 @@ def test_trained_on_note(tmp_path):
 
 
 def test_range_calibration_undoes_a_range_compression_measured_on_its_fitting_data():
-    from dsnvo.depth.calibration import apply_range_calibration, fit_range_calibration
-    from dsnvo.depth.metrics import range_bins
+    from dsnvo.depth.net.calibration import apply_range_calibration, fit_range_calibration
+    from dsnvo.depth.eval.metrics import range_bins
 
     rng = np.random.default_rng(0)
     gt = np.exp(rng.uniform(np.log(2.0), np.log(80.0), 200000))
@@ -209,7 +209,7 @@ def test_range_calibration_undoes_a_range_compression_measured_on_its_fitting_da
 
 
 def test_validator_keeps_the_best_model_across_a_resume(tmp_path):
-    from dsnvo.depth.train import TrainConfig, Validator
+    from dsnvo.depth.train.loop import TrainConfig, Validator
 
     path = tmp_path / "val.csv"
     path.write_text("step,val_abs_rel,val_d1,val_nll,lidar_abs_rel,lidar_d1,lidar_ratio_0_10,lidar_ratio_10_20,"
@@ -226,15 +226,15 @@ def test_calibrate_checkpoint_fits_on_the_requested_split(tmp_path):
 
     from dsnvo.cli import main
     from dsnvo.data import synthetic
-    from dsnvo.depth.checkpoint import read_checkpoint, save_model
-    from dsnvo.depth.train import TrainConfig, make_model
+    from dsnvo.depth.net.checkpoint import read_checkpoint, save_model
+    from dsnvo.depth.train.loop import TrainConfig, make_model
 
     cfg = replace(synthetic.PRESETS["sim00"], path="straight", n_frames=10, width=320, height=96, seed=3)
     name = synthetic.synthesize_sequence(cfg, tmp_path / "root").name
     torch.manual_seed(0)
     model = make_model(TrainConfig(data="", out="", encoder="grasp", decoder_width=32, height=64, width=160))
     ck = tmp_path / "m.pt"
-    from dsnvo.depth.checkpoint import model_meta
+    from dsnvo.depth.net.checkpoint import model_meta
 
     save_model(ck, model, model_meta(model, (64, 160)))
     knots = {}

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dsnvo.core.errors import ConfigError
-from dsnvo.depth import losses as L
+from dsnvo.depth.train import losses as L
 
 
 def _data(seed=0, n=(2, 1, 6, 7)):
@@ -101,7 +101,7 @@ def test_unknown_loss():
 
 
 def test_range_balanced_silog_weights_rare_far_pixels_up():
-    from dsnvo.depth.losses import get_loss, range_weights
+    from dsnvo.depth.train.losses import get_loss, range_weights
 
     # 90 % of the pixels at 5 m, 10 % at 60 m: square-root balancing gives the far ones 3x the near weight
     t = torch.cat([torch.full((900,), 5.0), torch.full((100,), 60.0)]).view(1, 1, 10, 100)
@@ -121,7 +121,7 @@ def test_silog_lambda_sets_the_weight_of_a_scale_error():
     """A prediction twice the target everywhere: silog+ gives theta sqrt(1 - lambda) log 2."""
     import math
 
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.config import TrainConfig
 
     get_loss = L.get_loss
 

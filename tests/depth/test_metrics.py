@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dsnvo.depth.metrics import compute_metrics, crop_mask, depth_errors
+from dsnvo.depth.eval.metrics import compute_metrics, crop_mask, depth_errors
 
 
 def test_metrics_against_hand_computation():
@@ -132,7 +132,7 @@ def test_per_frame_ratio_shows_a_scale_that_changes_from_scene_to_scene():
     """A provider 20 % short on even frames and 20 % long on odd ones: the pooled bins
     hide it, the per-frame percentiles show it."""
     from dsnvo.core.types import DepthMap, Frame
-    from dsnvo.depth.evaluate import evaluate_provider, format_frame_ratio
+    from dsnvo.depth.eval.evaluate import evaluate_provider, format_frame_ratio
 
     gt = np.full((60, 80), 10.0)
 

@@ -11,7 +11,7 @@ import torch
 
 from dsnvo.core.errors import CheckpointError
 from dsnvo.core.types import Frame
-from dsnvo.depth.monodepth2 import STEREO_SCALE, DepthDecoder, ResNet18Encoder, disp_to_depth
+from dsnvo.depth.providers.monodepth2 import STEREO_SCALE, DepthDecoder, ResNet18Encoder, disp_to_depth
 from dsnvo.depth.providers import make_provider
 
 # keys and shapes of the published structure (torchvision resnet18 inside ResnetEncoder; the DepthDecoder

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from dsnvo.core.errors import ConfigError
-from dsnvo.depth.dsn import build_dsn, count_parameters
-from dsnvo.depth.encoders import ENCODERS, PAPER_ENCODER_PARAMS, build_encoder
-from dsnvo.depth.info import depth_info_rows, format_depth_info
+from dsnvo.depth.net.dsn import build_dsn, count_parameters
+from dsnvo.depth.net.encoders import ENCODERS, PAPER_ENCODER_PARAMS, build_encoder
+from dsnvo.depth.net.info import depth_info_rows, format_depth_info
 
 
 @pytest.mark.parametrize("name", list(ENCODERS))
@@ -55,9 +55,9 @@ def test_bad_names_and_widths_raise_config_error():
 
 
 # Exact trainable-parameter counts of our DSNs, measured at de806b1 (they depend only on the
-# architecture in dsnvo.depth.dsn / dsnvo.depth.encoders, and on torchvision's MobileNetV2 and
+# architecture in dsnvo.depth.net.dsn / dsnvo.depth.net.encoders, and on torchvision's MobileNetV2 and
 # DenseNet-121 definitions). Pinned exactly instead of a ratio band fitted around them: any change
-# to a layer shows up here and must update this table (and dsnvo.depth.info's docstring).
+# to a layer shows up here and must update this table (and dsnvo.depth.net.info's docstring).
 #
 # Why they are not the paper's Table tab:nets figures: the paper gives totals rounded to whole
 # millions and does not publish the decoder's layer widths; our decoder (two upconv+concat+conv

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dsnvo.depth.normals import (
+from dsnvo.depth.net.normals import (
     depth_to_points,
     loss_25d,
     normals_from_depth,
@@ -14,7 +14,7 @@ from dsnvo.depth.normals import (
     normals_metrics,
     sobel_edges,
 )
-from dsnvo.depth.sparse import densify_closing, sample_sparse
+from dsnvo.depth.train.sparse import densify_closing, sample_sparse
 
 FX, FY, CX, CY, W, H = 120.0, 110.0, 40.0, 30.0, 80, 60
 

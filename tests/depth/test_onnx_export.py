@@ -11,8 +11,8 @@ import torch
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import CheckpointError, ConfigError
 from dsnvo.core.types import Frame
-from dsnvo.depth.calibration import apply_range_calibration
-from dsnvo.depth.export import ExportedDSN, export_network
+from dsnvo.depth.net.calibration import apply_range_calibration
+from dsnvo.depth.net.export import ExportedDSN, export_network
 from dsnvo.depth.providers import make_provider
 
 pytest.importorskip("onnxruntime")

@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from dsnvo.depth import train as T
-from dsnvo.depth.losses import get_loss
-from dsnvo.depth.photometric import stereo_photometric_loss
+from dsnvo.depth.train import loop as T
+from dsnvo.depth.train.losses import get_loss
+from dsnvo.depth.train.photometric import stereo_photometric_loss
 
 
 @pytest.fixture(scope="module")
 def street_pair():
     """A rendered synthetic stereo pair of the street (320x96) with the left camera's exact depth."""
     from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
-    from dsnvo.depth.samples import Sample, with_pair
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.samples import Sample, with_pair
+    from dsnvo.depth.train.config import TrainConfig
 
     cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
     poses = camera_path(cfg)

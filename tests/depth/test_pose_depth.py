@@ -1,4 +1,4 @@
-"""Depth triangulated from ground-truth poses (dsnvo.depth.pose_depth) and its use as
+"""Depth triangulated from ground-truth poses (dsnvo.depth.eval.pose_depth) and its use as
 the reference of ``dsnvo depth-eval`` on monocular sequences."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import pytest
 from dsnvo.core.errors import ConfigError, EvalError
 from dsnvo.data.kitti import KittiOdometry
 from dsnvo.data.synthetic import synthesize_sequence
-from dsnvo.depth.evaluate import depth_eval
-from dsnvo.depth.pose_depth import PoseDepthOptions, pose_triangulated_depth
+from dsnvo.depth.eval.evaluate import depth_eval
+from dsnvo.depth.eval.pose_depth import PoseDepthOptions, pose_triangulated_depth
 
 
 @pytest.fixture(scope="module")

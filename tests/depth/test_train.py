@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from dsnvo.depth import train as T
-from dsnvo.depth.checkpoint import load_checkpoint
-from dsnvo.depth.losses import get_loss
+from dsnvo.depth.train import loop as T
+from dsnvo.depth.net.checkpoint import load_checkpoint
+from dsnvo.depth.train.losses import get_loss
 
 
 def _samples(synth_frames, h=64, w=128):
@@ -157,8 +157,8 @@ def test_right_view_sample_has_the_right_images_depth():
     from dsnvo.core.types import Frame
     from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
     from dsnvo.depth.providers import StereoProvider
-    from dsnvo.depth.samples import right_view_sample
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.samples import right_view_sample
+    from dsnvo.depth.train.config import TrainConfig
 
     cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
     poses = camera_path(cfg)

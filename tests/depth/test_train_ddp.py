@@ -1,4 +1,4 @@
-"""Training under DistributedDataParallel: 2 gloo ranks on CPU run ``dsnvo.depth.train.train`` itself."""
+"""Training under DistributedDataParallel: 2 gloo ranks on CPU run ``dsnvo.depth.train.loop.train`` itself."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def _rank(rank: int, port: int, data: str, out: str) -> None:
                       MASTER_PORT=str(port), OMP_NUM_THREADS="1")
     if os.path.exists("/sys/class/net/lo"):
         os.environ["GLOO_SOCKET_IFNAME"] = "lo"  # loopback only, whatever the hostname resolves to
-    from dsnvo.depth import train as T
+    from dsnvo.depth.train import loop as T
 
     built = []
     real_make_model = T.make_model
@@ -68,14 +68,14 @@ def test_two_gloo_ranks_end_with_identical_weights_and_finite_loss(tmp_path):
     for k, a in r0["params"].items():
         assert torch.equal(a, r1["params"][k]), k
     # the weights moved from their initialisation, and rank 0 alone wrote the model
-    from dsnvo.depth import train as T
+    from dsnvo.depth.train import loop as T
 
     torch.manual_seed(5)
     init = T.make_model(T.TrainConfig(data="-", out="-", encoder="grasp", decoder_width=32, height=64, width=128))
     moved = [not torch.equal(v, r0["params"][k]) for k, v in init.named_parameters()]
     assert sum(moved) > len(moved) // 2
     assert (tmp_path / "rank0" / "model.pt").is_file() and not (tmp_path / "rank1" / "model.pt").exists()
-    from dsnvo.depth.checkpoint import load_checkpoint
+    from dsnvo.depth.net.checkpoint import load_checkpoint
 
     saved, _ = load_checkpoint(tmp_path / "rank0" / "model.pt")
     for k, v in saved.state_dict().items():

@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 
 
 def test_adapting_run_logs_its_jobs_and_leaves_a_loadable_adapted_checkpoint(synth_root, tmp_path):
-    from dsnvo.depth.checkpoint import load_checkpoint
+    from dsnvo.depth.net.checkpoint import load_checkpoint
     from dsnvo.depth.providers import DEFAULT_CHECKPOINT, make_provider, trained_overlap
 
     root, names = synth_root

@@ -73,7 +73,7 @@ def test_train_parser_defaults_are_train_config_defaults():
     """One source of truth: every ``dsnvo train`` default is TrainConfig's; --workers is gone."""
     from dsnvo.cli import build_parser
     from dsnvo.cli.depth import train_config_from_args
-    from dsnvo.depth.train_config import TrainConfig
+    from dsnvo.depth.train.config import TrainConfig
 
     args = build_parser().parse_args(["train", "--data", "D", "--out", "O"])
     cfg = train_config_from_args(args)

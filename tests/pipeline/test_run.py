@@ -241,8 +241,8 @@ def test_mono_standby_mode_auto_is_resolved_by_the_backend():
 def test_strict_refuses_a_colour_network_on_a_grey_only_sequence(kitti_root, tmp_path, capsys):
     """A colour-trained checkpoint on KITTI 06 (no image_2): a warning in the notes by default,
     a one-line error naming the missing folder with ``--strict`` (exit code of a data error)."""
-    from dsnvo.depth.checkpoint import model_meta, save_model
-    from dsnvo.depth.dsn import build_dsn
+    from dsnvo.depth.net.checkpoint import model_meta, save_model
+    from dsnvo.depth.net.dsn import build_dsn
 
     net = build_dsn("model1", 16)
     ckpt = save_model(tmp_path / "rgb.pt", net, model_meta(net, (64, 160), input_mode="rgb"))

@@ -7,14 +7,14 @@
                                                         ``dsnvo/depth/weights/dsn_default.pt``);
                                                         E = auto|torch|channels_last|bf16|onnx|
                                                         onnx-int8|openvino|openvino-bf16|
-                                                        openvino-int8 (``dsnvo.depth.engine``;
+                                                        openvino-int8 (``dsnvo.depth.net.engine``;
                                                         auto: ONNX Runtime)
 ``        [,calib=DIR]``                                images calibrating openvino-int8 (default:
                                                         a synthetic drive)
 ``        [,zoom=Z[+Z2...]]``                           also on centre crops zoomed by Z, Z2, ...
                                                         (one inference each; :class:`DSNProvider`)
 ``        [,adapt=1][,adapt_steps=N][,adapt_every=K]``  adapted online to the drive (torch;
-``        [,adapt_lr=X][,adapt_sources=S]``             :mod:`dsnvo.depth.adapt`)
+``        [,adapt_lr=X][,adapt_sources=S]``             :mod:`dsnvo.depth.providers.adapt`)
 ``        [,adapt_level=0|1][,adapt_sparse=W]``
 ``torchscript:FILE[,output=depth|inverse|disparity]``   any network exported to TorchScript
 ``        [,scale=S][,size=HxW][,input=rgb|grey]``
@@ -27,7 +27,7 @@
                                                         also any name an installed package registers
                                                         in the ``dsnvo.depth_providers`` entry points
 ``monodepth2:DIR[,scale=S|stereo][,min=M][,max=M]``     a Monodepth2 encoder.pth + depth.pth folder
-``        [,ref=stereo|gt]``                            (ResNet-18; :mod:`dsnvo.depth.monodepth2`)
+``        [,ref=stereo|gt]``                            (ResNet-18; :mod:`dsnvo.depth.providers.monodepth2`)
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
 ``stereo[,corners=0|1][,scale=S][,lr=0|1]``             stereo matched at the front end's corners

@@ -72,7 +72,7 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
       ``engine=openvino-int8``): dsn only;
     * ``adapt=0|1`` (+ ``adapt_steps=N``, ``adapt_every=K``, ``adapt_lr=X``, ``adapt_sparse=W``,
       ``adapt_sources=keyframes|frames|both``):
-      the network adapted online to the drive (:mod:`dsnvo.depth.adapt`; runs it in torch), dsn only.
+      the network adapted online to the drive (:mod:`dsnvo.depth.providers.adapt`; runs it in torch), dsn only.
     """
     kind, rest, spec = ds.kind, ds.arg, ds.text
     o = ds.checked(_KIND_OPTIONS.get(kind, {"scale", "height"}))
@@ -88,7 +88,7 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
         inner = DSNProvider(rest or None, device=device, threads=threads, engine=engine,
                             sparse=o.get("sparse"), zoom=_zoom_option(o, spec), calib=o.get("calib"))
         if adapt is not None:
-            from ..adapt import AdaptiveDSN
+            from .adapt import AdaptiveDSN
 
             inner = AdaptiveDSN(inner, adapt)
     elif kind == "stereo":
@@ -103,7 +103,7 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
     h = _float_option(o, "height", spec, "a number of metres") if "height" in o else camera_height
     if h is None:
         raise ConfigError(f"depth provider {spec!r}: scale=height needs the camera height: height=H (metres)")
-    from ..height import CameraHeightScale
+    from .height import CameraHeightScale
 
     return CameraHeightScale(inner, h)
 
@@ -112,9 +112,9 @@ _ADAPT_WHAT = {int: "a whole number", float: "a number", str: "keyframes, frames
 
 
 def _adapt_options(o: dict, spec: str):
-    """The :class:`~dsnvo.depth.adapt.AdaptOptions` of ``adapt=1`` and its ``adapt_*`` keys; None for
+    """The :class:`~dsnvo.depth.providers.adapt.AdaptOptions` of ``adapt=1`` and its ``adapt_*`` keys; None for
     ``adapt=0`` or absent (an ``adapt_*`` key without ``adapt=1`` is an error)."""
-    from ..adapt import AdaptOptions
+    from .adapt import AdaptOptions
 
     if o.get("adapt", "0") not in ("0", "1"):
         raise ConfigError(f"depth provider {spec!r}: adapt= must be 0 or 1, got {o['adapt']!r}")
@@ -223,7 +223,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
     -------
     DepthProvider
         The provider, possibly wrapped (:class:`ScaleAdapter`,
-        :class:`~dsnvo.depth.height.CameraHeightScale`).
+        :class:`~dsnvo.depth.providers.height.CameraHeightScale`).
 
     Raises
     ------
@@ -272,7 +272,7 @@ def make_provider(spec: str, *, camera: PinholeCamera | None = None, device: str
         p = OnnxProvider(rest, input=o.get("input"), size=size, output=o.get("output"), scale=scale, threads=threads)
         return _with_reference(p, o, spec)
     if kind == "monodepth2":
-        from ..monodepth2 import Monodepth2Provider
+        from .monodepth2 import Monodepth2Provider
 
         o = ds.checked({"scale", "min", "max", "ref"})
         sc = o.get("scale")

@@ -12,7 +12,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from ..calibration import apply_range_calibration
+from ..net.calibration import apply_range_calibration
 from .base import (
     DEFAULT_CHECKPOINT,
     _resize_depth,
@@ -84,11 +84,11 @@ class DSNProvider:
     threads : int, optional
         Torch CPU threads.
     engine : str
-        Inference engine (:func:`dsnvo.depth.engine.make_engine`: auto, torch,
+        Inference engine (:func:`dsnvo.depth.net.engine.make_engine`: auto, torch,
         channels_last, bf16, onnx, onnx-int8, openvino, openvino-bf16, openvino-int8).
     calib : str or Path, optional
         Folder of images calibrating ``engine="openvino-int8"`` (default: a
-        synthetic drive; :func:`dsnvo.depth.engine.calibration_inputs`).
+        synthetic drive; :func:`dsnvo.depth.net.engine.calibration_inputs`).
     sparse : str, optional
         ``DIR`` of sparse maps or ``"none"``, for sparse-input checkpoints only.
     zoom : tuple of float
@@ -103,9 +103,9 @@ class DSNProvider:
                  zoom: tuple = (), calib=None, _loaded=None):
         import torch
 
-        from ..checkpoint import load_checkpoint
-        from ..dsn import DepthAndUncertainty
-        from ..engine import make_engine
+        from ..net.checkpoint import load_checkpoint
+        from ..net.dsn import DepthAndUncertainty
+        from ..net.engine import make_engine
 
         _set_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -145,7 +145,7 @@ class DSNProvider:
                f"; sparse input {'from ' + str(self.sparse_dir.dir) if self.sparse_dir else 'none (zeros, on request)'}")
         ]
         self._torch = torch
-        # Inference engine (dsnvo.depth.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
+        # Inference engine (dsnvo.depth.net.engine): engine(x) -> tuple of all network outputs as numpy, depth first.
         if _loaded is not None:
             engine = "torch"  # an in-memory model under training: no export
         net = DepthAndUncertainty(self.model).eval() if self.has_sigma else self.model

@@ -334,7 +334,7 @@ def calibration_inputs(input_size, calib=None, grey: bool = False) -> list[np.nd
     import cv2
 
     from dsnvo.core.errors import DepthError
-    from dsnvo.depth.providers.base import _to_tensor
+    from ..providers.base import _to_tensor
 
     if calib is None:
         return [_to_tensor(np.repeat(g[..., None], 3, axis=2), input_size).numpy() for g in _synthetic_frames(CALIB_FRAMES)]

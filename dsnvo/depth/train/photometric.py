@@ -7,7 +7,7 @@ of the training image at depth ``d`` shows the same scene point as pixel
 ``p + v * (f B) / d`` of the pair, ``f B`` the focal length (px) times the
 baseline (m) and ``v`` a unit vector (``(-1, 0)`` for a left image and its
 right pair, ``(+1, 0)`` the other way, mirrored by a horizontal flip and turned
-by the augmentation's rotation; see :func:`dsnvo.depth.samples.augment`).
+by the augmentation's rotation; see :func:`dsnvo.depth.train.samples.augment`).
 Sampling the pair there reconstructs the image; the loss is the
 reconstruction error of Godard et al. (CVPR 2017, "Unsupervised monocular depth
 estimation with left-right consistency"): ``alpha (1 - SSIM) / 2 + (1 - alpha) |I - I'|``

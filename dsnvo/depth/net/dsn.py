@@ -18,14 +18,14 @@ Decoder (paper section "Network Architecture"), for decoder width ``W``:
   *relative* depth step, so 60 m is represented as finely as 6 m);
 * optional uncertainty head (``uncertainty=True``): a 3x3 conv to the log of
   the Laplace scale ``b`` of the log-depth error, trained with the Laplacian
-  negative log-likelihood (:func:`dsnvo.depth.losses.laplace_nll`); the depth
+  negative log-likelihood (:func:`dsnvo.depth.train.losses.laplace_nll`); the depth
   standard deviation is ``sigma = sqrt(2) * b * depth`` (first order).
 
 The first upconvolution block has ``W = 256`` filters by default (the paper's
 "initialized with only 256 filters which are decreased by a fraction of 2").
 The optional sparse-depth input (paper "Depth Completion Pipeline") is a fourth
 input channel holding the sparse depth divided by ``max_depth`` (0 = no sample).
-The optional surface-normals head is :class:`dsnvo.depth.normals.NormalsHead`.
+The optional surface-normals head is :class:`dsnvo.depth.net.normals.NormalsHead`.
 """
 
 from __future__ import annotations
@@ -237,7 +237,7 @@ class DSN(nn.Module):
 
 class DepthAndUncertainty(nn.Module):
     """``x -> (depth, log_b)`` of a DSN with an uncertainty head: the single-input,
-    tuple-output form the inference engines (:mod:`dsnvo.depth.engine`) export and run."""
+    tuple-output form the inference engines (:mod:`dsnvo.depth.net.engine`) export and run."""
 
     def __init__(self, dsn: DSN):
         super().__init__()
@@ -253,7 +253,7 @@ def build_dsn(
     encoder: str, decoder_width: int | None = None, max_depth: float = 80.0, sparse_input: bool = False, normals: bool = False,
     output: str = "sigmoid", min_depth: float = 0.5, uncertainty: bool = False,
 ) -> DSN:
-    """Build a DSN with the named encoder (see :data:`dsnvo.depth.encoders.ENCODERS`).
+    """Build a DSN with the named encoder (see :data:`dsnvo.depth.net.encoders.ENCODERS`).
 
     ``decoder_width`` defaults to the encoder's width in the paper's Table tab:nets
     (256, or 128 for MobileNetV2-50); it must be a multiple of 16.

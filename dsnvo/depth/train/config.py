@@ -22,9 +22,9 @@ class TrainConfig:
     out : Checkpoint directory (last.pt, model.pt, best.pt, log.csv, val.csv).
     dataset : Layout of the training data: kitti-depth, kitti-odometry, kitti-raw or synthetic.
     seqs : Sequences for kitti-odometry/synthetic, raw drives for kitti-raw (SEQ or SEQ@STEP).
-    encoder : DSN encoder (dsnvo.depth.encoders.ENCODERS; dsnvo depth info lists them).
+    encoder : DSN encoder (dsnvo.depth.net.encoders.ENCODERS; dsnvo depth info lists them).
     decoder_width : Decoder channels, a multiple of 16 (default: the encoder's width in the paper's table).
-    loss : SIDE loss (dsnvo.depth.losses.LOSSES: silog, silog+, huber, berhu, silog+rb, l1, l2, l1+, ...).
+    loss : SIDE loss (dsnvo.depth.train.losses.LOSSES: silog, silog+, huber, berhu, silog+rb, l1, l2, l1+, ...).
     attention : Wrap the loss in the attention loss L_a.
     normals : Surface-normals head and the 2.5D loss.
     psi : Weight of the normals term of the 2.5D loss.
@@ -56,7 +56,7 @@ class TrainConfig:
     nll_weight : Weight of the uncertainty NLL term.
     zoom : Max zoom of the focal-consistent scale augmentation (> 1: zoom in by U(1, zoom), crop, depth / zoom;
         1 = off).
-    aug_brightness : Largest gain of the brightness augmentation (:func:`~dsnvo.depth.samples.augment`;
+    aug_brightness : Largest gain of the brightness augmentation (:func:`~dsnvo.depth.train.samples.augment`;
         1.25 = the paper's U(0.75, 1.25)).
     aug_gamma : Largest gamma (and 1 / gamma) of the gamma augmentation (1 = off).
     silog_lambda : lambda of the scale-invariant losses (silog, silog+, silog+rb; the paper's 0.85):
@@ -67,7 +67,7 @@ class TrainConfig:
     val_lidar : KITTI-Depth folder of real LiDAR evaluated at every validation (never trained on).
     right_images : Also train on the right image of every stereo-target training frame (its SGBM depth from
         the mirrored pair): twice the real views.
-    photometric : Weight of the stereo photometric self-supervision (:mod:`dsnvo.depth.photometric`) on the
+    photometric : Weight of the stereo photometric self-supervision (:mod:`dsnvo.depth.train.photometric`) on the
         training frames that have a stereo pair (0 = off).
     """
 
@@ -120,7 +120,7 @@ class TrainConfig:
         return self.max_depth <= 10.0
 
     def check(self) -> None:
-        """:class:`ConfigError` for options :func:`dsnvo.depth.train.train` cannot run with."""
+        """:class:`ConfigError` for options :func:`dsnvo.depth.train.loop.train` cannot run with."""
         if self.height % 32 or self.width % 32:
             raise ConfigError(f"--height/--width must be multiples of 32, got {self.height}x{self.width}")
         if self.batch_size < 1 or self.epochs < 0:

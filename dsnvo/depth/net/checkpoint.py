@@ -35,7 +35,7 @@ META_KEYS = ("encoder", "decoder_width", "max_depth", "input_size")
 
 
 def model_meta(model, input_size, command: str = "", seed: int | None = None, **extra) -> dict:
-    """Checkpoint metadata of ``model``: its :meth:`~dsnvo.depth.dsn.DSN.config` plus the training input size,
+    """Checkpoint metadata of ``model``: its :meth:`~dsnvo.depth.net.dsn.DSN.config` plus the training input size,
     input normalisation, dsnvo version, command line and seed.
 
     Parameters

@@ -2,13 +2,13 @@
 
 Separate pieces, composed by :func:`train`:
 
-* :class:`~dsnvo.depth.train_config.TrainConfig` - the options and their defaults;
-* :mod:`dsnvo.depth.samples` - the data (:func:`load_samples`), online
+* :class:`~dsnvo.depth.train.config.TrainConfig` - the options and their defaults;
+* :mod:`dsnvo.depth.train.samples` - the data (:func:`load_samples`), online
   augmentation (:func:`augment`) and batch tensors (:func:`make_batch`);
 * :func:`make_optimizer` - Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8) with
   polynomial decay ``(1 - step/total)^0.9``;
 * :func:`train_step` - one optimisation step with the chosen loss (or 2.5D loss);
-* :mod:`dsnvo.depth.checkpoint` - resumable checkpoints.
+* :mod:`dsnvo.depth.net.checkpoint` - resumable checkpoints.
 
 Determinism: the epoch permutation comes from ``default_rng([seed, epoch])`` and
 the augmentation / sparse sampling of step ``s`` from ``default_rng([seed, s])``,
@@ -34,12 +34,12 @@ import torch
 
 from dsnvo.core.errors import ConfigError, DataError
 
-from .checkpoint import model_meta, read_checkpoint, save_model, save_training
-from .dsn import DSN, build_dsn
+from ..net.checkpoint import model_meta, read_checkpoint, save_model, save_training
+from ..net.dsn import DSN, build_dsn
 from .losses import get_loss
-from .metrics import depth_errors
+from ..eval.metrics import depth_errors
 from .samples import Sample, SampleSet, _resize_pair, augment, load_samples, make_batch, parse_seq_spec, zoom_crop  # noqa: F401
-from .train_config import TrainConfig
+from .config import TrainConfig
 
 
 # --------------------------------------------------------------------------- model / optimiser
@@ -73,7 +73,7 @@ def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
     Laplacian NLL of the uncertainty head when the model has one, plus the stereo
     photometric term (``cfg.photometric``) on the samples with a stereo pair."""
     from .losses import laplace_nll
-    from .normals import loss_25d
+    from ..net.normals import loss_25d
 
     out = model(batch["image"], batch.get("sparse"), batch["K"], return_all=True)  # through DDP when wrapped
     depth = out["depth"]
@@ -218,8 +218,8 @@ class Validator:
             e = depth_errors(np.clip(p, 1e-3, None), g)
             row.update(val_abs_rel=e["abs_rel"], val_d1=e["d1"], val_nll=float(np.mean(nll)) if nll else "")
         if self.cfg.val_lidar:
-            from .evaluate import evaluate_provider, kitti_depth_items
-            from .providers import DSNProvider
+            from ..eval.evaluate import evaluate_provider, kitti_depth_items
+            from ..providers import DSNProvider
 
             prov = DSNProvider.from_model(model, meta)
             m = evaluate_provider(prov, kitti_depth_items(self.cfg.val_lidar), bins=True)
@@ -384,8 +384,8 @@ def calibrate_checkpoint(ckpt, cfg, out, fit_on: str = "train", lo: float = 2.0)
     frames it has *not* seen, which is what it meets in use (a network that fits its training
     frames shows no bias there; see ``docs/models.md``). ``lo``: true depths
     below it are left out of the fit (below the first knot the map keeps its end factor)."""
-    from .calibration import fit_range_calibration
-    from .checkpoint import load_checkpoint, save_model
+    from ..net.calibration import fit_range_calibration
+    from ..net.checkpoint import load_checkpoint, save_model
 
     if fit_on not in ("train", "val"):
         raise ValueError(f"fit_on must be 'train' or 'val', not {fit_on!r}")

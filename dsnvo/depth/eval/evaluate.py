@@ -9,10 +9,10 @@ Datasets:
   reference (``reference="auto"``) is ``frame.depth_gt`` when the dataset has it
   (synthetic), otherwise the ``stereo`` provider's SGBM depth when the sequence
   has right images, otherwise depth triangulated at tracked corners from the
-  ground-truth poses (:mod:`dsnvo.depth.pose_depth`; monocular clips such as
+  ground-truth poses (:mod:`dsnvo.depth.eval.pose_depth`; monocular clips such as
   KITTI 07); ``reference="stereo"`` / ``"poses"`` pick one. The output says which.
 
-Metrics (:mod:`dsnvo.depth.metrics`) are averaged over frames, with the Garg
+Metrics (:mod:`dsnvo.depth.eval.metrics`) are averaged over frames, with the Garg
 crop (or Eigen crop indoors, or none) and a 0-``cap`` m range.
 """
 
@@ -35,7 +35,7 @@ def evaluate_provider(provider, items, *, cap: float = 80.0, crop: str = "garg",
 
     ``frames = (a, b)`` keeps frame indices ``a <= index < b``; ``max_frames`` caps the count.
     ``bins``: also ``m["bins"]``, error and signed bias per range bin
-    (:func:`dsnvo.depth.metrics.range_bins`); ``corners``: also ``m["corner_bins"]``,
+    (:func:`dsnvo.depth.eval.metrics.range_bins`); ``corners``: also ``m["corner_bins"]``,
     the same restricted to the pixels the front end would track (its corner
     detector on the frame, :func:`corner_mask`).
 
@@ -168,7 +168,7 @@ def _odometry_reference(ds, reference: str, has_gt: bool):
     """(provider or None for ``depth_gt``, what to call it) for ``reference`` (module docstring)
     on the sequence read by ``ds`` (a :class:`~dsnvo.data.kitti.KittiOdometry`)."""
     from .pose_depth import PoseDepthReference
-    from .providers import StereoProvider
+    from ..providers import StereoProvider
 
     if reference not in REFERENCES:
         raise ConfigError(f"--reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
@@ -215,7 +215,7 @@ def format_frame_ratio(fr: dict) -> str:
 def seen_note(provider, root, seq: str, frames: tuple[int, int] | None = None, seq_dir=None) -> str | None:
     """A one-line warning when ``provider`` is a network trained on frames of ``seq``
     under ``root`` (or of the folder ``seq_dir``; checkpoint ``meta["trained_on"]``), else None."""
-    from .providers import trained_overlap
+    from ..providers import trained_overlap
 
     return trained_overlap(provider, root, seq, frames, seq_dir=seq_dir)
 
@@ -255,7 +255,7 @@ def depth_eval(data: str, *, dataset: str = "kitti-depth", depth: str = "dsn", s
     DepthEvalReport
         Metrics (with ``bins`` and ``corner_bins``) and where they come from.
     """
-    from .providers import make_provider
+    from ..providers import make_provider
 
     if dataset == "kitti-depth":
         if reference != "auto":

@@ -14,7 +14,7 @@ data it corrects what is systematic in the bias (held-out figures in
 The knots live in the checkpoint (``meta["calibration"]``) and
 :class:`dsnvo.depth.providers.DSNProvider` applies them to the network's output
 at its input size, before the focal-length correction.
-:func:`dsnvo.depth.train.calibrate_checkpoint` fits it on a checkpoint's frames.
+:func:`dsnvo.depth.train.loop.calibrate_checkpoint` fits it on a checkpoint's frames.
 """
 
 from __future__ import annotations

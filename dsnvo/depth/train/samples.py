@@ -22,7 +22,7 @@ import torch
 
 from dsnvo.core.errors import ConfigError, DataError
 
-from .train_config import TrainConfig
+from .config import TrainConfig
 
 
 @dataclass
@@ -97,7 +97,7 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     Real sequences (stereo targets) lose their last ``val_frac`` of frames to the
     validation set; synthetic sequences with ground truth are all training data.
     """
-    from .providers import StereoProvider, frame_rgb
+    from ..providers import StereoProvider, frame_rgb
 
     if cfg.dataset == "kitti-depth":
         from dsnvo.data.kitti_depth import KittiDepthSamples
@@ -321,7 +321,7 @@ def _as_float(img: np.ndarray) -> np.ndarray:
 
 def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
     """Tensors: image (B,3,H,W) [0,1], depth (B,1,H,W) m, mask, K (B,4), sparse, normals."""
-    from .normals import normals_from_depth
+    from ..net.normals import normals_from_depth
     from .sparse import sample_sparse
 
     items = [augment(s, rng, cfg.indoor, cfg.zoom, cfg.aug_brightness, cfg.aug_gamma) if train else s for s in samples]

@@ -190,7 +190,7 @@ class Monodepth2Provider:
     has_sigma = False
 
     def __init__(self, folder, scale=None, min_depth: float = 0.1, max_depth: float = 100.0, threads=None):
-        from .providers.base import _set_threads
+        from .base import _set_threads
 
         _set_threads(threads)
         self.dir = Path(folder)
@@ -225,7 +225,7 @@ class Monodepth2Provider:
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         """Depth of ``frame`` at its resolution (metres when ``metric``; ``camera`` is not used)."""
-        from .providers.base import _resize_depth, _to_tensor, check_depth_units, frame_rgb, sanitize_depth
+        from .base import _resize_depth, _to_tensor, check_depth_units, frame_rgb, sanitize_depth
 
         x = _to_tensor(frame_rgb(frame), self.size)
         with torch.inference_mode():

@@ -17,7 +17,7 @@ densenet121        256    11.77 M      12 M     0.98
 =================  =====  ===========  =======  =====
 
 Why they differ: the paper gives sizes rounded to whole millions and does not
-publish the decoder's exact layer widths, so our decoder (``dsnvo.depth.dsn``:
+publish the decoder's exact layer widths, so our decoder (``dsnvo.depth.net.dsn``:
 two upconv+concat+conv stages, Dense ASPP with W/2 bottleneck and W/4 growth,
 three halving upconv stages) is one reasonable reading. The decoder dominates the
 small encoders: Model 1 (1.16 M encoder, paper t = 1 M) and MobileNetV2-50
@@ -84,5 +84,5 @@ def format_depth_info(encoder: str = "all", decoder_width: int | None = None, he
             f"{r['encoder']:<17} {r['decoder_width']:>5} {r['params'] / 1e6:>8.2f} M {r['encoder_params'] / 1e6:>8.2f} M "
             f"{paper:>8} {ratio:>6}"
         )
-    out.append("ratio = ours / paper; the paper rounds to whole millions (see dsnvo.depth.info docstring for differences)")
+    out.append("ratio = ours / paper; the paper rounds to whole millions (see dsnvo.depth.net.info docstring for differences)")
     return "\n".join(out)

@@ -12,7 +12,7 @@ for the same focal-length correction as ``dsn``), so ``onnx:FILE`` gives the shi
 DSN's depth with no option.
 
 The calibration (a piecewise-linear map in log depth with slope 1 beyond its end
-knots, :func:`~dsnvo.depth.calibration.apply_range_calibration`) is written as a sum of
+knots, :func:`~dsnvo.depth.net.calibration.apply_range_calibration`) is written as a sum of
 hinges, ``y0 + (l - x0) + sum_k dslope_k relu(l - x_k)``, which every exporter and
 runtime supports.
 """
@@ -86,7 +86,7 @@ def export_network(checkpoint=None, fmt: str = "onnx", out=None) -> tuple[Path, 
     from .checkpoint import load_checkpoint
     from .dsn import DepthAndUncertainty
     from .engine import OPSET
-    from .providers.base import DEFAULT_CHECKPOINT
+    from ..providers.base import DEFAULT_CHECKPOINT
 
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")

@@ -10,7 +10,7 @@ estimation", ICCV 2019), with the poses given instead of learned:
 
 * each keyframe's predicted depth warps its neighbours in the window (the keyframe before and
   after it) into it; per pixel the smaller of their reconstruction errors (``alpha (1 - SSIM) / 2
-  + (1 - alpha) L1``, :func:`dsnvo.depth.photometric.reconstruction_error`) counts, and only where
+  + (1 - alpha) L1``, :func:`dsnvo.depth.train.photometric.reconstruction_error`) counts, and only where
   it is smaller than the error of the unwarped neighbour (the auto-mask: pixels that do not move,
   such as the sky or a car at the camera's speed, teach nothing);
 * plus ``smooth_weight`` x the edge-aware smoothness of the mean-normalised inverse depth;
@@ -113,7 +113,7 @@ def photometric_adaptation_loss(depth, target, sources, K, T_sources_target, smo
     """
     import torch
 
-    from .photometric import reconstruction_error, smoothness
+    from ..train.photometric import reconstruction_error, smoothness
 
     K = torch.as_tensor(K, dtype=depth.dtype)
     Kinv = torch.linalg.inv(K)
@@ -195,7 +195,7 @@ class AdaptiveDSN:
             self._keyframe(frame, camera, vo, prev)
 
     def _keyframe(self, frame, camera, vo, prev) -> None:
-        from .providers.base import _to_tensor, network_rgb
+        from .base import _to_tensor, network_rgb
 
         m = getattr(vo, "map", None)
         if m is None or frame.index not in getattr(m, "keyframes", {}):
@@ -250,7 +250,7 @@ class AdaptiveDSN:
 
     def _depth(self, x, f: float):
         """The training copy's depth of input ``x`` in metres, as the provider computes it."""
-        from .calibration import apply_range_calibration
+        from ..net.calibration import apply_range_calibration
 
         raw = self.net(x)
         cal = self.inner.meta.get("calibration")
@@ -322,7 +322,7 @@ class AdaptiveDSN:
     def save(self, path, trained_on: dict | None = None):
         """The adapted network as a dsnvo checkpoint at ``path`` (``trained_on`` gets ``trained_on``,
         the drive's ``{"root", "seq", "frames"}``)."""
-        from .checkpoint import save_model
+        from ..net.checkpoint import save_model
 
         meta = copy.deepcopy(self.inner.meta)
         if trained_on is not None:
