@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO))
 
 from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
 from dsnvo.eval import tables  # noqa: E402
-from dsnvo.pipeline import PipelineConfig, compare  # noqa: E402
+from dsnvo.pipeline import PipelineOptions, compare  # noqa: E402
 
 
 def _cpu_model() -> str:
@@ -49,7 +49,7 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _group(title: str, cfg: PipelineConfig, seqs, depths, runs, out: Path, jobs: int, frames=None,
+def _group(title: str, cfg: PipelineOptions, seqs, depths, runs, out: Path, jobs: int, frames=None,
            ba_modes=(False, True)) -> list[str]:
     t0 = time.perf_counter()
     res = compare(cfg, seqs=seqs, depths=depths, out=str(out), ba_modes=list(ba_modes), runs=runs, frames=frames,
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     kitti = Path(args.kitti)
     if (kitti / "sequences").is_dir():
-        cfg = PipelineConfig()
+        cfg = PipelineOptions()
         cfg.data.root = str(kitti)
         cfg.run.progress = False
         seqs = sorted(p.name for p in (kitti / "sequences").iterdir() if p.is_dir())
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
                             runs, out / "real_mono", args.jobs)
     else:
         lines += [f"Real KITTI clips not found at {kitti}: skipped.", ""]
-    cfg = PipelineConfig()
+    cfg = PipelineOptions()
     cfg.run.progress = False
     synth = [s.strip() for s in args.synth.split(",") if s.strip()]
     lines += _group(f"Synthetic presets ({', '.join(synth)})", cfg, synth, ["dsn", "gt", "none", "classical"],
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
                     frames="0:60" if args.quick else None)
     if not args.quick:
         # Depth-prior ablation: BA with and without the network's depth as factors (scale drift).
-        cfg = PipelineConfig()
+        cfg = PipelineOptions()
         cfg.run.progress = False
         cfg.backend.depth_priors = False
         lines += ["#### Depth-prior ablation: the same BA without depth-prior factors", ""]
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
                         args.runs_synth, out / "synthetic_nopriors", args.jobs, ba_modes=(True,))
         # Robustness: photometric faults and dropped frames against the clean twin.
         root, names = _robustness_root(out)
-        cfg = PipelineConfig()
+        cfg = PipelineOptions()
         cfg.data.root = str(root)
         cfg.run.progress = False
         lines += _group(f"Robustness: {names[0]} = sim04 without faults, sim04 = exposure jumps +-2 stops, "

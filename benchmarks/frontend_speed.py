@@ -44,9 +44,9 @@ def main(argv=None) -> int:
         imgs, deps, poses, K = z["imgs"], z["deps"], z["poses"], z["K"]
         cam = PinholeCamera(*K[:4], int(K[4]), int(K[5]))
     else:
-        from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+        from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
 
-        cfg = SynthConfig(path=args.path, n_frames=args.frames, width=args.width, height=args.height, seed=3)
+        cfg = SynthOptions(path=args.path, n_frames=args.frames, width=args.width, height=args.height, seed=3)
         T = camera_path(cfg)
         world = StreetWorld(cfg, T)
         cam = synth_camera(cfg)

@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from benchmarks._doc import SHARED, commit, weak_fraction, write_block  # noqa: E402
-from dsnvo.pipeline import PipelineConfig, run_sequence  # noqa: E402
+from dsnvo.pipeline import PipelineOptions, run_sequence  # noqa: E402
 
 
 # (label, provider, frontend overrides): the rows of the table
@@ -53,7 +53,7 @@ CELLS = (
 def run_cell(kitti: Path, seq: str, depth: str, seed: int, out: Path, frontend: dict | None = None,
              label: str | None = None) -> dict:
     """One BA-on run; its Sim(3) ATE (m), scale, WEAK fraction and new maps."""
-    cfg = PipelineConfig()
+    cfg = PipelineOptions()
     cfg.data.root = str(kitti)
     cfg.run.out = str(out)
     cfg.run.seed = seed

@@ -70,7 +70,7 @@ class VO:
         The camera (its ``baseline`` for ``depth="stereo"``, which needs ``right`` images).
     depth : str
         Depth provider spec, as ``dsnvo run --depth`` (``dsn``, ``onnx:FILE``, ``stereo``, ``none``, ...).
-    config : PipelineConfig, optional
+    config : PipelineOptions, optional
         Front end, back end and depth options (default: ``dsnvo run``'s defaults); ``depth``
         replaces its ``depth.provider``.
     camera_height : float
@@ -85,13 +85,13 @@ class VO:
         import cv2
 
         from dsnvo.frontend import make_frontend
-        from dsnvo.pipeline.config import PipelineConfig
+        from dsnvo.pipeline.config import PipelineOptions
         from dsnvo.pipeline.run import _frontend_options
         from dsnvo.pipeline.sources import make_depth_provider, set_threads, validate_provider_spec
 
         if not isinstance(camera, PinholeCamera):
             raise ConfigError(f"camera must be a dsnvo.core.camera.PinholeCamera, got {type(camera).__name__}")
-        cfg = dataclasses.replace(config or PipelineConfig())
+        cfg = dataclasses.replace(config or PipelineOptions())
         cfg.depth = dataclasses.replace(cfg.depth, provider=depth)
         validate_provider_spec(depth)
         if seed is not None:
@@ -129,9 +129,9 @@ class VO:
         if r is not None and r.ndim == 3:
             r = _grey(r)
         frame = Frame(self._n, float(self._n if timestamp is None else timestamp), grey, r, color)
-        res, _ = process_frame(self._vo, frame, self.provider, self.camera, self.cfg)
+        res, _ = process_frame(self._vo, frame, self.provider, self.camera, self.cfg.depth)
         if res.is_keyframe and self.cfg.backend.enabled:
-            ba_step(self._vo, self.cfg)
+            ba_step(self._vo, self.cfg.backend)
         self._poses.append(res.T_w_c.copy())
         updated = {int(i): T.copy() for i, T, _ in list(res.recovered or []) + list(getattr(res, "rescaled", None) or [])}
         for i, T in updated.items():

@@ -61,10 +61,10 @@ def _config_classes() -> list[type]:
     """Every dataclass whose fields core.config builds, describes or documents: the pipeline tree
     (with the front end's stage classes and BAOptions), ``dsnvo train``'s options, the synthetic
     sequence settings and the recording options."""
-    from dsnvo.data.synthetic.presets import PhotometricFaults, SynthConfig
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.data.synthetic.presets import PhotometricFaults, SynthOptions
+    from dsnvo.depth.train.config import TrainOptions
     from dsnvo.frontend.options import STAGE_OPTIONS
-    from dsnvo.pipeline.config import PipelineConfig
+    from dsnvo.pipeline.config import PipelineOptions
     from dsnvo.viz.record import RecordOptions
 
     found: list[type] = []
@@ -78,7 +78,7 @@ def _config_classes() -> list[type]:
                 if dataclasses.is_dataclass(t):
                     walk(t)
 
-    for cls in (PipelineConfig, TrainConfig, SynthConfig, PhotometricFaults, RecordOptions, *STAGE_OPTIONS):
+    for cls in (PipelineOptions, TrainOptions, SynthOptions, PhotometricFaults, RecordOptions, *STAGE_OPTIONS):
         walk(cls)
     return found
 

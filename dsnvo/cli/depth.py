@@ -9,17 +9,17 @@ from pathlib import Path
 
 
 def train_config_from_args(args: argparse.Namespace):
-    """The :class:`~dsnvo.depth.train.config.TrainConfig` of a parsed ``dsnvo train`` command line.
+    """The :class:`~dsnvo.depth.train.config.TrainOptions` of a parsed ``dsnvo train`` command line.
 
     Every option of the ``train`` parser is a field of the same name (its default comes from
     there); ``--seqs`` is split at commas and the equivalent command line is recorded.
     """
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    names = {f.name for f in dataclasses.fields(TrainOptions)}
     kw = {k: v for k, v in vars(args).items() if k in names and k not in ("seqs", "command")}
     kw["seqs"] = [s.strip() for s in (args.seqs or "").split(",") if s.strip()]
-    return TrainConfig(**kw, command=command_line(args))
+    return TrainOptions(**kw, command=command_line(args))
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -69,11 +69,11 @@ def depth_calibrate_cli(args: argparse.Namespace) -> str:
 
     from dsnvo.depth.train.loop import calibrate_checkpoint
     from dsnvo.depth.net.checkpoint import read_checkpoint
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
     meta = read_checkpoint(args.ckpt)["meta"]
     h, w = meta["input_size"]
-    cfg = TrainConfig(data=args.data, out="", dataset=args.dataset, seqs=[s for s in args.seqs.split(",") if s],
+    cfg = TrainOptions(data=args.data, out="", dataset=args.dataset, seqs=[s for s in args.seqs.split(",") if s],
                       target=args.target, val_frac=args.val_frac, height=int(h), width=int(w),
                       max_depth=float(meta["max_depth"]))
     cal = calibrate_checkpoint(args.ckpt, cfg, args.out, fit_on=args.fit_on, lo=args.min_fit_depth)

@@ -3,7 +3,7 @@
 Parsing only: no work is done here. Each subcommand's ``func`` is an adapter in
 :mod:`dsnvo.cli.pipeline`, :mod:`dsnvo.cli.depth` or :mod:`dsnvo.cli.tools`
 (``args -> text``). The ``train`` options take their defaults and help from
-:class:`dsnvo.depth.train.config.TrainConfig`, the one place they are written.
+:class:`dsnvo.depth.train.config.TrainOptions`, the one place they are written.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from . import depth, pipeline, tools
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    """``dsnvo train`` options; defaults and help from :class:`~dsnvo.depth.train.config.TrainConfig`."""
+    """``dsnvo train`` options; defaults and help from :class:`~dsnvo.depth.train.config.TrainOptions`."""
     from dsnvo.core.config import field_docs
-    from dsnvo.depth.train.config import TrainConfig, train_default
+    from dsnvo.depth.train.config import TrainOptions, train_default
 
-    docs = field_docs(TrainConfig)
+    docs = field_docs(TrainOptions)
 
     def opt(name: str, *flags, **kw):
         dest = name.replace("-", "_")

@@ -48,7 +48,7 @@ def pipeline_overrides(args: argparse.Namespace) -> dict:
 
 
 def config_from_args(args: argparse.Namespace):
-    """The :class:`~dsnvo.pipeline.PipelineConfig` of a command line.
+    """The :class:`~dsnvo.pipeline.PipelineOptions` of a command line.
 
     Defaults <- ``--preset`` <- ``--config`` file <- explicit CLI flags <- ``--set`` overrides.
     """

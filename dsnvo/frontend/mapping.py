@@ -22,7 +22,7 @@ from dsnvo.core.types import DepthMap, TrackStatus
 
 from .depth_filter import DepthFilter, prior_sigma_from_range
 from .features import detect_corners
-from .initializer import sample_depth
+from .two_view import sample_depth
 from .map import DepthPrior, Keyframe, Map
 
 if TYPE_CHECKING:  # mapping reads the feature, seed and keyframe fields

@@ -13,7 +13,7 @@ class                  stage                                       module
 ``SeedOptions``        depth filter and seeds                      :mod:`.depth_filter`
 ``QualityOptions``     tracking quality                            :mod:`.tracking`
 ``RelocOptions``       relocalisation, keeping a map after a loss  :mod:`.relocalizer`
-``InitOptions``        two-view / standby initialisation           :mod:`.initializer`
+``InitOptions``        two-view / standby initialisation           :mod:`.two_view`
 ``BAExportOptions``    depth priors of the BA problem              :mod:`.ba_export`
 ``ScaleOptions``       scale from the camera height over the map   :mod:`.ground_scale`
 ``CorrectionOptions``  the network's depth corrected by the map    :mod:`.depth_correction`
@@ -48,7 +48,7 @@ from .depth_filter import SEED_RULES, SeedOptions
 from .features import FeatureOptions
 from .depth_correction import CorrectionOptions
 from .ground_scale import ScaleOptions
-from .initializer import InitOptions
+from .two_view import InitOptions
 from .mapping import KeyframeOptions
 from .pose_optimizer import ROBUST_KERNELS, PoseOptions
 from .relocalizer import RelocOptions

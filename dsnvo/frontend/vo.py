@@ -12,7 +12,7 @@ moves the state.
 
 On loss it relocalises against recent keyframes (:mod:`.relocalizer`) from a
 constant-velocity prior; when that fails it starts a new map
-(:mod:`.map_init`: at once from the depth, or by a new two-view
+(:mod:`.first_map`: at once from the depth, or by a new two-view
 initialisation without depth) while the trajectory continues from the
 predicted pose; an unusable frame (black, saturated) is LOST without
 dropping the map. A two-view initialisation runs in standby while tracking
@@ -40,7 +40,7 @@ from .depth_correction import CorrectionOptions, RangeCorrection
 from .features import detect_features, grid_size_for
 from .ground_scale import HeightScale
 from .map import Map
-from .map_init import MapInitialiser
+from .first_map import MapInitialiser
 from .map_scale import height_scale_step, observe_range, rescale_map
 from .mapping import Mapper
 from .options import FrontendOptions
@@ -351,7 +351,7 @@ class SemiDirectVO:
     def _prefetch_next(self) -> None:
         """Start the pending attempt's KLT into the next frame now, if the read-ahead has it (see
         ``peek_next``): it then overlaps the rest of this frame too; ``process`` of that frame finds it
-        running and :meth:`TwoViewInitializer.add_frame` takes the same result as the inline call."""
+        running and :meth:`TwoViewInitialiser.add_frame` takes the same result as the inline call."""
         nxt = self.peek_next() if getattr(self, "peek_next", None) is not None else None
         if not isinstance(nxt, Frame):
             return

@@ -34,7 +34,7 @@ Run directory layout (``OUT/<seq>/<run-name>/``)::
 from __future__ import annotations
 
 from .compare import CLASSICAL, compare, parse_seqs, run_cell
-from .config import (BackendConfig, DataConfig, DepthConfig, PipelineConfig, RunConfig, build_config,
+from .config import (BackendOptions, DataOptions, DepthOptions, PipelineOptions, RunOptions, build_config,
                      load_config, preset_layer, presets)
 from .demo import DEMO_SEQ, demo
 from .finish import format_run_summary
@@ -44,8 +44,8 @@ from .run import run_sequence
 from .sources import dataset_root, make_depth_provider, open_sequence, parse_frames, provider_label, run_name
 
 __all__ = [
-    "BackendConfig", "CLASSICAL", "Cell", "CellResult", "CompareResult", "DEMO_SEQ", "DataConfig", "DepthConfig",
-    "EvalReport", "FRAME_FIELDS", "MethodSummary", "PipelineConfig", "RunConfig", "RunMetrics",
+    "BackendOptions", "CLASSICAL", "Cell", "CellResult", "CompareResult", "DEMO_SEQ", "DataOptions", "DepthOptions",
+    "EvalReport", "FRAME_FIELDS", "MethodSummary", "PipelineOptions", "RunOptions", "RunMetrics",
     "build_config", "compare", "dataset_root", "demo", "format_run_summary", "load_config", "make_depth_provider",
     "open_sequence", "parse_frames", "parse_seqs", "preset_layer", "presets", "provider_label", "read_run_trajectory", "run_cell", "run_name",
     "run_sequence", "write_map",

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .config import PipelineConfig
+from .config import BackendOptions
 
 
-def ba_problem(vo, cfg: PipelineConfig, full: bool = False):
+def ba_problem(vo, backend: BackendOptions, full: bool = False):
     """The front end's BA problem (local window, or every active keyframe when ``full``); None when empty."""
-    window = 10**9 if full else cfg.backend.window
+    window = 10**9 if full else backend.window
     # full BA: the active map only (retired keyframes would enter as free, barely observed poses)
-    problem = vo.ba_problem(window=window, depth_priors=cfg.backend.depth_priors, retired=not full)
+    problem = vo.ba_problem(window=window, depth_priors=backend.depth_priors, retired=not full)
     if problem is None or problem.num_observations == 0:
         return None
     return problem
@@ -27,14 +27,14 @@ def ba_info(result) -> dict:
     }
 
 
-def ba_step(vo, cfg: PipelineConfig, full: bool = False) -> dict | None:
+def ba_step(vo, backend: BackendOptions, full: bool = False) -> dict | None:
     """Synchronous BA (local, or full when ``full``) applied to ``vo``; its :func:`ba_info`, None when nothing to do."""
     from dsnvo.backend.ba import full_ba, optimize
 
-    problem = ba_problem(vo, cfg, full)
+    problem = ba_problem(vo, backend, full)
     if problem is None:
         return None
-    result = (full_ba if full else optimize)(problem, cfg.backend.ba)
+    result = (full_ba if full else optimize)(problem, backend.ba)
     vo.apply_ba(problem, result)
     return ba_info(result)
 
@@ -67,17 +67,17 @@ class BAJob:
 class InlineBA:
     """Keyframe BA in the run's own thread, at every keyframe: the scheduler interface of :class:`AsyncBA`."""
 
-    def restore(self, state, cfg: PipelineConfig) -> None:
+    def restore(self, state, backend: BackendOptions) -> None:
         """Nothing is in flight between frames."""
 
-    def step(self, vo, cfg: PipelineConfig, state, index: int, is_keyframe: bool | None) -> list[dict]:
+    def step(self, vo, backend: BackendOptions, state, index: int, is_keyframe: bool | None) -> list[dict]:
         """After a keyframe (``is_keyframe`` True) the window BA, applied at once; its log entry."""
         if not is_keyframe:
             return []
-        info = ba_step(vo, cfg)
+        info = ba_step(vo, backend)
         return [info] if info else []
 
-    def finish(self, vo, cfg: PipelineConfig, state) -> list[dict]:
+    def finish(self, vo, backend: BackendOptions, state) -> list[dict]:
         """Nothing is left at the end."""
         return []
 
@@ -85,16 +85,16 @@ class InlineBA:
         """No worker to stop."""
 
 
-def ba_scheduler(cfg: PipelineConfig):
+def ba_scheduler(backend: BackendOptions):
     """The run's keyframe BA: :class:`AsyncBA` with ``backend.async_merge_frames`` > 0, else
     :class:`InlineBA`; None with BA off."""
     from dsnvo.core.errors import ConfigError
 
-    if cfg.backend.async_merge_frames < 0:
-        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {cfg.backend.async_merge_frames}")
-    if not cfg.backend.enabled:
+    if backend.async_merge_frames < 0:
+        raise ConfigError(f"backend.async_merge_frames must be >= 0, got {backend.async_merge_frames}")
+    if not backend.enabled:
         return None
-    return AsyncBA(cfg.backend.async_merge_frames) if cfg.backend.async_merge_frames > 0 else InlineBA()
+    return AsyncBA(backend.async_merge_frames) if backend.async_merge_frames > 0 else InlineBA()
 
 
 class AsyncBA:
@@ -132,22 +132,22 @@ class AsyncBA:
         self.pool.submit(worker.ping)  # start the process (imports) while the first frames are tracked
         self.future = None
 
-    def restore(self, state, cfg: PipelineConfig) -> None:
+    def restore(self, state, backend: BackendOptions) -> None:
         """Resubmit the job of a resumed run's state."""
         if state.ba_job is not None and state.ba_job.problem is not None:
-            self.future = self.pool.submit(self._worker.run_ba, state.ba_job.problem, cfg.backend.ba)
+            self.future = self.pool.submit(self._worker.run_ba, state.ba_job.problem, backend.ba)
 
-    def submit(self, vo, cfg: PipelineConfig, state, index: int) -> None:
+    def submit(self, vo, backend: BackendOptions, state, index: int) -> None:
         """Snapshot the window BA problem of ``vo`` after frame ``index`` and submit it."""
-        problem = ba_problem(vo, cfg)
+        problem = ba_problem(vo, backend)
         if problem is None:
             state.ba_job = None
             return
-        self.future = self.pool.submit(self._worker.run_ba, problem, cfg.backend.ba)
+        self.future = self.pool.submit(self._worker.run_ba, problem, backend.ba)
         # the map's next point id: points created after the snapshot are moved at the merge
         state.ba_job = BAJob(problem, index + self.k, vo.map, False, getattr(vo.map, "_next_pid", None))
 
-    def step(self, vo, cfg: PipelineConfig, state, index: int, is_keyframe: bool | None) -> list[dict]:
+    def step(self, vo, backend: BackendOptions, state, index: int, is_keyframe: bool | None) -> list[dict]:
         """Before frame ``index`` is tracked (``is_keyframe`` None) merge a due job; after it, submit."""
         infos = []
         job = state.ba_job
@@ -155,11 +155,11 @@ class AsyncBA:
             if job is not None and index >= job.merge_at:
                 infos += self._merge(vo, state)
                 if job.pending:  # a keyframe came while the merged BA was running
-                    self.submit(vo, cfg, state, index)
+                    self.submit(vo, backend, state, index)
             return infos
         if is_keyframe:
             if job is None:
-                self.submit(vo, cfg, state, index)
+                self.submit(vo, backend, state, index)
             else:
                 job.pending = True
         return infos
@@ -174,14 +174,14 @@ class AsyncBA:
         vo.apply_ba(job.problem, result, snapshot_next_pid=job.next_pid)
         return [ba_info(result)]
 
-    def finish(self, vo, cfg: PipelineConfig, state) -> list[dict]:
+    def finish(self, vo, backend: BackendOptions, state) -> list[dict]:
         """End of the run: merge the job in flight, then a synchronous BA for a pending keyframe."""
         infos = []
         if state.ba_job is not None:
             pending = state.ba_job.pending
             infos += self._merge(vo, state)
             if pending:
-                info = ba_step(vo, cfg)
+                info = ba_step(vo, backend)
                 infos += [info] if info else []
         return infos
 

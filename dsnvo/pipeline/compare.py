@@ -15,7 +15,7 @@ from dsnvo.core import config as cfgmod
 from dsnvo.core.errors import ConfigError, DsnvoError
 from dsnvo.core.fileio import atomic_write_text
 
-from .config import PipelineConfig
+from .config import PipelineOptions
 from .finish import aligned_for_plot
 from .results import Cell, CellResult, CompareResult, MethodSummary, RunMetrics
 from dsnvo.data.rundir import read_run_trajectory
@@ -41,12 +41,12 @@ def parse_seqs(spec: str) -> list[str]:
     return out
 
 
-def _cell_config(base: dict, cell: Cell, out: Path) -> PipelineConfig:
+def _cell_config(base: dict, cell: Cell, out: Path) -> PipelineOptions:
     extra = {"run": {"frontend": "classical"}, "depth": {"provider": "none"}} if cell.depth == CLASSICAL else {}
     d = cfgmod.merge(base, {"depth": {"provider": cell.depth}, "backend": {"enabled": cell.ba},
                             "run": {"seed": int(base.get("run", {}).get("seed", 0)) + cell.run, "out": str(out),
                                     "progress": False}})
-    return cfgmod.build(PipelineConfig, cfgmod.merge(d, extra))
+    return cfgmod.build(PipelineOptions, cfgmod.merge(d, extra))
 
 
 def run_cell(base: dict, cell: Cell, out: str, frames: str | None) -> CellResult:
@@ -137,14 +137,14 @@ def _summarise(seq: str, method: str, results: list[CellResult]) -> MethodSummar
                          median_run=ok[int(np.argsort(ates)[len(ates) // 2])].run_dir)
 
 
-def compare(base_cfg: PipelineConfig, *, seqs: list[str], depths: list[str], out: str, ba_modes: list[bool] = (True,),
+def compare(base_cfg: PipelineOptions, *, seqs: list[str], depths: list[str], out: str, ba_modes: list[bool] = (True,),
             runs: int = 1, frames: str | None = None, executor: str = "local", jobs: int | None = None,
             address: str | None = None) -> CompareResult:
     """Run every cell, take the median over runs, write tables and plots into ``out``.
 
     Parameters
     ----------
-    base_cfg : PipelineConfig
+    base_cfg : PipelineOptions
         Configuration shared by every cell.
     seqs : list of str
         Sequences (table rows).
@@ -217,7 +217,7 @@ def _is_metric(method: str) -> bool:
     return method.split(" ")[0] not in ("none", CLASSICAL)
 
 
-def _compare_plots(res: CompareResult, base_cfg: PipelineConfig) -> None:
+def _compare_plots(res: CompareResult, base_cfg: PipelineOptions) -> None:
     """``trajectories_<seq>.png`` (median runs, Sim(3) aligned) and ``scale_drift.png`` of metric methods."""
     from dsnvo.eval.plots import plot_scale_bars, plot_trajectories
 

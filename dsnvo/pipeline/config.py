@@ -1,4 +1,4 @@
-"""The pipeline's configuration tree: one small dataclass per part, composed in :class:`PipelineConfig`.
+"""The pipeline's configuration tree: one small dataclass per part, composed in :class:`PipelineOptions`.
 
 Each field is documented by a ``name : text`` entry of its class's docstring (what
 :func:`dsnvo.core.config.field_docs` reads, and ``dsnvo config show`` prints).
@@ -18,7 +18,7 @@ from dsnvo.frontend.options import FrontendOptions
 
 
 @dataclass
-class DataConfig:
+class DataOptions:
     """Where sequences are read from.
 
     root : Dataset root in the KITTI Odometry layout (ROOT/sequences/NN); --data, then $DSNVO_DATA override it.
@@ -32,7 +32,7 @@ class DataConfig:
 
 
 @dataclass
-class DepthConfig:
+class DepthOptions:
     """The depth provider of a run.
 
     provider : Depth source: dsn[:CKPT], torchscript:FILE, onnx:FILE, folder:DIR, stereo, gt, lidar, none.
@@ -46,7 +46,7 @@ class DepthConfig:
 
 
 @dataclass
-class BackendConfig:
+class BackendOptions:
     """Keyframe bundle adjustment (GTSAM).
 
     enabled : Local bundle adjustment after every new keyframe (--ba/--no-ba).
@@ -69,7 +69,7 @@ class BackendConfig:
 
 
 @dataclass
-class RunConfig:
+class RunOptions:
     """Run control: seed, output root, threads, front end, snapshots.
 
     seed : Seed of every random generator (OpenCV RANSAC, torch, numpy).
@@ -100,7 +100,7 @@ class RunConfig:
 
 
 @dataclass
-class PipelineConfig:
+class PipelineOptions:
     """The whole configuration of one run (written to ``config.toml`` in the run directory).
 
     data : Where sequences are read from.
@@ -110,11 +110,11 @@ class PipelineConfig:
     run : Run control.
     """
 
-    data: DataConfig = field(default_factory=DataConfig)
-    depth: DepthConfig = field(default_factory=DepthConfig)
+    data: DataOptions = field(default_factory=DataOptions)
+    depth: DepthOptions = field(default_factory=DepthOptions)
     frontend: FrontendOptions = field(default_factory=FrontendOptions)
-    backend: BackendConfig = field(default_factory=BackendConfig)
-    run: RunConfig = field(default_factory=RunConfig)
+    backend: BackendOptions = field(default_factory=BackendOptions)
+    run: RunOptions = field(default_factory=RunOptions)
 
 
 def preset_layer(name: str) -> dict:
@@ -128,8 +128,8 @@ def preset_layer(name: str) -> dict:
     return data
 
 
-def load_config(file: str | None = None, overrides: list[str] | None = None, extra: dict | None = None) -> PipelineConfig:
-    """Resolve a :class:`PipelineConfig`: defaults <- ``file`` <- ``extra`` <- ``overrides``.
+def load_config(file: str | None = None, overrides: list[str] | None = None, extra: dict | None = None) -> PipelineOptions:
+    """Resolve a :class:`PipelineOptions`: defaults <- ``file`` <- ``extra`` <- ``overrides``.
 
     Parameters
     ----------
@@ -142,15 +142,15 @@ def load_config(file: str | None = None, overrides: list[str] | None = None, ext
 
     Returns
     -------
-    PipelineConfig
+    PipelineOptions
         The checked configuration; :class:`~dsnvo.core.errors.ConfigError` on an unknown key or bad type.
     """
-    return cfgmod.resolve(PipelineConfig, file, overrides, extra)
+    return cfgmod.resolve(PipelineOptions, file, overrides, extra)
 
 
 def build_config(*, preset: str | None = None, file: str | None = None, extra: dict | None = None,
-                 overrides: list[str] | None = None) -> PipelineConfig:
-    """Resolve a :class:`PipelineConfig` with an optional preset layer under the file.
+                 overrides: list[str] | None = None) -> PipelineOptions:
+    """Resolve a :class:`PipelineOptions` with an optional preset layer under the file.
 
     Parameters
     ----------
@@ -161,7 +161,7 @@ def build_config(*, preset: str | None = None, file: str | None = None, extra: d
 
     Returns
     -------
-    PipelineConfig
+    PipelineOptions
         defaults <- preset <- file <- extra <- overrides.
     """
     if not preset:
@@ -171,7 +171,7 @@ def build_config(*, preset: str | None = None, file: str | None = None, extra: d
         data = cfgmod.merge(data, cfgmod.load_file(file))
     data = cfgmod.merge(data, extra or {})
     data = cfgmod.merge(data, cfgmod.parse_overrides(overrides or []))
-    return cfgmod.build(PipelineConfig, data)
+    return cfgmod.build(PipelineOptions, data)
 
 
 #: The introduction of the generated reference page (docs/configuration.md).
@@ -187,8 +187,8 @@ at full resolution unless a row says otherwise."""
 
 
 def config_reference() -> str:
-    """The Markdown configuration reference of :class:`PipelineConfig` at its defaults."""
+    """The Markdown configuration reference of :class:`PipelineOptions` at its defaults."""
     from dsnvo.core.config import reference
 
-    return reference(PipelineConfig(), intro=REFERENCE_INTRO)
+    return reference(PipelineOptions(), intro=REFERENCE_INTRO)
 

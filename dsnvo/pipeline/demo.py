@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .compare import compare
-from .config import PipelineConfig
+from .config import PipelineOptions
 from .results import CompareResult
 
 DEMO_SEQ = "sim05"
@@ -27,7 +27,7 @@ def demo(out: str = "runs/demo", frames: int | None = None, progress: bool = Tru
     CompareResult
         As :func:`dsnvo.pipeline.compare` returns it; the sequence is generated and cached on first use.
     """
-    base = PipelineConfig()
+    base = PipelineOptions()
     base.run.out = out
     base.run.progress = progress
     fr = f"0:{frames}" if frames else None

@@ -13,7 +13,7 @@ from dsnvo import __version__
 from dsnvo.core.errors import DsnvoError
 from dsnvo.core.types import TrackStatus, Trajectory
 
-from .config import PipelineConfig
+from .config import PipelineOptions
 from .results import EvalReport, RunMetrics
 from dsnvo.data.rundir import keyframe_trajectory, read_run_trajectory, reanchored_on_keyframes, write_map, write_trajectory_pair
 from .sources import provider_label
@@ -33,7 +33,7 @@ class FinishedRun:
         The run directory (``frames.csv`` and ``trajectory.kitti.txt`` written).
     seq : str
         Sequence id.
-    cfg : PipelineConfig
+    cfg : PipelineOptions
         The run's configuration.
     frame_range : tuple of int
         ``(start, stop)`` frame indices run.
@@ -51,7 +51,7 @@ class FinishedRun:
     vo: object
     run_dir: Path
     seq: str
-    cfg: PipelineConfig
+    cfg: PipelineOptions
     frame_range: tuple
     timing: dict
     notes: list

@@ -26,7 +26,7 @@ from dsnvo.core.snapshot import load_snapshot, save_snapshot
 from dsnvo.core.types import TrackStatus
 
 from .ba import BAJob, ba_scheduler, ba_step
-from .config import PipelineConfig
+from .config import DepthOptions, PipelineOptions
 from .finish import FinishedRun, finish_run
 from .results import RunMetrics
 from dsnvo.data.rundir import HeldRows, RunWriters
@@ -102,18 +102,18 @@ class _MemoDepth:
         return self._value if self._done else None
 
 
-def _lazy_depth(provider, item, camera, cfg: PipelineConfig) -> _MemoDepth | None:
+def _lazy_depth(provider, item, camera, depth: DepthOptions) -> _MemoDepth | None:
     """None for the ``none`` provider (no depth source), else a memoising callable."""
     if getattr(provider, "name", None) == "none":
         return None
-    return _MemoDepth(provider, item, camera, cfg.depth.check_units)
+    return _MemoDepth(provider, item, camera, depth.check_units)
 
 
-def process_frame(vo, item, provider, camera, cfg: PipelineConfig):
+def process_frame(vo, item, provider, camera, depth: DepthOptions):
     """``item`` through the front end with the provider's depth, computed where the front end
     consumes it (:attr:`~dsnvo.frontend.base.FrontEnd.lazy_depth`) or up front; ``(result, the
     memoised depth or None)``."""
-    lazy = _lazy_depth(provider, item, camera, cfg)
+    lazy = _lazy_depth(provider, item, camera, depth)
     res = vo.process(item, lazy if lazy is not None and vo.lazy_depth else (None if lazy is None else lazy()))
     return res, lazy
 
@@ -128,7 +128,7 @@ _LEARNED = {
 }
 
 
-def _frontend_options(cfg: PipelineConfig, ds=None):
+def _frontend_options(cfg: PipelineOptions, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
     ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
@@ -166,7 +166,7 @@ def _resolved_note(asked, vo) -> str | None:
     return "front end options resolved for this run: " + ", ".join(diffs) if diffs else None
 
 
-def _open_data(cfg: PipelineConfig, seq: str):
+def _open_data(cfg: PipelineOptions, seq: str):
     """Open ``seq``; the reader's warnings are printed and returned as notes."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -177,7 +177,7 @@ def _open_data(cfg: PipelineConfig, seq: str):
     return ds, data_notes
 
 
-def _colour_for_provider(cfg: PipelineConfig, seq: str, ds, provider):
+def _colour_for_provider(cfg: PipelineOptions, seq: str, ds, provider):
     """A network trained on colour gets ``image_2`` when the sequence has it, else a warning says it does not.
 
     Returns ``(cfg, ds, notes)``: ``cfg`` with ``data.color`` set and ``ds`` reopened when switched.
@@ -198,13 +198,13 @@ def _colour_for_provider(cfg: PipelineConfig, seq: str, ds, provider):
     return cfg, ds, notes
 
 
-def run_sequence(cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
+def run_sequence(cfg: PipelineOptions, seq: str, *, frames: str | None = None, name: str | None = None,
                  resume: bool = False, command: str = "", record=False) -> RunMetrics:
     """Run one sequence end to end.
 
     Parameters
     ----------
-    cfg : PipelineConfig
+    cfg : PipelineOptions
         The configuration (``run.out`` is the output root).
     seq : str
         KITTI id or synthetic preset.
@@ -245,7 +245,7 @@ class SequenceRun:
     ``finished`` is the metrics of a run that ``resume`` found already finished (nothing to do), else None.
     """
 
-    def __init__(self, cfg: PipelineConfig, seq: str, *, frames: str | None = None, name: str | None = None,
+    def __init__(self, cfg: PipelineOptions, seq: str, *, frames: str | None = None, name: str | None = None,
                  resume: bool = False, command: str = ""):
         from dsnvo.frontend import make_frontend
 
@@ -319,9 +319,9 @@ class SequenceRun:
         self.ba_log: list[dict] = []
         self.progress = _Progress(self.stop_index - state.next_index, cfg.run.progress,
                                   f"{seq} {provider_label(cfg.depth.provider)}")
-        self.ba = ba_scheduler(cfg)
+        self.ba = ba_scheduler(cfg.backend)
         if self.ba is not None:
-            self.ba.restore(state, cfg)
+            self.ba.restore(state, cfg.backend)
         if cfg.run.frontend == "semidirect":
             from dsnvo.frontend.warmup import warm_up
 
@@ -361,13 +361,13 @@ class SequenceRun:
         depth = info = None
         if sched is not None:  # merge a BA result due at this frame, before the frame is tracked
             t2 = time.perf_counter()
-            self.ba_log += sched.step(vo, cfg, state, item.index, None)
+            self.ba_log += sched.step(vo, cfg.backend, state, item.index, None)
             t_ba += time.perf_counter() - t2
         if isinstance(item, DroppedFrame):
             res = vo.process_dropped(item.index, item.timestamp)
             self.notes.append(f"frame {item.index} dropped: {item.reason}")
         else:
-            res, lazy = process_frame(vo, item, self.provider, self.camera, cfg)
+            res, lazy = process_frame(vo, item, self.provider, self.camera, cfg.depth)
             t_depth = 0.0 if lazy is None else lazy.seconds
             depth = lazy.value if lazy is not None else None  # for the recording: only where it was computed
             if self.adapting:
@@ -376,7 +376,7 @@ class SequenceRun:
                 state.n_keyframes += 1
                 if sched is not None:
                     t2 = time.perf_counter()
-                    infos = sched.step(vo, cfg, state, item.index, True)
+                    infos = sched.step(vo, cfg.backend, state, item.index, True)
                     t_ba += time.perf_counter() - t2
                     self.ba_log += infos
                     info = infos[-1] if infos else None
@@ -407,7 +407,7 @@ class SequenceRun:
         """The BA still in flight is merged (and timed) before the end."""
         if self.ba is not None:
             t2 = time.perf_counter()
-            self.ba_log += self.ba.finish(self.vo, self.cfg, self.state)
+            self.ba_log += self.ba.finish(self.vo, self.cfg.backend, self.state)
             self.state.timing["ba"] += time.perf_counter() - t2
 
     def close(self) -> None:
@@ -433,7 +433,7 @@ class SequenceRun:
 
         cfg, ds, vo, seq, run_dir, provider = self.cfg, self.ds, self.vo, self.seq, self.run_dir, self.provider
         if cfg.backend.final_ba:
-            info = ba_step(vo, cfg, full=True)
+            info = ba_step(vo, cfg.backend, full=True)
             if info:
                 info["final"] = True
                 self.ba_log.append(info)

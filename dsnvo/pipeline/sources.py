@@ -9,7 +9,7 @@ from pathlib import Path
 
 from dsnvo.core.errors import ConfigError, DataError
 
-from .config import PipelineConfig
+from .config import PipelineOptions
 
 
 def set_threads(n: int) -> None:
@@ -74,12 +74,12 @@ def provider_label(spec: str) -> str:
     return depth_spec(spec).label
 
 
-def run_name(cfg: PipelineConfig) -> str:
+def run_name(cfg: PipelineOptions) -> str:
     """Default run directory name: ``<provider label>-<ba|noba>-s<seed>``."""
     return f"{provider_label(cfg.depth.provider)}-{'ba' if cfg.backend.enabled else 'noba'}-s{cfg.run.seed}"
 
 
-def make_depth_provider(cfg: PipelineConfig, camera):
+def make_depth_provider(cfg: PipelineOptions, camera):
     """The run's depth provider (``depth.provider``). The map's scale from the camera height is the
     front end's (``frontend.camera_height``, :mod:`dsnvo.frontend.ground_scale`)."""
     from dsnvo.depth.providers import make_provider
@@ -92,7 +92,7 @@ def validate_provider_spec(spec: str) -> None:
     depth_spec(spec)
 
 
-def dataset_root(cfg: PipelineConfig, seq: str) -> Path:
+def dataset_root(cfg: PipelineOptions, seq: str) -> Path:
     """Dataset root that holds ``seq``.
 
     A sequence found under ``data.root`` (or ``$DSNVO_DATA``) wins; a synthetic
@@ -137,7 +137,7 @@ def run_seq_name(root, seq: str) -> str:
     return drive.name if drive is not None else seq
 
 
-def open_sequence(cfg: PipelineConfig, seq: str):
+def open_sequence(cfg: PipelineOptions, seq: str):
     """The reader of ``seq``: a KITTI raw drive (:class:`~dsnvo.data.kitti_raw.KittiRaw`) when the data
     root holds one by that name (``2011_09_26_drive_0009_sync`` or ``2011_09_26/0009``), else the
     :class:`~dsnvo.data.kitti.KittiOdometry` sequence (or synthetic preset). Right images are read only

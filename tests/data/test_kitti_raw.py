@@ -301,9 +301,9 @@ def test_train_samples_from_raw_lidar(raw_root):
     """`dsnvo train --dataset kitti-raw --target lidar|auto`: LiDAR targets (sparse, metric) from the
     real drive, the last val_frac held out, the drive recorded in trained_on (and recognised as seen)."""
     from dsnvo.depth.train.samples import load_samples
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
-    cfg = TrainConfig(data=str(raw_root), out="", dataset="kitti-raw", seqs=[f"{DATE}/0009@10"], target="lidar",
+    cfg = TrainOptions(data=str(raw_root), out="", dataset="kitti-raw", seqs=[f"{DATE}/0009@10"], target="lidar",
                       height=96, width=320, val_frac=0.2)
     s = load_samples(cfg)
     assert len(s.train) == 5 and len(s.val) == 1  # frames 0, 10, .., 40 train; 50 is past the cut at 41
@@ -349,7 +349,7 @@ def test_train_samples_mix_raw_drive_beside_sequences(tmp_path):
     `SEQ@STEPxN` repeats that drive's samples N times; a bad spec is a ConfigError."""
     from dsnvo.core.errors import ConfigError
     from dsnvo.depth.train.samples import load_samples, parse_seq_spec
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
     pk = [[LAT0, LON0, 100.0, 0, 0, 0]] * 4
     write_drive(tmp_path, pk, size=(64, 32), lidar={i: [[8.0, 0, 0, 1]] for i in range(4)})
@@ -363,7 +363,7 @@ def test_train_samples_mix_raw_drive_beside_sequences(tmp_path):
     P = "P0: 200 0 160 0 0 200 48 0 0 0 1 0\nP1: 200 0 160 -100 0 200 48 0 0 0 1 0\n"
     (seq / "calib.txt").write_text(P)
     (seq / "times.txt").write_text("".join(f"{0.1 * i}\n" for i in range(4)))
-    cfg = TrainConfig(data=str(tmp_path), out="", dataset="kitti-odometry", seqs=["00", f"{DATE}/0009@1x3"],
+    cfg = TrainOptions(data=str(tmp_path), out="", dataset="kitti-odometry", seqs=["00", f"{DATE}/0009@1x3"],
                       target="auto", height=32, width=64, val_frac=0.25)
     s = load_samples(cfg)
     raw = [t for t in s.trained_on if t["seq"] == DRIVE][0]

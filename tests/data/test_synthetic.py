@@ -16,7 +16,7 @@ from dsnvo.data.synthetic import (
     PRESETS,
     PhotometricFaults,
     StreetWorld,
-    SynthConfig,
+    SynthOptions,
     camera_path,
     ensure_preset,
     render_frames,
@@ -29,7 +29,7 @@ SMALL = dict(width=320, height=96)
 
 @pytest.fixture(scope="module")
 def scurve():
-    cfg = SynthConfig(path="scurve", n_frames=40, seed=21, **SMALL)
+    cfg = SynthOptions(path="scurve", n_frames=40, seed=21, **SMALL)
     poses = camera_path(cfg)
     return cfg, poses, StreetWorld(cfg, poses), synth_camera(cfg)
 
@@ -71,7 +71,7 @@ def test_path_shapes():
 # --------------------------------------------------------------------------- geometry
 def test_ground_plane_depth_is_analytic():
     """At frame 0 (level camera 1.65 m above a flat road) z = h fy / (v - cy) on road pixels."""
-    cfg = SynthConfig(path="straight", n_frames=2, car_prob=0.0, **SMALL)  # no parked cars in the way
+    cfg = SynthOptions(path="straight", n_frames=2, car_prob=0.0, **SMALL)  # no parked cars in the way
     cam = synth_camera(cfg)
     world = StreetWorld(cfg)
     _, depth = world.render(SE3.identity(), cam)
@@ -172,14 +172,14 @@ def test_images_are_textured(scurve):
 # --------------------------------------------------------------------------- photometry
 def test_photometric_faults():
     faults = PhotometricFaults(exposure_jumps=[(2, 2.0), (4, -2.0)], black_frames=[3], noise_sigma=1.5, vignetting=0.3)
-    cfg = SynthConfig(path="straight", n_frames=5, photometric=faults, width=160, height=48, seed=3)
+    cfg = SynthOptions(path="straight", n_frames=5, photometric=faults, width=160, height=48, seed=3)
     fr = list(render_frames(cfg))
     means = [f[2].mean() for f in fr]
     assert means[2] > 1.4 * means[1]
     assert not fr[3][2].any() and not fr[3][3].any()
     assert (fr[3][4] > 0).mean() > 0.5  # depth unaffected by a black frame
     assert abs(means[4] - means[1]) < 0.2 * means[1]  # +2 then -2 stops
-    clean = list(render_frames(SynthConfig(path="straight", n_frames=2, width=160, height=48, seed=3)))
+    clean = list(render_frames(SynthOptions(path="straight", n_frames=2, width=160, height=48, seed=3)))
     diff = fr[1][2].astype(float) - clean[1][2].astype(float)
     h, w = diff.shape
     assert diff[: h // 6, : w // 6].mean() < diff[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3].mean() - 2  # vignetting
@@ -192,12 +192,12 @@ def _tree_bytes(root):
 
 def test_same_seed_gives_identical_files(tmp_path):
     faults = PhotometricFaults(noise_sigma=2.0, exposure_jumps=[(1, 1.0)])
-    cfg = SynthConfig(path="turns", n_frames=3, width=96, height=32, seed=17, photometric=faults)
+    cfg = SynthOptions(path="turns", n_frames=3, width=96, height=32, seed=17, photometric=faults)
     a = synthesize_sequence(cfg, tmp_path / "a")
     b = synthesize_sequence(cfg, tmp_path / "b")
     ta, tb = _tree_bytes(tmp_path / "a"), _tree_bytes(tmp_path / "b")
     assert len(ta) == 3 * 3 + 5 and ta == tb  # 3 folders x 3 frames, calib, times, config, marker, poses
-    c = synthesize_sequence(SynthConfig(**{**cfg.__dict__, "seed": 18}), tmp_path / "c")
+    c = synthesize_sequence(SynthOptions(**{**cfg.__dict__, "seed": 18}), tmp_path / "c")
     assert (a / "image_0/000001.png").read_bytes() != (c / "image_0/000001.png").read_bytes()
     assert a.name == b.name
 
@@ -206,7 +206,7 @@ def test_preset_loads_through_kitti_reader(tmp_path):
     seq_dir = synthesize_sequence("sim00", tmp_path, n_frames=4, size=(160, 48))
     ds = KittiOdometry(tmp_path, "sim00")
     assert ds.seq_dir == seq_dir and ds.num_frames == 4 and ds.has_right and ds.has_depth
-    cfg = SynthConfig(**{**PRESETS["sim00"].__dict__, "n_frames": 4, "width": 160, "height": 48})
+    cfg = SynthOptions(**{**PRESETS["sim00"].__dict__, "n_frames": 4, "width": 160, "height": 48})
     cam = synth_camera(cfg)
     assert ds.camera.fx == pytest.approx(cam.fx, rel=1e-12) and ds.camera.cy == pytest.approx(cam.cy, rel=1e-12)
     assert ds.camera.baseline == pytest.approx(0.54, rel=1e-9)
@@ -223,7 +223,7 @@ def test_preset_loads_through_kitti_reader(tmp_path):
 
 
 def test_ensure_preset_caches(tmp_path, monkeypatch):
-    monkeypatch.setitem(PRESETS, "tiny", SynthConfig(path="straight", n_frames=2, width=64, height=32, seed=1))
+    monkeypatch.setitem(PRESETS, "tiny", SynthOptions(path="straight", n_frames=2, width=64, height=32, seed=1))
     root = ensure_preset("tiny", cache_dir=tmp_path)
     img = root / "sequences/tiny/image_0/000001.png"
     stamp = img.stat().st_mtime_ns
@@ -251,7 +251,7 @@ def test_cli_data_synth(tmp_path, capsys):
 def test_crash_mid_render_leaves_no_half_sequence(tmp_path, monkeypatch):
     import dsnvo.data.kitti_depth as kd
 
-    cfg = SynthConfig(path="straight", n_frames=3, width=64, height=32, seed=2)
+    cfg = SynthOptions(path="straight", n_frames=3, width=64, height=32, seed=2)
     good = synthesize_sequence(cfg, tmp_path)
     before = _tree_bytes(good)
     calls = {"n": 0}
@@ -265,6 +265,6 @@ def test_crash_mid_render_leaves_no_half_sequence(tmp_path, monkeypatch):
 
     monkeypatch.setattr(kd, "write_depth_png", flaky)
     with pytest.raises(OSError, match="simulated"):
-        synthesize_sequence(SynthConfig(**{**cfg.__dict__, "seed": 3}), tmp_path)
+        synthesize_sequence(SynthOptions(**{**cfg.__dict__, "seed": 3}), tmp_path)
     assert _tree_bytes(good) == before  # the complete older copy is untouched
     assert sorted(p.name for p in (tmp_path / "sequences").iterdir()) == [good.name]

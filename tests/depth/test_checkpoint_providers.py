@@ -334,11 +334,11 @@ def test_stereo_depth_sigma_and_range_cut_on_shifted_texture():
 def test_corner_stereo_matches_ground_truth_at_corners_and_stays_sparse():
     """``stereo,corners=1``: NCC row matching at the asked-for pixels agrees with the rendered
     depth (640x192 street), rejects textureless sky, and builds no dense map unless one is read."""
-    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
     from dsnvo.frontend.features import detect_features
     from dsnvo.depth.providers.corner_stereo import CornerStereoProvider
 
-    cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
+    cfg = SynthOptions(path="straight", n_frames=3, width=640, height=192, seed=0)
     poses = camera_path(cfg)
     world, cam = StreetWorld(cfg, poses), synth_camera(cfg)
     left, right, gt = world.render_stereo(poses[1], cam)

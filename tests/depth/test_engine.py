@@ -123,11 +123,11 @@ def _write_images(folder, n, seed=0):
     """``n`` small synthetic street frames (the project's renderer) as PNGs in ``folder``."""
     import cv2
 
-    from dsnvo.data.synthetic.presets import SynthConfig
+    from dsnvo.data.synthetic.presets import SynthOptions
     from dsnvo.data.synthetic.render import render_frames
 
     folder.mkdir(parents=True, exist_ok=True)
-    for i, _, left, _, _ in render_frames(SynthConfig(n_frames=n, width=256, height=96, seed=seed)):
+    for i, _, left, _, _ in render_frames(SynthOptions(n_frames=n, width=256, height=96, seed=seed)):
         cv2.imwrite(str(folder / f"{i:06d}.png"), left)
     return folder
 

@@ -109,12 +109,12 @@ def test_uncertainty_head_nll_decreases_and_reaches_the_provider(tmp_path, synth
     from dsnvo.depth.net.checkpoint import model_meta, save_model
     from dsnvo.depth.train.losses import laplace_nll
     from dsnvo.depth.providers import make_provider
-    from dsnvo.depth.train.loop import TrainConfig, compute_loss, make_batch, make_model, make_optimizer, Sample, _resize_pair
+    from dsnvo.depth.train.loop import TrainOptions, compute_loss, make_batch, make_model, make_optimizer, Sample, _resize_pair
     from dsnvo.depth.train.losses import get_loss
 
     frames, cam = synth_frames
     torch.manual_seed(0)
-    cfg = TrainConfig(data="", out=str(tmp_path), encoder="model1", decoder_width=32, height=64, width=160, uncertainty=True, lr=1e-3)
+    cfg = TrainOptions(data="", out=str(tmp_path), encoder="model1", decoder_width=32, height=64, width=160, uncertainty=True, lr=1e-3)
     samples = [_resize_pair(np.repeat(f.image[..., None], 3, 2), f.depth_gt.depth, cam, 64, 160) for f in frames]
     model = make_model(cfg)
     opt, sched = make_optimizer(model, cfg, 40)
@@ -209,14 +209,14 @@ def test_range_calibration_undoes_a_range_compression_measured_on_its_fitting_da
 
 
 def test_validator_keeps_the_best_model_across_a_resume(tmp_path):
-    from dsnvo.depth.train.loop import TrainConfig, Validator
+    from dsnvo.depth.train.loop import TrainOptions, Validator
 
     path = tmp_path / "val.csv"
     path.write_text("step,val_abs_rel,val_d1,val_nll,lidar_abs_rel,lidar_d1,lidar_ratio_0_10,lidar_ratio_10_20,"
                     "lidar_ratio_20_40,lidar_ratio_40_80\n100,0.30,0.5,,,,,,,\n200,0.21,0.6,,,,,,,\n300,0.25,0.6,,,,,,,\n")
-    v = Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=True)
+    v = Validator(TrainOptions(data="", out=str(tmp_path)), [], path, resume=True)
     assert v.best == {"step": 200, "val_abs_rel": 0.21, "val_d1": 0.6}
-    assert Validator(TrainConfig(data="", out=str(tmp_path)), [], path, resume=False).best is None
+    assert Validator(TrainOptions(data="", out=str(tmp_path)), [], path, resume=False).best is None
 
 
 def test_calibrate_checkpoint_fits_on_the_requested_split(tmp_path):
@@ -227,12 +227,12 @@ def test_calibrate_checkpoint_fits_on_the_requested_split(tmp_path):
     from dsnvo.cli import main
     from dsnvo.data import synthetic
     from dsnvo.depth.net.checkpoint import read_checkpoint, save_model
-    from dsnvo.depth.train.loop import TrainConfig, make_model
+    from dsnvo.depth.train.loop import TrainOptions, make_model
 
     cfg = replace(synthetic.PRESETS["sim00"], path="straight", n_frames=10, width=320, height=96, seed=3)
     name = synthetic.synthesize_sequence(cfg, tmp_path / "root").name
     torch.manual_seed(0)
-    model = make_model(TrainConfig(data="", out="", encoder="grasp", decoder_width=32, height=64, width=160))
+    model = make_model(TrainOptions(data="", out="", encoder="grasp", decoder_width=32, height=64, width=160))
     ck = tmp_path / "m.pt"
     from dsnvo.depth.net.checkpoint import model_meta
 

@@ -121,7 +121,7 @@ def test_silog_lambda_sets_the_weight_of_a_scale_error():
     """A prediction twice the target everywhere: silog+ gives theta sqrt(1 - lambda) log 2."""
     import math
 
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
     get_loss = L.get_loss
 
@@ -133,4 +133,4 @@ def test_silog_lambda_sets_the_weight_of_a_scale_error():
         assert float(get_loss(name, lam=1.0)(2 * t, t, m)) == pytest.approx(0.0, abs=0.01)
     assert float(get_loss("l1", lam=0.0)(2 * t, t, m)) == pytest.approx(math.log(2), rel=1e-4)  # no lambda: unchanged
     with pytest.raises(ConfigError, match="silog-lambda"):
-        TrainConfig(data="x", out="y", silog_lambda=1.5).check()
+        TrainOptions(data="x", out="y", silog_lambda=1.5).check()

@@ -16,11 +16,11 @@ from dsnvo.depth.train.photometric import stereo_photometric_loss
 @pytest.fixture(scope="module")
 def street_pair():
     """A rendered synthetic stereo pair of the street (320x96) with the left camera's exact depth."""
-    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
     from dsnvo.depth.train.samples import Sample, with_pair
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
-    cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
+    cfg = SynthOptions(path="straight", n_frames=3, width=640, height=192, seed=0)
     poses = camera_path(cfg)
     world = StreetWorld(cfg, poses)
     cam = synth_camera(cfg)
@@ -33,13 +33,13 @@ def street_pair():
     rgb = np.repeat(cv2.resize(left, (w, h), interpolation=cv2.INTER_AREA)[..., None], 3, 2)
     d = cv2.resize(depth.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
     d = np.where(d > 0, d, 200.0).astype(np.float32)  # sky: far away (no disparity)
-    tc = TrainConfig(data="-", out="-", height=h, width=w, photometric=1.0)
+    tc = TrainOptions(data="-", out="-", height=h, width=w, photometric=1.0)
     pair = np.repeat(cv2.resize(right, (w, h), interpolation=cv2.INTER_AREA)[..., None], 3, 2)
     return with_pair(Sample(rgb, d, (c.fx, c.fy, c.cx, c.cy)), pair, cam.baseline, (-1.0, 0.0)), tc
 
 
 def _loss(sample, depth_scale: float) -> float:
-    b = T.make_batch([sample], T.TrainConfig(data="-", out="-"), np.random.default_rng(0), train=False)
+    b = T.make_batch([sample], T.TrainOptions(data="-", out="-"), np.random.default_rng(0), train=False)
     d = torch.from_numpy(np.ascontiguousarray(sample.depth))[None, None] * depth_scale
     return float(stereo_photometric_loss(d, b["image"], b["pair"], b["pair_shift"], b["has_pair"], smooth_weight=0.0))
 
@@ -72,7 +72,7 @@ def test_augmentation_keeps_the_pair_geometry(street_pair):
 def test_photometric_term_takes_part_in_training(street_pair):
     smp, tc = street_pair
     torch.manual_seed(0)
-    cfg = T.TrainConfig(data="mem", out="unused", encoder="grasp", decoder_width=32, height=96, width=320,
+    cfg = T.TrainOptions(data="mem", out="unused", encoder="grasp", decoder_width=32, height=96, width=320,
                         batch_size=2, lr=1e-3, photometric=1.0)
     model = T.make_model(cfg)
     batch = T.make_batch([smp, smp], cfg, np.random.default_rng(0), train=False)

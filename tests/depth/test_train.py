@@ -28,7 +28,7 @@ def _samples(synth_frames, h=64, w=128):
 def test_fifty_steps_lower_the_loss(synth_frames):
     torch.manual_seed(0)
     samples = _samples(synth_frames)
-    cfg = T.TrainConfig(data="mem", out="unused", encoder="grasp", decoder_width=32, loss="berhu", lr=2e-3, height=64, width=128, batch_size=2)
+    cfg = T.TrainOptions(data="mem", out="unused", encoder="grasp", decoder_width=32, loss="berhu", lr=2e-3, height=64, width=128, batch_size=2)
     model = T.make_model(cfg)
     opt, sched = T.make_optimizer(model, cfg, 50)
     loss_fn = get_loss(cfg.loss)
@@ -84,13 +84,13 @@ def test_gamma_and_wider_brightness_augmentation_change_only_the_image_and_defau
     assert 0.0 < min(means) and max(means) <= 1.0
     assert min(means) < 0.36 and max(means) > 0.62  # wider than the paper's 0.75-1.25 alone (0.38-0.63)
     assert gammas > 20
-    cfg = T.TrainConfig(data="mem", out="unused", aug_gamma=0.5)
+    cfg = T.TrainOptions(data="mem", out="unused", aug_gamma=0.5)
     with pytest.raises(Exception, match="aug-gamma"):
         cfg.check()
 
 
 def _args(root, out, resume=False):
-    """Parsed ``dsnvo train`` arguments of the resume test (defaults from the parser, i.e. TrainConfig)."""
+    """Parsed ``dsnvo train`` arguments of the resume test (defaults from the parser, i.e. TrainOptions)."""
     from dsnvo.cli import build_parser
 
     argv = ["train", "--data", str(root), "--dataset", "kitti-depth", "--encoder", "grasp", "--decoder-width", "32",
@@ -141,7 +141,7 @@ def test_interrupted_training_resumes_exactly_and_cli_writes_outputs(data_root, 
 
 def test_normals_and_sparse_training_step(synth_frames):
     samples = _samples(synth_frames)
-    cfg = T.TrainConfig(data="mem", out="unused", encoder="grasp", decoder_width=32, normals=True, sparse_input=100, height=64, width=128)
+    cfg = T.TrainOptions(data="mem", out="unused", encoder="grasp", decoder_width=32, normals=True, sparse_input=100, height=64, width=128)
     model = T.make_model(cfg)
     opt, sched = T.make_optimizer(model, cfg, 10)
     batch = T.make_batch(samples[:2], cfg, np.random.default_rng(0))
@@ -155,19 +155,19 @@ def test_right_view_sample_has_the_right_images_depth():
     with the right camera's rendered depth (synthetic stereo street, exact ground truth)."""
     from dsnvo.core.lie import SE3
     from dsnvo.core.types import Frame
-    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
     from dsnvo.depth.providers import StereoProvider
     from dsnvo.depth.train.samples import right_view_sample
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
-    cfg = SynthConfig(path="straight", n_frames=3, width=640, height=192, seed=0)
+    cfg = SynthOptions(path="straight", n_frames=3, width=640, height=192, seed=0)
     poses = camera_path(cfg)
     world = StreetWorld(cfg, poses)
     cam = synth_camera(cfg)
     assert cam.baseline > 0
     left, right, _ = world.render_stereo(poses[1], cam)
     _, depth_right = world.render(poses[1] @ SE3(t=[cam.baseline, 0.0, 0.0]), cam)
-    tc = TrainConfig(data="-", out="-", height=192, width=640, right_images=True)
+    tc = TrainOptions(data="-", out="-", height=192, width=640, right_images=True)
     smp = right_view_sample(Frame(1, 0.1, left, right=right), cam, StereoProvider(max_depth=80.0), tc)
     assert smp.right_view and smp.K == (cam.fx, cam.fy, cam.cx, cam.cy)
     assert np.array_equal(smp.rgb[..., 0], right)

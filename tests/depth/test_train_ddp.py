@@ -35,7 +35,7 @@ def _rank(rank: int, port: int, data: str, out: str) -> None:
         return built[-1]
 
     T.make_model = capture
-    cfg = T.TrainConfig(data=data, out=f"{out}/rank{rank}", dataset="synthetic", seqs=["sim00"], encoder="grasp",
+    cfg = T.TrainOptions(data=data, out=f"{out}/rank{rank}", dataset="synthetic", seqs=["sim00"], encoder="grasp",
                         decoder_width=32, loss="berhu", lr=1e-3, height=64, width=128, batch_size=1, epochs=1,
                         max_steps=2, seed=5, threads=1, save_every=1000, quiet=True)
     summary = T.train(cfg)
@@ -71,7 +71,7 @@ def test_two_gloo_ranks_end_with_identical_weights_and_finite_loss(tmp_path):
     from dsnvo.depth.train import loop as T
 
     torch.manual_seed(5)
-    init = T.make_model(T.TrainConfig(data="-", out="-", encoder="grasp", decoder_width=32, height=64, width=128))
+    init = T.make_model(T.TrainOptions(data="-", out="-", encoder="grasp", decoder_width=32, height=64, width=128))
     moved = [not torch.equal(v, r0["params"][k]) for k, v in init.named_parameters()]
     assert sum(moved) > len(moved) // 2
     assert (tmp_path / "rank0" / "model.pt").is_file() and not (tmp_path / "rank1" / "model.pt").exists()

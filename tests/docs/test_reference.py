@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dsnvo.cli import main
-from dsnvo.pipeline import PipelineConfig
+from dsnvo.pipeline import PipelineOptions
 from dsnvo.pipeline.config import config_reference
 
 REPO = Path(__file__).resolve().parents[2]
@@ -32,7 +32,7 @@ def test_reference_lists_every_key_with_type_and_default():
                 yield f"{prefix}{f.name}", v
 
     rows = {line.split("|")[1].strip().strip("`"): line for line in text.splitlines() if line.startswith("| `")}
-    missing = [k for k, _ in keys(PipelineConfig()) if k not in rows]
+    missing = [k for k, _ in keys(PipelineOptions()) if k not in rows]
     assert not missing, f"keys missing from the reference: {missing[:10]}"
     assert "| `frontend.kf_min_dist` | `float` | `0.12` |" in rows["frontend.kf_min_dist"]
     assert "### SeedOptions (`dsnvo.frontend.depth_filter`)" in text  # front-end keys grouped by stage

@@ -30,9 +30,9 @@ class Sequence:
 
 @pytest.fixture(scope="session")
 def street() -> Sequence:
-    from dsnvo.data.synthetic import StreetWorld, SynthConfig, camera_path, synth_camera
+    from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
 
-    cfg = SynthConfig(path="straight", n_frames=N_FRAMES, width=640, height=192, seed=0)
+    cfg = SynthOptions(path="straight", n_frames=N_FRAMES, width=640, height=192, seed=0)
     poses = camera_path(cfg)
     world = StreetWorld(cfg, poses)
     cam = synth_camera(cfg)

@@ -59,7 +59,7 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.two_view import sample_depth
     from dsnvo.core.lie import inverse_matrix as inv_T
     from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
@@ -113,7 +113,7 @@ def test_converged_seed_depths_match_ground_truth_from_a_biased_start(street):
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.two_view import sample_depth
     from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid
@@ -152,7 +152,7 @@ def test_seed_budget_goes_to_seeds_in_view(street):
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.two_view import sample_depth
     from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid
@@ -298,7 +298,7 @@ def test_search_over_one_sigma_misses_a_seed_two_sigma_finds(street):
     from dsnvo.core.types import DepthMap
     from dsnvo.frontend.depth_filter import DepthFilter
     from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.initializer import sample_depth
+    from dsnvo.frontend.two_view import sample_depth
     from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid

@@ -102,7 +102,7 @@ def test_two_view_scale_from_the_nearer_triangulated_points_resists_far_compress
     are the nearer half of the triangulated points at both views (x0.97; the nearer half reaches
     13 m here); with exact depth both are exact."""
     from dsnvo.core.lie import transform_points
-    from dsnvo.frontend.initializer import TwoViewResult
+    from dsnvo.frontend.two_view import TwoViewResult
 
     from .test_standby_depth import _two_view
 

@@ -66,7 +66,7 @@ def test_old_flat_keys_still_work_from_set_and_toml(tmp_path):
 def test_presets_are_data_files_and_apply_every_key():
     """`--preset` layers are dsnvo/configs/*.toml; `paper` is an alias of `cnn-svo`; every key
     of the layer lands in the resolved configuration; an unknown preset is a ConfigError."""
-    from dsnvo.pipeline import PipelineConfig, build_config, preset_layer, presets
+    from dsnvo.pipeline import PipelineOptions, build_config, preset_layer, presets
 
     known = presets()
     assert known["paper"] == known["cnn-svo"] and known["cnn-svo"].suffix == ".toml"
@@ -76,7 +76,7 @@ def test_presets_are_data_files_and_apply_every_key():
     for k, v in layer["frontend"].items():
         assert getattr(cfg.frontend, k) == v, k
     assert cfg.backend.window == 5 and cfg.backend.depth_priors is False and cfg.backend.ba.max_iterations == 10
-    assert cfgmod.build(PipelineConfig, layer).frontend.first_map == "depth"
+    assert cfgmod.build(PipelineOptions, layer).frontend.first_map == "depth"
     with pytest.raises(ConfigError, match="unknown preset"):
         build_config(preset="nope")
 

@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 
 from dsnvo.core.types import DepthMap
-from dsnvo.frontend.initializer import TwoViewResult
+from dsnvo.frontend.two_view import TwoViewResult
 from dsnvo.frontend.options import FrontendOptions
 from dsnvo.frontend.vo import SemiDirectVO
 
 
 def _two_view(street, i0: int, i1: int):
-    """A two-view result of frames i0, i1 from ground truth, at unit baseline as the initializer's."""
+    """A two-view result of frames i0, i1 from ground truth, at unit baseline as the initialiser's."""
     T_1_0 = np.linalg.inv(street.poses[i1]) @ street.poses[i0]
     h, w = street.depths[i0].shape
     rng = np.random.default_rng(0)

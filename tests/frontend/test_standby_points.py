@@ -8,7 +8,7 @@ import pytest
 
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.types import Frame
-from dsnvo.frontend.initializer import TwoViewResult
+from dsnvo.frontend.two_view import TwoViewResult
 from dsnvo.frontend.options import FrontendOptions
 from dsnvo.frontend.vo import SemiDirectVO
 
@@ -86,10 +86,10 @@ def test_prefetched_klt_gives_the_tracks_of_the_inline_call(street, monkeypatch)
     computation as the inline one: tracks equal bit for bit, also when a prefetch for another
     frame is pending (it is dropped); and a whole monocular run with the standby on at every frame
     gives the same poses with and without it."""
-    from dsnvo.frontend.initializer import TwoViewInitializer
+    from dsnvo.frontend.two_view import TwoViewInitialiser
 
     def attempt(prefetch_index=None):
-        tv = TwoViewInitializer(street.camera, FrontendOptions(grid_size=20))
+        tv = TwoViewInitialiser(street.camera, FrontendOptions(grid_size=20))
         assert tv.add_first(0, street.images[0])
         out = []
         for i in range(1, 8):
@@ -104,7 +104,7 @@ def test_prefetched_klt_gives_the_tracks_of_the_inline_call(street, monkeypatch)
     assert all(np.array_equal(a, b) for a, b in zip(inline, attempt(lambda i: i + 1)))  # stale: recomputed
     with_prefetch = [r.T_w_c for r in _mono_run(street, "points", n=40)[1]]
     calls = []
-    monkeypatch.setattr(TwoViewInitializer, "prefetch", lambda self, image, index: calls.append(index))
+    monkeypatch.setattr(TwoViewInitialiser, "prefetch", lambda self, image, index: calls.append(index))
     without = [r.T_w_c for r in _mono_run(street, "points", n=40)[1]]
     assert len(calls) > 20  # the standby ran on most frames
     assert all(np.array_equal(a, b) for a, b in zip(with_prefetch, without))
@@ -116,10 +116,10 @@ def test_two_view_essential_matrix_with_local_optimisation_recovers_the_motion(s
     and translation direction within 0.4 deg for every RANSAC seed. OpenCV's classic RANSAC (the
     model of the best minimal sample; a front end built without the pipeline resolves "learned" to
     it) is off by up to 0.3 deg / 2 deg on the same tracks; an unknown method is an error."""
-    from dsnvo.frontend.initializer import TwoViewInitializer
+    from dsnvo.frontend.two_view import TwoViewInitialiser
 
     def errors(method, seed):
-        tv = TwoViewInitializer(street.camera, FrontendOptions(grid_size=20, init_ransac_method=method), seed=seed)
+        tv = TwoViewInitialiser(street.camera, FrontendOptions(grid_size=20, init_ransac_method=method), seed=seed)
         assert tv.add_first(0, street.images[0])
         for i in range(1, 20):
             res = tv.add_frame(street.images[i], i)

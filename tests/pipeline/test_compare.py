@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from dsnvo.pipeline import PipelineConfig, compare, parse_seqs
+from dsnvo.pipeline import PipelineOptions, compare, parse_seqs
 
 
 def test_parse_seqs():
@@ -17,7 +17,7 @@ def test_parse_seqs():
 
 
 def _base(root):
-    cfg = PipelineConfig()
+    cfg = PipelineOptions()
     cfg.data.root = str(root)
     cfg.run.progress = False
     # 480x144 frames: a 20 px grid gives about the feature density of the default 30 px grid at

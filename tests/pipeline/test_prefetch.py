@@ -78,12 +78,12 @@ def test_snapshots_wait_for_their_minimum_interval(synth_root, tmp_path, monkeyp
 def test_standby_klt_started_from_the_read_ahead_changes_nothing(synth_root, tmp_path, monkeypatch):
     """Without depth the standby's KLT into the next frame starts from the read-ahead while this frame
     is still processed (``SemiDirectVO.peek_next``); the run is byte-identical to one read in line."""
-    from dsnvo.frontend import initializer
+    from dsnvo.frontend import two_view as initializer
 
     root, names = synth_root
     started, klts = [], []
-    real = initializer.TwoViewInitializer.prefetch
-    monkeypatch.setattr(initializer.TwoViewInitializer, "prefetch",
+    real = initializer.TwoViewInitialiser.prefetch
+    monkeypatch.setattr(initializer.TwoViewInitialiser, "prefetch",
                         lambda self, image, index: (started.append(index), real(self, image, index)))
     real_klt = initializer._klt
     monkeypatch.setattr(initializer, "_klt", lambda *a: (klts.append(1), real_klt(*a))[1])

@@ -70,15 +70,15 @@ def test_compare_result_rows_and_median_run():
 
 
 def test_train_parser_defaults_are_train_config_defaults():
-    """One source of truth: every ``dsnvo train`` default is TrainConfig's; --workers is gone."""
+    """One source of truth: every ``dsnvo train`` default is TrainOptions's; --workers is gone."""
     from dsnvo.cli import build_parser
     from dsnvo.cli.depth import train_config_from_args
-    from dsnvo.depth.train.config import TrainConfig
+    from dsnvo.depth.train.config import TrainOptions
 
     args = build_parser().parse_args(["train", "--data", "D", "--out", "O"])
     cfg = train_config_from_args(args)
-    ref = TrainConfig(data="D", out="O")
-    for f in dataclasses.fields(TrainConfig):
+    ref = TrainOptions(data="D", out="O")
+    for f in dataclasses.fields(TrainOptions):
         if f.name != "command":
             assert getattr(cfg, f.name) == getattr(ref, f.name), f.name
     assert cfg.command.startswith("dsnvo train ") and "--workers" not in cfg.command

@@ -14,7 +14,7 @@ nothing are sky and get depth 0 (invalid, as in KITTI depth).
 
 Modules, in pipeline order:
 
-* :mod:`.presets` - :class:`SynthConfig`, :class:`PhotometricFaults`, the named
+* :mod:`.presets` - :class:`SynthOptions`, :class:`PhotometricFaults`, the named
   presets :data:`PRESETS` (``sim00`` .. ``sim06``) and :func:`synth_camera`;
 * :mod:`.path` - :func:`camera_path`, the camera poses along the road;
 * :mod:`.mesh` - triangle-mesh accumulation (quads, boxes, prisms, spheres);
@@ -35,13 +35,13 @@ pose has no wobble, so world ``y`` is down and the road is at
 
 Default preset size is 640x192 (KITTI intrinsics 718.856/607.19/185.22 at
 1241x376 resized to that size) to keep tests and the demo fast; any size can be
-asked for (``SynthConfig.width/height``, ``--size``).
+asked for (``SynthOptions.width/height``, ``--size``).
 """
 
 from __future__ import annotations
 
 from .path import camera_path
-from .presets import KITTI_CX, KITTI_CY, KITTI_FX, KITTI_FY, KITTI_H, KITTI_W, PRESETS, PhotometricFaults, SynthConfig
+from .presets import KITTI_CX, KITTI_CY, KITTI_FX, KITTI_FY, KITTI_H, KITTI_W, PRESETS, PhotometricFaults, SynthOptions
 from .presets import resolve, synth_camera
 from .render import render_frames
 from .scene import StreetWorld
@@ -52,7 +52,7 @@ _resolve = resolve
 
 __all__ = [
     "PhotometricFaults",
-    "SynthConfig",
+    "SynthOptions",
     "PRESETS",
     "StreetWorld",
     "camera_path",

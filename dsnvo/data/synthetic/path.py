@@ -15,7 +15,7 @@ import numpy as np
 
 from dsnvo.core.lie import SE3
 
-from .presets import SynthConfig
+from .presets import SynthOptions
 
 
 def _heading_profile(kind: str, length: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +78,7 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-def camera_path(config: SynthConfig) -> list[SE3]:
+def camera_path(config: SynthOptions) -> list[SE3]:
     """Camera poses ``T_w_c`` of the sequence (world = first camera, KITTI axes).
 
     The camera drives ``lane_offset`` m right of the centreline at
@@ -89,7 +89,7 @@ def camera_path(config: SynthConfig) -> list[SE3]:
 
     Parameters
     ----------
-    config : SynthConfig
+    config : SynthOptions
         Path shape, ``n_frames``, speed, lane offset, height, wobble and seed.
 
     Returns

@@ -1,6 +1,6 @@
 """Settings of a synthetic sequence and the named presets ``sim00`` .. ``sim06``.
 
-:class:`SynthConfig` holds the camera path, world-density and image settings of
+:class:`SynthOptions` holds the camera path, world-density and image settings of
 one sequence, :class:`PhotometricFaults` the optional seeded photometric
 disturbances; :data:`PRESETS` names the sequences the tests, the demo and the
 benchmarks use. :func:`synth_camera` gives the KITTI camera resized to a
@@ -47,7 +47,7 @@ class PhotometricFaults:
 
 
 @dataclass
-class SynthConfig:
+class SynthOptions:
     """One synthetic sequence: camera path, world generator and image settings.
 
     path : "straight" | "scurve" | "turns" | "loop" (rounded 320 m x 220 m
@@ -90,26 +90,26 @@ class SynthConfig:
 
     def __post_init__(self):
         if self.path not in ("straight", "scurve", "turns", "loop", "highway"):
-            raise ConfigError(f"SynthConfig.path must be straight|scurve|turns|loop|highway, got {self.path!r}")
+            raise ConfigError(f"SynthOptions.path must be straight|scurve|turns|loop|highway, got {self.path!r}")
         if self.n_frames < 1:
-            raise ConfigError(f"SynthConfig.n_frames must be >= 1, got {self.n_frames}")
+            raise ConfigError(f"SynthOptions.n_frames must be >= 1, got {self.n_frames}")
         if self.width < 8 or self.height < 8:
-            raise ConfigError(f"SynthConfig size must be at least 8x8, got {self.width}x{self.height}")
+            raise ConfigError(f"SynthOptions size must be at least 8x8, got {self.width}x{self.height}")
         if not (0.1 <= self.speed <= 3.0):
-            raise ConfigError(f"SynthConfig.speed must be in [0.1, 3] m/frame, got {self.speed}")
+            raise ConfigError(f"SynthOptions.speed must be in [0.1, 3] m/frame, got {self.speed}")
 
 
-PRESETS: dict[str, SynthConfig] = {
+PRESETS: dict[str, SynthOptions] = {
     # straight street, 200 frames (~200 m)
-    "sim00": SynthConfig(path="straight", n_frames=200, speed=1.0, seed=0),
+    "sim00": SynthOptions(path="straight", n_frames=200, speed=1.0, seed=0),
     # S-curve, denser trees
-    "sim01": SynthConfig(path="scurve", n_frames=300, speed=1.0, seed=1, tree_prob=0.7),
+    "sim01": SynthOptions(path="scurve", n_frames=300, speed=1.0, seed=1, tree_prob=0.7),
     # 90-degree turns (radius 18 m) between 60 m straights
-    "sim02": SynthConfig(path="turns", n_frames=400, speed=0.9, seed=2, car_prob=0.5),
+    "sim02": SynthOptions(path="turns", n_frames=400, speed=0.9, seed=2, car_prob=0.5),
     # closed loop > 1 km (1045.7 m perimeter), 1150 frames revisit the start
-    "sim03": SynthConfig(path="loop", n_frames=1150, speed=1.0, seed=3),
+    "sim03": SynthOptions(path="loop", n_frames=1150, speed=1.0, seed=3),
     # photometric faults: exposure jumps +-2 stops, black frames, gain steps, noise, vignetting
-    "sim04": SynthConfig(
+    "sim04": SynthOptions(
         path="scurve",
         n_frames=250,
         speed=1.1,
@@ -124,7 +124,7 @@ PRESETS: dict[str, SynthConfig] = {
         ),
     ),
     # faster, sparser street with mild sensor noise and vignetting
-    "sim05": SynthConfig(
+    "sim05": SynthOptions(
         path="turns",
         n_frames=300,
         speed=1.4,
@@ -137,7 +137,7 @@ PRESETS: dict[str, SynthConfig] = {
     ),
     # highway: 27 m/s at 10 Hz (2.7 m/frame), long straight with gentle curves, guard rails,
     # sparse roadside (few buildings, trees, cars, poles), mild sensor noise
-    "sim06": SynthConfig(
+    "sim06": SynthOptions(
         path="highway",
         n_frames=300,
         speed=2.7,
@@ -152,12 +152,12 @@ PRESETS: dict[str, SynthConfig] = {
 }
 
 
-def synth_camera(config: SynthConfig) -> PinholeCamera:
+def synth_camera(config: SynthOptions) -> PinholeCamera:
     """KITTI intrinsics (1241x376) resized to ``config``'s size, with its baseline.
 
     Parameters
     ----------
-    config : SynthConfig
+    config : SynthOptions
         Supplies ``width``, ``height`` (px) and ``baseline`` (m).
 
     Returns
@@ -171,12 +171,12 @@ def synth_camera(config: SynthConfig) -> PinholeCamera:
     return full.resized(config.width, config.height)
 
 
-def resolve(name_or_config, n_frames=None, size=None, seed=None) -> tuple[str, SynthConfig]:
+def resolve(name_or_config, n_frames=None, size=None, seed=None) -> tuple[str, SynthOptions]:
     """Sequence name and configuration of a preset name or a config, with overrides applied.
 
     Parameters
     ----------
-    name_or_config : str or SynthConfig
+    name_or_config : str or SynthOptions
         A key of :data:`PRESETS`, or a config (named ``synth_<path>_<seed>``).
     n_frames : int, optional
         Overrides ``n_frames``.
@@ -187,7 +187,7 @@ def resolve(name_or_config, n_frames=None, size=None, seed=None) -> tuple[str, S
 
     Returns
     -------
-    (str, SynthConfig)
+    (str, SynthOptions)
         The sequence name and the resolved config (the preset object itself when
         nothing is overridden).
 
@@ -196,7 +196,7 @@ def resolve(name_or_config, n_frames=None, size=None, seed=None) -> tuple[str, S
     ConfigError
         For an unknown preset name.
     """
-    if isinstance(name_or_config, SynthConfig):
+    if isinstance(name_or_config, SynthOptions):
         name, cfg = f"synth_{name_or_config.path}_{name_or_config.seed}", name_or_config
     else:
         name = str(name_or_config)

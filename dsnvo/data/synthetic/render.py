@@ -16,7 +16,7 @@ import numpy as np
 from dsnvo.core.lie import SE3
 
 from .path import camera_path
-from .presets import PhotometricFaults, SynthConfig, resolve, synth_camera
+from .presets import PhotometricFaults, SynthOptions, resolve, synth_camera
 from .scene import StreetWorld
 
 
@@ -47,12 +47,12 @@ def _photometric(img: np.ndarray, index: int, faults: PhotometricFaults | None, 
 
 
 
-def render_frames(config: SynthConfig | str) -> Iterator[tuple[int, SE3, np.ndarray, np.ndarray, np.ndarray]]:
+def render_frames(config: SynthOptions | str) -> Iterator[tuple[int, SE3, np.ndarray, np.ndarray, np.ndarray]]:
     """Render a sequence in memory, frame by frame.
 
     Parameters
     ----------
-    config : SynthConfig or str
+    config : SynthOptions or str
         The sequence, or a preset name.
 
     Yields
@@ -62,7 +62,7 @@ def render_frames(config: SynthConfig | str) -> Iterator[tuple[int, SE3, np.ndar
         uint8 grey images (photometric faults applied), ``depth`` the left
         z-depth (H, W) float32 metres, 0 = sky.
     """
-    if not isinstance(config, SynthConfig):
+    if not isinstance(config, SynthOptions):
         config = resolve(config)[1]
     poses = camera_path(config)
     world = StreetWorld(config, poses)

@@ -17,7 +17,7 @@ from dsnvo.core.lie import SE3
 
 from .mesh import _MeshBuilder, _unit_sphere
 from .path import camera_path
-from .presets import SynthConfig
+from .presets import SynthOptions
 from .shading import (
     M_CAR,
     M_CARGLASS,
@@ -42,7 +42,7 @@ class StreetWorld:
 
     Parameters
     ----------
-    config : :class:`SynthConfig` or an int seed (default config with that seed).
+    config : :class:`SynthOptions` or an int seed (default config with that seed).
     path_poses : camera poses ``T_w_c`` the world must cover (default
         :func:`camera_path` of ``config``). The road centreline is the camera
         track shifted ``lane_offset`` m to the left, extended 30 m before the
@@ -50,13 +50,13 @@ class StreetWorld:
         ``camera_height`` m below the first camera (world ``y = +camera_height``).
     """
 
-    def __init__(self, config: SynthConfig | int | None = None, path_poses: list[SE3] | None = None):
+    def __init__(self, config: SynthOptions | int | None = None, path_poses: list[SE3] | None = None):
         import open3d as o3d
 
         if config is None:
-            config = SynthConfig()
+            config = SynthOptions()
         elif isinstance(config, (int, np.integer)):
-            config = SynthConfig(seed=int(config))
+            config = SynthOptions(seed=int(config))
         self.config = config
         if path_poses is None:
             path_poses = camera_path(config)

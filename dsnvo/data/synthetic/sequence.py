@@ -18,14 +18,14 @@ import numpy as np
 
 from dsnvo.core.errors import DataError
 
-from .presets import SynthConfig, resolve, synth_camera
+from .presets import SynthOptions, resolve, synth_camera
 from .render import render_frames
 
 
 _MARKER = ".complete"
 
 
-def _config_json(cfg: SynthConfig) -> str:
+def _config_json(cfg: SynthOptions) -> str:
     d = asdict(cfg)
     if not d.get("guard_rail"):
         d.pop("guard_rail", None)  # unchanged JSON (and caches) for the older presets
@@ -42,13 +42,13 @@ def synthesize_sequence(name_or_config, root, n_frames=None, size=None, seed=Non
     into place (replacing an older copy), then the poses and last the
     ``.complete`` marker are written, so a crash never leaves a half sequence
     under the real name or one that looks complete.
-    A preset name, or a :class:`SynthConfig` (named ``synth_<path>_<seed>``), is
+    A preset name, or a :class:`SynthOptions` (named ``synth_<path>_<seed>``), is
     accepted; ``n_frames``/``size`` ``(W, H)``/``seed`` override it. Depths beyond
     255.99 m (KITTI-depth range) are stored as 0. Same config -> byte-identical files.
 
     Parameters
     ----------
-    name_or_config : str or SynthConfig
+    name_or_config : str or SynthOptions
         Preset name or config (see :func:`~.presets.resolve`).
     root : str or Path
         Dataset root to write into.

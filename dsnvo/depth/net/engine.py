@@ -312,10 +312,10 @@ def _synthetic_frames(n: int) -> tuple[np.ndarray, ...]:
     the int8 depth on 06 / 07 (median 0.7 / 0.9 %), an s-curve drive slightly larger
     ones (0.8 / 1.1 %).
     """
-    from dsnvo.data.synthetic.presets import SynthConfig
+    from dsnvo.data.synthetic.presets import SynthOptions
     from dsnvo.data.synthetic.render import render_frames
 
-    cfg = SynthConfig(path="turns", n_frames=2 * n, width=1241, height=376, speed=3.0, seed=2, tree_prob=0.7,
+    cfg = SynthOptions(path="turns", n_frames=2 * n, width=1241, height=376, speed=3.0, seed=2, tree_prob=0.7,
                       car_prob=0.5)
     return tuple(left for i, _, left, _, _ in render_frames(cfg) if i % 2 == 0)
 

@@ -2,7 +2,7 @@
 
 Torch-free, so the command-line parser (:mod:`dsnvo.cli.parser`) takes its
 ``train`` defaults and help from here without importing the network code. Each
-field's documentation is a ``name : text`` entry of :class:`TrainConfig`'s
+field's documentation is a ``name : text`` entry of :class:`TrainOptions`'s
 docstring (what :func:`dsnvo.core.config.field_docs` reads).
 """
 
@@ -15,7 +15,7 @@ from dsnvo.core.errors import ConfigError
 
 
 @dataclass
-class TrainConfig:
+class TrainOptions:
     """Options of ``dsnvo train`` (defaults as in the paper where it gives them).
 
     data : Training root (KITTI-Depth folder or KITTI Odometry / synthetic root).
@@ -136,10 +136,10 @@ class TrainConfig:
 
 
 def train_default(name: str):
-    """Default of :class:`TrainConfig` field ``name`` (what the ``train`` parser shows and uses)."""
-    f = TrainConfig.__dataclass_fields__[name]
+    """Default of :class:`TrainOptions` field ``name`` (what the ``train`` parser shows and uses)."""
+    f = TrainOptions.__dataclass_fields__[name]
     if f.default is not dataclasses.MISSING:
         return f.default
     if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
         return f.default_factory()  # type: ignore[misc]
-    raise KeyError(f"TrainConfig.{name} has no default")
+    raise KeyError(f"TrainOptions.{name} has no default")

@@ -2,7 +2,7 @@
 
 Separate pieces, composed by :func:`train`:
 
-* :class:`~dsnvo.depth.train.config.TrainConfig` - the options and their defaults;
+* :class:`~dsnvo.depth.train.config.TrainOptions` - the options and their defaults;
 * :mod:`dsnvo.depth.train.samples` - the data (:func:`load_samples`), online
   augmentation (:func:`augment`) and batch tensors (:func:`make_batch`);
 * :func:`make_optimizer` - Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8) with
@@ -39,11 +39,11 @@ from ..net.dsn import DSN, build_dsn
 from .losses import get_loss
 from ..eval.metrics import depth_errors
 from .samples import Sample, SampleSet, _resize_pair, augment, load_samples, make_batch, parse_seq_spec, zoom_crop  # noqa: F401
-from .config import TrainConfig
+from .config import TrainOptions
 
 
 # --------------------------------------------------------------------------- model / optimiser
-def make_model(cfg: TrainConfig) -> DSN:
+def make_model(cfg: TrainOptions) -> DSN:
     """The DSN of ``cfg`` (encoder, decoder width, heads, output mapping); ``cfg.init`` loads the weights that fit."""
     model = build_dsn(cfg.encoder, cfg.decoder_width, cfg.max_depth, bool(cfg.sparse_input), cfg.normals,
                       cfg.output, cfg.min_depth, cfg.uncertainty)
@@ -60,7 +60,7 @@ def make_model(cfg: TrainConfig) -> DSN:
     return model
 
 
-def make_optimizer(model, cfg: TrainConfig, total_steps: int):
+def make_optimizer(model, cfg: TrainOptions, total_steps: int):
     """Adam (paper: beta1 0.9, beta2 0.999, eps 1e-8) + polynomial decay with power 0.9."""
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8)
     total = max(1, int(total_steps))
@@ -68,7 +68,7 @@ def make_optimizer(model, cfg: TrainConfig, total_steps: int):
     return opt, sched
 
 
-def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
+def compute_loss(model, batch: dict, cfg: TrainOptions, loss_fn):
     """Loss of one batch: the chosen SIDE loss (or the 2.5D loss), plus the
     Laplacian NLL of the uncertainty head when the model has one, plus the stereo
     photometric term (``cfg.photometric``) on the samples with a stereo pair."""
@@ -90,7 +90,7 @@ def compute_loss(model, batch: dict, cfg: TrainConfig, loss_fn):
     return loss, depth
 
 
-def train_step(model, optimizer, scheduler, batch: dict, cfg: TrainConfig, loss_fn) -> tuple[float, torch.Tensor]:
+def train_step(model, optimizer, scheduler, batch: dict, cfg: TrainOptions, loss_fn) -> tuple[float, torch.Tensor]:
     """One optimisation step; returns the loss and the predicted depth (B,1,H,W) m. A non-finite loss is a DataError."""
     model.train()
     optimizer.zero_grad(set_to_none=True)
@@ -159,7 +159,7 @@ class Progress:
 
 # --------------------------------------------------------------------------- validation
 @torch.no_grad()
-def predict_samples(model, samples: list, cfg: TrainConfig, batch_size: int = 8):
+def predict_samples(model, samples: list, cfg: TrainOptions, batch_size: int = 8):
     """``model`` (eval mode, as it is) on un-augmented ``samples``: the predicted and target depth
     of every valid target pixel (1-D arrays) and the per-batch Laplacian NLL (empty without an
     uncertainty head)."""
@@ -190,7 +190,7 @@ class Validator:
       ``best.pt`` is the lowest AbsRel on the held-out frames.
     """
 
-    def __init__(self, cfg: TrainConfig, val: list, path: Path, resume: bool):
+    def __init__(self, cfg: TrainOptions, val: list, path: Path, resume: bool):
         self.cfg, self.val = cfg, val
         self.best: dict | None = None
         self.path = path
@@ -247,7 +247,7 @@ def _dist_env():
     return world, rank, local
 
 
-def train(cfg: TrainConfig) -> dict:
+def train(cfg: TrainOptions) -> dict:
     """Train (or resume) a DSN; returns a summary dict. Writes into ``cfg.out``:
     ``last.pt`` (resumable), ``model.pt`` (weights + metadata), ``log.csv``."""
     cfg.check()
@@ -375,7 +375,7 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def calibrate_checkpoint(ckpt, cfg, out, fit_on: str = "train", lo: float = 2.0) -> dict:
-    """Fit the calibration of ``ckpt`` on the frames of ``cfg`` (a TrainConfig) and write the
+    """Fit the calibration of ``ckpt`` on the frames of ``cfg`` (a TrainOptions) and write the
     checkpoint with ``meta["calibration"]`` to ``out``.
 
     ``fit_on="train"``: the training frames (the validation split left out): undoes a bias the

@@ -22,7 +22,7 @@ import torch
 
 from dsnvo.core.errors import ConfigError, DataError
 
-from .config import TrainConfig
+from .config import TrainOptions
 
 
 @dataclass
@@ -91,7 +91,7 @@ class SampleSet:
     kept: dict
 
 
-def load_samples(cfg: TrainConfig) -> SampleSet:
+def load_samples(cfg: TrainOptions) -> SampleSet:
     """Samples at ``cfg.height x cfg.width``: training set, validation set and provenance.
 
     Real sequences (stereo targets) lose their last ``val_frac`` of frames to the
@@ -180,7 +180,7 @@ def load_samples(cfg: TrainConfig) -> SampleSet:
     return SampleSet(train_s, val_s, src, trained_on, kept)
 
 
-def _open_training_sequence(cfg: TrainConfig, seq: str):
+def _open_training_sequence(cfg: TrainOptions, seq: str):
     """The reader of a training sequence: a KITTI raw drive (``2011_09_26_drive_0009_sync`` or
     ``2011_09_26/0009``, under the root or its date folder, with its LiDAR as ``depth_gt`` unless
     the target is stereo), else a KITTI Odometry / synthetic sequence. A raw drive can sit beside
@@ -202,7 +202,7 @@ def _grey_rgb(img: np.ndarray) -> np.ndarray:
     return np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img
 
 
-def _resize_image(rgb: np.ndarray, cfg: TrainConfig) -> np.ndarray:
+def _resize_image(rgb: np.ndarray, cfg: TrainOptions) -> np.ndarray:
     """An image at the training size (INTER_AREA, as :func:`_resize_pair`)."""
     import cv2
 
@@ -217,7 +217,7 @@ def with_pair(smp: Sample, pair: np.ndarray, baseline: float, direction: tuple) 
     return replace(smp, pair=pair, pair_fb=float(smp.K[0] * baseline), pair_dir=tuple(direction))
 
 
-def right_view_sample(fr, cam, stereo, cfg: TrainConfig) -> Sample:
+def right_view_sample(fr, cam, stereo, cfg: TrainOptions) -> Sample:
     """The right image of ``fr`` as a training sample, with its SGBM depth.
 
     Mirroring both images and swapping them turns the right view into the left
@@ -319,7 +319,7 @@ def _as_float(img: np.ndarray) -> np.ndarray:
     return img if img.dtype == np.float32 else img.astype(np.float32) / 255.0
 
 
-def make_batch(samples: list[Sample], cfg: TrainConfig, rng: np.random.Generator, train: bool = True) -> dict:
+def make_batch(samples: list[Sample], cfg: TrainOptions, rng: np.random.Generator, train: bool = True) -> dict:
     """Tensors: image (B,3,H,W) [0,1], depth (B,1,H,W) m, mask, K (B,4), sparse, normals."""
     from ..net.normals import normals_from_depth
     from .sparse import sample_sparse

@@ -11,7 +11,7 @@
   comes from the essential matrix (or a homography when the scene is planar or
   the motion a rotation) by RANSAC through OpenCV, the inliers are triangulated
   and the map is scaled to a median depth of 1 (arbitrary scale). The seed the
-  caller passes (``TwoViewInitializer(..., seed=)``, the pipeline's ``run.seed``)
+  caller passes (``TwoViewInitialiser(..., seed=)``, the pipeline's ``run.seed``)
   orders the correspondences given to RANSAC: reproducible per seed.
 """
 
@@ -247,7 +247,7 @@ _KLT_POOL: ThreadPoolExecutor | None = None
 
 
 def _klt_pool() -> ThreadPoolExecutor:
-    """The one worker thread of :meth:`TwoViewInitializer.prefetch` (made on first use)."""
+    """The one worker thread of :meth:`TwoViewInitialiser.prefetch` (made on first use)."""
     global _KLT_POOL
     if _KLT_POOL is None:
         _KLT_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dsnvo-klt")
@@ -272,7 +272,7 @@ class TwoViewResult:
     points0 : (N, 3) triangulated points in the first camera frame, scaled to median depth 1.
     between : ``(frame index, (N, 2) level-0 pixels)`` of the same corners in every frame
         tracked between the two (oldest first), for the poses of those frames
-        (:meth:`~.map_init.MapInitialiser.recover_between`).
+        (:meth:`~.first_map.MapInitialiser.recover_between`).
     """
 
     T_1_0: np.ndarray
@@ -282,7 +282,7 @@ class TwoViewResult:
     between: list = field(default_factory=list)
 
 
-class TwoViewInitializer:
+class TwoViewInitialiser:
     """Tracks the first frame's corners until the baseline suffices, then triangulates.
 
     Parameters

@@ -3,7 +3,7 @@
 * From depth (CNN-SVO, Loo et al. 2019): the frame's corners with a valid
   predicted depth become map points at once, so the map is metric
   (:meth:`MapInitialiser.from_depth`).
-* Without depth (SVO two-view initialisation, :class:`~.initializer.TwoViewInitializer`):
+* Without depth (SVO two-view initialisation, :class:`~.two_view.TwoViewInitialiser`):
   corners tracked by KLT until their disparity suffices, an essential matrix,
   triangulation (:meth:`MapInitialiser.two_view_map`). A re-initialised map is
   scaled so its baseline equals the motion coasted (or, in the monocular
@@ -24,7 +24,7 @@ from dsnvo.core.lie import inverse_matrix, nearest_rigid, so3_exp, so3_log, tran
 from dsnvo.core.types import DepthMap
 
 from .base import resolve_depth
-from .initializer import TwoViewInitializer, TwoViewResult, init_from_depth, sample_depth, triangulate
+from .two_view import TwoViewInitialiser, TwoViewResult, init_from_depth, sample_depth, triangulate
 from .map import Keyframe, Map
 from .mapping import Mapper, scene_depth
 from .tracking import LastFrame, Tracker
@@ -58,7 +58,7 @@ class MapInitialiser:
 
     Attributes
     ----------
-    two_view : the :class:`TwoViewInitializer` (``two_view.started``: an attempt is pending).
+    two_view : the :class:`TwoViewInitialiser` (``two_view.started``: an attempt is pending).
     anchor : (4, 4) world pose given to the first frame of the pending attempt.
     step : map units per frame to give a re-initialised monocular map (0: the first map, unscaled).
     standby : the pending attempt runs alongside weak tracking (monocular standby).
@@ -70,7 +70,7 @@ class MapInitialiser:
         self.o = options
         self.mapper = mapper
         self.tracker = tracker
-        self.two_view = TwoViewInitializer(camera, options, seed=seed)
+        self.two_view = TwoViewInitialiser(camera, options, seed=seed)
         self.anchor = np.eye(4)
         self.step = 0.0
         self.standby = False
