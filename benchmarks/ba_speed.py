@@ -52,7 +52,7 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from dsnvo.backend import BAOptions, optimize  # noqa: E402
-from dsnvo.backend.ba import L, X, _build_graph  # noqa: E402
+from dsnvo.backend.ba import L, X, build_graph  # noqa: E402
 from dsnvo.backend.synthetic import make_scene, perturb  # noqa: E402
 
 #: the folder of real KITTI clips (``$DSNVO_SHARED_DATA``, as in benchmarks/_doc.py)
@@ -117,7 +117,7 @@ def main() -> None:
                 times, builds = [], []
                 for _ in range(reps):
                     t = time.perf_counter()
-                    _build_graph(start, opts)
+                    build_graph(start, opts)
                     builds.append(time.perf_counter() - t)
                     res = optimize(start, opts)
                     times.append(res.time_s)
@@ -212,7 +212,7 @@ def isam2_comparison(n_points: int) -> None:
     start = perturb(scene, seed=1, keep=np.arange(10) < 2, pose_m=0.02, pose_deg=0.2, point_m=0.05)
     opts = BAOptions(use_depth_priors=False, reoptimize_iterations=0, max_points=None)
     batch = optimize(start, opts)
-    graph, values, _ = _build_graph(start, opts)
+    graph, values, _ = build_graph(start, opts)
     n_before = np.bincount(start.obs_point[start.obs_kf < 9], minlength=start.num_points)
     new_keys = {X(9)} | {L(j) for j in np.flatnonzero(n_before < 2)}
     old_g, new_g = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()

@@ -134,7 +134,7 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
 
     from dsnvo.depth.net.checkpoint import load_checkpoint
     from dsnvo.depth.net.dsn import count_parameters
-    from dsnvo.depth.providers import DEFAULT_CHECKPOINT, _to_tensor
+    from dsnvo.depth.providers import DEFAULT_CHECKPOINT, to_tensor
 
     model, meta = load_checkpoint(DEFAULT_CHECKPOINT)
     h, w = (int(v) for v in meta["input_size"])
@@ -143,7 +143,7 @@ def shipped(engines, threads: int, repeats: int, warmup: int) -> list[dict]:
     first = seqs / "07" / "image_0" / "000000.png"
     if first.is_file():
         files = [first] + [f for f in files if f != first]
-    xs = [_to_tensor(np.repeat(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)[..., None], 3, axis=2), (h, w)) for f in files]
+    xs = [to_tensor(np.repeat(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)[..., None], 3, axis=2), (h, w)) for f in files]
     if not xs:
         xs = [torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))]
     with torch.inference_mode():

@@ -86,7 +86,7 @@ class VO:
 
         from dsnvo.frontend import make_frontend
         from dsnvo.pipeline.config import PipelineOptions
-        from dsnvo.pipeline.run import _frontend_options
+        from dsnvo.pipeline.run import frontend_options
         from dsnvo.pipeline.sources import make_depth_provider, set_threads, validate_provider_spec
 
         if not isinstance(camera, PinholeCamera):
@@ -102,7 +102,7 @@ class VO:
         self.cfg = cfg
         self.camera = camera
         self.provider = make_depth_provider(cfg, camera)
-        self._vo = make_frontend(cfg.run.frontend, camera, _frontend_options(cfg, _Rig(camera_height)),
+        self._vo = make_frontend(cfg.run.frontend, camera, frontend_options(cfg, _Rig(camera_height)),
                                  seed=int(cfg.run.seed))
         if cfg.run.frontend == "semidirect":
             from dsnvo.frontend.warmup import warm_up

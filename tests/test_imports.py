@@ -149,3 +149,12 @@ def test_no_pipeline_function_is_over_80_lines():
                 if n > MAX_PIPELINE_FUNCTION_LINES:
                     long[f"{p.name}:{node.name}"] = n
     assert not long, f"pipeline functions over {MAX_PIPELINE_FUNCTION_LINES} lines: {long}"
+
+
+def test_no_private_name_is_imported_from_another_module():
+    crossing = []
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module != "__future__":
+                crossing += [f"{name}: {a.name}" for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not crossing, "private names imported across modules: " + ", ".join(crossing)

@@ -42,7 +42,7 @@ from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import inverse_matrix, transform_points
 
 from .kernels.seeds import update_seed_group, update_seeds_batch
-from .matcher import _HALF
+from .matcher import PATCH_HALF
 
 if TYPE_CHECKING:  # the filter reads the patch / pyramid and BA-prior fields of other stages too
     from .options import FrontendOptions
@@ -427,7 +427,7 @@ class DepthFilter:
                 pyr_t, kf.pyr[0], T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.f, self.mu, self.sigma2,
                 self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
                 o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh,
-                o.seed_max_epi_length, o.seed_match_ratio, _HALF, self.px_error_angle,
+                o.seed_max_epi_length, o.seed_match_ratio, PATCH_HALF, self.px_error_angle,
                 OUTLIER_MODELS.index(o.seed_outlier_model))
             self.stats["selected"] += len(idx)
             self.stats["searched"] += int(searched)

@@ -18,7 +18,7 @@ from dsnvo.core.lie import inverse_matrix
 
 from .kernels.patches import affine_warp_batch, align_features_kernel, clip_batch, epipolar_match_kernel
 
-_HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO: halfpatch_size + 1)
+PATCH_HALF = 5.0  # half patch (px at level 0) used to estimate the affine warp (SVO: halfpatch_size + 1)
 
 
 def _f64(x) -> np.ndarray:
@@ -37,7 +37,7 @@ def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray
     below compute it per point inside their kernels, :func:`.kernels.patches.affine_warp_one`.)
     """
     c = camera
-    return affine_warp_batch(c.fx, c.fy, c.cx, c.cy, _f64(T_cur_ref), _f64(ref_uv), _f64(p_ref), _HALF)
+    return affine_warp_batch(c.fx, c.fy, c.cx, c.cy, _f64(T_cur_ref), _f64(ref_uv), _f64(p_ref), PATCH_HALF)
 
 
 def align_features(
@@ -80,7 +80,7 @@ def align_features(
         T_w_r = _f64(ref_T_w_c[r])
         uv[m], lev[m], ok[m] = align_features_kernel(
             pyr, ref_images[r], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]), _f64(points_w[m]),
-            c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, _HALF)
+            c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, PATCH_HALF)
     return uv, lev, ok
 
 
@@ -127,4 +127,4 @@ def epipolar_match(
     c = camera
     return epipolar_match_kernel(tuple(cur_pyr), ref_image, _f64(T_cur_ref), _f64(ref_uv), _f64(f_ref), _f64(r_mu),
                                  _f64(r_near), _f64(r_far), c.fx, c.fy, c.cx, c.cy, patch_size, max_level, step,
-                                 zmssd_thresh, max_epi_length, ratio, _HALF)
+                                 zmssd_thresh, max_epi_length, ratio, PATCH_HALF)

@@ -128,7 +128,7 @@ _LEARNED = {
 }
 
 
-def _frontend_options(cfg: PipelineOptions, ds=None):
+def frontend_options(cfg: PipelineOptions, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
     ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
@@ -288,7 +288,7 @@ class SequenceRun:
 
         if state is None:
             # the run seed reaches the front end's random choices (two-view RANSAC order) only from here
-            vo = make_frontend(cfg.run.frontend, self.camera, _frontend_options(cfg, ds), seed=int(cfg.run.seed))
+            vo = make_frontend(cfg.run.frontend, self.camera, frontend_options(cfg, ds), seed=int(cfg.run.seed))
             state = _RunState(next_index=self.start_index, rows_written=0, vo=vo, n_keyframes=0,
                               timing={"read": 0.0, "depth": 0.0, "frontend": 0.0, "ba": 0.0, "frames": 0})
         self.state = state

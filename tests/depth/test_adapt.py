@@ -70,14 +70,14 @@ def test_loss_is_smallest_at_the_true_depth_and_the_auto_mask_drops_a_still_sour
 
 def _records(frames, cam, inner):
     """Two keyframe records as AdaptiveDSN keeps them, with poses 1 m apart along the optical axis."""
-    from dsnvo.depth.providers.base import _to_tensor, network_rgb
+    from dsnvo.depth.providers.base import to_tensor, network_rgb
 
     h, w = inner.input_size
     out = []
     for k, fr in enumerate(frames[:3]):
         T = np.eye(4)
         T[2, 3] = 1.0 * k
-        out.append({"index": k, "x": _to_tensor(network_rgb(fr, inner.grey_input), (h, w)),
+        out.append({"index": k, "x": to_tensor(network_rgb(fr, inner.grey_input), (h, w)),
                     "K": np.array(cam.resized(w, h).K), "f": inner.focal_factor(cam), "uv_scale": (1.0, 1.0),
                     "T_w_c": T, "uv": np.zeros((0, 2)), "z": np.zeros(0), "prev_x": None, "T_prev_k": None})
     return out

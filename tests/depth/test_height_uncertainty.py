@@ -109,13 +109,13 @@ def test_uncertainty_head_nll_decreases_and_reaches_the_provider(tmp_path, synth
     from dsnvo.depth.net.checkpoint import model_meta, save_model
     from dsnvo.depth.train.losses import laplace_nll
     from dsnvo.depth.providers import make_provider
-    from dsnvo.depth.train.loop import TrainOptions, compute_loss, make_batch, make_model, make_optimizer, Sample, _resize_pair
+    from dsnvo.depth.train.loop import TrainOptions, compute_loss, make_batch, make_model, make_optimizer, Sample, resize_pair
     from dsnvo.depth.train.losses import get_loss
 
     frames, cam = synth_frames
     torch.manual_seed(0)
     cfg = TrainOptions(data="", out=str(tmp_path), encoder="model1", decoder_width=32, height=64, width=160, uncertainty=True, lr=1e-3)
-    samples = [_resize_pair(np.repeat(f.image[..., None], 3, 2), f.depth_gt.depth, cam, 64, 160) for f in frames]
+    samples = [resize_pair(np.repeat(f.image[..., None], 3, 2), f.depth_gt.depth, cam, 64, 160) for f in frames]
     model = make_model(cfg)
     opt, sched = make_optimizer(model, cfg, 40)
     loss_fn = get_loss("silog+")

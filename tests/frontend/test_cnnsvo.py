@@ -6,11 +6,11 @@ import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.lie import SE3
-from dsnvo.frontend.matcher import _HALF, affine_warp
+from dsnvo.frontend.matcher import PATCH_HALF, affine_warp
 
 
 def _plane_homography_warp(cam, T_cur_ref, uv, z0):
-    """Finite-difference affine (same +-_HALF stencil) of the exact homography induced by the
+    """Finite-difference affine (same +-PATCH_HALF stencil) of the exact homography induced by the
     fronto-parallel plane z = z0 of the reference camera."""
     K = cam.K() if callable(getattr(cam, "K", None)) else np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1.0]])
     R, t = T_cur_ref[:3, :3], T_cur_ref[:3, 3]
@@ -22,7 +22,7 @@ def _plane_homography_warp(cam, T_cur_ref, uv, z0):
         return q[:2] / q[2]
 
     c0 = h(uv)
-    return np.stack([(h(uv + [_HALF, 0.0]) - c0) / _HALF, (h(uv + [0.0, _HALF]) - c0) / _HALF], axis=1)
+    return np.stack([(h(uv + [PATCH_HALF, 0.0]) - c0) / PATCH_HALF, (h(uv + [0.0, PATCH_HALF]) - c0) / PATCH_HALF], axis=1)
 
 
 def test_affine_warp_exact_for_point_off_its_observation_ray():
@@ -45,8 +45,8 @@ def test_affine_warp_exact_for_point_off_its_observation_ray():
     # by ~A*e/half-patch: 3.6 px over 5 px, i.e. far beyond the 1e-9 above
     z = p_off[:, 2]
     c0 = cam.project((T_cur_ref[:3, :3] @ p_off.T).T + T_cur_ref[:3, 3])
-    cu = cam.project((T_cur_ref[:3, :3] @ cam.backproject(uv + [_HALF, 0.0], z).T).T + T_cur_ref[:3, 3])
-    assert np.abs((cu - c0)[0] / _HALF - A_true[:, 0]).max() > 0.3
+    cu = cam.project((T_cur_ref[:3, :3] @ cam.backproject(uv + [PATCH_HALF, 0.0], z).T).T + T_cur_ref[:3, 3])
+    assert np.abs((cu - c0)[0] / PATCH_HALF - A_true[:, 0]).max() > 0.3
 
 
 def test_seed_convergence_follows_cnn_svo_rule(street):

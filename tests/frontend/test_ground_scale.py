@@ -199,7 +199,7 @@ def test_camera_height_default_per_provider():
     off for the measured depth of stereo, gt and lidar; an explicit height applies to every provider."""
     from dsnvo.data.kitti import KITTI_CAMERA_HEIGHT
     from dsnvo.pipeline.config import build_config
-    from dsnvo.pipeline.run import _frontend_options
+    from dsnvo.pipeline.run import frontend_options
 
     class Reader:
         camera_height = KITTI_CAMERA_HEIGHT
@@ -207,11 +207,11 @@ def test_camera_height_default_per_provider():
     for prov, want in [("dsn", 1.65), ("none", 1.65), ("torchscript:x.pt", 1.65), ("stereo", 0.0), ("gt", 0.0),
                        ("lidar", 0.0)]:
         cfg = build_config(overrides=[f"depth.provider={prov}"])
-        assert _frontend_options(cfg, Reader()).camera_height == pytest.approx(want), prov
+        assert frontend_options(cfg, Reader()).camera_height == pytest.approx(want), prov
     cfg = build_config(overrides=["depth.provider=stereo", "frontend.camera_height=1.2"])
-    assert _frontend_options(cfg, Reader()).camera_height == pytest.approx(1.2)
+    assert frontend_options(cfg, Reader()).camera_height == pytest.approx(1.2)
     cfg = build_config(overrides=["depth.provider=dsn"])
-    assert _frontend_options(cfg, object()).camera_height == 0.0  # a reader that does not know its rig
+    assert frontend_options(cfg, object()).camera_height == 0.0  # a reader that does not know its rig
 
 
 def test_reader_knows_a_synthetic_rigs_height(tmp_path):

@@ -180,7 +180,7 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     """``frontend.standby_with_depth = "learned"``: on for network depth, off for metric sensors;
     explicit values pass through unchanged."""
     from dsnvo.pipeline import PipelineOptions
-    from dsnvo.pipeline.run import _frontend_options
+    from dsnvo.pipeline.run import frontend_options
 
     cfg = PipelineOptions()
     assert cfg.frontend.standby_with_depth == "never"  # the default: measured worse on 07 and a 4 km drive
@@ -188,53 +188,53 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     for spec, want in (("dsn", "always"), ("dsn:/x/model.pt,engine=torch", "always"), ("torchscript:/x.pt", "always"),
                        ("folder:/d", "always"), ("stereo,scale=0.5", "never"), ("gt", "never"), ("none", "never")):
         cfg.depth.provider = spec
-        assert _frontend_options(cfg).standby_with_depth == want, spec
+        assert frontend_options(cfg).standby_with_depth == want, spec
     cfg.frontend.standby_with_depth = "always"
     cfg.depth.provider = "stereo"
-    assert _frontend_options(cfg).standby_with_depth == "always"
+    assert frontend_options(cfg).standby_with_depth == "always"
     # first_map = "learned": the CNN-SVO two-view first map for network depth only
     assert PipelineOptions().frontend.first_map == "learned"  # the default: measured better on 06, sim04, sim05
     for spec, want in (("dsn", "two_view"), ("torchscript:/x.pt", "two_view"), ("folder:/d", "two_view"),
                        ("stereo", "depth"), ("gt", "depth"), ("none", "depth")):
         cfg.depth.provider = spec
-        o = _frontend_options(cfg)
+        o = frontend_options(cfg)
         assert (o.first_map, o.standby_with_depth) == (want, "always"), spec
     # init_ransac_method = "learned": USAC for the two-view maps of network depth only
     assert PipelineOptions().frontend.init_ransac_method == "learned"
     for spec, want in (("dsn", "usac_accurate"), ("folder:/d", "usac_accurate"), ("stereo", "ransac"),
                        ("gt", "ransac"), ("none", "ransac")):
         cfg.depth.provider = spec
-        assert _frontend_options(cfg).init_ransac_method == want, spec
+        assert frontend_options(cfg).init_ransac_method == want, spec
     cfg.frontend.init_ransac_method = "usac_accurate"
     cfg.depth.provider = "none"
-    assert _frontend_options(cfg).init_ransac_method == "usac_accurate"
+    assert frontend_options(cfg).init_ransac_method == "usac_accurate"
     # ba_prior_range_provider = "learned": a network's own sigma is range-weighted, stereo's is not
     assert PipelineOptions().frontend.ba_prior_range_provider == "learned"
     for spec, want in (("dsn", "always"), ("torchscript:/x.pt", "always"), ("stereo", "never"), ("gt", "never")):
         cfg.depth.provider = spec
-        assert _frontend_options(cfg).ba_prior_range_provider == want, spec
+        assert frontend_options(cfg).ba_prior_range_provider == want, spec
     # ba_prior_mode = "learned": one scale prior per keyframe for a network's correlated errors,
     # independent per-point priors for stereo's
     assert PipelineOptions().frontend.ba_prior_mode == "learned"
     for spec, want in (("dsn", "keyframe"), ("onnx:/x.onnx", "keyframe"), ("stereo", "point"),
                        ("stereo,corners=0", "point"), ("lidar", "keyframe"), ("gt", "keyframe")):
         cfg.depth.provider = spec
-        assert _frontend_options(cfg).ba_prior_mode == want, spec
+        assert frontend_options(cfg).ba_prior_mode == want, spec
 
 
 def test_mono_standby_mode_auto_is_resolved_by_the_backend():
     """``frontend.mono_standby_mode = "auto"`` (the default): the standby's points join the map
     with the keyframe BA on, the two-view map replaces it without; explicit values pass through."""
     from dsnvo.pipeline import PipelineOptions
-    from dsnvo.pipeline.run import _frontend_options
+    from dsnvo.pipeline.run import frontend_options
 
     cfg = PipelineOptions()
     assert cfg.frontend.mono_standby_mode == "auto"
-    assert _frontend_options(cfg).mono_standby_mode == "points"
+    assert frontend_options(cfg).mono_standby_mode == "points"
     cfg.backend.enabled = False
-    assert _frontend_options(cfg).mono_standby_mode == "swap"
+    assert frontend_options(cfg).mono_standby_mode == "swap"
     cfg.frontend.mono_standby_mode = "points"
-    assert _frontend_options(cfg).mono_standby_mode == "points"
+    assert frontend_options(cfg).mono_standby_mode == "points"
     assert cfg.frontend.mono_standby_mode == "points"  # the config itself is not changed
 
 

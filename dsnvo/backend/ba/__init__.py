@@ -55,7 +55,7 @@ graph construction and read-back), :mod:`.budget` (the ``max_points`` budget),
 
 from __future__ import annotations
 
-from .graph import _build_graph
+from .graph import build_graph
 from .options import BAOptions
 from .problem import L, X, gauge_keyframes, reprojection_errors, validate_problem
 from .solve import full_ba, optimize
@@ -69,5 +69,5 @@ __all__ = [
     "gauge_keyframes",
     "X",
     "L",
-    "_build_graph",
+    "build_graph",
 ]

@@ -22,7 +22,7 @@ def _anchor_keyframes(problem: BAProblem) -> np.ndarray:
     return np.where(best < len(rank), order[np.minimum(best, len(rank) - 1)], -1)
 
 
-def _budget_points(problem: BAProblem, cand: np.ndarray, n_obs, has_prior, options: BAOptions) -> np.ndarray:
+def budget_points(problem: BAProblem, cand: np.ndarray, n_obs, has_prior, options: BAOptions) -> np.ndarray:
     """(P,) bool: the ``max_points`` candidates kept, best observed first in each image cell (BAOptions)."""
     P = problem.num_points
     anchor = _anchor_keyframes(problem)
@@ -50,7 +50,7 @@ def _budget_points(problem: BAProblem, cand: np.ndarray, n_obs, has_prior, optio
     return keep
 
 
-def _move_with_anchor(problem: BAProblem, poses: np.ndarray, pts: np.ndarray, which: np.ndarray) -> None:
+def move_with_anchor(problem: BAProblem, poses: np.ndarray, pts: np.ndarray, which: np.ndarray) -> None:
     """Points ``which`` (P,) move rigidly with their anchor keyframe's correction (in place)."""
     anchor = _anchor_keyframes(problem)
     for k in np.unique(anchor[which & (anchor >= 0)]).tolist():
@@ -59,7 +59,7 @@ def _move_with_anchor(problem: BAProblem, poses: np.ndarray, pts: np.ndarray, wh
         pts[sel] = pts[sel] @ D[:3, :3].T + D[:3, 3]
 
 
-def _refine_points(problem: BAProblem, poses, pts, which, inlier, iterations: int = 2) -> None:
+def refine_points(problem: BAProblem, poses, pts, which, inlier, iterations: int = 2) -> None:
     """Gauss-Newton on the points ``which`` with the poses fixed, all points at once (in place).
 
     Inlier observations only, Huber weights at 2 px (level-0 units), no weight for

@@ -2,7 +2,7 @@
 
 Fixed keyframes are constants (their observations are triangulation factors on
 the point), free keyframes and points are variables, eliminated points first
-(:func:`_build_graph`); :class:`_Book` records which array row became which
+(:func:`build_graph`); :class:`_Book` records which array row became which
 variable or factor so that outliers can be removed and the result extracted.
 """
 
@@ -18,7 +18,7 @@ from dsnvo.core.errors import BackendError
 
 from ..convert import points_from_values, pose_to_gtsam, poses_from_values
 from ..depth_prior import depth_prior_factor
-from .budget import _budget_points
+from .budget import budget_points
 from .options import BAOptions
 from .problem import L, X, gauge_keyframes
 
@@ -91,7 +91,7 @@ def select_variables(problem: BAProblem, options: BAOptions) -> Selection:
     pt_in = np.where(pt_fixed, n_free >= 1, (n_obs >= 2) | (has_prior & (n_obs >= 1)))
     skipped = np.zeros(P, bool)
     if options.max_points is not None and np.count_nonzero(pt_in & ~pt_fixed) > options.max_points:
-        skipped = pt_in & ~pt_fixed & ~_budget_points(problem, pt_in & ~pt_fixed, n_obs, has_prior, options)
+        skipped = pt_in & ~pt_fixed & ~budget_points(problem, pt_in & ~pt_fixed, n_obs, has_prior, options)
         pt_in = pt_in & ~skipped
     smart = np.zeros(P, bool)
     if options.factor == "smart":
@@ -103,7 +103,7 @@ def select_variables(problem: BAProblem, options: BAOptions) -> Selection:
     return Selection(kf_fixed, kf_var, pt_fixed, pt_var, smart, in_graph, skipped, bool(use_priors))
 
 
-def _build_graph(problem: BAProblem, options: BAOptions):
+def build_graph(problem: BAProblem, options: BAOptions):
     """Factor graph and initial values.
 
     Fixed keyframes are constants, not variables: their observations become
@@ -227,7 +227,7 @@ def _add_depth_priors(graph, problem: BAProblem, options: BAOptions, kf_var, pt_
             graph.add(depth_prior_factor(X(k), L(j), d, s, options.depth_prior_huber))
         return
     rng = gtsam.RangeFactor3D
-    for k, j, d, s, b in zip(*args, _prior_ray_norms(problem)[q].tolist()):
+    for k, j, d, s, b in zip(*args, prior_ray_norms(problem)[q].tolist()):
         model = Iso(1, s * b)
         graph.add(rng(X(k), L(j), d * b, model if huber is None else Robust(huber, model)))
 
@@ -246,7 +246,7 @@ def _smart_factor(problem, options, calib, j, keep):
     return f
 
 
-def _remove_observations(graph, book: _Book, drop: np.ndarray, problem: BAProblem, options: BAOptions) -> None:
+def remove_observations(graph, book: _Book, drop: np.ndarray, problem: BAProblem, options: BAOptions) -> None:
     """Take the observations with ``drop`` (M,) True out of ``graph`` in place."""
     for m in np.flatnonzero(drop & (book.obs_factor >= 0)).tolist():
         graph.remove(int(book.obs_factor[m]))
@@ -307,7 +307,7 @@ def _add_scale_gauge(graph, problem, options, kf_fixed, pt_fixed_var, use_priors
     return True
 
 
-def _extract(problem: BAProblem, values: gtsam.Values, book: _Book):
+def extract_result(problem: BAProblem, values: gtsam.Values, book: _Book):
     """Poses (K, 4, 4) and points (P, 3) from ``values`` (constants unchanged)."""
     poses = problem.kf_poses.copy()
     var_k = np.flatnonzero(book.kf_var)
@@ -324,7 +324,7 @@ def _extract(problem: BAProblem, values: gtsam.Values, book: _Book):
     return poses, pts
 
 
-def _prior_ray_norms(problem: BAProblem) -> np.ndarray:
+def prior_ray_norms(problem: BAProblem) -> np.ndarray:
     """||K^-1 (u, v, 1)|| of each prior's point as seen in the prior's keyframe.
 
     Uses that keyframe's observation of the point when there is one, else the

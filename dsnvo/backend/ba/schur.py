@@ -50,7 +50,7 @@ from numba import njit
 from dsnvo.core.bundle import BAProblem
 from dsnvo.core.numba_linalg import cholesky_solve
 
-from .graph import Selection, _prior_ray_norms, scale_gauge_target
+from .graph import Selection, prior_ray_norms, scale_gauge_target
 from .options import BAOptions
 
 #: The dense blocks of a problem (free keyframes x free points x 18 numbers) above
@@ -254,7 +254,7 @@ class _Terms:
             q = np.flatnonzero(use)
             self.pr_kf, self.pr_pt = pk[q], pj[q]
             self.pr_d, self.pr_s = problem.prior_depth[q], problem.prior_sigma[q]
-            ray = _prior_ray_norms(problem)[q]
+            ray = prior_ray_norms(problem)[q]
             # free keyframe + "range": distance along the observed ray; otherwise the exact z-form
             self.pr_range = sel.kf_var[self.pr_kf] & (options.depth_prior_factor == "range")
             self.pr_d = np.where(self.pr_range, self.pr_d * ray, self.pr_d)

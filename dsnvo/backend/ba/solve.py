@@ -11,8 +11,8 @@ import numpy as np
 from dsnvo.core.bundle import BAProblem, BAResult
 from dsnvo.core.errors import BackendError
 
-from .budget import _move_with_anchor, _refine_points
-from .graph import _build_graph, _extract, _remove_observations, select_variables
+from .budget import move_with_anchor, refine_points
+from .graph import build_graph, extract_result, remove_observations, select_variables
 from .options import BAOptions
 from .problem import reprojection_errors, validate_problem
 from .schur import MAX_DENSE, schur_lm
@@ -60,7 +60,7 @@ class _GtsamRunner:
 
     def __init__(self, problem: BAProblem, options: BAOptions):
         self.problem, self.options = problem, options
-        self.graph, self.values, self.book = _build_graph(problem, options)
+        self.graph, self.values, self.book = build_graph(problem, options)
         self.kf_fixed, self.pt_fixed, self.skipped = self.book.kf_fixed, self.book.pt_fixed, self.book.skipped
 
     @property
@@ -76,11 +76,11 @@ class _GtsamRunner:
             if first:
                 raise BackendError(f"BA optimisation failed: {_first_line(e)}") from e
             raise
-        return (*_extract(self.problem, self.values, self.book), it)
+        return (*extract_result(self.problem, self.values, self.book), it)
 
     def drop(self, mask: np.ndarray) -> None:
         """Take the observations with ``mask`` (M,) True out of the problem."""
-        _remove_observations(self.graph, self.book, mask, self.problem, self.options)
+        remove_observations(self.graph, self.book, mask, self.problem, self.options)
 
 
 class _SchurRunner:
@@ -178,10 +178,10 @@ def optimize(problem: BAProblem, options: BAOptions | None = None) -> BAResult:
     if runner.skipped.any():
         # points over the max_points budget: moved with their anchor keyframe, refined with the
         # optimised poses fixed (structure-only Gauss-Newton), then judged like the others
-        _move_with_anchor(problem, poses, pts, runner.skipped)
+        move_with_anchor(problem, poses, pts, runner.skipped)
         sk = runner.skipped[problem.obs_point]
         for _ in range(2):  # refine, reject, refine on the inliers, reject (like the LM passes)
-            _refine_points(problem, poses, pts, runner.skipped, inlier)
+            refine_points(problem, poses, pts, runner.skipped, inlier)
             err, front = reprojection_errors(problem, poses, pts)
             inlier = np.where(sk, front & (err <= thresh), inlier)
         judged = judged | sk

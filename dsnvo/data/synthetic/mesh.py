@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 
-class _MeshBuilder:
+class MeshBuilder:
     """Accumulates triangles with per-vertex texture coords (metres) and per-triangle material/object."""
 
     def __init__(self):
@@ -82,7 +82,7 @@ class _MeshBuilder:
         )
 
 
-def _unit_sphere():
+def unit_sphere():
     """Icosphere-like unit sphere (vertices (V,3), triangles (T,3)), built once."""
     # UV sphere: 8 rings x 12 segments
     rings, segs = 7, 12

@@ -15,7 +15,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import SE3
 
-from .mesh import _MeshBuilder, _unit_sphere
+from .mesh import MeshBuilder, unit_sphere
 from .path import camera_path
 from .presets import SynthOptions
 from .shading import (
@@ -30,10 +30,10 @@ from .shading import (
     M_ROOF,
     M_SIDEWALK,
     M_TRUNK,
-    _fill_rays,
-    _periodic_blur,
-    _pink_tile,
-    _shade_kernel,
+    fill_rays,
+    periodic_blur,
+    pink_tile,
+    shade_kernel,
 )
 
 
@@ -66,7 +66,7 @@ class StreetWorld:
         self.kerb_height = 0.15  #: metres
         self.ground_y = float(config.camera_height)  #: road plane height in world y (down)
         self._build_centreline(path_poses)
-        mb = _MeshBuilder()
+        mb = MeshBuilder()
         self._build_road(mb)
         self._build_objects(mb)
         V, T, UV, MAT, OBJ = mb.arrays()
@@ -85,8 +85,8 @@ class StreetWorld:
         self.obj_brick = (orng.random(n_obj) < 0.4)
         self.obj_offset = orng.uniform(0, 3, n_obj).astype(np.float32)
         trng = np.random.default_rng([config.seed, 13])
-        self._tile = _pink_tile(trng)
-        self._tile_blur = _periodic_blur(self._tile, 3.0)
+        self._tile = pink_tile(trng)
+        self._tile_blur = periodic_blur(self._tile, 3.0)
         self._tile2 = np.ascontiguousarray(np.stack([self._tile, self._tile_blur], axis=-1))  # (n, n, 2)
         sun = np.array([0.4, -0.8, 0.35])
         self.sun = sun / np.linalg.norm(sun)  #: unit vector towards the sun, world frame
@@ -151,7 +151,7 @@ class StreetWorld:
         dist, _ = self._kd.query(pts_xz)
         return bool(dist.min() >= min_dist)
 
-    def _build_road(self, mb: _MeshBuilder):
+    def _build_road(self, mb: MeshBuilder):
         gy = self.ground_y
         hw, sw, kh = self.road_half_width, self.sidewalk_width, self.kerb_height
         pts, dirs, s, keep = self.centre, self.centre_dir, self.centre_s, self.centre_keep
@@ -201,7 +201,7 @@ class StreetWorld:
         corners = [[lo[0], y, lo[1]], [hi[0], y, lo[1]], [hi[0], y, hi[1]], [lo[0], y, hi[1]]]
         mb.quad(*[np.array(c) for c in corners], [[c[0], c[2]] for c in corners], M_GROUND, 1)
 
-    def _build_objects(self, mb: _MeshBuilder):
+    def _build_objects(self, mb: MeshBuilder):
         rng = self._rng
         cfg = self.config
         gy, hw, sw, kh = self.ground_y, self.road_half_width, self.sidewalk_width, self.kerb_height
@@ -209,7 +209,7 @@ class StreetWorld:
         smax = s[keep].max()
         smin = s[keep].min()
         obj = 2
-        sph_v, sph_t = _unit_sphere()
+        sph_v, sph_t = unit_sphere()
 
         def frame_at(sq):
             k = int(np.clip(np.searchsorted(s, sq), 0, len(s) - 1))
@@ -291,7 +291,7 @@ class StreetWorld:
     def _cast(self, T_w_c: SE3, camera: PinholeCamera):
         b = self._bearings(camera)
         rays = np.empty((len(b), 6), np.float32)
-        _fill_rays(b, T_w_c.R.astype(np.float32), T_w_c.t.astype(np.float32), rays)
+        fill_rays(b, T_w_c.R.astype(np.float32), T_w_c.t.astype(np.float32), rays)
         ans = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays), nthreads=0)
         return rays[:, 3:], ans
 
@@ -354,7 +354,7 @@ class StreetWorld:
         nrm = ans["primitive_normals"].numpy().reshape(-1, 3)
         out = np.empty(H * W, np.float32)
         depth = np.empty(H * W, np.float32)
-        _shade_kernel(
+        shade_kernel(
             t, prim, bary, nrm, dirs, self.triangles, self.vertex_uv, self.tri_material, self.tri_object,
             self.obj_albedo, self.obj_win_dx, self.obj_floor_h, self.obj_win_w, self.obj_brick, self.obj_offset,
             self._tile2, self.sun, float(camera.fx), float(self.road_half_width), out, depth,

@@ -2,8 +2,8 @@
 
 The material table (ids ``M_*`` and per-material texture frequency and
 contrast), the 1/f ("pink", natural-image spectrum) periodic noise tile and its
-blurred copy, the ray set-up kernel :func:`_fill_rays` and the shading kernel
-:func:`_shade_kernel`: pink noise sampled bilinearly (the blurred copy for
+blurred copy, the ray set-up kernel :func:`fill_rays` and the shading kernel
+:func:`shade_kernel`: pink noise sampled bilinearly (the blurred copy for
 distant, aliasing-prone hits) plus brick, window, paving-slab and
 lane-marking patterns, lit by a Lambert sun + ambient term. Rays that hit
 nothing are sky and get depth 0.
@@ -26,7 +26,7 @@ _MAT_FINE_AMP = np.array([16.0, 10.0, 8.0, 22.0, 9.0, 8.0, 6.0, 4.0, 4.0, 18.0, 
 _MAT_COARSE_AMP = np.array([10.0, 10.0, 6.0, 22.0, 12.0, 8.0, 6.0, 6.0, 4.0, 10.0, 22.0], np.float32)
 
 
-def _pink_tile(rng: np.random.Generator, n: int = 512, beta: float = 1.0) -> np.ndarray:
+def pink_tile(rng: np.random.Generator, n: int = 512, beta: float = 1.0) -> np.ndarray:
     """Periodic ``n x n`` noise with amplitude spectrum ``1/f**beta`` (natural-image statistics), std 1."""
     fx = np.fft.fftfreq(n)[None, :]
     fy = np.fft.fftfreq(n)[:, None]
@@ -41,7 +41,7 @@ def _pink_tile(rng: np.random.Generator, n: int = 512, beta: float = 1.0) -> np.
     return tile.astype(np.float32)
 
 
-def _periodic_blur(tile: np.ndarray, sigma: float) -> np.ndarray:
+def periodic_blur(tile: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian blur (``sigma`` texels) with wrap-around, renormalised to std 1."""
     n = tile.shape[0]
     f = np.fft.fftfreq(n)
@@ -78,7 +78,7 @@ def _samp2(tile2, u, v):
 
 
 @numba.njit(cache=True)
-def _fill_rays(b, R, t, rays):  # pragma: no cover - compiled
+def fill_rays(b, R, t, rays):  # pragma: no cover - compiled
     """rays[i] = (t, R @ b[i]): origins and world directions of the pixel rays (z-component 1 in camera)."""
     for i in range(b.shape[0]):
         x, y, z = b[i, 0], b[i, 1], b[i, 2]
@@ -91,7 +91,7 @@ def _fill_rays(b, R, t, rays):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
+def shade_kernel(t, prim, bary, nrm, dirs, tris, vuv, tmat, tobj, alb_o, wdx_o, fh_o, ww_o, brick_o, off_o,
                   tile2, sun, fx, hwid, out, depth):  # pragma: no cover - compiled
     """Per-pixel procedural shading (see module docstring); writes ``out`` (grey) and ``depth`` (0 = sky)."""
     n = t.shape[0]

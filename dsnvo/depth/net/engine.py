@@ -334,10 +334,10 @@ def calibration_inputs(input_size, calib=None, grey: bool = False) -> list[np.nd
     import cv2
 
     from dsnvo.core.errors import DepthError
-    from ..providers.base import _to_tensor
+    from ..providers.base import to_tensor
 
     if calib is None:
-        return [_to_tensor(np.repeat(g[..., None], 3, axis=2), input_size).numpy() for g in _synthetic_frames(CALIB_FRAMES)]
+        return [to_tensor(np.repeat(g[..., None], 3, axis=2), input_size).numpy() for g in _synthetic_frames(CALIB_FRAMES)]
     out = []
     for f in _image_files(calib):
         img = cv2.imread(str(f), cv2.IMREAD_COLOR)
@@ -346,7 +346,7 @@ def calibration_inputs(input_size, calib=None, grey: bool = False) -> list[np.nd
         rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         if grey:
             rgb = np.repeat(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)[..., None], 3, axis=2)
-        out.append(_to_tensor(rgb, input_size).numpy())
+        out.append(to_tensor(rgb, input_size).numpy())
     return out
 
 

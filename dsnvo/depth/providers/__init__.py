@@ -74,7 +74,7 @@ from .base import (
     PROVIDER_KINDS,
     PROVIDER_NAMES,
     DepthProvider,
-    _to_tensor,
+    to_tensor,
     check_depth_units,
     frame_rgb,
     sanitize_depth,
@@ -106,5 +106,5 @@ __all__ = [
     "sanitize_depth",
     "split_depth_specs",
     "trained_overlap",
-    "_to_tensor",
+    "to_tensor",
 ]

@@ -195,7 +195,7 @@ class AdaptiveDSN:
             self._keyframe(frame, camera, vo, prev)
 
     def _keyframe(self, frame, camera, vo, prev) -> None:
-        from .base import _to_tensor, network_rgb
+        from .base import to_tensor, network_rgb
 
         m = getattr(vo, "map", None)
         if m is None or frame.index not in getattr(m, "keyframes", {}):
@@ -205,7 +205,7 @@ class AdaptiveDSN:
             self._map = m
         h, w = self.inner.input_size
         cam = camera.resized(w, h)
-        rec = {"index": int(frame.index), "x": _to_tensor(network_rgb(frame, self.grey_input), (h, w)),
+        rec = {"index": int(frame.index), "x": to_tensor(network_rgb(frame, self.grey_input), (h, w)),
                "K": np.array(cam.K, np.float64), "f": self.inner.focal_factor(camera),
                "uv_scale": (w / camera.width, h / camera.height), "prev_x": None, "T_prev_k": None}
         s = float(getattr(vo, "depth_scale", 1.0)) or 1.0
@@ -215,7 +215,7 @@ class AdaptiveDSN:
             # front end's last motion (not defined across a scale correction, hence the scale test)
             T = np.array(vo.velocity, float)
             T[:3, 3] /= s
-            rec["prev_x"] = _to_tensor(network_rgb(prev[0], self.grey_input), (h, w))
+            rec["prev_x"] = to_tensor(network_rgb(prev[0], self.grey_input), (h, w))
             rec["T_prev_k"] = T
         self._records.append(rec)
         self._n_kf += 1

@@ -141,7 +141,8 @@ def check_depth_units(depth, provider_name: str, row_trend: bool = True) -> None
             )
 
 
-def _check_size(depth: np.ndarray, frame: Frame, provider_name: str) -> None:
+def check_size(depth: np.ndarray, frame: Frame, provider_name: str) -> None:
+    """:class:`DepthError` naming the provider when ``depth`` is not the frame's size."""
     if depth.shape != tuple(frame.shape):
         raise DepthError(
             f"depth provider {provider_name}: depth map is {depth.shape[1]}x{depth.shape[0]}, frame {frame.index} is "
@@ -173,11 +174,11 @@ def network_rgb(frame: Frame, grey: bool) -> np.ndarray:
     images (``grey``) the grey image (of the colour frame when there is one) in all three channels."""
     if not grey:
         return frame_rgb(frame)
-    g = _grey(frame.color) if frame.color is not None else np.asarray(frame.image)
+    g = grey_image(frame.color) if frame.color is not None else np.asarray(frame.image)
     return np.repeat(g[..., None], 3, axis=2)
 
 
-def _set_threads(threads):
+def set_threads(threads):
     """``torch.set_num_threads(threads)`` when ``threads`` is given."""
     if threads:
         import torch
@@ -185,7 +186,7 @@ def _set_threads(threads):
         torch.set_num_threads(int(threads))
 
 
-def _grey(img: np.ndarray) -> np.ndarray:
+def grey_image(img: np.ndarray) -> np.ndarray:
     """(H, W) uint8 grey image of an RGB or grey image of any dtype (clipped to 0-255)."""
     img = np.asarray(img)
     if img.ndim == 3:
@@ -198,12 +199,12 @@ def _grey(img: np.ndarray) -> np.ndarray:
 
 
 
-def _round32(x: int) -> int:
+def round32(x: int) -> int:
     """``x`` rounded down to a multiple of 32, at least 32 (network input sizes)."""
     return max(32, int(x) // 32 * 32)
 
 
-def _to_tensor(rgb: np.ndarray, size_hw):
+def to_tensor(rgb: np.ndarray, size_hw):
     """(1, 3, h, w) float tensor in [0, 1] of an (H, W, 3) uint8 image resized to ``size_hw`` (INTER_AREA)."""
     import cv2
     import torch
@@ -214,7 +215,7 @@ def _to_tensor(rgb: np.ndarray, size_hw):
     return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
 
 
-def _resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
+def resize_depth(d: np.ndarray, width: int, height: int) -> np.ndarray:
     """Depth map resized to ``width`` x ``height`` (bilinear; unchanged when it already fits)."""
     import cv2
 

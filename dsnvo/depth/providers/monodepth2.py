@@ -190,9 +190,9 @@ class Monodepth2Provider:
     has_sigma = False
 
     def __init__(self, folder, scale=None, min_depth: float = 0.1, max_depth: float = 100.0, threads=None):
-        from .base import _set_threads
+        from .base import set_threads
 
-        _set_threads(threads)
+        set_threads(threads)
         self.dir = Path(folder)
         enc = _load(self.dir / "encoder.pth", "encoder.pth")
         dec = _load(self.dir / "depth.pth", "depth.pth")
@@ -225,14 +225,14 @@ class Monodepth2Provider:
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap:
         """Depth of ``frame`` at its resolution (metres when ``metric``; ``camera`` is not used)."""
-        from .base import _resize_depth, _to_tensor, check_depth_units, frame_rgb, sanitize_depth
+        from .base import resize_depth, to_tensor, check_depth_units, frame_rgb, sanitize_depth
 
-        x = _to_tensor(frame_rgb(frame), self.size)
+        x = to_tensor(frame_rgb(frame), self.size)
         with torch.inference_mode():
             disp = self.decoder(self.encoder(x))[0, 0].numpy()
         d = disp_to_depth(disp, self.min_depth, self.max_depth) * (self.scale or 1.0)
         h, w = frame.shape
-        d = sanitize_depth(_resize_depth(d.astype(np.float32), w, h))
+        d = sanitize_depth(resize_depth(d.astype(np.float32), w, h))
         if self.metric:
             check_depth_units(d, self.name)
         return DepthMap(d)

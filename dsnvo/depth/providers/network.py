@@ -15,10 +15,10 @@ from dsnvo.core.types import DepthMap, Frame
 from ..net.calibration import apply_range_calibration
 from .base import (
     DEFAULT_CHECKPOINT,
-    _resize_depth,
-    _round32,
-    _set_threads,
-    _to_tensor,
+    resize_depth,
+    round32,
+    set_threads,
+    to_tensor,
     check_depth_units,
     network_rgb,
     sanitize_depth,
@@ -107,7 +107,7 @@ class DSNProvider:
         from ..net.dsn import DepthAndUncertainty
         from ..net.engine import make_engine
 
-        _set_threads(threads)
+        set_threads(threads)
         self.checkpoint = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         self.model, self.meta = _loaded if _loaded is not None else load_checkpoint(self.checkpoint, device)
         self.device = device
@@ -228,7 +228,7 @@ class DSNProvider:
 
     def _predict_image(self, frame: Frame, camera: PinholeCamera | None) -> DepthMap:
         """The network on the whole of ``frame`` (no zoomed crops)."""
-        x = _to_tensor(network_rgb(frame, self.grey_input), self.input_size)
+        x = to_tensor(network_rgb(frame, self.grey_input), self.input_size)
         if self.meta.get("sparse_input"):  # two inputs: eager torch (the engines take the image only)
             with self._torch.no_grad():
                 o = self.model(x.to(self.device), self._sparse(frame), return_all=True)
@@ -241,11 +241,11 @@ class DSNProvider:
         f = self.focal_factor(camera)
         d = apply_range_calibration(raw, self.meta.get("calibration")) * f
         h, w = frame.shape
-        depth = sanitize_depth(_resize_depth(d, w, h))
+        depth = sanitize_depth(resize_depth(d, w, h))
         sigma = None
         if log_b is not None:
             b = np.exp(log_b)
-            sigma = sanitize_depth(np.sqrt(2.0) * _resize_depth(b, w, h) * depth)
+            sigma = sanitize_depth(np.sqrt(2.0) * resize_depth(b, w, h) * depth)
         return DepthMap(depth, sigma)
 
 
@@ -315,7 +315,7 @@ class TorchScriptProvider:
 
         from dsnvo.core.errors import CheckpointError
 
-        _set_threads(threads)
+        set_threads(threads)
         self.path = Path(path)
         if not self.path.is_file():
             raise CheckpointError(f"{self.path}: TorchScript file not found")
@@ -352,8 +352,8 @@ class TorchScriptProvider:
             When the output's shape differs from the input size.
         """
         h, w = frame.shape
-        size = self.size or (_round32(h), _round32(w))
-        x = _to_tensor(network_rgb(frame, self.grey_input), size).to(self.device)
+        size = self.size or (round32(h), round32(w))
+        x = to_tensor(network_rgb(frame, self.grey_input), size).to(self.device)
         with self._torch.no_grad():
             out = self.net(x)
         if isinstance(out, (tuple, list)):
@@ -387,7 +387,7 @@ class TorchScriptProvider:
             d = s * out if self.output == "depth" else np.where(out > 0, s / out, 0.0)
         d = sanitize_depth(d)
         h, w = frame.shape
-        d = sanitize_depth(_resize_depth(d, w, h))
+        d = sanitize_depth(resize_depth(d, w, h))
         if scale is not None:
             check_depth_units(d, self.name)
         return DepthMap(d)

@@ -28,7 +28,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import CheckpointError, ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import _resize_depth, _round32, check_depth_units, network_rgb, sanitize_depth
+from .base import resize_depth, round32, check_depth_units, network_rgb, sanitize_depth
 from .network import output_note, output_scale
 
 #: options of ``onnx:FILE,KEY=VALUE...``
@@ -115,7 +115,7 @@ class OnnxProvider:
         import cv2
 
         h, w = frame.shape
-        size = self.size_hw or (_round32(h), _round32(w))
+        size = self.size_hw or (round32(h), round32(w))
         rgb = network_rgb(frame, self.grey_input)
         if rgb.shape[:2] != size:
             rgb = cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
@@ -146,14 +146,14 @@ class OnnxProvider:
         with np.errstate(divide="ignore", invalid="ignore"):
             d = s * out if self.output == "depth" else np.where(out > 0, s / out, 0.0)
         h, w = frame.shape
-        d = sanitize_depth(_resize_depth(sanitize_depth(d), w, h))
+        d = sanitize_depth(resize_depth(sanitize_depth(d), w, h))
         if scale is not None:
             check_depth_units(d, self.name)
         sigma = None
         if self.sigma_index is not None and self.output == "depth":
             sg = np.squeeze(np.asarray(outs[self.sigma_index], np.float32))
             if self.sigma_rel:  # relative: resized, then times the (resized) depth
-                sigma = sanitize_depth(_resize_depth(sanitize_depth(sg), w, h) * d)
+                sigma = sanitize_depth(resize_depth(sanitize_depth(sg), w, h) * d)
             else:
-                sigma = sanitize_depth(_resize_depth(sanitize_depth(sg * s), w, h))
+                sigma = sanitize_depth(resize_depth(sanitize_depth(sg * s), w, h))
         return DepthMap(d, sigma)

@@ -37,7 +37,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import _check_size, check_depth_units, frame_rgb, sanitize_depth
+from .base import check_size, check_depth_units, frame_rgb, sanitize_depth
 
 __all__ = ["ENTRY_POINT_GROUP", "PythonProvider", "registered_providers", "load_callable"]
 
@@ -136,10 +136,10 @@ class PythonProvider:
         if d.ndim != 2:
             raise DepthError(f"depth provider {self.name}: frame {frame.index}: depth must be (H, W), got {d.shape}")
         d = sanitize_depth(d)
-        _check_size(d, frame, self.name)
+        check_size(d, frame, self.name)
         if self.metric:
             check_depth_units(d, self.name)
         if s is not None:
             s = sanitize_depth(np.asarray(s, dtype=np.float32))
-            _check_size(s, frame, self.name)
+            check_size(s, frame, self.name)
         return DepthMap(d, s)

@@ -11,7 +11,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import DepthProvider, _check_size, check_depth_units, sanitize_depth
+from .base import DepthProvider, check_size, check_depth_units, sanitize_depth
 
 
 class NoneProvider:
@@ -58,7 +58,7 @@ class GTProvider:
         if frame.depth_gt is None:
             raise DepthError(f"depth provider gt: the dataset has no ground-truth depth (frame {frame.index})")
         d = sanitize_depth(frame.depth_gt.depth)
-        _check_size(d, frame, self.name)
+        check_size(d, frame, self.name)
         sig = frame.depth_gt.sigma
         return DepthMap(d, None if sig is None else sanitize_depth(sig))
 
@@ -90,7 +90,7 @@ class LidarProvider:
         if frame.depth_gt is None:
             return None
         d = sanitize_depth(frame.depth_gt.depth)
-        _check_size(d, frame, self.name)
+        check_size(d, frame, self.name)
         if self.fill > 1:
             import cv2
 
@@ -174,7 +174,7 @@ class FolderProvider:
         if d.ndim != 2:
             raise DepthError(f"depth provider folder: {p}: expected a 2-D depth map, got shape {d.shape}")
         d = sanitize_depth(d)
-        _check_size(d, frame, self.name)
+        check_size(d, frame, self.name)
         if self.metric:
             check_depth_units(d, self.name)
         return DepthMap(d)

@@ -8,7 +8,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError, DepthError
 from dsnvo.core.types import DepthMap, Frame
 
-from .base import _grey
+from .base import grey_image
 
 
 def stereo_pair(frame: Frame, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
@@ -18,7 +18,7 @@ def stereo_pair(frame: Frame, camera: PinholeCamera) -> tuple[np.ndarray, np.nda
         raise DepthError("depth provider stereo: the camera has no stereo baseline (monocular sequence?)")
     if frame.right is None:
         raise DepthError(f"depth provider stereo: frame {frame.index} has no right image")
-    left, right = _grey(frame.image), _grey(frame.right)
+    left, right = grey_image(frame.image), grey_image(frame.right)
     if left.shape != right.shape:
         raise DepthError(
             f"depth provider stereo: left image {left.shape[1]}x{left.shape[0]} and right image "

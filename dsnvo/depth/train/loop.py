@@ -38,7 +38,7 @@ from ..net.checkpoint import model_meta, read_checkpoint, save_model, save_train
 from ..net.dsn import DSN, build_dsn
 from .losses import get_loss
 from ..eval.metrics import depth_errors
-from .samples import Sample, SampleSet, _resize_pair, augment, load_samples, make_batch, parse_seq_spec, zoom_crop  # noqa: F401
+from .samples import Sample, SampleSet, resize_pair, augment, load_samples, make_batch, parse_seq_spec, zoom_crop  # noqa: F401
 from .config import TrainOptions
 
 

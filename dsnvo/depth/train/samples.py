@@ -48,7 +48,7 @@ class Sample:
     pair_dir: tuple = (0.0, 0.0)
 
 
-def _resize_pair(rgb, depth, cam, height, width):
+def resize_pair(rgb, depth, cam, height, width):
     """Image (area) and depth (nearest) resized to ``width x height``, with the resized intrinsics."""
     import cv2
 
@@ -103,7 +103,7 @@ def load_samples(cfg: TrainOptions) -> SampleSet:
         from dsnvo.data.kitti_depth import KittiDepthSamples
 
         ds = KittiDepthSamples(cfg.data)
-        out = [_resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
+        out = [resize_pair(rgb, d.depth, cam, cfg.height, cfg.width) for _, rgb, d, cam in ds]
         return SampleSet(out, [], f"kitti-depth {cfg.data} ({len(out)} frames)",
                          [{"root": str(Path(cfg.data).resolve()), "seq": "kitti-depth", "frames": [0, len(out)], "target": "lidar"}], {})
     if cfg.dataset not in ("synthetic", "kitti-odometry", "kitti-raw"):
@@ -144,7 +144,7 @@ def load_samples(cfg: TrainOptions) -> SampleSet:
                 raise DataError(f"{cfg.data}: sequence {seq} frame {fr.index} has no "
                                 f"{'right image for a stereo target' if stereo is not None else 'ground-truth depth (use --target stereo)'}")
             kinds_seq.add(kind)
-            smp = _resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)
+            smp = resize_pair(frame_rgb(fr), target, cam, cfg.height, cfg.width)
             rv = None
             if cfg.right_images and kind == "SGBM stereo depth" and fr.right is not None and fr.index < cut_stereo:
                 rv = right_view_sample(fr, cam, stereo, cfg)
@@ -203,7 +203,7 @@ def _grey_rgb(img: np.ndarray) -> np.ndarray:
 
 
 def _resize_image(rgb: np.ndarray, cfg: TrainOptions) -> np.ndarray:
-    """An image at the training size (INTER_AREA, as :func:`_resize_pair`)."""
+    """An image at the training size (INTER_AREA, as :func:`resize_pair`)."""
     import cv2
 
     return cv2.resize(rgb, (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
@@ -230,7 +230,7 @@ def right_view_sample(fr, cam, stereo, cfg: TrainOptions) -> Sample:
 
     right, left = np.ascontiguousarray(fr.right[:, ::-1]), np.ascontiguousarray(fr.image[:, ::-1])
     depth = stereo.predict(Frame(fr.index, fr.timestamp, right, right=left), cam).depth[:, ::-1]
-    smp = _resize_pair(_grey_rgb(fr.right), np.ascontiguousarray(depth), cam, cfg.height, cfg.width)
+    smp = resize_pair(_grey_rgb(fr.right), np.ascontiguousarray(depth), cam, cfg.height, cfg.width)
     return Sample(smp.rgb, smp.depth, smp.K, right_view=True)
 
 
