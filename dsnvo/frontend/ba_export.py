@@ -8,6 +8,7 @@ points, observations, depth priors) and cuts the local window with
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,11 +53,16 @@ class BAExportOptions:
         torchscript, folder), whose sigma is learned on the training drives and
         misses the range bias on others, "never" for stereo, whose sigma is
         modelled from the disparity.
+    ba_prior_count : what N of the "keyframe" mode counts: "map", a keyframe's priors among
+        all active points seen twice; "window", its priors in the BA window actually solved.
+        The same to 1 mm on 06, 07 and drive 0009 (dsn, BA on, seeds 0-2): a window's keyframes
+        hold nearly all of their points' priors.
     """
 
     ba_prior_mode: str = "learned"
     ba_prior_range_ref: float = 20.0
     ba_prior_range_provider: str = "learned"
+    ba_prior_count: str = "map"
 
     def __post_init__(self):
         self.validate()
@@ -65,6 +71,8 @@ class BAExportOptions:
         """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
         if self.ba_prior_mode not in BA_PRIOR_MODES:
             raise ConfigError(f"frontend.ba_prior_mode must be one of {BA_PRIOR_MODES}, got {self.ba_prior_mode!r}")
+        if self.ba_prior_count not in ("map", "window"):
+            raise ConfigError(f"frontend.ba_prior_count must be map or window, got {self.ba_prior_count!r}")
         if self.ba_prior_range_provider not in BA_PRIOR_RANGE_PROVIDER:
             raise ConfigError(f"frontend.ba_prior_range_provider must be one of {BA_PRIOR_RANGE_PROVIDER}, "
                               f"got {self.ba_prior_range_provider!r}")
@@ -132,7 +140,8 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
     if not point_ids:
         return None
     pri_s = np.array(pri_s, float)
-    if options.ba_prior_mode in ("keyframe", "learned") and len(pri_s):
+    per_kf = options.ba_prior_mode in ("keyframe", "learned")
+    if per_kf and options.ba_prior_count == "map" and len(pri_s):
         # one keyframe's priors together weigh as one scale prior: network errors are
         # correlated across the image, and converged seeds already contain the prior
         k_of = np.array(pri_kf, np.int64)
@@ -159,7 +168,11 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
         prior_sigma=pri_s,
     )
     n_win = min(max(int(window), 2), int((~full.kf_fixed).sum()))
-    return window_problem(full, n_win).problem
+    sub = window_problem(full, n_win).problem
+    if per_kf and options.ba_prior_count == "window" and len(sub.prior_sigma):
+        n_k = np.bincount(sub.prior_kf, minlength=len(sub.kf_ids))
+        sub = dataclasses.replace(sub, prior_sigma=sub.prior_sigma * np.sqrt(n_k[sub.prior_kf]))
+    return sub
 
 
 def apply_result(map_: Map, problem: BAProblem, result: BAResult, snapshot_next_pid: int | None = None) -> np.ndarray | None:

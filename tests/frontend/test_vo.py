@@ -278,6 +278,24 @@ def test_depth_prior_seeds_converge_more(street):
     assert good["cnn"] >= good["none"]
 
 
+def test_keyframe_prior_count_of_the_map_or_of_the_window(street):
+    """"keyframe" priors: each sigma is inflated by sqrt(N), N a keyframe's priors among the whole
+    map's points ("map") or among the points of the window solved ("window")."""
+    from dsnvo.frontend.ba_export import BAExportOptions, map_problem
+
+    vo, _ = run(street, True, n=40)
+
+    def problem(mode, count="map"):
+        return map_problem(vo.map, vo.camera, BAExportOptions(ba_prior_mode=mode, ba_prior_count=count), window=3)
+
+    raw, whole, win = problem("point"), problem("keyframe", "map"), problem("keyframe", "window")  # point: no inflation
+    assert np.array_equal(win.prior_point, raw.prior_point) and len(raw.prior_point) > 20
+    n_win = np.bincount(win.prior_kf, minlength=win.num_keyframes)[win.prior_kf]
+    assert np.allclose(win.prior_sigma, raw.prior_sigma * np.sqrt(n_win))
+    n_map = (whole.prior_sigma / raw.prior_sigma) ** 2
+    assert np.all(n_map >= n_win - 1e-9) and np.any(n_map > n_win + 0.5)  # the map counts points outside the window
+
+
 def test_ba_retired_keyframes_fixed_points_free(street):
     """Keyframes that left the active window enter BA as fixed cameras: their poses come back
     bit-identical while the points they observe (with the window's keyframes) move."""
