@@ -49,6 +49,24 @@ def test_affine_warp_exact_for_point_off_its_observation_ray():
     assert np.abs((cu - c0)[0] / PATCH_HALF - A_true[:, 0]).max() > 0.3
 
 
+def _street_seeds(street, o):
+    """A depth filter for the street's first frame as a keyframe, and its corners with their true
+    depth: ``(filter, keyframe, uv, depth)``."""
+    from dsnvo.core.types import DepthMap
+    from dsnvo.frontend.depth_filter import DepthFilter
+    from dsnvo.frontend.features import detect_corners
+    from dsnvo.frontend.map import Keyframe
+    from dsnvo.frontend.pyramid import build_pyramid
+    from dsnvo.frontend.two_view import sample_depth
+
+    pyr0 = build_pyramid(street.images[0], 5)
+    kf = Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0)
+    uv, _ = detect_corners(pyr0, o)
+    d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
+    ok = np.isfinite(d) & (d > 0)
+    return DepthFilter(street.camera, o), kf, uv[ok], d[ok]
+
+
 def test_seed_convergence_follows_cnn_svo_rule(street):
     """Seeds started from the (ground-truth) depth of a synthetic street keyframe, updated by the
     next frames, converge by CNN-SVO's rule as its C++ has it: ``Seed(ftr, mean, min, depth_real)``
@@ -56,26 +74,12 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
     ``0.5 * depth_min``, and depth_filter.h's ``seed_convergence_sigma2_thresh`` is 50 (SVO's 200).
     dsnvo's own addition, ``z_range >= 1.5 mu`` (a seed nearer than half the keyframe's nearest
     depth keeps a range of its own), binds only for such seeds. SVO's rule converges far fewer."""
-    from dsnvo.core.types import DepthMap
-    from dsnvo.frontend.depth_filter import DepthFilter
-    from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.two_view import sample_depth
-    from dsnvo.core.lie import inverse_matrix as inv_T
-    from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid
 
-    cam = street.camera
-    pyr0 = build_pyramid(street.images[0], 5)
     counts = {}
     for rule in ("cnn", "svo"):
-        o = FrontendOptions(grid_size=20, seed_convergence_rule=rule)
-        df = DepthFilter(cam, o)
-        kf = Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0)
-        uv, _ = detect_corners(pyr0, o)
-        d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
-        ok = np.isfinite(d) & (d > 0)
-        uv, d = uv[ok], d[ok]
+        df, kf, uv, d = _street_seeds(street, FrontendOptions(grid_size=20, seed_convergence_rule=rule))
         d_min = 4.0
         df.add_seeds(0, 0, uv, d, None, 10.0, d_min, "cnn")
         if rule == "cnn":
@@ -88,7 +92,7 @@ def test_seed_convergence_follows_cnn_svo_rule(street):
             assert np.all(df.conv_div == 50.0) and np.all(df.conv_rel == 0.0)
         else:
             assert np.all(df.conv_div == 200.0)
-        n0, conv_pts, conv_kf = len(df), [], []
+        n0, conv_pts = len(df), []
         for i in (2, 4, 6):
             out = df.update(build_pyramid(street.images[i], 5), street.poses[i], {0: kf})
             conv_pts.append(out.p_ref)
@@ -111,22 +115,11 @@ def test_converged_seed_depths_match_ground_truth_from_a_biased_start(street):
     lets a seed converge with an inverse-depth sigma of a few per cent at this range, so not all
     the way)."""
     from dsnvo.core.types import DepthMap
-    from dsnvo.frontend.depth_filter import DepthFilter
-    from dsnvo.frontend.features import detect_corners
-    from dsnvo.frontend.two_view import sample_depth
-    from dsnvo.frontend.map import Keyframe
     from dsnvo.frontend.options import FrontendOptions
     from dsnvo.frontend.pyramid import build_pyramid
+    from dsnvo.frontend.two_view import sample_depth
 
-    cam = street.camera
-    pyr0 = build_pyramid(street.images[0], 5)
-    o = FrontendOptions(grid_size=20)
-    df = DepthFilter(cam, o)
-    kf = Keyframe(0, street.poses[0], pyr0, set(), 10.0, 4.0)
-    uv, _ = detect_corners(pyr0, o)
-    d, _ = sample_depth(DepthMap(street.depths[0]), uv, 0)
-    ok = np.isfinite(d) & (d > 0)
-    uv, d = uv[ok], d[ok]
+    df, kf, uv, d = _street_seeds(street, FrontendOptions(grid_size=20))
     start = d * np.where(np.arange(len(d)) % 2 == 0, 1.08, 0.93)
     df.add_seeds(0, 0, uv, start, None, 10.0, 4.0, "cnn")
     got_uv, got_z = [], []
