@@ -52,6 +52,7 @@ bench: setup
 	OMP_NUM_THREADS=1 $(PY) benchmarks/accuracy.py
 	$(PY) benchmarks/speed.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py
+	OMP_NUM_THREADS=1 $(PY) benchmarks/adapt.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/long_drive.py --size 640x192 --block long_drive_640
 
 # The generated configuration reference (tests/docs checks that it is current).
