@@ -46,6 +46,7 @@ test: setup browser
 bench: setup
 	OMP_NUM_THREADS=1 $(PY) benchmarks/results.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/results.py --preset cnn-svo
+	OMP_NUM_THREADS=1 $(PY) benchmarks/deviations.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/real_clips.py
 	OMP_NUM_THREADS=1 $(PY) benchmarks/height_scale.py
 	$(PY) benchmarks/depth_quality.py
