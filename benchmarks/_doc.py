@@ -26,14 +26,15 @@ SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or REPO.parent / "shared" / "d
 
 
 def commit() -> str:
-    """HEAD's short hash, with ``+dirty`` when tracked files other than BENCHMARKS.md differ from it
+    """HEAD's short hash, with ``+dirty`` when tracked files other than BENCHMARKS.md and README.md differ from it
     ("unknown" outside git)."""
     try:
         h = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
                            check=True).stdout.strip()
-        # BENCHMARKS.md itself is what the benchmarks rewrite: its own changes do not make the code dirty
+        # BENCHMARKS.md and README.md's results block are what the benchmarks rewrite: their own
+        # changes do not make the code dirty
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                ":(exclude)BENCHMARKS.md"], cwd=REPO, capture_output=True, text=True,
+                                ":(exclude)BENCHMARKS.md", ":(exclude)README.md"], cwd=REPO, capture_output=True, text=True,
                                check=True).stdout.strip()
         return h + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
