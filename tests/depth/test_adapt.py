@@ -108,6 +108,7 @@ def test_an_adaptation_job_changes_the_weights_reproducibly(kitti06):
     ("dsn,adapt=1,adapt_steps=two", "adapt_steps must be a whole number"),
     ("dsn,adapt=1,adapt_lr=-1", "lr must be > 0"),
     ("dsn,adapt=1,engine=onnx", "runs the network in torch"),
+    ("dsn,adapt=1,scale=height,height=1.65", "does not combine with scale=height"),
 ])
 def test_bad_adapt_options_are_config_errors(spec, msg):
     from dsnvo.depth.providers import make_provider

@@ -71,8 +71,9 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
       :class:`~.network.DSNProvider`) and ``calib=DIR`` (images calibrating
       ``engine=openvino-int8``): dsn only;
     * ``adapt=0|1`` (+ ``adapt_steps=N``, ``adapt_every=K``, ``adapt_lr=X``, ``adapt_sparse=W``,
-      ``adapt_sources=keyframes|frames|both``):
-      the network adapted online to the drive (:mod:`dsnvo.depth.providers.adapt`; runs it in torch), dsn only.
+      ``adapt_sources=keyframes|frames|both``, ``adapt_level=0|1``): the network adapted online to
+      the drive (:mod:`dsnvo.depth.providers.adapt`; runs it in torch), dsn only, not with
+      ``scale=height``.
     """
     kind, rest, spec = ds.kind, ds.arg, ds.text
     o = ds.checked(_KIND_OPTIONS.get(kind, {"scale", "height"}))
@@ -90,6 +91,9 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
         if adapt is not None:
             from .adapt import AdaptiveDSN
 
+            if height_scale:
+                raise ConfigError(f"depth provider {spec!r}: adapt=1 does not combine with scale=height "
+                                  "(the map's camera-height scale, frontend.camera_height, applies to it)")
             inner = AdaptiveDSN(inner, adapt)
     elif kind == "stereo":
         _check_baseline(camera)
