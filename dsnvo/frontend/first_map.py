@@ -24,10 +24,10 @@ from dsnvo.core.lie import inverse_matrix, nearest_rigid, so3_exp, so3_log, tran
 from dsnvo.core.types import DepthMap
 
 from .base import resolve_depth
-from .two_view import TwoViewInitialiser, TwoViewResult, init_from_depth, sample_depth, triangulate
 from .map import Keyframe, Map
 from .mapping import Mapper, scene_depth
 from .tracking import LastFrame, Tracker
+from .two_view import TwoViewInitialiser, TwoViewResult, init_from_depth, sample_depth, triangulate
 
 if TYPE_CHECKING:
     from .base import DepthInput

@@ -22,8 +22,8 @@ from dsnvo.core.types import DepthMap, TrackStatus
 
 from .depth_filter import DepthFilter, prior_sigma_from_range
 from .features import detect_corners
-from .two_view import sample_depth
 from .map import DepthPrior, Keyframe, Map
+from .two_view import sample_depth
 
 if TYPE_CHECKING:  # mapping reads the feature, seed and keyframe fields
     from .options import FrontendOptions

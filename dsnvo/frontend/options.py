@@ -44,17 +44,17 @@ from dataclasses import dataclass, fields
 from dsnvo.core.errors import ConfigError
 
 from .ba_export import BA_PRIOR_MODES, BAExportOptions
+from .depth_correction import CorrectionOptions
 from .depth_filter import SEED_RULES, SeedOptions
 from .features import FeatureOptions
-from .depth_correction import CorrectionOptions
 from .ground_scale import ScaleOptions
-from .two_view import InitOptions
 from .mapping import KeyframeOptions
 from .pose_optimizer import ROBUST_KERNELS, PoseOptions
 from .relocalizer import RelocOptions
 from .reprojector import ReprojectOptions
 from .sparse_align import AlignOptions
 from .tracking import QualityOptions
+from .two_view import InitOptions
 
 __all__ = [
     "FrontendOptions", "STAGE_OPTIONS", "AlignOptions", "FeatureOptions", "ReprojectOptions", "PoseOptions",

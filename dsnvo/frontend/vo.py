@@ -38,9 +38,9 @@ from .ba_export import apply_result, map_problem
 from .base import DepthInput, FrameResult, LazyDepth, resolve_depth
 from .depth_correction import CorrectionOptions, RangeCorrection
 from .features import detect_features, grid_size_for
+from .first_map import MapInitialiser
 from .ground_scale import HeightScale
 from .map import Map
-from .first_map import MapInitialiser
 from .map_scale import height_scale_step, observe_range, rescale_map
 from .mapping import Mapper
 from .options import FrontendOptions
