@@ -8,11 +8,13 @@ optimiser steps on a training copy of the network. The loss of a step is the one
 self-supervised monocular depth (Godard et al., "Digging into self-supervised monocular depth
 estimation", ICCV 2019), with the poses given instead of learned:
 
-* each keyframe's predicted depth warps its neighbours in the window (the keyframe before and
-  after it) into it; per pixel the smaller of their reconstruction errors (``alpha (1 - SSIM) / 2
-  + (1 - alpha) L1``, :func:`dsnvo.depth.train.photometric.reconstruction_error`) counts, and only where
-  it is smaller than the error of the unwarped neighbour (the auto-mask: pixels that do not move,
-  such as the sky or a car at the camera's speed, teach nothing);
+* each keyframe's predicted depth warps its sources into it (``sources``: the keyframes before
+  and after it in the window, and the frame just before it, whose pose relative to the keyframe
+  is the front end's last motion); per pixel the smallest of their reconstruction errors
+  (``alpha (1 - SSIM) / 2 + (1 - alpha) L1``,
+  :func:`dsnvo.depth.train.photometric.reconstruction_error`) counts, and only where it is
+  smaller than the error of the unwarped source (the auto-mask: pixels that do not move, such
+  as the sky or a car at the camera's speed, teach nothing);
 * plus ``smooth_weight`` x the edge-aware smoothness of the mean-normalised inverse depth;
 * plus, optionally, ``sparse_weight`` x the mean ``|log d - log z|`` at the keyframe's map points
   seen from two keyframes or more (``z``: their depth in the keyframe). Off by default: the map's
@@ -22,7 +24,9 @@ estimation", ICCV 2019), with the poses given instead of learned:
 The poses are in the map's units divided by the factor the front end applies to the provider's
 depth (``depth_scale``, the camera-height correction), i.e. in the provider's own metres: the
 photometric loss corrects the shape of the network's depth (its range error) and leaves the global
-scale to the camera height. The new weights replace the inference network's at the next job's
+scale to the camera height; with ``keep_level`` the adapted depth is also scaled so that the
+window's median depth stays the checkpoint's (without it the depth drifted towards the map's
+level, 0.92 -> 0.74 of the LiDAR's near range on drive 0009). The new weights replace the inference network's at the next job's
 submission, ``every`` keyframes later (the main thread waits for the job if it is not done, so a
 run is reproducible whatever the machine's speed); the network then predicts the later keyframes.
 Batch-norm statistics stay frozen (the network runs in eval mode; a batch of one keyframe would
