@@ -28,7 +28,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
-from benchmarks.height_scale import clips  # noqa: E402
+from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 #: (name, what CNN-SVO does, --set overrides that put it back); "preset" is the whole preset
 DEVIATIONS = [
@@ -51,24 +51,6 @@ DEVIATIONS = [
     ("scale", "the network's (no camera height)", ["frontend.camera_height=0"]),
     ("preset", "all of the above (`--preset cnn-svo`)", None),
 ]
-
-
-def run_cell(job: tuple) -> dict:
-    """One run: ``job`` = (root, seq, depth, deviation name, overrides or None for the preset, BA on, seed, out)."""
-    from dsnvo.core.errors import DsnvoError
-    from dsnvo.pipeline import build_config, run_sequence
-
-    root, seq, depth, name, sets, ba, seed, out = job
-    cfg = build_config(preset="cnn-svo" if sets is None else None, overrides=sets or [])
-    cfg.data.root, cfg.run.out, cfg.run.seed, cfg.run.progress = root, out, seed, False
-    cfg.depth.provider, cfg.backend.enabled = depth, ba
-    row = {"seq": seq, "name": name, "ba": ba, "seed": seed}
-    try:
-        m = run_sequence(cfg, seq, name=f"{name.replace(' ', '_')}-{'ba' if ba else 'noba'}-s{seed}")
-    except DsnvoError as exc:  # one failed cell does not lose the others
-        return {**row, "ate": None, "scale": None, "error": str(exc)}
-    return {**row, "seq": m.sequence, "ate": m.eval.ate_rmse if m.eval else None,
-            "scale": m.eval.ate_scale if m.eval else None}
 
 
 def table(res: list[dict]) -> str:
@@ -101,11 +83,14 @@ def main(argv=None) -> int:
         print(f"{args.shared}: no KITTI clip or raw drive; nothing measured", file=sys.stderr)
         return 2
     sha, t0 = commit(), time.perf_counter()
-    jobs = [(root, seq, args.depth, name, sets, ba, s, args.out) for root, seq, _ in todo for name, _, sets in DEVIATIONS
-            for ba in (True, False) for s in range(args.seeds)]
+    # one output folder per deviation: run_cell names its runs by depth, BA and seed
+    cells = [(name, (root, seq, args.depth, None, s, f"{args.out}/{name.replace(' ', '_')}", ba,
+                     "cnn-svo" if sets is None else None, sets or []))
+             for root, seq, _ in todo for name, _, sets in DEVIATIONS for ba in (True, False) for s in range(args.seeds)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
         res = []
-        for r in ex.map(run_cell, jobs):
+        for (name, _), r in zip(cells, ex.map(run_cell, [job for _, job in cells])):
+            r["name"] = name
             res.append(r)
             print(f"{r['seq']} {r['name']} {'ba' if r['ba'] else 'noba'} s{r['seed']}: "
                   + (f"{r['ate']:.3f} m, scale {r['scale']:.3f}" if r["ate"] is not None else f"failed: {r.get('error')}"),

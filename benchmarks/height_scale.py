@@ -52,7 +52,7 @@ def clips(shared: Path) -> list[tuple[str, str, bool]]:
 
 def run_cell(job: tuple) -> dict:
     """One run: Sim(3) ATE (m), its scale, SE(3) ATE (m). ``job`` = (root, seq, depth, camera
-    height (None: the default), seed, out[, BA on[, preset]])."""
+    height (None: the default), seed, out[, BA on[, preset[, --set overrides]]])."""
     from dsnvo.pipeline import build_config, run_sequence
 
     from dsnvo.core.errors import DsnvoError
@@ -60,7 +60,7 @@ def run_cell(job: tuple) -> dict:
     root, seq, depth, height, seed, out, *rest = job
     ba = rest[0] if rest else True
     preset = rest[1] if len(rest) > 1 else None
-    cfg = build_config(preset=preset)
+    cfg = build_config(preset=preset, overrides=list(rest[2]) if len(rest) > 2 else None)
     cfg.data.root = root
     cfg.run.out = out
     cfg.run.seed = seed

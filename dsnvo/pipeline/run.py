@@ -229,8 +229,8 @@ def run_sequence(cfg: PipelineOptions, seq: str, *, frames: str | None = None, n
         return run.finished
     run.start(record)
     try:
-        for item in run.frames():
-            run.step(item)
+        for item, t_read in run.frames():
+            run.step(item, t_read)
         run.end_of_frames()
     finally:
         run.close()
@@ -341,23 +341,22 @@ class SequenceRun:
             vo.peek_next = self.it.peek  # the standby's KLT into the next frame can start early (same result)
 
     def frames(self):
-        """The frames still to process, each with the seconds its reading took (``self.t_read``)."""
+        """The frames still to process, each as ``(item, seconds its reading took)``."""
         while True:
             t0 = time.perf_counter()
             try:
                 item = next(self.it)
             except StopIteration:
                 return
-            self.t_read = time.perf_counter() - t0
-            yield item
+            yield item, time.perf_counter() - t0
 
-    def step(self, item) -> None:
-        """One frame: due BA merges, the front end (with the provider's depth), the keyframe's BA,
-        its output rows, timings, the recording and, at keyframes, the resume snapshot."""
+    def step(self, item, t_read: float) -> None:
+        """One frame (read in ``t_read`` s): due BA merges, the front end (with the provider's depth),
+        the keyframe's BA, its output rows, timings, the recording and, at keyframes, the resume snapshot."""
         from dsnvo.data.kitti import DroppedFrame
 
         cfg, vo, state, sched = self.cfg, self.vo, self.state, self.ba
-        t_read, t_depth, t_ba = self.t_read, 0.0, 0.0
+        t_depth, t_ba = 0.0, 0.0
         depth = info = None
         if sched is not None:  # merge a BA result due at this frame, before the frame is tracked
             t2 = time.perf_counter()
@@ -411,18 +410,16 @@ class SequenceRun:
             self.state.timing["ba"] += time.perf_counter() - t2
 
     def close(self) -> None:
-        """Stop the read-ahead, the BA worker and the adaptation; flush the held rows and close the files
-        (also after an error: what was computed stays written)."""
-        if getattr(self, "_prefetcher", False):
+        """After :meth:`start`: stop the read-ahead, the BA worker and the adaptation; flush the held
+        rows and close the files (also after an error: what was computed stays written)."""
+        if self._prefetcher:
             self.it.close()
         if hasattr(self.vo, "peek_next"):
             self.vo.peek_next = None
-        if hasattr(self, "progress"):
-            self.progress.close()
-        if hasattr(self, "held"):
-            self.state.rows_written += self.held.flush()
-            self.writers.close()
-        if getattr(self, "ba", None) is not None:
+        self.progress.close()
+        self.state.rows_written += self.held.flush()
+        self.writers.close()
+        if self.ba is not None:
             self.ba.close()
         if self.adapting:
             self.provider.close()

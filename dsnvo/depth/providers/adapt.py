@@ -297,10 +297,12 @@ class AdaptiveDSN:
             losses.append(float(loss.detach()))
             used.append(frac)
         sd = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
-        with torch.no_grad():  # the level: the median depth of the window as the checkpoint predicts it
-            new = torch.cat([self.net(r["x"]).flatten() for r in recs])
-            old = torch.cat([self.ref(r["x"]).flatten() for r in recs])
-        gain = float(old.median() / new.median().clamp_min(1e-6)) if self.o.keep_level else 1.0
+        gain = 1.0
+        if self.o.keep_level:
+            with torch.no_grad():  # the level: the median depth of the window as the checkpoint predicts it
+                new = torch.cat([self.net(r["x"]).flatten() for r in recs])
+                old = torch.cat([self.ref(r["x"]).flatten() for r in recs])
+            gain = float(old.median() / new.median().clamp_min(1e-6))
         entry = {"keyframes": [r["index"] for r in recs], "steps": len(losses),
                  "loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None,
                  "masked_in": float(np.mean(used)) if used else None, "seconds": time.perf_counter() - t0}

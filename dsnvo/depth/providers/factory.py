@@ -112,9 +112,6 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
     return CameraHeightScale(inner, h)
 
 
-_ADAPT_WHAT = {int: "a whole number", float: "a number", str: "keyframes, frames or both"}
-
-
 def _adapt_options(o: dict, spec: str):
     """The :class:`~dsnvo.depth.providers.adapt.AdaptOptions` of ``adapt=1`` and its ``adapt_*`` keys; None for
     ``adapt=0`` or absent (an ``adapt_*`` key without ``adapt=1`` is an error)."""
@@ -122,9 +119,11 @@ def _adapt_options(o: dict, spec: str):
 
     if o.get("adapt", "0") not in ("0", "1"):
         raise ConfigError(f"depth provider {spec!r}: adapt= must be 0 or 1, got {o['adapt']!r}")
-    keys = {"adapt_steps": ("steps", int), "adapt_every": ("every", int), "adapt_lr": ("lr", float),
-            "adapt_sparse": ("sparse_weight", float), "adapt_sources": ("sources", str),
-            "adapt_level": ("keep_level", lambda v: {"0": False, "1": True}[v])}
+    # spec key -> (AdaptOptions field, parser, what the value must be)
+    keys = {"adapt_steps": ("steps", int, "a whole number"), "adapt_every": ("every", int, "a whole number"),
+            "adapt_lr": ("lr", float, "a number"), "adapt_sparse": ("sparse_weight", float, "a number"),
+            "adapt_sources": ("sources", str, "keyframes, frames or both"),
+            "adapt_level": ("keep_level", lambda v: {"0": False, "1": True}[v], "0 or 1")}
     given = [k for k in keys if k in o]
     if o.get("adapt", "0") == "0":
         if given:
@@ -132,11 +131,11 @@ def _adapt_options(o: dict, spec: str):
         return None
     kw = {}
     for k in given:
-        field, typ = keys[k]
+        field, parse, what = keys[k]
         try:
-            kw[field] = typ(o[k])
+            kw[field] = parse(o[k])
         except (ValueError, KeyError):
-            raise ConfigError(f"depth provider {spec!r}: {k} must be {_ADAPT_WHAT.get(typ, '0 or 1')}, "
+            raise ConfigError(f"depth provider {spec!r}: {k} must be {what}, "
                               f"got {o[k]!r}") from None
     a = AdaptOptions(**kw)
     try:

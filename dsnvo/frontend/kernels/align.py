@@ -10,7 +10,7 @@ from numba import njit
 
 from dsnvo.core.numba_linalg import cholesky_solve
 
-from .image import bil, se3_exp
+from .image import bil, se3_exp, transform_point
 
 
 @njit(cache=True)
@@ -30,9 +30,7 @@ def align_normal_equations(img, pts, T, fx, fy, cx, cy, offx, offy, R, JI, gain,
     valid = np.zeros(m, np.bool_)
     nvis = 0
     for i in range(n):
-        X = T[0, 0] * pts[i, 0] + T[0, 1] * pts[i, 1] + T[0, 2] * pts[i, 2] + T[0, 3]
-        Y = T[1, 0] * pts[i, 0] + T[1, 1] * pts[i, 1] + T[1, 2] * pts[i, 2] + T[1, 3]
-        Z = T[2, 0] * pts[i, 0] + T[2, 1] * pts[i, 1] + T[2, 2] * pts[i, 2] + T[2, 3]
+        X, Y, Z = transform_point(T, pts[i, 0], pts[i, 1], pts[i, 2])
         if Z <= 1e-6:
             continue
         u = fx * X / Z + cx

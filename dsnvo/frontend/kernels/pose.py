@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .image import transform_point
+
 
 @njit(cache=True)
 def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0):
@@ -28,9 +30,7 @@ def pose_normal_equations(T, pts, uv, s, fx, fy, cx, cy, tukey, fixed_scale=0.0)
     P = np.zeros((n, 3))
     nf = 0
     for i in range(n):
-        X = T[0, 0] * pts[i, 0] + T[0, 1] * pts[i, 1] + T[0, 2] * pts[i, 2] + T[0, 3]
-        Y = T[1, 0] * pts[i, 0] + T[1, 1] * pts[i, 1] + T[1, 2] * pts[i, 2] + T[1, 3]
-        Z = T[2, 0] * pts[i, 0] + T[2, 1] * pts[i, 1] + T[2, 2] * pts[i, 2] + T[2, 3]
+        X, Y, Z = transform_point(T, pts[i, 0], pts[i, 1], pts[i, 2])
         if Z <= 1e-6:
             continue
         P[i, 0] = X
