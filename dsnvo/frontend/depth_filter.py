@@ -263,6 +263,7 @@ class ConvergedSeeds:
 
     kf_id : (M,) keyframe id of each seed.
     uv : (M, 2) level-0 pixel in that keyframe.
+    level : (M,) pyramid level of its feature there.
     p_ref : (M, 3) point in the keyframe's camera frame (metres, or map units without depth).
     prior_depth : (M,) predicted z-depth (NaN when none).
     prior_sigma : (M,) its one-sigma (metres, NaN when none).
@@ -270,6 +271,7 @@ class ConvergedSeeds:
 
     kf_id: np.ndarray
     uv: np.ndarray
+    level: np.ndarray
     p_ref: np.ndarray
     prior_depth: np.ndarray
     prior_sigma: np.ndarray
@@ -278,7 +280,7 @@ class ConvergedSeeds:
 class DepthFilter:
     """Seeds of the recent keyframes (struct of arrays), updated by every frame."""
 
-    _FIELDS = ("kf_id", "kf_seq", "uv", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma",
+    _FIELDS = ("kf_id", "kf_seq", "uv", "level", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma",
                "conv_div", "conv_rel")
 
     def __init__(self, camera: PinholeCamera, options: "FrontendOptions"):
@@ -294,6 +296,7 @@ class DepthFilter:
         self.kf_id = np.zeros(0, np.int64)
         self.kf_seq = np.zeros(0, np.int64)
         self.uv = np.zeros((0, 2))
+        self.level = np.zeros(0, np.int64)  #: pyramid level of each seed's feature (its reference patch's)
         self.f = np.zeros((0, 3))
         self.mu = np.zeros(0)
         self.sigma2 = np.zeros(0)
@@ -314,7 +317,8 @@ class DepthFilter:
             setattr(self, name, getattr(self, name)[m])
 
     def add_seeds(self, kf_id: int, kf_seq: int, uv: np.ndarray, depth_z, sigma_z, depth_median: float,
-                  depth_min: float, rule: str, divisor: float | None = None, is_prediction: bool = True) -> None:
+                  depth_min: float, rule: str, divisor: float | None = None, is_prediction: bool = True,
+                  level=None) -> None:
         """New seeds at level-0 pixels ``uv`` (N, 2) of a keyframe.
 
         depth_z / sigma_z : (N,) predicted z-depth and its sigma (NaN = none) or None.
@@ -322,6 +326,7 @@ class DepthFilter:
         divisor : the "cnn" rule's divisor (default ``seed_cnn_divisor``).
         is_prediction : False when ``depth_z`` is only a map-based guess: it is then
             not kept as a depth prior for bundle adjustment.
+        level : (N,) pyramid levels of the corners (None: 0).
         """
         divisor = self.o.seed_cnn_divisor if divisor is None else divisor
         n = len(uv)
@@ -348,6 +353,7 @@ class DepthFilter:
             kf_id=np.full(n, kf_id, np.int64),
             kf_seq=np.full(n, kf_seq, np.int64),
             uv=np.asarray(uv, float),
+            level=np.zeros(n, np.int64) if level is None else np.asarray(level, np.int64).reshape(n),
             f=f,
             mu=mu,
             sigma2=s2,
@@ -424,7 +430,7 @@ class DepthFilter:
                 continue
             # epipolar match, triangulation and the Gaussian x Beta update of each seed, in place
             searched, found, updated = update_seed_group(
-                pyr_t, kf.pyr[0], T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.f, self.mu, self.sigma2,
+                pyr_t, tuple(kf.pyr), T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.level, self.f, self.mu, self.sigma2,
                 self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
                 o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh,
                 o.seed_max_epi_length, o.seed_match_ratio, PATCH_HALF, self.px_error_angle,
@@ -443,6 +449,7 @@ class DepthFilter:
         out = ConvergedSeeds(
             self.kf_id[conv],
             self.uv[conv],
+            self.level[conv],
             self.f[conv] / self.mu[conv, None],
             self.prior_depth[conv],
             self.prior_sigma[conv],

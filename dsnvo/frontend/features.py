@@ -55,6 +55,10 @@ class FeatureOptions:
     corner_n_levels : pyramid levels searched for corners ("shi_tomasi").
     corner_min_score : Shi-Tomasi threshold (SVO ``triang_min_corner_score``: 20;
         CNN-SVO's vo_kitti.yaml: 30), grey levels squared scale of SVO.
+    ref_patch_level : which level of the reference keyframe's pyramid a reference patch (feature
+        alignment, epipolar search) is sampled from: "feature" (SVO and CNN-SVO: the level of the
+        point's feature there, the corner's detection level or the level it was matched at; the
+        search level grows with it) or "zero" (level 0, the patch warp taking the scale).
     """
 
     grid_size: int = 0
@@ -63,6 +67,7 @@ class FeatureOptions:
     corner_score: str = "fast"
     corner_n_levels: int = 3
     corner_min_score: float = 20.0
+    ref_patch_level: str = "zero"
 
     def __post_init__(self):
         self.validate()
@@ -77,6 +82,8 @@ class FeatureOptions:
             raise ConfigError("frontend.grid_size must be >= 1 (or 0: from the image size)")
         if self.corner_n_levels < 1:
             raise ConfigError("frontend.corner_n_levels must be in [1, n_pyr_levels]")
+        if self.ref_patch_level not in ("feature", "zero"):
+            raise ConfigError(f"frontend.ref_patch_level must be 'feature' or 'zero', got {self.ref_patch_level!r}")
 
 
 def grid_shape(width: int, height: int, cell: int) -> tuple[int, int]:
@@ -125,14 +132,16 @@ def detect_features(
 
 
 def best_per_free_cell(uv: np.ndarray, score: np.ndarray, width: int, height: int, cell: int,
-                       occupied: np.ndarray | None = None, min_score: float | None = None):
+                       occupied: np.ndarray | None = None, min_score: float | None = None, extra=None):
     """Grid bucketing: the best-scoring candidate of every ``cell``-px cell that holds no
-    ``occupied`` feature (and, with ``min_score``, only if its score exceeds it), strongest first."""
+    ``occupied`` feature (and, with ``min_score``, only if its score exceeds it), strongest first.
+    Returns (uv, score), and with ``extra`` (an (N,) array per candidate) its selected entries third."""
     cells = cell_index(uv, width, height, cell)
     if occupied is not None and len(occupied):
         occ = np.unique(cell_index(np.asarray(occupied, float), width, height, cell))
         free = ~np.isin(cells, occ)
         uv, score, cells = uv[free], score[free], cells[free]
+        extra = None if extra is None else extra[free]
     # strongest corner per cell: sort by (cell, -score), keep the first of each cell
     order = np.lexsort((-score, cells))
     cells_sorted = cells[order]
@@ -142,7 +151,7 @@ def best_per_free_cell(uv: np.ndarray, score: np.ndarray, width: int, height: in
     if min_score is not None:
         sel = sel[score[sel] > min_score]
     sel = sel[np.argsort(-score[sel], kind="stable")]
-    return uv[sel], score[sel]
+    return (uv[sel], score[sel]) if extra is None else (uv[sel], score[sel], extra[sel])
 
 
 def shi_tomasi_map(image: np.ndarray, half: int = 4) -> np.ndarray:
@@ -172,6 +181,13 @@ def shi_tomasi_map(image: np.ndarray, half: int = 4) -> np.ndarray:
 
 
 def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """New features for a keyframe / map, as configured by ``options`` (a :class:`FeatureOptions`):
+    :func:`detect_corners_at_levels` without the levels."""
+    uv, score, _ = detect_corners_at_levels(pyr, options, occupied)
+    return uv, score
+
+
+def detect_corners_at_levels(pyr, options: FeatureOptions, occupied: np.ndarray | None = None):
     """New features for a keyframe / map, as configured by ``options`` (a :class:`FeatureOptions`).
 
     ``corner_score = "shi_tomasi"`` (SVO ``FastDetector``; ``--preset paper``): FAST corners on each of the
@@ -181,7 +197,8 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
     (small second eigenvalue: lane markings, façade edges) are rejected. ``"fast"`` (default): the
     strongest FAST-9 response per cell on level 0 (:func:`detect_features`).
     ``pyr`` is a pyramid (list, level 0 first) or a level-0 image.
-    Returns (uv (M, 2) level-0 pixels, score (M,)), strongest first.
+    Returns (uv (M, 2) level-0 pixels, score (M,), level (M,) int64: the pyramid level each corner
+    was found at), strongest first.
     """
     o = options
     if not isinstance(pyr, (list, tuple)):
@@ -189,13 +206,14 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
     h, w = np.asarray(pyr[0]).shape
     grid = grid_size_for(o, w, h)
     if o.corner_score == "fast":
-        return detect_features(pyr[0], grid, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
+        uv, score = detect_features(pyr[0], grid, o.fast_threshold, occupied=occupied, border=o.feature_patch_size)
+        return uv, score, np.zeros(len(uv), np.int64)
     if len(pyr) < o.corner_n_levels:
         from .pyramid import build_pyramid
 
         pyr = build_pyramid(pyr[0], o.corner_n_levels)
     border = o.feature_patch_size
-    uv_all, sc_all = [], []
+    uv_all, sc_all, lev_all = [], [], []
     for L in range(o.corner_n_levels):
         img = np.asarray(pyr[L])
         img8 = img if img.dtype == np.uint8 else np.clip(img, 0, 255).astype(np.uint8)
@@ -210,8 +228,8 @@ def detect_corners(pyr, options: FeatureOptions, occupied: np.ndarray | None = N
         keep = (uv[:, 0] >= border) & (uv[:, 1] >= border) & (uv[:, 0] < w - border) & (uv[:, 1] < h - border)
         uv_all.append(uv[keep])
         sc_all.append(score[keep])
+        lev_all.append(np.full(int(keep.sum()), L, np.int64))
     if not uv_all:
-        return np.zeros((0, 2)), np.zeros(0)
-    uv = np.concatenate(uv_all)
-    score = np.concatenate(sc_all)
-    return best_per_free_cell(uv, score, w, h, grid, occupied, min_score=o.corner_min_score)
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
+    return best_per_free_cell(np.concatenate(uv_all), np.concatenate(sc_all), w, h, grid, occupied,
+                              min_score=o.corner_min_score, extra=np.concatenate(lev_all))

@@ -21,7 +21,7 @@ from dsnvo.core.lie import inverse_matrix, transform_points
 from dsnvo.core.types import DepthMap, TrackStatus
 
 from .depth_filter import DepthFilter, prior_sigma_from_range
-from .features import detect_corners
+from .features import detect_corners_at_levels
 from .map import DepthPrior, Keyframe, Map
 from .two_view import sample_depth
 
@@ -172,6 +172,12 @@ class Mapper:
             return self.o.weak_seed_convergence_rel
         return 0.0
 
+    def _corners(self, pyr, occupied_uv):
+        """New corners of a keyframe: (uv (M, 2), level (M,)); the levels are 0 with ``ref_patch_level = zero``
+        (the feature's level then names no pyramid level of its patches)."""
+        uv, _, lev = detect_corners_at_levels(pyr, self.o, occupied=occupied_uv)
+        return uv, (lev if self.o.ref_patch_level == "feature" else np.zeros_like(lev))
+
     def _depth_sigma(self, d, s):
         return prior_sigma_from_range(d, self.o, s if self.o.seed_rule == "provider" else None)
 
@@ -179,20 +185,20 @@ class Mapper:
         """Corners of free cells with a valid and confident depth (:func:`confident_depth`) become
         map points of ``kf`` at once; returns their ids. The other corners are left to seeds."""
         o = self.o
-        uv, _ = detect_corners(pyr, o, occupied=occupied_uv)
+        uv, lev = self._corners(pyr, occupied_uv)
         if len(uv) == 0:
             return []
         d, s = sample_depth(depth, uv, o.depth_sample_radius)
         ok = np.isfinite(d) & (d > 0)
-        uv, d = uv[ok], d[ok]
+        uv, d, lev = uv[ok], d[ok], lev[ok]
         s = None if s is None else s[ok]
         keep = confident_depth(d, s, o.depth_point_max_rel_sigma, o.depth_point_min_count)
-        uv, d, s = uv[keep], d[keep], (None if s is None else s[keep])
+        uv, d, lev, s = uv[keep], d[keep], lev[keep], (None if s is None else s[keep])
         pts_w = transform_points(kf.T_w_c, self.camera.backproject(uv, d))
         pids = []
-        for pw, u, dd, ss in zip(pts_w, uv, d, self._depth_sigma(d, s)):
+        for pw, u, lv, dd, ss in zip(pts_w, uv, lev, d, self._depth_sigma(d, s)):
             pt = map_.new_point(pw, DepthPrior(kf.id, float(dd), float(ss)))
-            map_.add_observation(pt.id, kf.id, u, 0)
+            map_.add_observation(pt.id, kf.id, u, int(lv))
             pids.append(pt.id)
         return pids
 
@@ -200,15 +206,15 @@ class Mapper:
         """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,
         optionally narrowed to the depth of the nearest tracked features (``none_seed_neighbours``)."""
         o = self.o
-        uv_new, _ = detect_corners(pyr, o, occupied=occupied_uv)
+        uv_new, lev = self._corners(pyr, occupied_uv)
         if len(uv_new) == 0:
             return
         if depth is not None:
             d, s = sample_depth(depth, uv_new, o.depth_sample_radius)
             if not o.seeds_without_depth:
                 ok = np.isfinite(d)
-                uv_new, d, s = uv_new[ok], d[ok], (None if s is None else s[ok])
-            self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, o.seed_rule)
+                uv_new, d, s, lev = uv_new[ok], d[ok], (None if s is None else s[ok]), lev[ok]
+            self.df.add_seeds(kf.id, kf.seq, uv_new, d, s, kf.depth_median, kf.depth_min, o.seed_rule, level=lev)
             return
         d = None
         k = o.none_seed_neighbours
@@ -223,17 +229,18 @@ class Mapper:
                 near = np.take_along_axis(dist, nn, axis=1).max(axis=1) < 3 * o.grid_size
                 d = np.where(near & (d > 0), d, np.nan)
         if d is None:
-            self.df.add_seeds(kf.id, kf.seq, uv_new, None, None, kf.depth_median, kf.depth_min, "none")
+            self.df.add_seeds(kf.id, kf.seq, uv_new, None, None, kf.depth_median, kf.depth_min, "none", level=lev)
         else:
             self.df.add_seeds(kf.id, kf.seq, uv_new, d, None, kf.depth_median, kf.depth_min, "cnn",
-                              divisor=o.none_seed_divisor, is_prediction=False)
+                              divisor=o.none_seed_divisor, is_prediction=False, level=lev)
 
     def absorb(self, map_: Map, conv) -> None:
         """Converged seeds become map points observed by their keyframe."""
-        for kid, u, p_ref, pd, ps in zip(conv.kf_id, conv.uv, conv.p_ref, conv.prior_depth, conv.prior_sigma):
+        for kid, u, lv, p_ref, pd, ps in zip(conv.kf_id, conv.uv, conv.level, conv.p_ref, conv.prior_depth,
+                                             conv.prior_sigma):
             kf = map_.keyframes.get(int(kid))
             if kf is None:
                 continue
             prior = DepthPrior(kf.id, float(pd), float(ps)) if np.isfinite(pd) and np.isfinite(ps) else None
             pt = map_.new_point(transform_points(kf.T_w_c, p_ref[None])[0], prior)
-            map_.add_observation(pt.id, kf.id, u, 0)
+            map_.add_observation(pt.id, kf.id, u, int(lv))

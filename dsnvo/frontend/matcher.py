@@ -26,6 +26,16 @@ def _f64(x) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float64)
 
 
+def _pyr(ref) -> tuple:
+    """A reference image's pyramid as the kernels take it: a tuple of levels (a bare image: level 0 only)."""
+    return tuple(ref) if isinstance(ref, (list, tuple)) else (ref,)
+
+
+def _levels(level, n: int) -> np.ndarray:
+    """(n,) int64 reference feature levels (None: all 0)."""
+    return np.zeros(n, np.int64) if level is None else np.ascontiguousarray(level, dtype=np.int64).reshape(n)
+
+
 def affine_warp(camera: PinholeCamera, T_cur_ref: np.ndarray, ref_uv: np.ndarray, p_ref: np.ndarray) -> np.ndarray:
     """(N, 2, 2) ``A_cur_ref`` mapping level-0 pixel offsets in the reference to the current view.
 
@@ -44,7 +54,7 @@ def align_features(
     cur_pyr: list[np.ndarray],
     camera: PinholeCamera,
     T_cur_w: np.ndarray,
-    ref_images: list[np.ndarray],
+    ref_images: list,
     ref_T_w_c: list[np.ndarray],
     ref_index: np.ndarray,
     ref_uv: np.ndarray,
@@ -53,6 +63,7 @@ def align_features(
     max_iter: int,
     max_level: int,
     max_shift: float,
+    ref_level: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine the projections of map points in the current image.
 
@@ -62,10 +73,13 @@ def align_features(
     projection by ``T_cur_w``; ok where it converged within ``max_shift`` px of that
     projection and inside the image (a half-patch border).
 
-    ref_images / ref_T_w_c : level-0 images and poses of the reference keyframes.
+    ref_images / ref_T_w_c : pyramids (lists of levels, level 0 first; a bare image is level 0
+        only) and poses of the reference keyframes.
     ref_index : (N,) which reference each point is aligned against.
     ref_uv : (N, 2) the point's level-0 pixel in its reference keyframe.
     points_w : (N, 3) world points.
+    ref_level : (N,) the level of the point's feature in its reference keyframe, whose pyramid
+        level the patch is sampled from (SVO); None: level 0.
     Returns (uv (N, 2) level 0, level (N,) search level, ok (N,) bool).
     """
     n = len(ref_index)
@@ -75,11 +89,12 @@ def align_features(
     pyr = tuple(cur_pyr)
     c = camera
     T_cur_w = _f64(T_cur_w)
+    ref_level = _levels(ref_level, n)
     for r in np.unique(ref_index):
         m = np.flatnonzero(ref_index == r)
         T_w_r = _f64(ref_T_w_c[r])
         uv[m], lev[m], ok[m] = align_features_kernel(
-            pyr, ref_images[r], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]), _f64(points_w[m]),
+            pyr, _pyr(ref_images[r]), ref_level[m], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]), _f64(points_w[m]),
             c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, PATCH_HALF)
     return uv, lev, ok
 
@@ -95,7 +110,7 @@ def epipolar_match(
     cur_pyr: list[np.ndarray],
     camera: PinholeCamera,
     T_cur_ref: np.ndarray,
-    ref_image: np.ndarray,
+    ref_image,
     ref_uv: np.ndarray,
     f_ref: np.ndarray,
     r_mu: np.ndarray,
@@ -107,6 +122,7 @@ def epipolar_match(
     zmssd_thresh: float,
     max_epi_length: float,
     ratio: float = 1.0,
+    ref_level: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match seeds of one reference keyframe along their epipolar segments.
 
@@ -116,6 +132,9 @@ def epipolar_match(
     position refined to sub-pixel (segments shorter than 2 px: the refinement only, at their
     middle). A segment longer than ``max_epi_length`` px at its level is not searched.
 
+    ref_image : the reference keyframe's pyramid (a list of levels; a bare image: level 0 only).
+    ref_level : (N,) the seeds' feature levels, whose pyramid level the patch is sampled from
+        (None: 0).
     f_ref : (N, 3) unit bearings of the seeds in the reference camera.
     r_mu, r_near, r_far : (N,) ranges (distance along the bearing) of the
         seed's mean, nearest and farthest depth hypotheses.
@@ -125,6 +144,6 @@ def epipolar_match(
     same per seed inside :func:`.kernels.seeds.update_seed_group`.)
     """
     c = camera
-    return epipolar_match_kernel(tuple(cur_pyr), ref_image, _f64(T_cur_ref), _f64(ref_uv), _f64(f_ref), _f64(r_mu),
-                                 _f64(r_near), _f64(r_far), c.fx, c.fy, c.cx, c.cy, patch_size, max_level, step,
+    return epipolar_match_kernel(tuple(cur_pyr), _pyr(ref_image), _levels(ref_level, len(ref_uv)), _f64(T_cur_ref),
+                                 _f64(ref_uv), _f64(f_ref), _f64(r_mu), _f64(r_near), _f64(r_far), c.fx, c.fy, c.cx, c.cy, patch_size, max_level, step,
                                  zmssd_thresh, max_epi_length, ratio, PATCH_HALF)

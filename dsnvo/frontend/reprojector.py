@@ -122,6 +122,8 @@ def reproject_and_match(
         rank = np.arange(len(order)) - np.repeat(start, run)
     ref_index = np.full(n_cand, -1, np.int64)
     ref_uv = np.zeros((n_cand, 2))
+    ref_lev = np.zeros(n_cand, np.int64)
+    feature_level = o.ref_patch_level == "feature"
 
     act_ids = [k.id for k in active]
 
@@ -141,9 +143,10 @@ def reproject_and_match(
         for j in np.flatnonzero(has):
             i = sel[j]
             ref_index[i] = best[j]
-            ref_uv[i] = points[i].obs[act_ids[best[j]]][0]
+            ref_uv[i], lev = points[i].obs[act_ids[best[j]]]
+            ref_lev[i] = lev if feature_level else 0
 
-    imgs = [k.pyr[0] for k in active]
+    imgs = [k.pyr for k in active]
     poses = [k.T_w_c for k in active]
     done = set()
     out_pid, out_uv, out_lev = [], [], []
@@ -157,6 +160,7 @@ def reproject_and_match(
         m_uv, m_lev, ok = align_features(
             cur_pyr, camera, T_cur_w, imgs, poses, ref_index[sel], ref_uv[sel], pos[sel],
             o.feature_patch_size, o.feature_align_max_iter, o.n_pyr_levels - 1, o.feature_align_max_shift,
+            ref_level=ref_lev[sel],
         )
         out_pid.append(pids[sel][ok])
         out_uv.append(m_uv[ok])

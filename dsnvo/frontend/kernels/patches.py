@@ -257,16 +257,27 @@ def search_level(det, max_level):
 
 
 @njit(cache=True, inline="always")
-def reference_patch(img_ref, u, v, a00, a01, a10, a11, max_level, out):
-    """Warp the bordered reference patch of a point whose ``A_cur_ref`` is (a00, a01, a10, a11) for
-    its search level: ``(level, ok)``; ok False when the warp is degenerate (|det| <= 1e-3) or the
-    patch leaves the reference image."""
+def reference_patch(ref_pyr, u, v, ref_level, a00, a01, a10, a11, max_level, out):
+    """Warp the bordered reference patch of a point whose ``A_cur_ref`` (level-0 offsets) is
+    (a00, a01, a10, a11) for its search level: ``(level, ok)``; ok False when the warp is degenerate
+    (|det| <= 1e-3) or the patch leaves the reference image.
+
+    The patch is sampled from ``ref_pyr[ref_level]``, the level of the reference feature (SVO
+    ``warpAffine`` on ``img_pyr_[ref_ftr.level]``): a level-``R`` patch covers ``2^R`` times the
+    level-0 area, so the search level is the one where the current image shows it at about that
+    size (the warp's determinant times ``4^R``), and the pixels come from the smoothed level
+    rather than from level 0 with a stride. ``ref_level = 0`` samples level 0."""
     det = a00 * a11 - a01 * a10
     if not abs(det) > 1e-3:
         return 0, False
-    level = search_level(det, max_level)
-    s = 2.0**level / det  # inverse warp: current search-level offsets -> level-0 reference offsets
-    return level, warp_patch(img_ref, u, v, a11 * s, -a01 * s, -a10 * s, a00 * s, out)
+    R = min(max(ref_level, 0), len(ref_pyr) - 1)
+    level = search_level(det * 4.0**R, max_level)
+    s = 2.0 ** (level - R) / det  # inverse warp: current search-level offsets -> level-R reference offsets
+    if R == 0:
+        return level, warp_patch(ref_pyr[0], u, v, a11 * s, -a01 * s, -a10 * s, a00 * s, out)
+    r = 2.0**-R
+    return level, warp_patch(ref_pyr[R], (u + 0.5) * r - 0.5, (v + 0.5) * r - 0.5, a11 * s, -a01 * s, -a10 * s,
+                             a00 * s, out)
 
 
 @njit(cache=True, inline="always")
@@ -318,10 +329,11 @@ def in_image(u, v, w, h, border):
 
 
 @njit(cache=True, inline="always")
-def epi_match_one(cur_pyr, ref_img, T, u, v, f0, f1, f2, r_mu, r_near, r_far, fx, fy, cx, cy, patch_size,
-                   max_level, step, zmssd_thresh, max_epi_length, ratio, half, pb):
-    """The epipolar match of one seed (see :func:`epipolar_match_kernel`; ``pb``: patch buffer):
-    ``(x, y, found, searched)`` with (x, y) the level-0 match."""
+def epi_match_one(cur_pyr, ref_pyr, ref_level, T, u, v, f0, f1, f2, r_mu, r_near, r_far, fx, fy, cx, cy,
+                   patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio, half, pb):
+    """The epipolar match of one seed (see :func:`epipolar_match_kernel`; ``pb``: patch buffer;
+    ``ref_level``: the seed's feature level in ``ref_pyr``): ``(x, y, found, searched)`` with (x, y)
+    the level-0 match."""
     h0, w0 = cur_pyr[0].shape
     lo = float(patch_size)
     _, _, zm = project_point(fx, fy, cx, cy, T, f0 * r_mu, f1 * r_mu, f2 * r_mu)
@@ -335,7 +347,7 @@ def epi_match_one(cur_pyr, ref_img, T, u, v, f0, f1, f2, r_mu, r_near, r_far, fx
     if not inside:
         return np.nan, np.nan, False, False
     a00, a01, a10, a11 = affine_warp_one(fx, fy, cx, cy, T, u, v, f0 * r_mu, f1 * r_mu, f2 * r_mu, half)
-    L, pok = reference_patch(ref_img, u, v, a00, a01, a10, a11, max_level, pb)
+    L, pok = reference_patch(ref_pyr, u, v, ref_level, a00, a01, a10, a11, max_level, pb)
     if not pok:
         return np.nan, np.nan, False, False
     s = 2.0**-L
@@ -356,11 +368,12 @@ def epi_match_one(cur_pyr, ref_img, T, u, v, f0, f1, f2, r_mu, r_near, r_far, fx
 
 
 @njit(cache=True)
-def epipolar_match_kernel(cur_pyr, ref_img, T, ref_uv, f_ref, r_mu, r_near, r_far, fx, fy, cx, cy,
+def epipolar_match_kernel(cur_pyr, ref_pyr, ref_level, T, ref_uv, f_ref, r_mu, r_near, r_far, fx, fy, cx, cy,
                           patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio, half):
     """The epipolar matches of one reference keyframe's seeds (:func:`dsnvo.frontend.matcher.epipolar_match`).
 
-    cur_pyr : tuple of the current image's pyramid levels (float32); T : (4, 4) T_cur_ref. Per seed:
+    cur_pyr / ref_pyr : tuples of the current and reference images' pyramid levels (float32);
+    ref_level : (N,) the seeds' feature levels in ``ref_pyr``; T : (4, 4) T_cur_ref. Per seed:
     the segment between the projections of its near and far hypotheses, clipped to the image (a
     ``patch_size`` border); the reference patch warped for the search level of its mean's affine
     warp; the ZMSSD search (:func:`epi_one`; segments shorter than 2 px: refinement at their middle
@@ -373,18 +386,19 @@ def epipolar_match_kernel(cur_pyr, ref_img, T, ref_uv, f_ref, r_mu, r_near, r_fa
     pb = np.empty((patch_size + 2, patch_size + 2), np.float32)
     for i in range(n):
         uv[i, 0], uv[i, 1], found[i], searched[i] = epi_match_one(
-            cur_pyr, ref_img, T, ref_uv[i, 0], ref_uv[i, 1], f_ref[i, 0], f_ref[i, 1], f_ref[i, 2], r_mu[i],
+            cur_pyr, ref_pyr, ref_level[i], T, ref_uv[i, 0], ref_uv[i, 1], f_ref[i, 0], f_ref[i, 1], f_ref[i, 2], r_mu[i],
             r_near[i], r_far[i], fx, fy, cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio,
             half, pb)
     return uv, found, searched
 
 
 @njit(cache=True)
-def align_features_kernel(cur_pyr, ref_img, T_c_w, T_r_w, T_c_r, ref_uv, points_w, fx, fy, cx, cy,
+def align_features_kernel(cur_pyr, ref_pyr, ref_level, T_c_w, T_r_w, T_c_r, ref_uv, points_w, fx, fy, cx, cy,
                           patch_size, max_iter, max_level, max_shift, half):
     """Feature alignment of the map points of one reference keyframe
     (:func:`dsnvo.frontend.matcher.align_features`): per point its projection predicted by
-    ``T_c_w``, the reference patch warped (``T_c_r``) for its search level, 2-D inverse-compositional
+    ``T_c_w``, the reference patch (level ``ref_level[i]`` of ``ref_pyr``) warped (``T_c_r``) for its
+    search level, 2-D inverse-compositional
     alignment there; ok where it converged within ``max_shift`` px of the prediction and inside the
     image. Returns (uv (N, 2) level 0, level (N,), ok (N,))."""
     n = ref_uv.shape[0]
@@ -403,7 +417,7 @@ def align_features_kernel(cur_pyr, ref_img, T_c_w, T_r_w, T_c_r, ref_uv, points_
         if not Z > 1e-6:
             continue
         a00, a01, a10, a11 = affine_warp_one(fx, fy, cx, cy, T_c_r, ref_uv[i, 0], ref_uv[i, 1], X, Y, Z, half)
-        L, pok = reference_patch(ref_img, ref_uv[i, 0], ref_uv[i, 1], a00, a01, a10, a11, max_level, pb)
+        L, pok = reference_patch(ref_pyr, ref_uv[i, 0], ref_uv[i, 1], ref_level[i], a00, a01, a10, a11, max_level, pb)
         lev[i] = L  # 0 where the warp is degenerate
         if not (pok and np.isfinite(pu) and np.isfinite(pv)):
             continue

@@ -94,12 +94,13 @@ def update_seeds_batch(mu, sigma2, a, b, z_range, x, tau2, outlier_model=0):
 
 
 @njit(cache=True)
-def update_seed_group(cur_pyr, ref_img, T_cur_ref, T_ref_cur, idx, uv, f, mu, sigma2, a, b, z_range, n_upd,
+def update_seed_group(cur_pyr, ref_pyr, T_cur_ref, T_ref_cur, idx, uv, level, f, mu, sigma2, a, b, z_range, n_upd,
                       search_sigmas, fx, fy, cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length,
                       ratio, half, px_error_angle, outlier_model=0):
     """Update the seeds ``idx`` of one reference keyframe with the current frame, in place
     (:meth:`dsnvo.frontend.depth_filter.DepthFilter.update`).
 
+    ``ref_pyr``: the keyframe's pyramid (tuple); ``level``: each seed's feature level in it.
     Per seed: the epipolar match (:func:`epi_match_one`) over the ranges of ``mu +- search_sigmas
     sigma`` in inverse range (the far end capped at 1e4 / the group's mean mu); a search without a
     match adds 1 to ``b`` (evidence for the outlier model, SVO); a match is triangulated, its
@@ -124,7 +125,7 @@ def update_seed_group(cur_pyr, ref_img, T_cur_ref, T_ref_cur, idx, uv, f, mu, si
         r_far = min(1.0 / max(mu[i] - search_sigmas * sig, 1e-8), far_cap)
         f0, f1, f2 = f[i, 0], f[i, 1], f[i, 2]
         x, y, found, searched = epi_match_one(
-            cur_pyr, ref_img, T_cur_ref, uv[i, 0], uv[i, 1], f0, f1, f2, 1.0 / mu[i], r_near, r_far, fx, fy, cx, cy,
+            cur_pyr, ref_pyr, level[i], T_cur_ref, uv[i, 0], uv[i, 1], f0, f1, f2, 1.0 / mu[i], r_near, r_far, fx, fy, cx, cy,
             patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio, half, pb)
         n_searched += searched
         n_found += found
