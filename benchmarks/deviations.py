@@ -45,6 +45,7 @@ DEVIATIONS = [
     ("features", "Shi-Tomasi score 30 over 4 levels, 30 px cells, 200 features",
      ["frontend.corner_score=shi_tomasi", "frontend.corner_min_score=30.0", "frontend.corner_n_levels=4",
       "frontend.grid_size=30", "frontend.max_features=200"]),
+    ("reference patches", "sampled from the pyramid level of the point's feature", ["frontend.ref_patch_level=feature"]),
     ("keyframes", "distance 1 % or at most 100 tracked", ["frontend.kf_min_dist=0.01", "frontend.kf_min_tracked=101"]),
     ("BA", "5 core keyframes, no depth terms, 10 iterations",
      ["backend.window=5", "backend.depth_priors=false", "backend.ba.max_iterations=10"]),

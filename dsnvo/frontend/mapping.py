@@ -172,7 +172,7 @@ class Mapper:
             return self.o.weak_seed_convergence_rel
         return 0.0
 
-    def _corners(self, pyr, occupied_uv):
+    def new_corners(self, pyr, occupied_uv):
         """New corners of a keyframe: (uv (M, 2), level (M,)); the levels are 0 with ``ref_patch_level = zero``
         (the feature's level then names no pyramid level of its patches)."""
         uv, _, lev = detect_corners_at_levels(pyr, self.o, occupied=occupied_uv)
@@ -185,7 +185,7 @@ class Mapper:
         """Corners of free cells with a valid and confident depth (:func:`confident_depth`) become
         map points of ``kf`` at once; returns their ids. The other corners are left to seeds."""
         o = self.o
-        uv, lev = self._corners(pyr, occupied_uv)
+        uv, lev = self.new_corners(pyr, occupied_uv)
         if len(uv) == 0:
             return []
         d, s = sample_depth(depth, uv, o.depth_sample_radius)
@@ -206,7 +206,7 @@ class Mapper:
         """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,
         optionally narrowed to the depth of the nearest tracked features (``none_seed_neighbours``)."""
         o = self.o
-        uv_new, lev = self._corners(pyr, occupied_uv)
+        uv_new, lev = self.new_corners(pyr, occupied_uv)
         if len(uv_new) == 0:
             return
         if depth is not None:

@@ -383,3 +383,77 @@ def test_keyframe_and_failure_rules_of_the_preset(street):
         T_near = street.poses[0].copy()
         T_near[2, 3] += 0.01  # 1 cm from the keyframe: the distance rule does not fire
         assert mapper.need_keyframe(map_, 1, T_near, np.zeros(0, np.int64), 100) is want
+
+
+def test_reference_patch_from_the_feature_level():
+    """SVO samples a reference patch from the pyramid level of the point's feature
+    (``warpAffine`` on ``img_pyr_[ref_ftr.level]``) and searches it where the current image shows
+    it at that size: with no magnification, a level-1 feature is searched at level 1, its patch is
+    level 1 of the reference pyramid around the feature (not level 0 with a stride), and the
+    alignment still lands on the true pixel."""
+    from .test_components import _plane_pair
+
+    from dsnvo.frontend.kernels.image import bil
+    from dsnvo.frontend.kernels.patches import reference_patch
+    from dsnvo.frontend.matcher import align_features
+
+    cam, pyr_r, pyr_c, T, uv, truth = _plane_pair()
+    pts = cam.backproject(uv, np.full(len(uv), 9.7))
+    T_off = T.copy()
+    T_off[0, 3] += 1.0 * 9.7 / cam.fx  # the prediction 1 px off
+    n = len(uv)
+    for level in (0, 1):
+        out, lev, ok = align_features(pyr_c, cam, T_off, [pyr_r], [np.eye(4)], np.zeros(n, np.int64), uv, pts,
+                                      8, 30, 2, 4.0, ref_level=np.full(n, level))
+        assert ok.all() and (lev == level).all()
+        assert np.abs(out - truth).max() < 0.15 * 2**level
+    # the patch itself: level 1 of the reference around the feature's level-1 pixel, unit steps
+    pb = np.empty((10, 10), np.float32)
+    u, v = uv[1]
+    L, ok = reference_patch(tuple(pyr_r), u, v, 1, 1.0, 0.0, 0.0, 1.0, 2, pb)
+    x1, y1 = (u + 0.5) / 2 - 0.5, (v + 0.5) / 2 - 0.5
+    want = np.array([[bil(pyr_r[1], x1 + dx, y1 + dy) for dx in np.arange(10) - 4.5] for dy in np.arange(10) - 4.5])
+    assert ok and L == 1 and np.allclose(pb, want, atol=1e-4)
+    L0, _ = reference_patch(tuple(pyr_r), u, v, 0, 1.0, 0.0, 0.0, 1.0, 2, pb)
+    assert L0 == 0  # a level-0 feature, same magnification: level 0
+    # a level-1 feature seen twice as large (a det-4 warp) is searched one level higher still
+    L2, _ = reference_patch(tuple(pyr_r), u, v, 1, 2.0, 0.0, 0.0, 2.0, 2, pb)
+    assert L2 == 2
+    from dsnvo.pipeline import build_config
+
+    assert build_config(preset="cnn-svo").frontend.ref_patch_level == "feature"
+    assert build_config().frontend.ref_patch_level == "zero"
+
+
+def test_corner_levels_reach_the_seeds_and_their_points(street):
+    """Shi-Tomasi corners carry the pyramid level they were found at; with ``ref_patch_level =
+    feature`` the seeds keep it and a converged seed's observation in its keyframe is at that
+    level (with ``zero`` the keyframe's corners all get level 0, the patches' level)."""
+    from dsnvo.frontend.map import Keyframe, Map
+    from dsnvo.frontend.mapping import Mapper
+    from dsnvo.frontend.options import FrontendOptions
+    from dsnvo.frontend.pyramid import build_pyramid
+
+    cam, img = street.camera, street.images[0]
+    pyr = build_pyramid(img, 4)
+    o = FrontendOptions(corner_score="shi_tomasi", corner_n_levels=3, ref_patch_level="feature")
+    mapper = Mapper(cam, o)
+    uv, lev = mapper.new_corners(pyr, None)
+    assert len(uv) > 20 and set(np.unique(lev)) <= {0, 1, 2} and (lev > 0).any()
+    for L in (1, 2):  # a level-L corner sits on that level's grid
+        assert np.allclose(uv[lev == L] % 2**L, 0.0)
+    assert (Mapper(cam, FrontendOptions(corner_score="shi_tomasi", corner_n_levels=3)).new_corners(pyr, None)[1] == 0).all()
+    map_ = Map(window=10)
+    kf = Keyframe(0, np.eye(4), pyr)
+    map_.add_keyframe(kf)
+    df = mapper.df
+    df.add_seeds(kf.id, kf.seq, uv, np.full(len(uv), 8.0), np.full(len(uv), 1.0), 8.0, 4.0, "provider", level=lev)
+    df._keep(np.arange(len(uv)) % 2 == 0)
+    assert np.array_equal(df.level, lev[::2])
+    df.sigma2[:] = 1e-12  # every seed converged: no keyframe to update them from, they are popped
+    df.n_upd[:] = 1
+    conv = df.update(pyr, np.eye(4), {})
+    assert np.array_equal(conv.level, lev[::2])
+    mapper.absorb(map_, conv)
+    got = sorted((tuple(p.obs[kf.id][0]), p.obs[kf.id][1]) for p in map_.points.values())
+    assert got == sorted((tuple(u), int(L)) for u, L in zip(uv[::2], lev[::2]))
