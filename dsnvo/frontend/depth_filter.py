@@ -280,8 +280,8 @@ class ConvergedSeeds:
 class DepthFilter:
     """Seeds of the recent keyframes (struct of arrays), updated by every frame."""
 
-    _FIELDS = ("kf_id", "kf_seq", "uv", "level", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth", "prior_sigma",
-               "conv_div", "conv_rel")
+    _FIELDS = ("kf_id", "kf_seq", "uv", "level", "f", "mu", "sigma2", "a", "b", "z_range", "n_upd", "prior_depth",
+               "prior_sigma", "conv_div", "conv_rel")
 
     def __init__(self, camera: PinholeCamera, options: "FrontendOptions"):
         self.camera = camera
@@ -430,8 +430,8 @@ class DepthFilter:
                 continue
             # epipolar match, triangulation and the Gaussian x Beta update of each seed, in place
             searched, found, updated = update_seed_group(
-                pyr_t, tuple(kf.pyr), T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.level, self.f, self.mu, self.sigma2,
-                self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
+                pyr_t, tuple(kf.pyr), T_cur_ref, inverse_matrix(T_cur_ref), idx, self.uv, self.level, self.f, self.mu,
+                self.sigma2, self.a, self.b, self.z_range, self.n_upd, o.seed_search_sigmas, c.fx, c.fy, c.cx, c.cy,
                 o.feature_patch_size, o.n_pyr_levels - 1, o.seed_epi_step, o.seed_zmssd_thresh,
                 o.seed_max_epi_length, o.seed_match_ratio, PATCH_HALF, self.px_error_angle,
                 OUTLIER_MODELS.index(o.seed_outlier_model))

@@ -94,8 +94,8 @@ def align_features(
         m = np.flatnonzero(ref_index == r)
         T_w_r = _f64(ref_T_w_c[r])
         uv[m], lev[m], ok[m] = align_features_kernel(
-            pyr, _pyr(ref_images[r]), ref_level[m], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]), _f64(points_w[m]),
-            c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, PATCH_HALF)
+            pyr, _pyr(ref_images[r]), ref_level[m], T_cur_w, inverse_matrix(T_w_r), T_cur_w @ T_w_r, _f64(ref_uv[m]),
+            _f64(points_w[m]), c.fx, c.fy, c.cx, c.cy, patch_size, max_iter, max_level, max_shift, PATCH_HALF)
     return uv, lev, ok
 
 

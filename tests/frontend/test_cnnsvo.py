@@ -442,7 +442,8 @@ def test_corner_levels_reach_the_seeds_and_their_points(street):
     assert len(uv) > 20 and set(np.unique(lev)) <= {0, 1, 2} and (lev > 0).any()
     for L in (1, 2):  # a level-L corner sits on that level's grid
         assert np.allclose(uv[lev == L] % 2**L, 0.0)
-    assert (Mapper(cam, FrontendOptions(corner_score="shi_tomasi", corner_n_levels=3)).new_corners(pyr, None)[1] == 0).all()
+    zero = Mapper(cam, FrontendOptions(corner_score="shi_tomasi", corner_n_levels=3))
+    assert (zero.new_corners(pyr, None)[1] == 0).all()
     map_ = Map(window=10)
     kf = Keyframe(0, np.eye(4), pyr)
     map_.add_keyframe(kf)

@@ -386,9 +386,9 @@ def epipolar_match_kernel(cur_pyr, ref_pyr, ref_level, T, ref_uv, f_ref, r_mu, r
     pb = np.empty((patch_size + 2, patch_size + 2), np.float32)
     for i in range(n):
         uv[i, 0], uv[i, 1], found[i], searched[i] = epi_match_one(
-            cur_pyr, ref_pyr, ref_level[i], T, ref_uv[i, 0], ref_uv[i, 1], f_ref[i, 0], f_ref[i, 1], f_ref[i, 2], r_mu[i],
-            r_near[i], r_far[i], fx, fy, cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio,
-            half, pb)
+            cur_pyr, ref_pyr, ref_level[i], T, ref_uv[i, 0], ref_uv[i, 1], f_ref[i, 0], f_ref[i, 1], f_ref[i, 2],
+            r_mu[i], r_near[i], r_far[i], fx, fy, cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length,
+            ratio, half, pb)
     return uv, found, searched
 
 
@@ -398,9 +398,8 @@ def align_features_kernel(cur_pyr, ref_pyr, ref_level, T_c_w, T_r_w, T_c_r, ref_
     """Feature alignment of the map points of one reference keyframe
     (:func:`dsnvo.frontend.matcher.align_features`): per point its projection predicted by
     ``T_c_w``, the reference patch (level ``ref_level[i]`` of ``ref_pyr``) warped (``T_c_r``) for its
-    search level, 2-D inverse-compositional
-    alignment there; ok where it converged within ``max_shift`` px of the prediction and inside the
-    image. Returns (uv (N, 2) level 0, level (N,), ok (N,))."""
+    search level, 2-D inverse-compositional alignment there; ok where it converged within ``max_shift``
+    px of the prediction and inside the image. Returns (uv (N, 2) level 0, level (N,), ok (N,))."""
     n = ref_uv.shape[0]
     h0, w0 = cur_pyr[0].shape
     uv = np.full((n, 2), np.nan)

@@ -125,8 +125,8 @@ def update_seed_group(cur_pyr, ref_pyr, T_cur_ref, T_ref_cur, idx, uv, level, f,
         r_far = min(1.0 / max(mu[i] - search_sigmas * sig, 1e-8), far_cap)
         f0, f1, f2 = f[i, 0], f[i, 1], f[i, 2]
         x, y, found, searched = epi_match_one(
-            cur_pyr, ref_pyr, level[i], T_cur_ref, uv[i, 0], uv[i, 1], f0, f1, f2, 1.0 / mu[i], r_near, r_far, fx, fy, cx, cy,
-            patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio, half, pb)
+            cur_pyr, ref_pyr, level[i], T_cur_ref, uv[i, 0], uv[i, 1], f0, f1, f2, 1.0 / mu[i], r_near, r_far, fx, fy,
+            cx, cy, patch_size, max_level, step, zmssd_thresh, max_epi_length, ratio, half, pb)
         n_searched += searched
         n_found += found
         if not found:
