@@ -98,3 +98,20 @@ def test_ba_speed_records_the_windows_of_a_run_and_restores_optimize(tmp_path):
     assert len(problems) >= 2 and all(p.num_keyframes >= 2 and p.num_observations > 0 for p in problems)
     res = ba_mod.optimize(problems[-1])
     assert res.kf_poses.shape == problems[-1].kf_poses.shape and np.isfinite(res.final_error)
+
+
+def test_sweep_variants_and_summary():
+    """``NAME:K=V,...`` parses to its overrides (``NAME:`` = the defaults; a malformed one is a one-line
+    exit), and the summary takes the median and range per variant and clip."""
+    mod = _load("sweep")
+    assert mod.parse_variant("defaults:") == ("defaults", [])
+    assert mod.parse_variant("g1:backend.ba.n_gauge_kfs=1,frontend.ba_prior_mode=keyframe") == (
+        "g1", ["backend.ba.n_gauge_kfs=1", "frontend.ba_prior_mode=keyframe"])
+    for bad in ("nocolon", ":a=1", "x:a"):
+        with pytest.raises(SystemExit, match="expected NAME:KEY=VALUE"):
+            mod.parse_variant(bad)
+    res = [{"name": "a", "seq": "06", "ate": a, "scale": 1.0 + a, "se3": 2 * a} for a in (0.1, 0.3, 0.2)]
+    res += [{"name": "b", "seq": "06", "ate": None, "scale": None, "se3": None}]
+    text = mod.summary(res, ["a", "b"])
+    assert text.splitlines()[0] == "a | 06 0.200 [0.100-0.300] scale 1.200 SE(3) 0.400"
+    assert text.splitlines()[1] == "b | 06 failed"

@@ -1,0 +1,98 @@
+"""Option sweep on the shared real clips: named variants of ``--set`` overrides, side by side.
+
+    python benchmarks/sweep.py --depth stereo --seeds 1 \\
+        defaults: gauge1:backend.ba.n_gauge_kfs=1,frontend.ba_prior_mode=keyframe \\
+        [--clips 06,2011_09_26_drive_0009_sync] [--shared $DSNVO_SHARED_DATA] [--preset cnn-svo]
+        [--no-ba] [--jobs 2] [--out runs/bench/sweep]
+
+Each positional argument is a variant ``NAME:KEY=VALUE,KEY=VALUE`` (``NAME:`` alone: the
+defaults). Every variant runs ``dsnvo.pipeline.run_sequence`` on every shared clip (KITTI
+Odometry clips and raw drives, as ``benchmarks/height_scale.py`` finds them; ``stereo`` only
+where there are right images; ``--shared`` may point at any folder with a ``kitti/sequences``
+or ``kitti_raw`` tree, a synthetic one written by ``dsnvo data synth`` included) with seeds
+0..N-1, and prints per variant and clip the median Sim(3) ATE with its range, the median Sim(3)
+scale and the median SE(3) ATE, and the wall time. It writes no block: it is for choosing a
+default, whose measured figures then go where the option is documented.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from benchmarks._doc import SHARED, commit  # noqa: E402
+from benchmarks.height_scale import clips, run_cell  # noqa: E402
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``NAME:K=V,K=V`` -> (NAME, ["K=V", "K=V"]); SystemExit with the argument on a malformed one."""
+    name, sep, sets = text.partition(":")
+    overrides = [s for s in sets.split(",") if s]
+    if not sep or not name or any("=" not in s for s in overrides):
+        raise SystemExit(f"sweep.py: variant {text!r}: expected NAME:KEY=VALUE,KEY=VALUE (or NAME: for the defaults)")
+    return name, overrides
+
+
+def summary(res: list[dict], variants: list[str]) -> str:
+    """One line per variant: per clip median Sim(3) ATE [range], median scale, median SE(3) ATE."""
+    lines = []
+    for name in variants:
+        cells = []
+        for seq in sorted({r["seq"] for r in res}):
+            runs = [r for r in res if r["name"] == name and r["seq"] == seq and r["ate"] is not None]
+            if not runs:
+                cells.append(f"{seq} failed")
+                continue
+            ate = [r["ate"] for r in runs]
+            cells.append(f"{seq} {np.median(ate):.3f} [{min(ate):.3f}-{max(ate):.3f}] scale "
+                         f"{np.median([r['scale'] for r in runs]):.3f} SE(3) {np.median([r['se3'] for r in runs]):.3f}")
+        lines.append(f"{name} | " + " | ".join(cells))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variants", nargs="+", help="NAME:KEY=VALUE,KEY=VALUE (NAME: = the defaults)")
+    ap.add_argument("--depth", default="dsn")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--clips", default=None, help="comma-separated sequence names (default: every clip found)")
+    ap.add_argument("--shared", default=str(SHARED))
+    ap.add_argument("--preset", default=None, help="configuration layer under the overrides (e.g. cnn-svo)")
+    ap.add_argument("--no-ba", action="store_true", help="bundle adjustment off")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one thread each)")
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "sweep"))
+    args = ap.parse_args(argv)
+    variants = [parse_variant(v) for v in args.variants]
+    want = set(args.clips.split(",")) if args.clips else None
+    todo = [(root, seq) for root, seq, right in clips(Path(args.shared))
+            if (want is None or seq in want) and (args.depth != "stereo" or right)]
+    if not todo:
+        print(f"{args.shared}: no clip to run (--clips {args.clips}, --depth {args.depth})", file=sys.stderr)
+        return 2
+    jobs = [(name, (root, seq, args.depth, None, s, f"{args.out}/{name}", not args.no_ba, args.preset, sets))
+            for root, seq in todo for name, sets in variants for s in range(args.seeds)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
+        res = [dict(r, name=name) for (name, _), r in zip(jobs, ex.map(run_cell, [job for _, job in jobs]))]
+    for r in res:
+        if r["ate"] is None:
+            print(f"{r['seq']} {r['name']} s{r['seed']}: failed: {r.get('error')}", file=sys.stderr)
+    print(f"commit {commit()}, --depth {args.depth}, seeds 0..{args.seeds - 1}, BA {'off' if args.no_ba else 'on'}"
+          f"{', preset ' + args.preset if args.preset else ''}, {time.perf_counter() - t0:.0f} s")
+    print(summary(res, [name for name, _ in variants]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
