@@ -17,12 +17,9 @@ from dsnvo.core.fileio import atomic_write_text
 
 from .config import PipelineOptions
 from .finish import aligned_for_plot
-from .results import Cell, CellResult, CompareResult, MethodSummary, RunMetrics
+from .results import CLASSICAL, Cell, CellResult, CompareResult, MethodSummary, RunMetrics
 from dsnvo.data.rundir import read_run_trajectory
 from .sources import open_sequence, validate_provider_spec
-
-CLASSICAL = "classical"
-"""Pseudo depth source of ``compare``: the OpenCV baseline VO (no depth prior, no BA)."""
 
 
 def parse_seqs(spec: str) -> list[str]:

@@ -216,9 +216,14 @@ class RunMetrics:
         return cls(**kw, extra={k: v for k, v in d.items() if k not in known})
 
 
+#: the ``depth`` of a comparison cell that runs the OpenCV classical baseline (no depth, BA off)
+CLASSICAL = "classical"
+
+
 @dataclass(frozen=True)
 class Cell:
-    """One run of a comparison: sequence x depth source x BA x run number."""
+    """One run of a comparison: sequence x depth source x BA x run number (``depth`` a provider
+    spec or :data:`CLASSICAL`)."""
 
     seq: str
     depth: str
@@ -236,7 +241,8 @@ class Cell:
         """Run directory name of the cell."""
         from .sources import provider_label
 
-        return f"{provider_label(self.depth)}-{'ba' if self.ba else 'noba'}-r{self.run}"
+        label = CLASSICAL if self.depth == CLASSICAL else provider_label(self.depth)
+        return f"{label}-{'ba' if self.ba else 'noba'}-r{self.run}"
 
 
 @dataclass

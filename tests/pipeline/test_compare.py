@@ -77,6 +77,20 @@ def test_compare_interrupted_sweep_completes_only_missing_cells(synth_root, tmp_
     assert res.reused == 1
 
 
+def test_compare_runs_the_classical_baseline(synth_root, tmp_path):
+    """``classical`` in the depth list is the OpenCV baseline: one BA-off cell per run, a run folder
+    of its own, a column of the table."""
+    root, names = synth_root
+    res = compare(_base(root), seqs=names[:1], depths=["classical"], ba_modes=[True, False], out=str(tmp_path),
+                  runs=1, frames="0:15", jobs=1)
+    (cell,) = res.cells
+    assert cell.cell.depth == "classical" and not cell.cell.ba and cell.error is None
+    assert cell.run_dir.endswith("classical-noba-r0")
+    meta = json.loads((tmp_path / names[0] / "classical-noba-r0" / "metrics.json").read_text())
+    assert meta["depth"] == "none"
+    assert "classical" in (tmp_path / "table_ate.md").read_text()
+
+
 def _cell_values(res) -> dict:
     """Per cell, everything compare reports except where it was written and whether it was reused."""
     return {(c.cell.seq, c.cell.depth, c.cell.ba, c.cell.run): (c.failed, c.ate, c.scale, c.tracked, c.t_rel, c.r_rel, c.error)
