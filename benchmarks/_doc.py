@@ -59,6 +59,20 @@ def write_block(name: str, generator: str, text: str, path: Path = BENCHMARKS) -
     path.write_text(doc)
 
 
+def run_medians(runs: list[dict]) -> dict | None:
+    """Of the finished runs of one cell (``ate`` not None; each with ``ate``, ``scale``, ``se3``): the
+    median Sim(3) ATE, its range (``lo``, ``hi``), the median scale and SE(3) ATE, and ``n``; None
+    when no run finished."""
+    import numpy as np
+
+    ok = [r for r in runs if r["ate"] is not None]
+    if not ok:
+        return None
+    ate = [r["ate"] for r in ok]
+    return {"ate": float(np.median(ate)), "lo": min(ate), "hi": max(ate), "n": len(ok),
+            "scale": float(np.median([r["scale"] for r in ok])), "se3": float(np.median([r["se3"] for r in ok]))}
+
+
 def weak_fraction(run_dir: Path) -> float:
     """Share of the rows of ``run_dir/frames.csv`` whose status is WEAK (0 for an empty file)."""
     with open(Path(run_dir) / "frames.csv", newline="") as f:

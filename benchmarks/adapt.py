@@ -30,9 +30,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-
-from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 DRIVE = "2011_09_26/0009"
@@ -73,13 +71,12 @@ def vo_table(res: list[dict], specs: list[str]) -> list[str]:
            "|---|---|---|---|---|---|---|"]
     for seq in sorted({r["seq"] for r in res}):
         for d in specs:
-            runs = [r for r in res if r["seq"] == seq and r["depth"] == d and r["ate"] is not None]
-            if not runs:
+            m = run_medians([r for r in res if r["seq"] == seq and r["depth"] == d])
+            if m is None:
                 out.append(f"| {seq} | `{d}` | 0 | failed | - | - | - |")
                 continue
-            a = [r["ate"] for r in runs]
-            out.append(f"| {seq} | `{d}` | {len(runs)} | {np.median(a):.3f} | {min(a):.3f}-{max(a):.3f} | "
-                       f"{np.median([r['scale'] for r in runs]):.3f} | {np.median([r['se3'] for r in runs]):.3f} |")
+            out.append(f"| {seq} | `{d}` | {m['n']} | {m['ate']:.3f} | {m['lo']:.3f}-{m['hi']:.3f} | "
+                       f"{m['scale']:.3f} | {m['se3']:.3f} |")
     return out
 
 

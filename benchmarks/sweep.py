@@ -29,9 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-
-from benchmarks._doc import SHARED, commit  # noqa: E402
+from benchmarks._doc import SHARED, commit, run_medians  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 
@@ -50,13 +48,9 @@ def summary(res: list[dict], variants: list[str]) -> str:
     for name in variants:
         cells = []
         for seq in sorted({r["seq"] for r in res}):
-            runs = [r for r in res if r["name"] == name and r["seq"] == seq and r["ate"] is not None]
-            if not runs:
-                cells.append(f"{seq} failed")
-                continue
-            ate = [r["ate"] for r in runs]
-            cells.append(f"{seq} {np.median(ate):.3f} [{min(ate):.3f}-{max(ate):.3f}] scale "
-                         f"{np.median([r['scale'] for r in runs]):.3f} SE(3) {np.median([r['se3'] for r in runs]):.3f}")
+            m = run_medians([r for r in res if r["name"] == name and r["seq"] == seq])
+            cells.append(f"{seq} failed" if m is None else
+                         f"{seq} {m['ate']:.3f} [{m['lo']:.3f}-{m['hi']:.3f}] scale {m['scale']:.3f} SE(3) {m['se3']:.3f}")
         lines.append(f"{name} | " + " | ".join(cells))
     return "\n".join(lines)
 
