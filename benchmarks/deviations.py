@@ -25,9 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-
-from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 #: (name, what CNN-SVO does, --set overrides that put it back); "preset" is the whole preset
@@ -63,9 +61,8 @@ def table(res: list[dict]) -> str:
         cells = []
         for s in seqs:
             for ba in (True, False):
-                runs = [r for r in res if (r["seq"], r["name"], r["ba"]) == (s, name, ba) and r["ate"] is not None]
-                cells.append(f"{np.median([r['ate'] for r in runs]):.3f} ({np.median([r['scale'] for r in runs]):.2f})"
-                             if runs else "failed")
+                m = run_medians([r for r in res if (r["seq"], r["name"], r["ba"]) == (s, name, ba)])
+                cells.append("failed" if m is None else f"{m['ate']:.3f} ({m['scale']:.2f})")
         out.append(f"| {name} | {what} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -29,9 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-
-from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 PROVIDERS = ("none", "dsn", "stereo")
@@ -39,14 +37,12 @@ PROVIDERS = ("none", "dsn", "stereo")
 
 def _cell(runs: list[dict]) -> str:
     """``Sim(3) median (range) / scale / SE(3)`` of one cell's runs."""
-    ok = [r for r in runs if r["ate"] is not None]
-    if not ok:
+    m = run_medians(runs)
+    if m is None:
         return "failed"
-    ate = [r["ate"] for r in ok]
-    rng = f" ({min(ate):.3f}-{max(ate):.3f})" if len(ate) > 1 else ""
-    failed = f", {len(runs) - len(ok)} failed" if len(ok) < len(runs) else ""
-    return (f"{np.median(ate):.3f}{rng} / {np.median([r['scale'] for r in ok]):.3f} / "
-            f"{np.median([r['se3'] for r in ok]):.3f}{failed}")
+    rng = f" ({m['lo']:.3f}-{m['hi']:.3f})" if m["n"] > 1 else ""
+    failed = f", {len(runs) - m['n']} failed" if m["n"] < len(runs) else ""
+    return f"{m['ate']:.3f}{rng} / {m['scale']:.3f} / {m['se3']:.3f}{failed}"
 
 
 def table(res: list[dict]) -> str:
