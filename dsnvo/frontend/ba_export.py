@@ -18,7 +18,7 @@ from dsnvo.core.camera import PinholeCamera
 from dsnvo.core.errors import ConfigError
 from dsnvo.core.lie import inverse_matrix
 
-from .map import Map
+from .map import DepthPrior, Map
 
 #: ``ba_prior_mode`` values ("learned" is resolved per provider by the pipeline; a front end
 #: used without it reads it as "keyframe").
@@ -53,6 +53,12 @@ class BAExportOptions:
         torchscript, folder), whose sigma is learned on the training drives and
         misses the range bias on others, "never" for stereo, whose sigma is
         modelled from the disparity.
+    ba_prior_views : which views of a point carry a depth prior: "first" (default), the keyframe
+        the point was made in (the network's error at a point repeats in every view of it, so one
+        view holds all it knows); "all", also every later keyframe that observes the point where
+        the provider has depth at its pixel (a stereo pair measures the point anew each time).
+        Stereo, BA on, "first" -> "all": Sim(3) ATE KITTI 06 0.025 -> 0.027 m, drive 0009
+        0.100 -> 0.104 m; SE(3) 0.126 -> 0.089 and 0.192 -> 0.195 m.
     ba_prior_count : what N of the "keyframe" mode counts: "map", a keyframe's priors among
         all active points seen twice; "window", its priors in the BA window actually solved.
         The same to 1 mm on 06, 07 and drive 0009 (dsn, BA on, seeds 0-2): a window's keyframes
@@ -63,6 +69,7 @@ class BAExportOptions:
     ba_prior_range_ref: float = 20.0
     ba_prior_range_provider: str = "learned"
     ba_prior_count: str = "map"
+    ba_prior_views: str = "first"
 
     def __post_init__(self):
         self.validate()
@@ -73,6 +80,8 @@ class BAExportOptions:
             raise ConfigError(f"frontend.ba_prior_mode must be one of {BA_PRIOR_MODES}, got {self.ba_prior_mode!r}")
         if self.ba_prior_count not in ("map", "window"):
             raise ConfigError(f"frontend.ba_prior_count must be map or window, got {self.ba_prior_count!r}")
+        if self.ba_prior_views not in ("first", "all"):
+            raise ConfigError(f"frontend.ba_prior_views must be first or all, got {self.ba_prior_views!r}")
         if self.ba_prior_range_provider not in BA_PRIOR_RANGE_PROVIDER:
             raise ConfigError(f"frontend.ba_prior_range_provider must be one of {BA_PRIOR_RANGE_PROVIDER}, "
                               f"got {self.ba_prior_range_provider!r}")
@@ -118,6 +127,10 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
     obs_kf, obs_pt, obs_uv, obs_lev = [], [], [], []
     pri_pt, pri_kf, pri_d, pri_s = [], [], [], []
     use_priors = depth_priors and options.ba_prior_mode != "none"
+    road: dict[int, list] = {}  # point id -> its road-plane priors (kf id, depth, sigma)
+    for k, (r_pid, r_d, r_s) in map_.road_priors.items():
+        for i, d, s in zip(r_pid.tolist(), r_d.tolist(), r_s.tolist()):
+            road.setdefault(i, []).append(DepthPrior(k, d, s))
     for pid in sorted(map_.points):
         p = map_.points[pid]
         seen = [k for k in p.obs if k in kidx]
@@ -132,11 +145,12 @@ def map_problem(map_: Map, camera: PinholeCamera, options: BAExportOptions, wind
             obs_pt.append(j)
             obs_uv.append(u)
             obs_lev.append(l)
-        if use_priors and p.prior is not None and p.prior.kf_id in kidx:
-            pri_pt.append(j)
-            pri_kf.append(kidx[p.prior.kf_id])
-            pri_d.append(p.prior.depth)
-            pri_s.append(p.prior.sigma)
+        for pr in (p.depth_priors() if use_priors else []) + road.get(pid, []):
+            if pr.kf_id in kidx:
+                pri_pt.append(j)
+                pri_kf.append(kidx[pr.kf_id])
+                pri_d.append(pr.depth)
+                pri_s.append(pr.sigma)
     if not point_ids:
         return None
     pri_s = np.array(pri_s, float)

@@ -85,6 +85,12 @@ class ScaleOptions:
         "never", or "auto": always without a depth source (a monocular map's scale drifts), never with one (the depth
         priors, rescaled by the first correction, hold the map's scale; later corrections only added the
         plane fit's noise to it on KITTI 07). The measurements are logged either way.
+    height_prior_sigma : > 0: after the first correction, every keyframe's accepted road plane also puts its inlier
+        points, as BA depth priors, on the plane at the camera height, so that the keyframe BA bends the map's
+        scale towards it between corrections; the relative one-sigma of one keyframe's plane as a scale prior
+        (its points' priors together weigh as one, ``ba_prior_mode`` "keyframe"). 0: no road priors.
+    height_prior_tilt : Radians; one-sigma of the road plane's normal in the road priors: a road point ``z`` ahead
+        gets ``height_prior_tilt z / H`` more relative sigma (the far road, seen at a grazing angle, is the least sure).
     height_scale_depth : Multiply the depth of later frames (and the map's depth priors) by the scale correction
         too, so the prior has the corrected map's scale; False keeps the provider's metres (measured worse with
         the shipped DSN, BA on, seeds 0-1: 06 0.049 / 0.027 m against 0.033 / 0.024, 07 0.32 / 0.28 against
@@ -110,6 +116,8 @@ class ScaleOptions:
     height_gate: float = 0.25
     height_hold_frames: int = 100
     height_follow: str = "auto"
+    height_prior_sigma: float = 0.0
+    height_prior_tilt: float = 0.01
     height_scale_depth: bool = True
     height_max_step: float = 0.05
     height_deadband: float = 0.05
@@ -137,6 +145,9 @@ class ScaleOptions:
             raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0, height_max_step > 0, height_deadband >= 0")
         if self.height_follow not in ("auto", "always", "never"):
             raise ConfigError(f"frontend.height_follow must be auto, always or never, got {self.height_follow!r}")
+        if not (self.height_prior_sigma >= 0 and self.height_prior_tilt >= 0):
+            raise ConfigError(f"frontend.height_prior_sigma (0: off) and height_prior_tilt must be >= 0, got "
+                              f"{self.height_prior_sigma} and {self.height_prior_tilt}")
         if self.height_max_step < self.height_deadband:
             raise ConfigError(f"frontend.height_max_step ({self.height_max_step}) < height_deadband ({self.height_deadband}): "
                               "no correction after the first could ever be applied")
@@ -148,6 +159,7 @@ class PlaneFit:
 
     height : distance of the camera centre to the plane (map units). normal : (3,) unit normal.
     inliers / candidates : points on the plane / in the road region. rms : RMS point-to-plane residual of the inliers.
+    mask : (candidates,) bool, the inliers among the points fitted.
     """
 
     height: float
@@ -155,6 +167,7 @@ class PlaneFit:
     inliers: int
     candidates: int
     rms: float
+    mask: np.ndarray | None = None
 
 
 def road_region(points_c: np.ndarray, unit: float, ahead=(2.4, 15.0), lateral: float = 2.4) -> np.ndarray:
@@ -233,7 +246,7 @@ def fit_road_plane(points_c: np.ndarray, *, max_tilt_deg: float = 15.0, inlier_r
     rms = float(np.sqrt(np.mean((P[mask] @ nr + dr) ** 2)))
     if rms > 0.5 * inlier_rel * hr:
         return None
-    return PlaneFit(hr, nr, k, n_pts, rms)
+    return PlaneFit(hr, nr, k, n_pts, rms, mask)
 
 
 class HeightScale:

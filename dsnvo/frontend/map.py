@@ -30,9 +30,12 @@ class MapPoint:
 
     obs : dict keyframe id -> (uv (2,) level-0 pixel, level of the measurement).
     n_found / n_failed : successful / failed feature alignments when projected.
+    prior : the provider's depth of the point in its first keyframe (None without one).
+    view_priors : dict keyframe id -> :class:`DepthPrior`, the provider's depth at the point's
+        pixel in later keyframes that observe it (``ba_prior_views = "all"``).
     """
 
-    __slots__ = ("id", "pos", "obs", "n_found", "n_failed", "prior", "last_structure_frame")
+    __slots__ = ("id", "pos", "obs", "n_found", "n_failed", "prior", "view_priors", "last_structure_frame")
 
     def __init__(self, pid: int, pos: np.ndarray, prior: DepthPrior | None = None):
         self.id = pid
@@ -41,7 +44,20 @@ class MapPoint:
         self.n_found = 0
         self.n_failed = 0
         self.prior = prior
+        self.view_priors: dict[int, DepthPrior] = {}
         self.last_structure_frame = -1
+
+    def depth_priors(self):
+        """Every depth prior of the point: the first keyframe's, then the later views' (oldest first)."""
+        first = [] if self.prior is None else [self.prior]
+        return first + [self.view_priors[k] for k in sorted(self.view_priors)]
+
+    def __setstate__(self, state):
+        # a snapshot's point without view priors loads with none
+        _, slots = state if isinstance(state, tuple) else (None, state)
+        self.view_priors = {}
+        for k, v in slots.items():
+            setattr(self, k, v)
 
 
 @dataclass
@@ -121,8 +137,15 @@ class Map:
         #: (:meth:`SemiDirectVO.rescale`) moved the map after it retired; BA's fixed cameras use it,
         #: the outputs keep ``retired_kfs`` (where the keyframe was when it was made)
         self.retired_ba: dict[int, np.ndarray] = {}
+        #: keyframe id -> (point ids (N,), z-depth (N,), sigma (N,)): BA depth priors that put the
+        #: keyframe's road points on the road plane at the camera height (``height_prior_sigma`` > 0)
+        self.road_priors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._next_pid = 0
         self._kf_seq = 0
+
+    def __setstate__(self, state):
+        state.setdefault("road_priors", {})  # a snapshot's map without road priors loads with none
+        self.__dict__.update(state)
 
     # keyframes ----------------------------------------------------------------
     def add_keyframe(self, kf: Keyframe) -> None:
@@ -136,6 +159,7 @@ class Map:
     def _retire_oldest(self) -> None:
         kid, kf = self.keyframes.popitem(last=False)
         self.retired_kfs[kid] = kf.T_w_c.copy()
+        self.road_priors.pop(kid, None)
         kf.pyr = None
         for pid in list(kf.point_ids):
             p = self.points.get(pid)
@@ -180,6 +204,7 @@ class Map:
         if p is None:
             return
         p.obs.pop(kf_id, None)
+        p.view_priors.pop(kf_id, None)
         kf = self.keyframes.get(kf_id)
         if kf is not None:
             kf.point_ids.discard(pid)

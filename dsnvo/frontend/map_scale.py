@@ -32,7 +32,8 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
     o = vo.o
     kf = kfs[-1 - min(o.height_lag, len(kfs) - 1)]
     T = kf.T_w_c
-    P = np.array([p.pos for p in vo.map.points.values() if len(p.obs) >= o.height_min_obs]).reshape(-1, 3)
+    pids = np.array([i for i, p in vo.map.points.items() if len(p.obs) >= o.height_min_obs], np.int64)
+    P = vo.map.positions(pids).reshape(-1, 3)
     Pc = (P - T[:3, 3]) @ T[:3, :3]
     unit = vo.height.height_unit
     if unit is None:  # no measurement yet: metres with a depth source, else the map's median depth
@@ -57,6 +58,27 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
         vo.rescale(c, T[:3, 3].copy())
         res.T_w_c = scaled_pose(res.T_w_c, c, T[:3, 3])
         res.recovered = [(i, scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
+    if o.height_prior_sigma > 0 and vo.height.settled and fit is not None and vo.height.log[-1]["height"] is not None:
+        add_road_priors(vo, kf, pids[sel][fit.mask], fit.normal)
+
+
+def add_road_priors(vo, kf, pids: np.ndarray, normal: np.ndarray) -> None:
+    """BA depth priors that put the points ``pids`` of ``kf``'s road plane (camera-frame unit
+    ``normal``, pointing up) on that plane at the camera height: a point on the ray ``b``
+    (``b_z = 1``) lies on it at the z-depth ``z = H / (b . -normal)``. Each prior's relative sigma
+    is ``hypot(height_prior_sigma, height_prior_tilt z / H)``: the plane's height error, and its
+    normal's (``height_prior_tilt`` radians), which moves a road point ``z`` ahead by ``tilt z``
+    in height, i.e. ``tilt z / H`` of its depth. With the keyframe mode's sqrt(N) inflation the
+    plane weighs as one scale prior."""
+    T = kf.T_w_c
+    Pc = (vo.map.positions(pids).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]
+    ok = Pc[:, 2] > 1e-6
+    down = (Pc[ok] / Pc[ok, 2:3]) @ -np.asarray(normal, float)
+    pids, ok2 = pids[ok], down > 1e-6
+    z = vo.height.H / down[ok2]
+    rel = np.hypot(vo.o.height_prior_sigma, vo.o.height_prior_tilt * z / vo.height.H)
+    vo.map.road_priors[kf.id] = (pids[ok2], z, z * rel)
+
 
 def observe_range(vo, index: int) -> None:
     """Hand the range correction this keyframe's pairs: the prior depth of the active map points
@@ -88,9 +110,9 @@ def rescale_map(vo, c: float, centre: np.ndarray) -> None:
     prior_c = c if vo.o.height_scale_depth else 1.0  # the priors are the provider's metres otherwise
     for p in vo.map.points.values():
         p.pos = C + c * (p.pos - C)
-        if p.prior is not None:
-            p.prior.depth *= prior_c
-            p.prior.sigma *= prior_c
+        for pr in p.depth_priors():
+            pr.depth *= prior_c
+            pr.sigma *= prior_c
     df = vo.df
     df.mu = df.mu / c
     df.sigma2 = df.sigma2 / (c * c)

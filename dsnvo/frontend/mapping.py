@@ -144,6 +144,8 @@ class Mapper:
         self.df.remove_old(kf.seq)
         for p, u, l in zip(pid, uv, lev):
             map_.add_observation(int(p), kf.id, u, int(l))
+        if o.ba_prior_views == "all" and depth is not None:
+            self.add_view_priors(map_, kf, depth, pid, uv)
         if extra is not None and len(extra[0]):
             new = []
             for X, u in zip(*extra):
@@ -201,6 +203,22 @@ class Mapper:
             map_.add_observation(pt.id, kf.id, u, int(lv))
             pids.append(pt.id)
         return pids
+
+    def add_view_priors(self, map_: Map, kf: Keyframe, depth: DepthMap, pid, uv) -> None:
+        """The provider's depth at the tracked points' pixels ``uv`` (N, 2) in ``kf``, as more BA
+        depth priors of those points (``ba_prior_views = "all"``): a stereo pair measures every point
+        again in each keyframe that sees it, with an error of its own."""
+        if len(pid) == 0:
+            return
+        d, s = sample_depth(depth, np.asarray(uv, float).reshape(-1, 2), self.o.depth_sample_radius)
+        ok = np.isfinite(d) & (d > 0)
+        if s is not None:
+            ok &= np.isfinite(s) & (s > 0)
+        sig = self._depth_sigma(d[ok], None if s is None else s[ok])
+        for p, dd, ss in zip(np.asarray(pid)[ok].tolist(), d[ok].tolist(), sig.tolist()):
+            pt = map_.points.get(int(p))
+            if pt is not None and kf.id in pt.obs:
+                pt.view_priors[kf.id] = DepthPrior(kf.id, float(dd), float(ss))
 
     def add_seeds(self, map_: Map, kf: Keyframe, pyr, depth: DepthMap | None, occupied_uv, occupied_pid=None) -> None:
         """Seeds at new corners of ``kf``: from the depth, or (no depth) SVO's default prior,

@@ -157,6 +157,91 @@ def test_vo_with_a_depth_scaled_by_0_6_ends_metric(street):
     assert ate(gt, est_on, align="se3")["rmse"] < ate(gt, est_off, align="se3")["rmse"]
 
 
+def test_road_prior_depth_is_the_ray_meeting_the_plane_at_the_camera_height():
+    """A map whose road lies 1.2 map units under a keyframe (posed off the world origin): each road
+    point's prior is where its ray meets the same plane at 1.65 m, i.e. its depth times 1.65 / 1.2,
+    with sigma ``height_prior_sigma`` of it, and more for far points with ``height_prior_tilt``."""
+    from types import SimpleNamespace
+
+    from dsnvo.frontend.map import Keyframe, Map
+    from dsnvo.frontend.map_scale import add_road_priors
+
+    rng = np.random.default_rng(3)
+    a = np.radians(4.0)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [2.0, -1.0, 5.0]
+    m = Map(10)
+    m.add_keyframe(Keyframe(7, T, None))
+    Pc = street_points(rng, height=1.2, pitch_deg=0.0, n_cars=0, n_wall=0, noise=0.0)[:60]  # the road, camera frame
+    ids = np.array([m.new_point(T[:3, :3] @ p + T[:3, 3]).id for p in Pc])
+    vo = SimpleNamespace(map=m, height=SimpleNamespace(H=H), o=SimpleNamespace(height_prior_sigma=0.05,
+                                                                                height_prior_tilt=0.0))
+    add_road_priors(vo, m.keyframes[7], ids, np.array([0.0, -1.0, 0.0]))
+    pids, z, sig = m.road_priors[7]
+    assert np.array_equal(pids, ids)
+    assert np.allclose(z, Pc[:, 2] * H / 1.2, rtol=1e-9)
+    assert np.allclose(sig, 0.05 * z)
+    vo.o.height_prior_tilt = 0.01  # the far road is less sure: 1 cm of height per metre ahead
+    add_road_priors(vo, m.keyframes[7], ids, np.array([0.0, -1.0, 0.0]))
+    _, z2, sig2 = m.road_priors[7]
+    assert np.allclose(z2, z) and np.allclose(sig2 / z2, np.sqrt(0.05**2 + (0.01 * z / H) ** 2))
+
+
+def test_road_priors_put_the_road_points_at_the_camera_height(tmp_path, monkeypatch):
+    """``height_prior_sigma`` > 0 without depth: once the scale has settled, every measured keyframe's
+    road inliers get BA depth priors on the plane at the camera height. On a synthetic drive (road
+    1.65 m under the camera) the priors are the true depths at the points' pixels, they enter the BA
+    problem, and a keyframe's priors leave the map with it."""
+    from dataclasses import replace
+
+    from dsnvo.data import synthetic
+    from dsnvo.pipeline import hooks, run_sequence
+    from dsnvo.pipeline.config import build_config
+
+    cfg_s = replace(synthetic.PRESETS["sim00"], path="straight", n_frames=80, width=640, height=192, seed=0)
+    name = synthetic.synthesize_sequence(cfg_s, tmp_path / "data").name
+    from dsnvo.data.kitti import read_depth_png
+
+    depth_dir = tmp_path / "data" / "sequences" / name / "depth_0"
+    seen = {}
+    after = hooks.after_run
+
+    def keep(ds, vo, *a, **k):
+        seen["vo"] = vo
+        return after(ds, vo, *a, **k)
+
+    monkeypatch.setattr(hooks, "after_run", keep)
+    runs = {}
+    for sigma in ("0.05", "0"):
+        cfg = build_config(overrides=[f"data.root={tmp_path / 'data'}", "depth.provider=none", "frontend.grid_size=20",
+                                      f"frontend.height_prior_sigma={sigma}", f"run.out={tmp_path / 'runs'}",
+                                      "run.progress=false"])
+        run_sequence(cfg, name, name=f"s{sigma}")
+        runs[sigma] = seen.pop("vo")
+    vo = runs["0.05"]
+    road = vo.map.road_priors
+    assert vo.height.settled and len(road) >= 2
+    assert set(road) <= set(vo.map.keyframes)
+    rel = []
+    for k, (pids, z, sig) in road.items():
+        assert np.allclose(sig, z * np.hypot(0.05, 0.01 * z / H)) and np.all(z > 0)
+        for i, zi in zip(pids.tolist(), z.tolist()):
+            obs = vo.map.points[i].obs.get(k) if i in vo.map.points else None
+            if obs is not None:
+                u, v = np.rint(obs[0]).astype(int)
+                true = read_depth_png(depth_dir / f"{k:06d}.png").depth[v, u]
+                rel.append(abs(zi - true) / true)
+    print(f"{len(road)} keyframes with road priors; depth error median {np.median(rel):.3f} over {len(rel)}")
+    assert len(rel) > 20 and np.median(rel) < 0.15  # the fitted plane carries the map's own errors
+    prob = vo.ba_problem(window=10**6, retired=False)
+    pairs = set(zip(prob.point_ids[prob.prior_point].tolist(), prob.kf_ids[prob.prior_kf].tolist()))
+    want = {(i, k) for k, (pids, _, _) in road.items() for i in pids.tolist()
+            if i in vo.map.points and sum(j in vo.map.keyframes for j in vo.map.points[i].obs) >= 2}
+    assert want and want <= pairs
+    assert not runs["0"].map.road_priors
+
+
 def test_pipeline_none_is_metric_from_the_camera_height(tmp_path):
     """No depth at all: the camera height alone makes the monocular trajectory metric; the frames
     held while the scale settled are written in the settled scale, and metrics.json / frames.csv

@@ -296,6 +296,35 @@ def test_keyframe_prior_count_of_the_map_or_of_the_window(street):
     assert np.all(n_map >= n_win - 1e-9) and np.any(n_map > n_win + 0.5)  # the map counts points outside the window
 
 
+def test_view_priors_measure_each_point_again_in_later_keyframes(street):
+    """``ba_prior_views = "all"``: a tracked point gets the provider's depth at its pixel in every
+    later keyframe that observes it, and the BA problem carries them beside the first keyframe's
+    prior; with ground-truth depth each one is the point's true z-depth in that keyframe."""
+    from dsnvo.frontend.ba_export import BAExportOptions, map_problem
+
+    vo, _ = run(street, True, n=40, ba_prior_views="all")
+    views = [(p, k, pr) for p in vo.map.points.values() for k, pr in p.view_priors.items()]
+    assert len(views) > 50
+    assert all(k in p.obs and k != p.prior.kf_id for p, k, pr in views if p.prior is not None)
+    rel = []
+    for p, k, pr in views:
+        uv = p.obs[k][0]
+        true = street.depths[k][int(round(uv[1])), int(round(uv[0]))]
+        rel.append(abs(pr.depth - true) / true)
+    assert np.median(rel) < 0.02, np.median(rel)
+    prob = map_problem(vo.map, vo.camera, BAExportOptions(ba_prior_mode="point"), window=4)
+    per_point = np.bincount(prob.prior_point, minlength=prob.num_points)
+    assert per_point.max() >= 3 and len(prob.prior_point) > 1.5 * np.count_nonzero(per_point)
+    # a point's priors name distinct keyframes, each one of its observations
+    pairs = set(zip(prob.prior_point.tolist(), prob.prior_kf.tolist()))
+    assert len(pairs) == len(prob.prior_point)
+    assert pairs <= set(zip(prob.obs_point.tolist(), prob.obs_kf.tolist()))
+    vo_first, _ = run(street, True, n=40)
+    assert not any(p.view_priors for p in vo_first.map.points.values())
+    prob1 = map_problem(vo_first.map, vo_first.camera, BAExportOptions(ba_prior_mode="point"), window=4)
+    assert np.bincount(prob1.prior_point).max() == 1
+
+
 def test_ba_retired_keyframes_fixed_points_free(street):
     """Keyframes that left the active window enter BA as fixed cameras: their poses come back
     bit-identical while the points they observe (with the window's keyframes) move."""
