@@ -31,6 +31,8 @@ sys.path.insert(0, str(REPO))
 
 from benchmarks._doc import SHARED, commit, run_medians  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
+from dsnvo.core.errors import DsnvoError  # noqa: E402
+from dsnvo.pipeline.config import build_config  # noqa: E402
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -68,6 +70,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "runs" / "bench" / "sweep"))
     args = ap.parse_args(argv)
     variants = [parse_variant(v) for v in args.variants]
+    for name, sets in variants:  # a bad key or value stops the sweep before any run, in one line
+        try:
+            build_config(preset=args.preset, overrides=sets)
+        except DsnvoError as exc:
+            raise SystemExit(f"sweep.py: variant {name!r}: {exc}")
     want = set(args.clips.split(",")) if args.clips else None
     todo = [(root, seq) for root, seq, right in clips(Path(args.shared))
             if (want is None or seq in want) and (args.depth != "stereo" or right)]

@@ -123,7 +123,8 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
                 return _coerce(value, a, key)
             except ConfigError as e:
                 errors.append(str(e))
-        raise ConfigError(f"config key '{key}': {value!r} does not fit {tp}")
+        hint = " (null or ~ for None)" if type(None) in args and value in ("None", "none") else ""
+        raise ConfigError(f"config key '{key}': {value!r} does not fit {tp}{hint}")
     if origin is typing.Literal:
         if value not in get_args(tp):
             raise ConfigError(f"config key '{key}': {value!r} is not one of {list(get_args(tp))}")

@@ -51,6 +51,19 @@ def test_wrong_type_is_an_error_naming_the_key():
         C.build(Outer, {"enabled": "perhaps"})
 
 
+def test_none_of_an_optional_number_is_yaml_null():
+    """``--set key=null`` clears an optional number; ``key=None`` is an error that says so."""
+
+    @dataclass
+    class Opt:
+        huber: float | None = 1.345
+
+    assert C.build(Opt, C.parse_overrides(["huber=null"])).huber is None
+    assert C.build(Opt, C.parse_overrides(["huber=~"])).huber is None
+    with pytest.raises(ConfigError, match=r"huber.*null or ~ for None"):
+        C.build(Opt, C.parse_overrides(["huber=None"]))
+
+
 def test_overrides_parse_yaml_scalars_and_reject_garbage():
     assert C.parse_overrides(["inner.max_features=150", "name=abc"]) == {"inner": {"max_features": 150}, "name": "abc"}
     with pytest.raises(ConfigError):

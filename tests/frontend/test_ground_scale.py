@@ -196,13 +196,12 @@ def test_road_priors_put_the_road_points_at_the_camera_height(tmp_path, monkeypa
     from dataclasses import replace
 
     from dsnvo.data import synthetic
+    from dsnvo.data.kitti_depth import read_depth_png
     from dsnvo.pipeline import hooks, run_sequence
     from dsnvo.pipeline.config import build_config
 
     cfg_s = replace(synthetic.PRESETS["sim00"], path="straight", n_frames=80, width=640, height=192, seed=0)
     name = synthetic.synthesize_sequence(cfg_s, tmp_path / "data").name
-    from dsnvo.data.kitti import read_depth_png
-
     depth_dir = tmp_path / "data" / "sequences" / name / "depth_0"
     seen = {}
     after = hooks.after_run
