@@ -29,27 +29,48 @@ if TYPE_CHECKING:  # mapping reads the feature, seed and keyframe fields
     from .options import FrontendOptions
 
 
+#: ``kf_min_dist = -1`` per provider: stereo's measured depth takes keyframes twice as densely
+#: (see :class:`KeyframeOptions`)
+KF_MIN_DIST = {"stereo": 0.06, "default": 0.12}
+
+
 @dataclass
 class KeyframeOptions:
     """Keyframe selection and the active window (SVO ``needNewKf``).
 
     kf_min_dist : a new keyframe is taken when the camera is farther than this
         fraction of the mean scene depth from every nearby keyframe (SVO
-        ``kfselect_mindist``).
+        ``kfselect_mindist``). -1 (default): the provider's, resolved by the pipeline,
+        :data:`KF_MIN_DIST` (a front end built without it uses 0.12). Stereo measures each
+        keyframe's depth anew, so denser keyframes add information; a network's errors
+        repeat from keyframe to keyframe, so they add more of the same bias. Median Sim(3)
+        ATE, BA on, 0.12 -> 0.06: ``stereo`` KITTI 06 0.025 -> 0.019 m, drive 0009 0.100 ->
+        0.094 m, synthetic sim03 / sim04 / sim05 (200 frames) 0.102 / 0.076 / 0.200 -> 0.082 /
+        0.064 / 0.116 m (0.08, 0.05, 0.04 and 0.03 each lose on at least one of the five);
+        ``dsn`` (seeds 0-4) 06 0.023 -> 0.019, 07 0.241 -> 0.390 m (scale 0.868), 0009 0.093 ->
+        0.098 m; ``none`` 06 0.100 -> 0.155, 07 0.396 -> 0.508 m; ``gt`` on sim03-05 worse on
+        two of three, ``lidar`` on 0009 0.091 -> 0.097 m.
     kf_min_tracked : ... or when fewer features than this are tracked.
     kf_window : active keyframes kept in the map (older ones and their points
         are retired), so the cost per frame stays flat on long runs.
     """
 
-    kf_min_dist: float = 0.12
+    kf_min_dist: float = -1.0
     kf_min_tracked: int = 50
     kf_window: int = 10
 
     def __post_init__(self):
         self.validate()
 
+    @property
+    def kf_distance(self) -> float:
+        """``kf_min_dist``, or the default of :data:`KF_MIN_DIST` where it is -1 (unresolved)."""
+        return self.kf_min_dist if self.kf_min_dist > 0 else KF_MIN_DIST["default"]
+
     def validate(self) -> None:
         """Raise :class:`~dsnvo.core.errors.ConfigError` on an inconsistent value."""
+        if not (self.kf_min_dist == -1.0 or self.kf_min_dist > 0):
+            raise ConfigError(f"frontend.kf_min_dist must be > 0 or -1 (the provider's), got {self.kf_min_dist}")
         if self.kf_window < 1:
             raise ConfigError("frontend.kf_window must be >= 1")
         if self.kf_window < 3:
@@ -119,7 +140,8 @@ class Mapper:
         T_cur_w = inverse_matrix(T_w_cur)
         for kf in map_.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes):
             rel = np.abs(transform_points(T_cur_w, kf.centre[None])[0]) / max(d_med, 1e-6)
-            if rel[0] < o.kf_min_dist and rel[1] < o.kf_min_dist * 0.8 and rel[2] < o.kf_min_dist * 1.3:
+            dist = o.kf_distance
+            if rel[0] < dist and rel[1] < dist * 0.8 and rel[2] < dist * 1.3:
                 return False
         return True
 

@@ -134,7 +134,8 @@ def frontend_options(cfg: PipelineOptions, ds=None):
     ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
     ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never";
     ``ba_prior_mode = "learned"``: "point" for stereo (a sigma from its disparity model, errors
-    independent per pixel), else "keyframe"; and
+    independent per pixel), else "keyframe"; ``kf_min_dist = -1``: 0.06 for stereo, else 0.12
+    (:data:`~dsnvo.frontend.mapping.KF_MIN_DIST`); and
     ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without; and
     ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
     for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose
@@ -146,6 +147,10 @@ def frontend_options(cfg: PipelineOptions, ds=None):
         o = dataclasses.replace(o, camera_height=h)
     if o.ba_prior_mode == "learned":
         o = dataclasses.replace(o, ba_prior_mode="point" if spec.kind == "stereo" else "keyframe")
+    if o.kf_min_dist < 0:
+        from dsnvo.frontend.mapping import KF_MIN_DIST
+
+        o = dataclasses.replace(o, kf_min_dist=KF_MIN_DIST.get(spec.kind, KF_MIN_DIST["default"]))
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
     asked = [k for k in _LEARNED if getattr(o, k) == "learned"]

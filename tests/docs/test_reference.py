@@ -34,7 +34,7 @@ def test_reference_lists_every_key_with_type_and_default():
     rows = {line.split("|")[1].strip().strip("`"): line for line in text.splitlines() if line.startswith("| `")}
     missing = [k for k, _ in keys(PipelineOptions()) if k not in rows]
     assert not missing, f"keys missing from the reference: {missing[:10]}"
-    assert "| `frontend.kf_min_dist` | `float` | `0.12` |" in rows["frontend.kf_min_dist"]
+    assert "| `frontend.kf_min_dist` | `float` | `-1.0` |" in rows["frontend.kf_min_dist"]
     assert "### SeedOptions (`dsnvo.frontend.depth_filter`)" in text  # front-end keys grouped by stage
     undocumented = [k for k, line in rows.items() if line.rstrip().endswith("|  |")]
     assert not undocumented, f"keys without documentation: {undocumented[:10]}"

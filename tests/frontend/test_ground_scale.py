@@ -298,6 +298,24 @@ def test_camera_height_default_per_provider():
     assert frontend_options(cfg, object()).camera_height == 0.0  # a reader that does not know its rig
 
 
+def test_keyframe_distance_default_per_provider():
+    """kf_min_dist = -1 resolves to 0.06 for stereo and 0.12 for every other provider; an explicit
+    value applies to every provider, and a front end built without the pipeline reads -1 as 0.12."""
+    from dsnvo.frontend.mapping import KeyframeOptions
+    from dsnvo.pipeline.config import build_config
+    from dsnvo.pipeline.run import frontend_options
+
+    for prov, want in [("stereo", 0.06), ("dsn", 0.12), ("none", 0.12), ("gt", 0.12), ("lidar", 0.12),
+                       ("torchscript:x.pt", 0.12)]:
+        cfg = build_config(overrides=[f"depth.provider={prov}"])
+        assert frontend_options(cfg, object()).kf_min_dist == pytest.approx(want), prov
+    cfg = build_config(overrides=["depth.provider=stereo", "frontend.kf_min_dist=0.1"])
+    assert frontend_options(cfg, object()).kf_min_dist == pytest.approx(0.1)
+    assert KeyframeOptions().kf_distance == 0.12 and KeyframeOptions(kf_min_dist=0.05).kf_distance == 0.05
+    with pytest.raises(ConfigError, match="kf_min_dist"):
+        KeyframeOptions(kf_min_dist=0.0)
+
+
 def test_reader_knows_a_synthetic_rigs_height(tmp_path):
     """A synthetic sequence rendered with another camera height is read with it (config.json); an
     Odometry tree without one has the KITTI rig's 1.65 m."""
