@@ -57,8 +57,8 @@ class BAExportOptions:
         the point was made in (the network's error at a point repeats in every view of it, so one
         view holds all it knows); "all", also every later keyframe that observes the point where
         the provider has depth at its pixel (a stereo pair measures the point anew each time).
-        Stereo, BA on, "first" -> "all": Sim(3) ATE KITTI 06 0.025 -> 0.027 m, drive 0009
-        0.100 -> 0.104 m; SE(3) 0.126 -> 0.089 and 0.192 -> 0.195 m.
+        Stereo, BA on, "first" -> "all" (``kf_min_dist`` 0.12): Sim(3) ATE KITTI 06 0.025 -> 0.027 m,
+        drive 0009 0.100 -> 0.104 m; SE(3) 0.126 -> 0.089 and 0.192 -> 0.195 m (docs/design.md).
     ba_prior_count : what N of the "keyframe" mode counts: "map", a keyframe's priors among
         all active points seen twice; "window", its priors in the BA window actually solved.
         The same to 1 mm on 06, 07 and drive 0009 (dsn, BA on, seeds 0-2): a window's keyframes
