@@ -138,9 +138,9 @@ class Mapper:
             return True
         d_med, _ = scene_depth(map_, T_w_cur, pid)
         T_cur_w = inverse_matrix(T_w_cur)
+        dist = o.kf_distance
         for kf in map_.nearest_keyframes(T_w_cur[:3, 3], o.reproject_n_keyframes):
             rel = np.abs(transform_points(T_cur_w, kf.centre[None])[0]) / max(d_med, 1e-6)
-            dist = o.kf_distance
             if rel[0] < dist and rel[1] < dist * 0.8 and rel[2] < dist * 1.3:
                 return False
         return True

@@ -278,39 +278,39 @@ def test_pipeline_none_is_metric_from_the_camera_height(tmp_path):
     assert np.median(head) == pytest.approx(np.median(ratio[-30:]), rel=0.15)
 
 
+def _resolved(provider: str, *sets: str, reader=None):
+    """The front-end options the pipeline resolves for ``provider`` with ``--set`` overrides ``sets``."""
+    from dsnvo.pipeline.config import build_config
+    from dsnvo.pipeline.run import frontend_options
+
+    cfg = build_config(overrides=[f"depth.provider={provider}", *sets])
+    return frontend_options(cfg, object() if reader is None else reader)
+
+
 def test_camera_height_default_per_provider():
     """camera_height = -1 resolves to the reader's rig height for network depth and none, and to
     off for the measured depth of stereo, gt and lidar; an explicit height applies to every provider."""
     from dsnvo.data.kitti import KITTI_CAMERA_HEIGHT
-    from dsnvo.pipeline.config import build_config
-    from dsnvo.pipeline.run import frontend_options
 
     class Reader:
         camera_height = KITTI_CAMERA_HEIGHT
 
     for prov, want in [("dsn", 1.65), ("none", 1.65), ("torchscript:x.pt", 1.65), ("stereo", 0.0), ("gt", 0.0),
                        ("lidar", 0.0)]:
-        cfg = build_config(overrides=[f"depth.provider={prov}"])
-        assert frontend_options(cfg, Reader()).camera_height == pytest.approx(want), prov
-    cfg = build_config(overrides=["depth.provider=stereo", "frontend.camera_height=1.2"])
-    assert frontend_options(cfg, Reader()).camera_height == pytest.approx(1.2)
-    cfg = build_config(overrides=["depth.provider=dsn"])
-    assert frontend_options(cfg, object()).camera_height == 0.0  # a reader that does not know its rig
+        assert _resolved(prov, reader=Reader()).camera_height == pytest.approx(want), prov
+    assert _resolved("stereo", "frontend.camera_height=1.2", reader=Reader()).camera_height == pytest.approx(1.2)
+    assert _resolved("dsn").camera_height == 0.0  # a reader that does not know its rig
 
 
 def test_keyframe_distance_default_per_provider():
     """kf_min_dist = -1 resolves to 0.06 for stereo and 0.12 for every other provider; an explicit
     value applies to every provider, and a front end built without the pipeline reads -1 as 0.12."""
     from dsnvo.frontend.mapping import KeyframeOptions
-    from dsnvo.pipeline.config import build_config
-    from dsnvo.pipeline.run import frontend_options
 
     for prov, want in [("stereo", 0.06), ("dsn", 0.12), ("none", 0.12), ("gt", 0.12), ("lidar", 0.12),
                        ("torchscript:x.pt", 0.12)]:
-        cfg = build_config(overrides=[f"depth.provider={prov}"])
-        assert frontend_options(cfg, object()).kf_min_dist == pytest.approx(want), prov
-    cfg = build_config(overrides=["depth.provider=stereo", "frontend.kf_min_dist=0.1"])
-    assert frontend_options(cfg, object()).kf_min_dist == pytest.approx(0.1)
+        assert _resolved(prov).kf_min_dist == pytest.approx(want), prov
+    assert _resolved("stereo", "frontend.kf_min_dist=0.1").kf_min_dist == pytest.approx(0.1)
     assert KeyframeOptions().kf_distance == 0.12 and KeyframeOptions(kf_min_dist=0.05).kf_distance == 0.05
     with pytest.raises(ConfigError, match="kf_min_dist"):
         KeyframeOptions(kf_min_dist=0.0)
