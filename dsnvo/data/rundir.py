@@ -179,24 +179,31 @@ def keyframe_trajectory(rows: list[dict], kf_poses: dict) -> Trajectory:
                       keyframe=np.ones(len(kf_idx), bool))
 
 
-def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict) -> Trajectory:
+def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
+                            kf_scales: dict | None = None) -> Trajectory:
     """The all-frame trajectory after bundle adjustment.
 
-    Every frame keeps its online pose relative to its reference keyframe (the last
-    keyframe at or before it) and follows that keyframe's BA-corrected pose,
-    ``T_i' = T_kf_ba T_kf_online^-1 T_i``; frames before the first keyframe (and
-    every keyframe without a BA pose) are unchanged.
+    Every frame keeps its online pose relative to its reference keyframe (the last keyframe
+    of ``kf_poses`` at or before it; a map's first keyframe too, which ``frames.csv`` does not
+    flag, as the map was made at a later frame) and follows that keyframe's BA-corrected pose,
+    ``T_i' = T_kf_ba S T_kf_online^-1 T_i``, where ``S`` scales the offset's translation by
+    ``kf_scales[kf]``: the map's scale corrections made after the frame was output (1 when
+    absent). Frames before the first keyframe are unchanged.
     """
     import dataclasses
 
+    kf_scales = kf_scales or {}
     poses = np.array(est.poses, dtype=float).copy()
-    D = None
+    anchor = None
     for k, r in enumerate(rows):
         i = int(r["index"])
-        if r["keyframe"] == "1" and i in kf_poses:
-            D = kf_poses[i] @ np.linalg.inv(poses[k])
-        if D is not None:
-            poses[k] = D @ poses[k]
+        if i in kf_poses:
+            anchor = (kf_poses[i], np.linalg.inv(poses[k]), float(kf_scales.get(i, 1.0)))
+        if anchor is not None:
+            T_ba, T_inv, s = anchor
+            rel = T_inv @ poses[k]
+            rel[:3, 3] *= s
+            poses[k] = T_ba @ rel
     return dataclasses.replace(est, poses=poses)
 
 

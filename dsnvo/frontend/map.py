@@ -137,6 +137,9 @@ class Map:
         #: (:meth:`SemiDirectVO.rescale`) moved the map after it retired; BA's fixed cameras use it,
         #: the outputs keep ``retired_kfs`` (where the keyframe was when it was made)
         self.retired_ba: dict[int, np.ndarray] = {}
+        #: keyframe id -> the product of the scale corrections applied to the keyframe after it was
+        #: output (active or retired): its frames' offsets in the output were measured before them
+        self.kf_rescaled: dict[int, float] = {}
         #: keyframe id -> (point ids (N,), z-depth (N,), sigma (N,)): BA depth priors that put the
         #: keyframe's road points on the road plane at the camera height (``height_prior_sigma`` > 0)
         self.road_priors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -145,6 +148,7 @@ class Map:
 
     def __setstate__(self, state):
         state.setdefault("road_priors", {})  # a snapshot's map without road priors loads with none
+        state.setdefault("kf_rescaled", {})
         self.__dict__.update(state)
 
     # keyframes ----------------------------------------------------------------

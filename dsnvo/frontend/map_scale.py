@@ -55,7 +55,7 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
         res.rescaled = [(i, scaled_pose(Ti, c, C), vo.height.total) for i, Ti in vo.held_poses]
         vo.held_poses = []
     if c != 1.0:
-        vo.rescale(c, T[:3, 3].copy())
+        vo.rescale(c, T[:3, 3].copy(), past="shift" if was_settled else "scale")
         res.T_w_c = scaled_pose(res.T_w_c, c, T[:3, 3])
         res.recovered = [(i, scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
     if o.height_prior_sigma > 0 and vo.height.settled and fit is not None and vo.height.log[-1]["height"] is not None:
@@ -95,14 +95,35 @@ def observe_range(vo, index: int) -> None:
         true.append(float((p.pos - T[:3, 3]) @ T[:3, 2]))
     cor.observe(index, np.array(pred), np.array(true))
 
-def rescale_map(vo, c: float, centre: np.ndarray) -> None:
+def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift") -> None:
     """Scale the active map by ``c`` about the world point ``centre`` (3,): keyframe positions and
     scene depths, points, seeds (inverse depths) and depth priors, the last frame, the velocity
-    and a pending initialisation's anchor. Retired keyframes keep their output pose (the past
-    trajectory); BA's fixed copy of them (``Map.retired_ba``) is scaled with the map."""
+    and a pending initialisation's anchor. BA's fixed copy of the retired keyframes
+    (``Map.retired_ba``) is scaled with the map.
+
+    ``past`` says what becomes of the output before this correction: ``"scale"`` scales the
+    retired keyframes' output poses (``Map.retired_kfs``) with the map, for the settled scale
+    that the whole trajectory takes (its frames were held and are written scaled too);
+    ``"shift"`` keeps their shape and scale and moves them with the oldest active keyframe, so
+    that the keyframe trajectory stays continuous where the window begins (a correction of the
+    scale's drift applies from there on: the past was measured at its own scale), and counts the
+    correction in ``Map.kf_rescaled`` for the active keyframes, whose frames were already output
+    in the units before it (``trajectory_ba`` scales their offsets by it).
+    """
+    if past not in ("scale", "shift"):
+        raise ValueError(f"past must be 'scale' or 'shift', got {past!r}")
     C = np.asarray(centre, float).reshape(3)
     m = vo.map
     m.retired_ba = {k: scaled_pose(m.retired_ba.get(k, T), c, C) for k, T in m.retired_kfs.items()}
+    if past == "scale":
+        m.retired_kfs = {k: scaled_pose(T, c, C) for k, T in m.retired_kfs.items()}
+    else:
+        if m.retired_kfs and m.keyframes:
+            shift = (c - 1.0) * (next(iter(m.keyframes.values())).T_w_c[:3, 3] - C)
+            for T in m.retired_kfs.values():
+                T[:3, 3] += shift
+        for k in m.keyframes:  # their frames were output in the units before this correction
+            m.kf_rescaled[k] = m.kf_rescaled.get(k, 1.0) * c
     for kf in vo.map.keyframes.values():
         kf.T_w_c = scaled_pose(kf.T_w_c, c, C)
         kf.depth_median *= c

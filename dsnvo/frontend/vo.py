@@ -93,6 +93,7 @@ class SemiDirectVO:
         self._two_view_gave_up = False  # first_map = two_view: the attempt failed, map from depth
         self._old_points: list[np.ndarray] = []
         self._old_kf_poses: dict[int, np.ndarray] = {}
+        self._old_kf_rescaled: dict[int, float] = {}
         #: the camera-height scale filter (:mod:`.ground_scale`), None when ``camera_height`` <= 0
         self.height = HeightScale(self.o.camera_height, self.o) if self.o.camera_height > 0 else None
         self.held_poses: list[tuple[int, np.ndarray]] = []  # (index, T_w_c) output before the scale settled
@@ -204,9 +205,10 @@ class SemiDirectVO:
             return None
         return tv.first_index
 
-    def rescale(self, c: float, centre: np.ndarray) -> None:
-        """Scale the active map by ``c`` about the world point ``centre`` (3,) (:func:`.map_scale.rescale_map`)."""
-        rescale_map(self, c, centre)
+    def rescale(self, c: float, centre: np.ndarray, past: str = "shift") -> None:
+        """Scale the active map by ``c`` about the world point ``centre`` (3,); ``past``: what the
+        retired keyframes' output poses do (:func:`.map_scale.rescale_map`)."""
+        rescale_map(self, c, centre, past)
 
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""
@@ -223,6 +225,13 @@ class SemiDirectVO:
         """Frame index -> (4, 4) ``T_w_c`` of every keyframe of the run."""
         out = dict(self._old_kf_poses)
         out.update(self.map.all_keyframe_poses())
+        return out
+
+    def keyframe_scales(self) -> dict[int, float]:
+        """Frame index -> the scale corrections applied to a keyframe after its frames were output
+        (only keyframes that took one): the factor of their offsets from it in ``trajectory_ba``."""
+        out = dict(getattr(self, "_old_kf_rescaled", {}))  # a snapshot written before it had none
+        out.update(self.map.kf_rescaled)
         return out
 
     def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True) -> BAProblem | None:
@@ -416,6 +425,7 @@ class SemiDirectVO:
         """Keep the current map's points and keyframe poses for the outputs and start an empty one."""
         self._old_points.append(self.map.all_points())
         self._old_kf_poses.update(self.map.all_keyframe_poses())
+        self._old_kf_rescaled.update(self.map.kf_rescaled)
         self.map = Map(self.o.kf_window)
         self.df.clear()
         self.last = None

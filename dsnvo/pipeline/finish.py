@@ -96,7 +96,8 @@ def finish_run(run: FinishedRun) -> RunMetrics:
     kf_poses = vo.keyframe_poses()
     kf_traj = keyframe_trajectory(rows, kf_poses)
     write_trajectory_pair(run_dir, "keyframes", kf_traj)
-    est_ba = reanchored_on_keyframes(est, rows, kf_poses)
+    kf_scales = vo.keyframe_scales() if hasattr(vo, "keyframe_scales") else None  # a front end that rescales its map
+    est_ba = reanchored_on_keyframes(est, rows, kf_poses, kf_scales)
     write_trajectory_pair(run_dir, "trajectory_ba", est_ba)
     write_map(run_dir / "map.ply", vo.map_points())
 

@@ -353,6 +353,39 @@ def test_ba_retired_keyframes_fixed_points_free(street):
             assert np.array_equal(p.pos, res.points[j])
 
 
+def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
+    """A scale correction of the active map (``shift``): the active keyframes scale about the
+    centre and count it in ``kf_rescaled``; the retired keyframes' output poses keep their shape
+    and move with the oldest active one, so no step opens where the window begins, while BA's
+    fixed copy of them scales with the map. The settled scale (``scale``) scales them all."""
+    vo, _ = run(street, True, n=70, kf_window=4)
+    m = vo.map
+    assert len(m.retired_kfs) >= 2
+    ret, act = list(m.retired_kfs), list(m.keyframes)
+    P = {k: T[:3, 3].copy() for k, T in {**m.retired_kfs, **{k: kf.T_w_c for k, kf in m.keyframes.items()}}.items()}
+    C = P[act[-1]]
+    vo.rescale(1.1, C.copy(), "shift")
+    for k in act:
+        assert m.keyframes[k].T_w_c[:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
+        assert m.kf_rescaled[k] == pytest.approx(1.1)
+    assert not set(ret) & set(m.kf_rescaled)
+    # the segment from the newest retired keyframe into the window, and every retired one, unchanged
+    boundary = m.keyframes[act[0]].T_w_c[:3, 3] - m.retired_kfs[ret[-1]][:3, 3]
+    assert boundary == pytest.approx(P[act[0]] - P[ret[-1]])
+    for a, b in zip(ret, ret[1:]):
+        assert m.retired_kfs[b][:3, 3] - m.retired_kfs[a][:3, 3] == pytest.approx(P[b] - P[a])
+    for k in ret:
+        assert m.retired_ba[k][:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
+    assert vo.keyframe_scales() == {k: pytest.approx(1.1) for k in act}
+    before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
+    vo.rescale(2.0, C.copy(), "scale")
+    for k in ret:
+        assert m.retired_kfs[k][:3, 3] == pytest.approx(C + 2.0 * (before[k] - C))
+    assert m.kf_rescaled[act[0]] == pytest.approx(1.1)  # the settled scale is the output's too
+    with pytest.raises(ValueError, match="past"):
+        vo.rescale(1.0, C, "both")
+
+
 def test_lazy_depth_gives_identical_trajectory(street):
     """``process`` with a zero-argument callable for the depth: called only where the depth is
     consumed (keyframes, the initial map), and the trajectory is bit-identical to eager depth."""

@@ -35,3 +35,30 @@ def test_default_pipeline_on_a_real_clip(shared_data, tmp_path, seq, folder, dep
     assert got[0] <= 1.3 * ate, (got, MEASURED[(seq, folder, depth)])
     assert abs(got[1] - 1) <= 1.3 * abs(scale - 1) + 0.01, got  # every provider here is metric
     assert got[2] <= 1.3 * se3, got
+
+
+def test_trajectory_after_ba_keeps_the_scale_corrections_of_a_monocular_run(shared_data, tmp_path):
+    """06 ``none``, seed 2: the camera-height scale settles and then takes a 5 % step. The keyframes
+    and every frame re-anchored on them (``trajectory_ba``) take the step without a jump: no frame
+    moves more than 1.2 times its online motion, and the after-BA trajectory is at most 10 % worse
+    than the online one in Sim(3) (a step between the window and the keyframes before it costs
+    more than that)."""
+    import numpy as np
+
+    from dsnvo.pipeline import build_config, run_sequence
+
+    root = shared_data / "kitti"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    cfg = build_config(overrides=["depth.provider=none", "run.seed=2", f"run.out={tmp_path}", "run.progress=false",
+                                  f"data.root={root}"])
+    m = run_sequence(cfg, "06", name="s2")
+    steps = [k for k in m.height_scale["keyframes"] if k["correction"] != 1.0]
+    assert len(steps) >= 2, m.height_scale["keyframes"]  # the settled scale and a later step
+    run = tmp_path / "06" / "s2"
+    A = np.loadtxt(run / "trajectory.kitti.txt").reshape(-1, 3, 4)[:, :, 3]
+    B = np.loadtxt(run / "trajectory_ba.kitti.txt").reshape(-1, 3, 4)[:, :, 3]
+    ratio = np.linalg.norm(np.diff(B, axis=0), axis=1) / np.linalg.norm(np.diff(A, axis=0), axis=1)
+    print(f"online {m.eval.ate_rmse:.3f} m, after BA {m.eval_ba.ate_rmse:.3f} m, largest motion ratio {ratio.max():.3f}")
+    assert ratio.max() < 1.2
+    assert m.eval_ba.ate_rmse <= 1.1 * m.eval.ate_rmse

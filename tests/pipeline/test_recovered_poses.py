@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 
 from dsnvo.cli import main
 from dsnvo.core.types import TrackStatus
@@ -88,3 +89,28 @@ def test_a_monocular_run_has_a_pose_for_every_frame(synth_root, tmp_path):
         assert abs(got - true) < 0.05 * np.linalg.norm(gt[first, :3, 3] - gt[0, :3, 3]) + 0.01, (i, got, true)
     lines = (tmp_path / seq / "rec" / "trajectory.kitti.txt").read_text().splitlines()
     assert len(lines) == len(rec)
+
+
+def _pose(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def test_trajectory_after_ba_follows_each_keyframe_and_its_scale_corrections():
+    """trajectory_ba: a frame keeps its online offset from its keyframe (the map's first keyframe
+    included, which frames.csv does not flag) and follows the keyframe's final pose; an offset
+    output before a scale correction of that keyframe is scaled by it."""
+    from dsnvo.core.types import Trajectory
+    from dsnvo.data.rundir import reanchored_on_keyframes
+
+    xs = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]  # online: 1 m per frame
+    est = Trajectory(np.arange(6) * 0.1, np.stack([_pose(x) for x in xs]))
+    rows = [{"index": str(i), "keyframe": "1" if i == 3 else "0"} for i in range(6)]
+    kf_poses = {0: _pose(10.0), 3: _pose(14.0)}  # keyframe 0 moved by 10 m, keyframe 3 by 11 m
+    out = reanchored_on_keyframes(est, rows, kf_poses, {3: 2.0})
+    # frames 0-2 follow keyframe 0 with their online offsets; frames 4-5 follow keyframe 3 at twice theirs
+    assert out.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0, 14.0, 16.0, 18.0])
+    assert out.poses[:, :3, :3] == pytest.approx(np.broadcast_to(np.eye(3), (6, 3, 3)))
+    plain = reanchored_on_keyframes(est, rows, kf_poses)
+    assert plain.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0, 14.0, 15.0, 16.0])
