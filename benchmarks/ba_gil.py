@@ -53,7 +53,7 @@ def main() -> None:
     opts = BAOptions(max_points=None, relative_error_tol=1e-4, reoptimize_min_fraction=0.0)
     optimize(start, opts)
     main_work(100)
-    alone_main, alone_ba, both, main_in_both, gtsam_share = [], [], [], [], []
+    alone_main, alone_ba, both, main_in_both = [], [], [], []
     for _ in range(args.reps):
         t = time.perf_counter()
         main_work(args.work)

@@ -107,7 +107,6 @@ def reproject_and_match(
         return _empty()
     # reference observation: the active keyframe with the closest viewing direction
     active = [k for k in map_.keyframes.values() if k.pyr is not None]
-    ref_ids = {k.id: i for i, k in enumerate(active)}
     centres = np.array([k.centre for k in active])
     cur_c = T_w_cur[:3, 3]
     points = [map_.points[int(p)] for p in pids]

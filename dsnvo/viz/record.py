@@ -361,7 +361,7 @@ class Recorder:
     def finish(self, vo, run_dir: Path, gt, metrics: dict) -> dict:
         """Final map, keyframes after BA, the estimate and the Sim(3)-aligned GT; closes the file."""
         t0 = time.perf_counter()
-        rr, rec = self.rr, self.rec
+        rec = self.rec
         self._flush_columns()
         last = self.indices[-1] if self.indices else 0
         rec.set_time(TIMELINE, sequence=last)

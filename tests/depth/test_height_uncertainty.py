@@ -109,7 +109,7 @@ def test_uncertainty_head_nll_decreases_and_reaches_the_provider(tmp_path, synth
     from dsnvo.depth.net.checkpoint import model_meta, save_model
     from dsnvo.depth.train.losses import laplace_nll
     from dsnvo.depth.providers import make_provider
-    from dsnvo.depth.train.loop import TrainOptions, compute_loss, make_batch, make_model, make_optimizer, Sample, resize_pair
+    from dsnvo.depth.train.loop import TrainOptions, compute_loss, make_batch, make_model, make_optimizer, resize_pair
     from dsnvo.depth.train.losses import get_loss
 
     frames, cam = synth_frames

@@ -15,8 +15,6 @@ from pathlib import Path
 
 import pytest
 
-from dsnvo.cli import main
-
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
 needs_browser = pytest.mark.skipif(CHROMIUM is None, reason="no chromium on this machine "
                                    "(apt-get install chromium; `make test` tries to install it)")

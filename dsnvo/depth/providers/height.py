@@ -65,7 +65,7 @@ def fit_ground_plane(depth: np.ndarray, camera: PinholeCamera, *, row_margin: fl
     P = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1)
     thr = inlier_m * max(1.0, float(np.median(z)) / 10.0)
     cos_tilt = np.cos(np.radians(max_tilt_deg))
-    best_n, best_in = None, None
+    best_in = None
     for _ in range(iters):
         a, b, c = P[rng.choice(len(P), 3, replace=False)]
         n = np.cross(b - a, c - a)
@@ -80,7 +80,7 @@ def fit_ground_plane(depth: np.ndarray, camera: PinholeCamera, *, row_margin: fl
         d = -n @ a
         inl = np.abs(P @ n + d) < thr
         if best_in is None or inl.sum() > best_in.sum():
-            best_n, best_in = n, inl
+            best_in = inl
     if best_in is None or best_in.sum() < 3:
         return None
     Q = P[best_in]

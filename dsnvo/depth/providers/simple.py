@@ -82,7 +82,7 @@ class LidarProvider:
         if fill < 0:
             raise ConfigError(f"depth provider lidar: fill must be >= 0 pixels, got {fill}")
         self.fill = int(fill)
-        self.notes = [f"LiDAR scans projected into the camera (nearest point per pixel"
+        self.notes = ["LiDAR scans projected into the camera (nearest point per pixel"
                       + (f"; empty pixels take the nearest depth within {self.fill} px)" if self.fill else "; sparse)")]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> DepthMap | None:
