@@ -183,27 +183,52 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
                             kf_scales: dict | None = None) -> Trajectory:
     """The all-frame trajectory after bundle adjustment.
 
-    Every frame keeps its online pose relative to its reference keyframe (the last keyframe
-    of ``kf_poses`` at or before it; a map's first keyframe too, which ``frames.csv`` does not
-    flag, as the map was made at a later frame) and follows that keyframe's BA-corrected pose,
-    ``T_i' = T_kf_ba S T_kf_online^-1 T_i``, where ``S`` scales the offset's translation by
-    ``kf_scales[kf]``: the map's scale corrections made after the frame was output (1 when
-    absent). Frames before the first keyframe are unchanged.
+    A keyframe of ``kf_poses`` takes its BA pose (a map's first keyframe too, which
+    ``frames.csv`` does not flag, as the map was made at a later frame). A frame keeps its
+    online pose relative to the keyframes around it and follows their BA poses: anchored on
+    keyframe ``k``, ``T_i^k = T_k_ba S_k T_k_online^-1 T_i``, where ``S_k`` scales the offset's
+    translation by ``kf_scales[k]`` (the map's scale corrections made after the frame was
+    output; 1 when absent). Between two keyframes ``a`` and ``b`` of one stretch of tracked
+    frames, the pose blends ``T_i^a`` into ``T_i^b`` by the frame's position between them
+    (positions linearly, rotations along the geodesic), so that the trajectory has no step
+    at ``b`` where BA moved ``b`` otherwise than ``a``. Frames after the last keyframe, or
+    followed by an untracked frame before the next one, follow ``a`` alone; frames before
+    the first keyframe are unchanged.
     """
     import dataclasses
 
+    from scipy.spatial.transform import Rotation
+
     kf_scales = kf_scales or {}
-    poses = np.array(est.poses, dtype=float).copy()
-    anchor = None
-    for k, r in enumerate(rows):
-        i = int(r["index"])
-        if i in kf_poses:
-            anchor = (kf_poses[i], np.linalg.inv(poses[k]), float(kf_scales.get(i, 1.0)))
-        if anchor is not None:
-            T_ba, T_inv, s = anchor
-            rel = T_inv @ poses[k]
-            rel[:3, 3] *= s
-            poses[k] = T_ba @ rel
+    online = np.array(est.poses, dtype=float)
+    poses = online.copy()
+    index = [int(r["index"]) for r in rows]
+    tracked = [TrackStatus[r["status"]].tracked for r in rows]
+    kf_rows = [k for k, i in enumerate(index) if i in kf_poses]
+
+    def anchored(k: int, at: int) -> np.ndarray:
+        i = index[at]
+        rel = np.linalg.inv(online[at]) @ online[k]
+        rel[:3, 3] *= float(kf_scales.get(i, 1.0))
+        return kf_poses[i] @ rel
+
+    for j, a in enumerate(kf_rows):
+        b = kf_rows[j + 1] if j + 1 < len(kf_rows) else None
+        if b is not None and not all(tracked[a + 1:b]):
+            b = None  # a map was lost and made anew in between: no blend across it
+        end = len(rows) if b is None else b
+        for k in range(a, end):
+            Ta = anchored(k, a)
+            if b is None or k == a:
+                poses[k] = Ta
+                continue
+            w = (k - a) / (b - a)
+            Tb = anchored(k, b)
+            out = np.eye(4)
+            out[:3, 3] = (1 - w) * Ta[:3, 3] + w * Tb[:3, 3]
+            dR = Rotation.from_matrix(Ta[:3, :3].T @ Tb[:3, :3]).as_rotvec()
+            out[:3, :3] = Ta[:3, :3] @ Rotation.from_rotvec(w * dR).as_matrix()
+            poses[k] = out
     return dataclasses.replace(est, poses=poses)
 
 

@@ -98,19 +98,32 @@ def _pose(x: float) -> np.ndarray:
 
 
 def test_trajectory_after_ba_follows_each_keyframe_and_its_scale_corrections():
-    """trajectory_ba: a frame keeps its online offset from its keyframe (the map's first keyframe
-    included, which frames.csv does not flag) and follows the keyframe's final pose; an offset
-    output before a scale correction of that keyframe is scaled by it."""
+    """trajectory_ba: each keyframe (the map's first one included, which frames.csv does not flag)
+    takes its BA pose; a frame keeps its online offsets from the keyframes around it, scaled by the
+    scale corrections made after it was output, and blends the two anchorings by its position
+    between them; after the last keyframe, or across an untracked frame, it follows one keyframe."""
+    from scipy.spatial.transform import Rotation
+
     from dsnvo.core.types import Trajectory
     from dsnvo.data.rundir import reanchored_on_keyframes
 
     xs = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]  # online: 1 m per frame
     est = Trajectory(np.arange(6) * 0.1, np.stack([_pose(x) for x in xs]))
-    rows = [{"index": str(i), "keyframe": "1" if i == 3 else "0"} for i in range(6)]
+    rows = [{"index": str(i), "keyframe": "1" if i == 3 else "0", "status": "GOOD"} for i in range(6)]
     kf_poses = {0: _pose(10.0), 3: _pose(14.0)}  # keyframe 0 moved by 10 m, keyframe 3 by 11 m
     out = reanchored_on_keyframes(est, rows, kf_poses, {3: 2.0})
-    # frames 0-2 follow keyframe 0 with their online offsets; frames 4-5 follow keyframe 3 at twice theirs
-    assert out.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0, 14.0, 16.0, 18.0])
-    assert out.poses[:, :3, :3] == pytest.approx(np.broadcast_to(np.eye(3), (6, 3, 3)))
+    # frame 1: 11 from keyframe 0, 14 - 2 * 2 = 10 from keyframe 3 (offset doubled), a third of the way
+    # from 0 to 3; frame 2: 12 from either; frames 4-5 follow keyframe 3 alone at twice their offsets
+    assert out.poses[:, 0, 3].tolist() == pytest.approx([10.0, 10.0 + 2 / 3, 12.0, 14.0, 16.0, 18.0])
     plain = reanchored_on_keyframes(est, rows, kf_poses)
-    assert plain.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0, 14.0, 15.0, 16.0])
+    assert plain.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0 + 1 / 3, 12.0 + 2 / 3, 14.0, 15.0, 16.0])
+    # a rotation that BA gave keyframe 3 alone is taken up along the way, along the geodesic
+    turned = _pose(14.0)
+    turned[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    rot = reanchored_on_keyframes(est, rows, {0: _pose(10.0), 3: turned})
+    angles = [np.degrees(Rotation.from_matrix(T[:3, :3]).magnitude()) for T in rot.poses]
+    assert angles == pytest.approx([0.0, 10.0, 20.0, 30.0, 30.0, 30.0])
+    # a frame lost between the keyframes: no blend across it, each frame follows keyframe 0
+    lost = [dict(r, status="LOST") if r["index"] == "2" else r for r in rows]
+    cut = reanchored_on_keyframes(est, lost, kf_poses)
+    assert cut.poses[:3, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0])
