@@ -59,18 +59,20 @@ def write_block(name: str, generator: str, text: str, path: Path = BENCHMARKS) -
     path.write_text(doc)
 
 
-def run_medians(runs: list[dict]) -> dict | None:
-    """Of the finished runs of one cell (``ate`` not None; each with ``ate``, ``scale``, ``se3``): the
-    median Sim(3) ATE, its range (``lo``, ``hi``), the median scale and SE(3) ATE, and ``n``; None
-    when no run finished."""
+def run_medians(runs: list[dict], key: str = "ate", scale: str = "scale") -> dict | None:
+    """Of the finished runs of one cell (``runs[key]`` not None; each with ``key``, ``scale`` and
+    ``se3``): the median Sim(3) ATE, its range (``lo``, ``hi``), the median scale and SE(3) ATE
+    (None where a run has none), and ``n``; None when no run finished. ``key`` / ``scale``:
+    ``ate_ba`` / ``scale_ba`` for ``trajectory_ba``."""
     import numpy as np
 
-    ok = [r for r in runs if r["ate"] is not None]
+    ok = [r for r in runs if r.get(key) is not None]
     if not ok:
         return None
-    ate = [r["ate"] for r in ok]
+    ate = [r[key] for r in ok]
+    se3 = [r["se3"] for r in ok if r.get("se3") is not None]
     return {"ate": float(np.median(ate)), "lo": min(ate), "hi": max(ate), "n": len(ok),
-            "scale": float(np.median([r["scale"] for r in ok])), "se3": float(np.median([r["se3"] for r in ok]))}
+            "scale": float(np.median([r[scale] for r in ok])), "se3": float(np.median(se3)) if se3 else None}
 
 
 def weak_fraction(run_dir: Path) -> float:

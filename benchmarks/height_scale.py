@@ -51,7 +51,8 @@ def clips(shared: Path) -> list[tuple[str, str, bool]]:
 
 
 def run_cell(job: tuple) -> dict:
-    """One run: Sim(3) ATE (m), its scale, SE(3) ATE (m). ``job`` = (root, seq, depth, camera
+    """One run: Sim(3) ATE (m), its scale, SE(3) ATE (m) of the online trajectory, and the Sim(3)
+    ATE and scale of ``trajectory_ba`` (``ate_ba``, ``scale_ba``). ``job`` = (root, seq, depth, camera
     height (None: the default), seed, out[, BA on[, preset[, --set overrides]]])."""
     from dsnvo.pipeline import build_config, run_sequence
 
@@ -75,10 +76,11 @@ def run_cell(job: tuple) -> dict:
     try:
         m = run_sequence(cfg, seq, name=name)
     except DsnvoError as exc:  # one failed cell does not lose the others
-        return {**row, "ate": None, "scale": None, "se3": None, "error": str(exc)}
-    ev = m.eval
+        return {**row, "ate": None, "scale": None, "se3": None, "ate_ba": None, "scale_ba": None, "error": str(exc)}
+    ev, eb = m.eval, m.eval_ba
     return {**row, "seq": m.sequence, "ate": ev.ate_rmse if ev else None, "scale": ev.ate_scale if ev else None,
-            "se3": (m.ate_se3 or {}).get("rmse")}
+            "se3": (m.ate_se3 or {}).get("rmse"), "ate_ba": eb.ate_rmse if eb else None,
+            "scale_ba": eb.ate_scale if eb else None}
 
 
 def table(res: list[dict]) -> str:

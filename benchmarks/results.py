@@ -8,8 +8,10 @@ Runs ``dsnvo.pipeline.run_sequence`` with the defaults on the KITTI Odometry cli
 ``SHARED/kitti`` and the raw drives under ``SHARED/kitti_raw`` (ground truth from their GPS/IMU),
 with ``none``, ``dsn`` (the shipped network; seeds 0..N-1) and ``stereo`` (seed 0: its first map
 comes from its depth, so every seed gives the same run) where the clip has right images, BA on
-and off. Per cell: the median Sim(3) ATE with its range over seeds, the median Sim(3) scale
-(1 = metric) and the median SE(3) ATE (no scale alignment). The table replaces the ``results``
+and off. Per cell: the median Sim(3) ATE of the online trajectory with its range over seeds, the
+median Sim(3) scale (1 = metric) and the median SE(3) ATE (no scale alignment); with BA, also the
+median Sim(3) ATE and scale of ``trajectory_ba`` (every frame re-anchored on the keyframes as BA
+and the scale corrections left them). The table replaces the ``results``
 block of BENCHMARKS.md and of README.md and names the commit it was measured at. With
 ``--preset NAME`` every cell also runs under that preset (``dsnvo run --preset NAME``), the
 table has a row per configuration, and the block is ``cnn_svo_preset`` (BENCHMARKS.md only).
@@ -35,14 +37,15 @@ from benchmarks.height_scale import clips, run_cell  # noqa: E402
 PROVIDERS = ("none", "dsn", "stereo")
 
 
-def _cell(runs: list[dict]) -> str:
-    """``Sim(3) median (range) / scale / SE(3)`` of one cell's runs."""
-    m = run_medians(runs)
+def _cell(runs: list[dict], after_ba: bool = False) -> str:
+    """``Sim(3) median (range) / scale / SE(3)`` of one cell's online trajectories, or (``after_ba``)
+    ``Sim(3) median (range) / scale`` of their ``trajectory_ba``."""
+    m = run_medians(runs, "ate_ba", "scale_ba") if after_ba else run_medians(runs)
     if m is None:
         return "failed"
     rng = f" ({m['lo']:.3f}-{m['hi']:.3f})" if m["n"] > 1 else ""
     failed = f", {len(runs) - m['n']} failed" if m["n"] < len(runs) else ""
-    return f"{m['ate']:.3f}{rng} / {m['scale']:.3f} / {m['se3']:.3f}{failed}"
+    return f"{m['ate']:.3f}{rng} / {m['scale']:.3f}" + ("" if after_ba else f" / {m['se3']:.3f}") + failed
 
 
 def table(res: list[dict]) -> str:
@@ -50,7 +53,8 @@ def table(res: list[dict]) -> str:
     presets = sorted({r.get("preset") for r in res}, key=lambda p: (p is not None, p or ""))
     multi = len(presets) > 1
     out = ["| clip | depth |" + (" configuration |" if multi else "") + " runs | BA on: Sim(3) ATE m (range) / scale / "
-           "SE(3) ATE m | BA off: the same |", "|---|---|" + ("---|" if multi else "") + "---|---|---|"]
+           "SE(3) ATE m | BA on, `trajectory_ba`: Sim(3) ATE m (range) / scale | BA off: Sim(3) / scale / SE(3) |",
+           "|---|---|" + ("---|" if multi else "") + "---|---|---|---|"]
     for seq in sorted({r["seq"] for r in res}):
         for d in PROVIDERS:
             for p in presets:
@@ -58,7 +62,7 @@ def table(res: list[dict]) -> str:
                 on, off = [r for r in cell if r["ba"]], [r for r in cell if not r["ba"]]
                 if on or off:
                     conf = f" {'`--preset ' + p + '`' if p else 'defaults'} |" if multi else ""
-                    out.append(f"| {seq} | `{d}` |{conf} {len(on)} | {_cell(on)} | {_cell(off)} |")
+                    out.append(f"| {seq} | `{d}` |{conf} {len(on)} | {_cell(on)} | {_cell(on, True)} | {_cell(off)} |")
     return "\n".join(out)
 
 

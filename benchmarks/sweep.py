@@ -11,7 +11,7 @@ Odometry clips and raw drives, as ``benchmarks/height_scale.py`` finds them; ``s
 where there are right images; ``--shared`` may point at any folder with a ``kitti/sequences``
 or ``kitti_raw`` tree, a synthetic one written by ``dsnvo data synth`` included) with seeds
 0..N-1, and prints per variant and clip the median Sim(3) ATE with its range, the median Sim(3)
-scale and the median SE(3) ATE, and the wall time. It writes no block: it is for choosing a
+scale and the median SE(3) ATE, the median Sim(3) ATE of ``trajectory_ba``, and the wall time. It writes no block: it is for choosing a
 default, whose measured figures then go where the option is documented.
 """
 
@@ -45,14 +45,17 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 
 def summary(res: list[dict], variants: list[str]) -> str:
-    """One line per variant: per clip median Sim(3) ATE [range], median scale, median SE(3) ATE."""
+    """One line per variant: per clip median Sim(3) ATE [range], median scale, median SE(3) ATE, and
+    (where the runs have it) the median Sim(3) ATE [range] of ``trajectory_ba``."""
     lines = []
     for name in variants:
         cells = []
         for seq in sorted({r["seq"] for r in res}):
-            m = run_medians([r for r in res if r["name"] == name and r["seq"] == seq])
+            runs = [r for r in res if r["name"] == name and r["seq"] == seq]
+            m, b = run_medians(runs), run_medians(runs, "ate_ba", "scale_ba")
             cells.append(f"{seq} failed" if m is None else
-                         f"{seq} {m['ate']:.3f} [{m['lo']:.3f}-{m['hi']:.3f}] scale {m['scale']:.3f} SE(3) {m['se3']:.3f}")
+                         f"{seq} {m['ate']:.3f} [{m['lo']:.3f}-{m['hi']:.3f}] scale {m['scale']:.3f} SE(3) {m['se3']:.3f}"
+                         + ("" if b is None else f" trajectory_ba {b['ate']:.3f} [{b['lo']:.3f}-{b['hi']:.3f}]"))
         lines.append(f"{name} | " + " | ".join(cells))
     return "\n".join(lines)
 

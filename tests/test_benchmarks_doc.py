@@ -110,8 +110,21 @@ def test_sweep_variants_and_summary():
     for bad in ("nocolon", ":a=1", "x:a"):
         with pytest.raises(SystemExit, match="expected NAME:KEY=VALUE"):
             mod.parse_variant(bad)
-    res = [{"name": "a", "seq": "06", "ate": a, "scale": 1.0 + a, "se3": 2 * a} for a in (0.1, 0.3, 0.2)]
-    res += [{"name": "b", "seq": "06", "ate": None, "scale": None, "se3": None}]
+    res = [{"name": "a", "seq": "06", "ate": a, "scale": 1.0 + a, "se3": 2 * a, "ate_ba": a / 2, "scale_ba": 1.0}
+           for a in (0.1, 0.3, 0.2)]
+    res += [{"name": "b", "seq": "06", "ate": None, "scale": None, "se3": None, "ate_ba": None, "scale_ba": None}]
     text = mod.summary(res, ["a", "b"])
-    assert text.splitlines()[0] == "a | 06 0.200 [0.100-0.300] scale 1.200 SE(3) 0.400"
+    assert text.splitlines()[0] == "a | 06 0.200 [0.100-0.300] scale 1.200 SE(3) 0.400 trajectory_ba 0.100 [0.050-0.150]"
     assert text.splitlines()[1] == "b | 06 failed"
+
+
+def test_results_table_online_after_ba_and_no_ba_columns():
+    """results.py: per clip and depth the online trajectory's median (range) / scale / SE(3) with BA,
+    the median (range) / scale of trajectory_ba, and the online figures without BA."""
+    mod = _load("results")
+    on = [{"seq": "06", "depth": "none", "ba": True, "ate": a, "scale": 1.0, "se3": 3 * a, "ate_ba": a / 2,
+           "scale_ba": 0.9} for a in (0.2, 0.4, 0.3)]
+    off = [{"seq": "06", "depth": "none", "ba": False, "ate": 0.5, "scale": 1.1, "se3": 0.6, "ate_ba": 0.5, "scale_ba": 1.1}]
+    lines = mod.table(on + off).splitlines()
+    assert lines[0].count("|") == lines[-1].count("|") == 7
+    assert lines[-1] == "| 06 | `none` | 3 | 0.300 (0.200-0.400) / 1.000 / 0.900 | 0.150 (0.100-0.200) / 0.900 | 0.500 / 1.100 / 0.600 |"
