@@ -34,6 +34,26 @@ from .sources import (depth_spec, make_depth_provider, open_sequence, parse_fram
                       set_threads)
 
 
+#: the distributions whose versions a run's figures depend on (RANSAC, solvers, kernels, network)
+RUN_PACKAGES = ("numpy", "scipy", "opencv-python-headless", "opencv-python", "gtsam", "numba", "torch", "evo", "open3d-cpu",
+                "open3d")
+
+
+def package_versions(names=RUN_PACKAGES) -> dict[str, str]:
+    """``{distribution: version}`` of those of ``names`` that are installed (for ``meta.json``: two
+    runs of one commit on different versions can differ: a chaotic step such as a RANSAC sample
+    or a solver's last digit is enough)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for n in names:
+        try:
+            out[n] = version(n)
+        except PackageNotFoundError:
+            continue
+    return out
+
+
 class _Progress:
     """tqdm bar with fps, tracking state and keyframe count; silent off a terminal."""
 
@@ -288,7 +308,8 @@ class SequenceRun:
 
         atomic_write_text(run_dir / "config.toml", cfgmod.dump_toml(cfg))
         self.meta = {"dsnvo_version": __version__, "sequence": seq, "frames": [self.start_index, self.stop_index],
-                     "command": command, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state)}
+                     "command": command, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "resumed": bool(state),
+                     "packages": package_versions()}
         atomic_write_text(run_dir / "meta.json", json.dumps(self.meta, indent=2))
 
         if state is None:

@@ -43,7 +43,8 @@ def test_run_writes_every_output(gt_run):
         assert k in m["eval"]
     assert set(m["timing_ms_per_frame"]) == {"read", "depth", "frontend", "ba"}
     assert m["fps"]["frontend"] > 0
-    assert json.loads((rd / "meta.json").read_text())["dsnvo_version"]
+    meta = json.loads((rd / "meta.json").read_text())
+    assert meta["dsnvo_version"] and {"numpy", "gtsam", "torch"} <= set(meta["packages"])
     # the notes name what the defaults resolved to for this 480x144 gt run
     resolved = [n for n in m["notes"] if n.startswith("front end options resolved")]
     assert len(resolved) == 1 and "grid_size 0 -> 20" in resolved[0], m["notes"]
