@@ -27,4 +27,3 @@ def atomic_write_bytes(path, data: bytes) -> None:
 def atomic_write_text(path, text: str) -> None:
     """Atomic text write (UTF-8), see :func:`atomic_write_bytes`."""
     atomic_write_bytes(path, text.encode("utf-8"))
-
