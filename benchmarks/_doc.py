@@ -25,6 +25,22 @@ BENCHMARKS = REPO / "BENCHMARKS.md"
 SHARED = Path(os.environ.get("DSNVO_SHARED_DATA") or REPO.parent / "shared" / "data")
 
 
+def measured_at(sha: str, machine: str = "") -> str:
+    """``Measured at commit `SHA` on DATE (N cores[, MACHINE]; numpy X, OpenCV Y, GTSAM Z, numba W,
+    PyTorch V)``: the head of a block's first line. The library versions are there because a run
+    repeated on other versions can differ (a RANSAC sample, a solver's last digit)."""
+    import time
+
+    from dsnvo.pipeline.run import package_versions
+
+    v = package_versions()
+    libs = ", ".join(f"{label} {v[n]}" for label, n in (("numpy", "numpy"), ("OpenCV", "opencv-python-headless"),
+                                                         ("OpenCV", "opencv-python"), ("GTSAM", "gtsam"),
+                                                         ("numba", "numba"), ("PyTorch", "torch")) if n in v)
+    return (f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores"
+            f"{', ' + machine if machine else ''}; {libs})")
+
+
 def commit() -> str:
     """HEAD's short hash, with ``+dirty`` when tracked files other than BENCHMARKS.md and README.md differ from it
     ("unknown" outside git)."""

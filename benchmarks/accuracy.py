@@ -34,7 +34,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, write_block  # noqa: E402
 from dsnvo.eval import tables  # noqa: E402
 from dsnvo.pipeline import PipelineOptions, compare  # noqa: E402
 
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     # (dsnvo compare's reuse), but cells measured by other code are never reused
     out = Path(args.out) / f"accuracy-{commit()}"
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"Measured at commit `{commit()}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores, {_cpu_model()}), "
+    lines = [f"{measured_at(commit(), _cpu_model())}, "
              f"`python benchmarks/accuracy.py {' '.join(argv if argv is not None else sys.argv[1:])}`.", ""]
     t0 = time.perf_counter()
     kitti = Path(args.kitti)

@@ -30,7 +30,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 DRIVE = "2011_09_26/0009"
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
                                                               else f"failed: {r.get('error')}"), flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"{measured_at(sha)}, "
         f"`python benchmarks/adapt.py --seeds {args.seeds} --jobs {args.jobs} --spec {args.spec}` ({wall:.0f} s).",
         "",
         "Depth (median pred/true per range bin 0-10 / 10-20 / 20-40 / 40-80 m):",

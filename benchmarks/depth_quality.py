@@ -157,7 +157,9 @@ def main() -> None:
 
 def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
     """The depth-quality table of BENCHMARKS.md: one row per evaluation set."""
-    lines = [f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), `python benchmarks/depth_quality.py` "
+    from benchmarks._doc import measured_at
+
+    lines = [f"{measured_at(sha)}, `python benchmarks/depth_quality.py` "
              f"({wall:.0f} s); {checkpoint}. pred/true = median predicted / true depth per range bin "
              "(0-10, 10-20, 20-40, 40-80 m), over all valid pixels and over the front end's corners; "
              "per frame: 10th-90th percentile over the frames of each frame's median pred/true (the scale's change "

@@ -25,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 #: (name, what CNN-SVO does, --set overrides that put it back); "preset" is the whole preset
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
                   flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"{measured_at(sha)}, "
         f"`python benchmarks/deviations.py --seeds {args.seeds} --jobs {args.jobs} --depth {args.depth}` ({wall:.0f} s). "
         f"`{args.depth}`, seeds 0..{args.seeds - 1}; each cell the median Sim(3) ATE (m) and, in brackets, the median "
         "Sim(3) scale (1 = metric). Raw drives: ground truth from their GPS/IMU.",

@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from benchmarks._doc import SHARED, commit, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, write_block  # noqa: E402
 
 PROVIDERS = ("none", "dsn", "stereo")
 KITTI_HEIGHT = 1.65
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
                   f"{r['scale']:.3f}, SE(3) {r['se3']:.3f} m", flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"{measured_at(sha)}, "
         f"`python benchmarks/height_scale.py --seeds {args.seeds} --jobs {args.jobs}` ({wall:.0f} s). BA on, `none` and `dsn` "
         f"seeds 0..{args.seeds - 1}, `stereo` seed 0; camera-height scale on: `frontend.camera_height={KITTI_HEIGHT}` (the default, -1, "
         "resolves to it for `none` and `dsn` and to off for `stereo`), off: `frontend.camera_height=0`. Raw drives: "

@@ -33,7 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import commit, weak_fraction, write_block  # noqa: E402
+from benchmarks._doc import commit, measured_at, weak_fraction, write_block  # noqa: E402
 
 PY = sys.executable
 
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     cmd = (f"python benchmarks/long_drive.py --preset {args.preset} --frames {args.frames} --size {args.size} "
            f"--depths {args.depths} --jobs {args.jobs}" + (f" --block {args.block}" if args.block != "long_drive" else ""))
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), `{cmd}` "
+        f"{measured_at(sha)}, `{cmd}` "
         f"({render}{wall - t_render:.0f} s of runs, {args.jobs} side by side). Synthetic preset `{args.preset}` "
         f"rendered for {args.frames} frames at {args.size}; BA on, seed 0; t_rel / r_rel over KITTI's "
         "100-800 m segments.",

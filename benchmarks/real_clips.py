@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from benchmarks._doc import SHARED, commit, weak_fraction, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, weak_fraction, write_block  # noqa: E402
 from dsnvo.pipeline import PipelineOptions, run_sequence  # noqa: E402
 
 
@@ -109,7 +109,7 @@ def main(argv=None) -> int:
                       flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"{measured_at(sha)}, "
         f"`python benchmarks/real_clips.py --seeds {args.seeds}` ({wall:.0f} s). BA on; "
         "`none` and `dsn` rows over seeds 0..N-1 (the seed reaches the two-view RANSAC of `none`, of `dsn`'s "
         "two-view first map (`frontend.first_map`, default `learned`) and of the standby; `dsn, first_map=depth` "

@@ -31,7 +31,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks._doc import SHARED, commit, run_medians, write_block  # noqa: E402
+from benchmarks._doc import SHARED, commit, measured_at, run_medians, write_block  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 
 PROVIDERS = ("none", "dsn", "stereo")
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
                   f"{tag}: Sim(3) {r['ate']:.3f} m, scale {r['scale']:.3f}, SE(3) {r['se3']:.3f} m", flush=True)
     wall = time.perf_counter() - t0
     text = "\n".join([
-        f"Measured at commit `{sha}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+        f"{measured_at(sha)}, "
         f"`python benchmarks/results.py --seeds {args.seeds} --jobs {args.jobs}"
         f"{' --preset ' + args.preset if args.preset else ''}` ({wall:.0f} s). Defaults "
         f"(the camera-height scale on for `none` and `dsn`), `none` and `dsn` seeds 0..{args.seeds - 1}, `stereo` "

@@ -195,9 +195,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     env1 = {"OMP_NUM_THREADS": "1"}
     sys.path.insert(0, str(REPO))
-    from benchmarks._doc import commit
+    from benchmarks._doc import commit, measured_at
 
-    lines = [f"Measured at commit `{commit()}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores), "
+    lines = [f"{measured_at(commit())}, "
              f"`python benchmarks/speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`.", ""]
     if Path(args.data, "sequences", "07").is_dir():
         t0 = time.perf_counter()
