@@ -128,7 +128,9 @@ def _summarise(seq: str, method: str, results: list[CellResult]) -> MethodSummar
     ates = np.array([r.ate for r in ok])
     trel = [r.t_rel for r in ok if r.t_rel is not None]
     se3 = [r.ate_se3 for r in ok if r.ate_se3 is not None]
+    after = [r.ate_ba for r in ok if r.ate_ba is not None]
     return MethodSummary(seq, method, ate=float(np.median(ates)), ate_se3=float(np.median(se3)) if se3 else None,
+                         ate_ba=float(np.median(after)) if after else None,
                          scale=float(np.median([r.scale for r in ok if r.scale is not None] or [np.nan])),
                          t_rel=float(np.median(trel)) if trel else None,
                          median_run=ok[int(np.argsort(ates)[len(ates) // 2])].run_dir)
@@ -148,7 +150,8 @@ def compare(base_cfg: PipelineOptions, *, seqs: list[str], depths: list[str], ou
     depths : list of str
         Depth provider specs, or ``classical`` (the OpenCV baseline, BA off).
     out : str
-        Output directory: ``table_{ate,scale,t_rel,ate_se3}.{md,csv,tex}``, ``cells.json``, plots, ``report.html``.
+        Output directory: ``table_{ate,scale,t_rel,ate_se3,ate_ba}.{md,csv,tex}``, ``cells.json``, plots,
+        ``report.html``.
     ba_modes : list of bool
         BA off / on per depth source (default on only).
     runs : int
@@ -190,7 +193,8 @@ def compare(base_cfg: PipelineOptions, *, seqs: list[str], depths: list[str], ou
                                  for b in (list(ba_modes) if d != CLASSICAL else [False])))
     res = CompareResult(seqs=list(seqs), methods=methods, cells=results, out=str(out_p),
                         summaries=[_summarise(s, meth, results) for s in seqs for meth in methods])
-    for kind, fmt in (("ate", "{:.4f}"), ("scale", "{:.3f}"), ("t_rel", "{:.2f}"), ("ate_se3", "{:.4f}")):
+    for kind, fmt in (("ate", "{:.4f}"), ("scale", "{:.3f}"), ("t_rel", "{:.2f}"), ("ate_se3", "{:.4f}"),
+                      ("ate_ba", "{:.4f}")):
         rows = res.rows(kind)
         best = None if kind == "scale" else "min"
         md = tables.to_markdown(rows, best=best, fmt=fmt)

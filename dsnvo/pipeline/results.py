@@ -261,6 +261,9 @@ class CellResult:
         ATE RMSE (m), Sim(3) scale, tracked fraction, KITTI t_rel (%) and r_rel (deg/100 m).
     ate_se3 : float or None
         ATE RMSE after an SE(3) alignment (m): no scale correction, what a metric trajectory is judged by.
+    ate_ba : float or None
+        Sim(3) ATE RMSE (m) of ``trajectory_ba`` (the frames re-anchored on the keyframes as BA and
+        the scale corrections left them); None where it was not evaluated.
     run_dir : str or None
         The run directory (None when the run raised).
     error : str or None
@@ -278,6 +281,7 @@ class CellResult:
     t_rel: float | None = None
     r_rel: float | None = None
     ate_se3: float | None = None
+    ate_ba: float | None = None
     run_dir: str | None = None
     error: str | None = None
     traceback: str | None = None
@@ -285,11 +289,13 @@ class CellResult:
     @classmethod
     def from_metrics(cls, cell: Cell, m: RunMetrics, run_dir: str, reused: bool) -> "CellResult":
         """The summary of a finished run."""
-        ev = m.eval
+        ev, eb = m.eval, m.eval_ba
+        ok = ev is not None and not ev.failed
         return cls(cell=cell, failed=bool(ev.failed) if ev is not None else True, reused=reused, ate=m.ate_rmse,
                    scale=ev.ate_scale if ev else None, tracked=m.tracked_fraction,
                    t_rel=ev.t_rel if ev else None, r_rel=ev.r_rel if ev else None,
-                   ate_se3=(m.ate_se3 or {}).get("rmse") if ev is not None and not ev.failed else None, run_dir=run_dir)
+                   ate_se3=(m.ate_se3 or {}).get("rmse") if ok else None,
+                   ate_ba=eb.ate_rmse if ok and eb is not None and not eb.failed else None, run_dir=run_dir)
 
     def to_json(self) -> dict:
         """The ``cells.json`` entry."""
@@ -300,7 +306,7 @@ class CellResult:
             return {"cell": c, "failed": True, "reused": False, "error": self.error, "traceback": self.traceback}
         return {"cell": c, "failed": self.failed, "reused": self.reused, "ate": self.ate, "scale": self.scale,
                 "tracked": self.tracked, "t_rel": self.t_rel, "r_rel": self.r_rel, "ate_se3": self.ate_se3,
-                "run_dir": self.run_dir}
+                "ate_ba": self.ate_ba, "run_dir": self.run_dir}
 
 
 @dataclass
@@ -311,8 +317,9 @@ class MethodSummary:
     ----------
     seq, method : str
         Sequence and table column.
-    ate, scale, t_rel, ate_se3 : float or None
-        Median ATE RMSE (m, Sim(3)), scale, t_rel (%) and SE(3) ATE RMSE (m); None ("-") when most runs failed.
+    ate, scale, t_rel, ate_se3, ate_ba : float or None
+        Median ATE RMSE (m, Sim(3)), scale, t_rel (%), SE(3) ATE RMSE (m) and Sim(3) ATE RMSE of
+        ``trajectory_ba`` (m); None ("-") when most runs failed.
     median_run : str or None
         Run directory of the median-ATE run.
     """
@@ -323,6 +330,7 @@ class MethodSummary:
     scale: float | None = None
     t_rel: float | None = None
     ate_se3: float | None = None
+    ate_ba: float | None = None
     median_run: str | None = None
 
 
@@ -359,7 +367,8 @@ class CompareResult:
         return next((s for s in self.summaries if s.seq == seq and s.method == method), None)
 
     def rows(self, kind: str) -> dict:
-        """``{seq: {method: value}}`` of ``kind`` (``ate``, ``scale``, ``t_rel``, ``ate_se3``), as :mod:`dsnvo.eval.tables` takes."""
+        """``{seq: {method: value}}`` of ``kind`` (``ate``, ``scale``, ``t_rel``, ``ate_se3``, ``ate_ba``), as
+        :mod:`dsnvo.eval.tables` takes."""
         out: dict = {s: {} for s in self.seqs}
         for sm in self.summaries:
             out[sm.seq][sm.method] = getattr(sm, kind)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,13 +34,17 @@ def _check_table(res, names, out):
     assert len(results) == 2 * 2 * 2
     for s in names:
         for meth in ("gt + BA", "none + BA"):
-            vals = [r.ate for r in results if r.cell.seq == s and r.cell.method == meth and not r.failed]
+            ok = [r for r in results if r.cell.seq == s and r.cell.method == meth and not r.failed]
             if res.ate[s][meth] is not None:
-                assert res.ate[s][meth] == pytest.approx(float(np.median(vals)))
+                assert res.ate[s][meth] == pytest.approx(float(np.median([r.ate for r in ok])))
                 assert res.median_run(s, meth) in {r.run_dir for r in results if r.cell.seq == s}
+                # the after-BA table: the median of each run's trajectory_ba evaluation in its metrics.json
+                after = [json.loads((Path(r.run_dir) / "metrics.json").read_text())["eval_ba"]["ate"]["rmse"] for r in ok]
+                assert res.rows("ate_ba")[s][meth] == pytest.approx(float(np.median(after)))
     md = (out / "table_ate.md").read_text()
     assert "gt + BA" in md and "none + BA" in md and names[0] in md
     assert (out / "table_ate.csv").exists() and (out / "table_ate.tex").exists()
+    assert "gt + BA" in (out / "table_ate_ba.md").read_text()
     assert (out / f"trajectories_{names[0]}.png").exists()
 
 
