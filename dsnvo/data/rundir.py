@@ -186,9 +186,11 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     A keyframe of ``kf_poses`` takes its BA pose (a map's first keyframe too, which
     ``frames.csv`` does not flag, as the map was made at a later frame). A frame keeps its
     online pose relative to the keyframes around it and follows their BA poses: anchored on
-    keyframe ``k``, ``T_i^k = T_k_ba S_k T_k_online^-1 T_i``, where ``S_k`` scales the offset's
-    translation by ``kf_scales[k]`` (the map's scale corrections made after the frame was
-    output; 1 when absent). Between two keyframes ``a`` and ``b`` of one stretch of tracked
+    keyframe ``k``, ``T_i^k = T_k_ba S T_k_online^-1 T_i``, where ``S`` scales the offset's
+    translation into the keyframe's final units: ``kf_scales[k]`` (the scale corrections the
+    keyframe took after its frame was output; 1 when absent) times ``scale_height`` of the
+    keyframe's row over that of frame ``i``'s (the corrections made between the two outputs).
+    Between two keyframes ``a`` and ``b`` of one stretch of tracked
     frames, the pose blends ``T_i^a`` into ``T_i^b`` by the frame's position between them
     (positions linearly, rotations along the geodesic), so that the trajectory has no step
     at ``b`` where BA moved ``b`` otherwise than ``a``. Frames after the last keyframe, or
@@ -204,12 +206,13 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     poses = online.copy()
     index = [int(r["index"]) for r in rows]
     tracked = [TrackStatus[r["status"]].tracked for r in rows]
+    units = [float(r.get("scale_height") or 1.0) for r in rows]  # the height scale each frame was output in
     kf_rows = [k for k, i in enumerate(index) if i in kf_poses]
 
     def anchored(k: int, at: int) -> np.ndarray:
         i = index[at]
         rel = np.linalg.inv(online[at]) @ online[k]
-        rel[:3, 3] *= float(kf_scales.get(i, 1.0))
+        rel[:3, 3] *= float(kf_scales.get(i, 1.0)) * units[at] / units[k]
         return kf_poses[i] @ rel
 
     for j, a in enumerate(kf_rows):

@@ -137,8 +137,8 @@ class Map:
         #: (:meth:`SemiDirectVO.rescale`) moved the map after it retired; BA's fixed cameras use it,
         #: the outputs keep ``retired_kfs`` (where the keyframe was when it was made)
         self.retired_ba: dict[int, np.ndarray] = {}
-        #: keyframe id -> the product of the scale corrections applied to the keyframe after it was
-        #: output (active or retired): its frames' offsets in the output were measured before them
+        #: keyframe id -> the product of the scale corrections applied to the keyframe after its own
+        #: frame was output (the offsets of the frames around it in the output are older than them)
         self.kf_rescaled: dict[int, float] = {}
         #: keyframe id -> (point ids (N,), z-depth (N,), sigma (N,)): BA depth priors that put the
         #: keyframe's road points on the road plane at the camera height (``height_prior_sigma`` > 0)

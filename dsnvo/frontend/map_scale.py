@@ -55,7 +55,7 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
         res.rescaled = [(i, scaled_pose(Ti, c, C), vo.height.total) for i, Ti in vo.held_poses]
         vo.held_poses = []
     if c != 1.0:
-        vo.rescale(c, T[:3, 3].copy(), past="shift" if was_settled else "scale")
+        vo.rescale(c, T[:3, 3].copy(), past="shift" if was_settled else "scale", current=res.index)
         res.T_w_c = scaled_pose(res.T_w_c, c, T[:3, 3])
         res.recovered = [(i, scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
     if o.height_prior_sigma > 0 and vo.height.settled and fit is not None and vo.height.log[-1]["height"] is not None:
@@ -95,7 +95,7 @@ def observe_range(vo, index: int) -> None:
         true.append(float((p.pos - T[:3, 3]) @ T[:3, 2]))
     cor.observe(index, np.array(pred), np.array(true))
 
-def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift") -> None:
+def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: int | None = None) -> None:
     """Scale the active map by ``c`` about the world point ``centre`` (3,): keyframe positions and
     scene depths, points, seeds (inverse depths) and depth priors, the last frame, the velocity
     and a pending initialisation's anchor. BA's fixed copy of the retired keyframes
@@ -107,8 +107,9 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift") -> None:
     ``"shift"`` keeps their shape and scale and moves them with the oldest active keyframe, so
     that the keyframe trajectory stays continuous where the window begins (a correction of the
     scale's drift applies from there on: the past was measured at its own scale), and counts the
-    correction in ``Map.kf_rescaled`` for the active keyframes, whose frames were already output
-    in the units before it (``trajectory_ba`` scales their offsets by it).
+    correction in ``Map.kf_rescaled`` for the active keyframes whose own frame was output before
+    it: all but ``current``, the keyframe being made, whose frame is output after the correction
+    (``trajectory_ba`` scales the offsets of the frames around a keyframe by it).
     """
     if past not in ("scale", "shift"):
         raise ValueError(f"past must be 'scale' or 'shift', got {past!r}")
@@ -122,8 +123,9 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift") -> None:
             shift = (c - 1.0) * (next(iter(m.keyframes.values())).T_w_c[:3, 3] - C)
             for T in m.retired_kfs.values():
                 T[:3, 3] += shift
-        for k in m.keyframes:  # their frames were output in the units before this correction
-            m.kf_rescaled[k] = m.kf_rescaled.get(k, 1.0) * c
+        for k in m.keyframes:
+            if k != current:  # output in the units before this correction
+                m.kf_rescaled[k] = m.kf_rescaled.get(k, 1.0) * c
     for kf in vo.map.keyframes.values():
         kf.T_w_c = scaled_pose(kf.T_w_c, c, C)
         kf.depth_median *= c

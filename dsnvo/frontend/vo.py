@@ -205,10 +205,11 @@ class SemiDirectVO:
             return None
         return tv.first_index
 
-    def rescale(self, c: float, centre: np.ndarray, past: str = "shift") -> None:
+    def rescale(self, c: float, centre: np.ndarray, past: str = "shift", current: int | None = None) -> None:
         """Scale the active map by ``c`` about the world point ``centre`` (3,); ``past``: what the
-        retired keyframes' output poses do (:func:`.map_scale.rescale_map`)."""
-        rescale_map(self, c, centre, past)
+        retired keyframes' output poses do, ``current``: the keyframe being made
+        (:func:`.map_scale.rescale_map`)."""
+        rescale_map(self, c, centre, past, current)
 
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""
@@ -228,8 +229,9 @@ class SemiDirectVO:
         return out
 
     def keyframe_scales(self) -> dict[int, float]:
-        """Frame index -> the scale corrections applied to a keyframe after its frames were output
-        (only keyframes that took one): the factor of their offsets from it in ``trajectory_ba``."""
+        """Frame index -> the product of the scale corrections applied to a keyframe after its own
+        frame was output (only keyframes that took one), for ``trajectory_ba``
+        (:func:`dsnvo.data.rundir.reanchored_on_keyframes`)."""
         out = dict(getattr(self, "_old_kf_rescaled", {}))  # a snapshot written before it had none
         out.update(self.map.kf_rescaled)
         return out

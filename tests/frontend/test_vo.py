@@ -355,7 +355,7 @@ def test_ba_retired_keyframes_fixed_points_free(street):
 
 def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
     """A scale correction of the active map (``shift``): the active keyframes scale about the
-    centre and count it in ``kf_rescaled``; the retired keyframes' output poses keep their shape
+    centre and, but for the keyframe being made, count it in ``kf_rescaled``; the retired keyframes' output poses keep their shape
     and move with the oldest active one, so no step opens where the window begins, while BA's
     fixed copy of them scales with the map. The settled scale (``scale``) scales them all."""
     vo, _ = run(street, True, n=70, kf_window=4)
@@ -364,11 +364,11 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
     ret, act = list(m.retired_kfs), list(m.keyframes)
     P = {k: T[:3, 3].copy() for k, T in {**m.retired_kfs, **{k: kf.T_w_c for k, kf in m.keyframes.items()}}.items()}
     C = P[act[-1]]
-    vo.rescale(1.1, C.copy(), "shift")
+    vo.rescale(1.1, C.copy(), "shift", current=act[-1])
     for k in act:
         assert m.keyframes[k].T_w_c[:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
-        assert m.kf_rescaled[k] == pytest.approx(1.1)
-    assert not set(ret) & set(m.kf_rescaled)
+    # the keyframe being made is output after the correction: it does not count it
+    assert m.kf_rescaled == {k: pytest.approx(1.1) for k in act[:-1]}
     # the segment from the newest retired keyframe into the window, and every retired one, unchanged
     boundary = m.keyframes[act[0]].T_w_c[:3, 3] - m.retired_kfs[ret[-1]][:3, 3]
     assert boundary == pytest.approx(P[act[0]] - P[ret[-1]])
@@ -376,7 +376,7 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
         assert m.retired_kfs[b][:3, 3] - m.retired_kfs[a][:3, 3] == pytest.approx(P[b] - P[a])
     for k in ret:
         assert m.retired_ba[k][:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
-    assert vo.keyframe_scales() == {k: pytest.approx(1.1) for k in act}
+    assert vo.keyframe_scales() == {k: pytest.approx(1.1) for k in act[:-1]}
     before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
     vo.rescale(2.0, C.copy(), "scale")
     for k in ret:

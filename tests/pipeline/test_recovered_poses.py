@@ -99,24 +99,34 @@ def _pose(x: float) -> np.ndarray:
 
 def test_trajectory_after_ba_follows_each_keyframe_and_its_scale_corrections():
     """trajectory_ba: each keyframe (the map's first one included, which frames.csv does not flag)
-    takes its BA pose; a frame keeps its online offsets from the keyframes around it, scaled by the
-    scale corrections made after it was output, and blends the two anchorings by its position
-    between them; after the last keyframe, or across an untracked frame, it follows one keyframe."""
+    takes its BA pose; a frame keeps its online offsets from the keyframes around it, brought into
+    each keyframe's final units (the corrections between the two outputs, from ``scale_height``,
+    and those the keyframe took later), and blends the two anchorings by its position between them;
+    after the last keyframe, or across an untracked frame, it follows one keyframe."""
     from scipy.spatial.transform import Rotation
 
     from dsnvo.core.types import Trajectory
     from dsnvo.data.rundir import reanchored_on_keyframes
 
-    xs = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]  # online: 1 m per frame
+    # online: 1 m per frame in the units of frames 0-2; the scale doubled at keyframe 3, whose
+    # frame and the later ones were output in the new units (2 per metre)
+    xs = [0.0, 1.0, 2.0, 3.0, 5.0, 7.0]
     est = Trajectory(np.arange(6) * 0.1, np.stack([_pose(x) for x in xs]))
-    rows = [{"index": str(i), "keyframe": "1" if i == 3 else "0", "status": "GOOD"} for i in range(6)]
-    kf_poses = {0: _pose(10.0), 3: _pose(14.0)}  # keyframe 0 moved by 10 m, keyframe 3 by 11 m
-    out = reanchored_on_keyframes(est, rows, kf_poses, {3: 2.0})
-    # frame 1: 11 from keyframe 0, 14 - 2 * 2 = 10 from keyframe 3 (offset doubled), a third of the way
-    # from 0 to 3; frame 2: 12 from either; frames 4-5 follow keyframe 3 alone at twice their offsets
+    rows = [{"index": str(i), "keyframe": "1" if i == 3 else "0", "status": "GOOD",
+             "scale_height": "2.000000" if i >= 3 else "1.000000"} for i in range(6)]
+    kf_poses = {0: _pose(10.0), 3: _pose(14.0)}  # keyframe 0 moved by 10, keyframe 3 by 11
+    out = reanchored_on_keyframes(est, rows, kf_poses)
+    # frame 1: 11 from keyframe 0, 14 - 2 * 2 = 10 from keyframe 3 (its offset in the new units), a
+    # third of the way from 0 to 3; frame 2: 12 from either; frames 4-5 follow keyframe 3 alone
     assert out.poses[:, 0, 3].tolist() == pytest.approx([10.0, 10.0 + 2 / 3, 12.0, 14.0, 16.0, 18.0])
-    plain = reanchored_on_keyframes(est, rows, kf_poses)
-    assert plain.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0 + 1 / 3, 12.0 + 2 / 3, 14.0, 15.0, 16.0])
+    # keyframe 3 took a further 1.5 after its frame was output: its offsets are scaled by it too
+    # (frame 1: 11 and 14 - 3 * 2 = 8, frame 2: 12 and 14 - 3 = 11, blended)
+    later = reanchored_on_keyframes(est, rows, kf_poses, {3: 1.5})
+    assert later.poses[:, 0, 3].tolist() == pytest.approx([10.0, 10.0, 34 / 3, 14.0, 17.0, 20.0])
+    # without a scale change, the plain offsets
+    plain_rows = [dict(r, scale_height="") for r in rows]
+    plain = reanchored_on_keyframes(est, plain_rows, kf_poses)
+    assert plain.poses[:, 0, 3].tolist() == pytest.approx([10.0, 11.0 + 1 / 3, 12.0 + 2 / 3, 14.0, 16.0, 18.0])
     # a rotation that BA gave keyframe 3 alone is taken up along the way, along the geodesic
     turned = _pose(14.0)
     turned[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
