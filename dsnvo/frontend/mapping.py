@@ -234,8 +234,7 @@ class Mapper:
             return
         d, s = sample_depth(depth, np.asarray(uv, float).reshape(-1, 2), self.o.depth_sample_radius)
         ok = np.isfinite(d) & (d > 0)
-        if s is not None:
-            ok &= np.isfinite(s) & (s > 0)
+        # a pixel without a provider sigma takes the range rule's, as the first view's prior does
         sig = self._depth_sigma(d[ok], None if s is None else s[ok])
         for p, dd, ss in zip(np.asarray(pid)[ok].tolist(), d[ok].tolist(), sig.tolist()):
             pt = map_.points.get(int(p))

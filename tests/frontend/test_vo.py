@@ -325,6 +325,33 @@ def test_view_priors_measure_each_point_again_in_later_keyframes(street):
     assert np.bincount(prob1.prior_point).max() == 1
 
 
+def test_view_prior_without_a_provider_sigma_takes_the_range_rule(street):
+    """``add_view_priors``: a pixel where the provider gives depth but no sigma still gets a prior,
+    with the range rule's sigma (as the first view's prior would), not none."""
+    from dsnvo.frontend.depth_filter import prior_sigma_from_range
+    from dsnvo.frontend.map import Keyframe, Map
+    from dsnvo.frontend.mapping import Mapper
+
+    o = FrontendOptions(**{**TEST_OPTIONS, "ba_prior_views": "all"})
+    mapper, map_ = Mapper(street.camera, o), Map(window=10)
+    kf = Keyframe(3, np.eye(4), None)
+    map_.add_keyframe(kf)
+    uv = np.array([[100.0, 60.0], [300.0, 90.0]])
+    pids = []
+    for u in uv:
+        p = map_.new_point(np.array([0.0, 0.0, 10.0]))
+        map_.add_observation(p.id, kf.id, u)
+        pids.append(p.id)
+    h, w = street.images[0].shape[:2]
+    depth, sigma = np.full((h, w), 10.0, np.float32), np.full((h, w), 0.5, np.float32)
+    sigma[85:96, 295:306] = np.nan  # no sigma around the second point
+    mapper.add_view_priors(map_, kf, DepthMap(depth, sigma), np.array(pids), uv)
+    got = [map_.points[p].view_priors[kf.id] for p in pids]
+    assert [g.depth for g in got] == pytest.approx([10.0, 10.0])
+    assert got[0].sigma == pytest.approx(0.5)
+    assert got[1].sigma == pytest.approx(float(prior_sigma_from_range(np.array([10.0]), o)[0]))
+
+
 def test_ba_retired_keyframes_fixed_points_free(street):
     """Keyframes that left the active window enter BA as fixed cameras: their poses come back
     bit-identical while the points they observe (with the window's keyframes) move."""
