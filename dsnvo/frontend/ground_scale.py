@@ -307,6 +307,12 @@ class HeightScale:
         return c
 
     @property
+    def whole_run(self) -> bool:
+        """True while the running median still holds every plane measured (at most ``height_window``):
+        a correction then refines the one scale of the whole run rather than following a drift."""
+        return len(self._abs) <= self.o.height_window
+
+    @property
     def settled(self) -> bool:
         """True once ``height_settle`` keyframes have been measured (the initial scale is set)."""
         return len(self._abs) >= self.o.height_settle

@@ -55,7 +55,10 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
         res.rescaled = [(i, scaled_pose(Ti, c, C), vo.height.total) for i, Ti in vo.held_poses]
         vo.held_poses = []
     if c != 1.0:
-        vo.rescale(c, T[:3, 3].copy(), past="shift" if was_settled else "scale", current=res.index)
+        # while the median still holds every plane since the start, a step refines the settled scale,
+        # which the whole trajectory took; after that it follows the drift, from the window on
+        past = "scale" if not was_settled else "refine" if vo.height.whole_run else "shift"
+        rescale_map(vo, c, T[:3, 3].copy(), past=past, current=res.index)
         res.T_w_c = scaled_pose(res.T_w_c, c, T[:3, 3])
         res.recovered = [(i, scaled_pose(Ti, c, T[:3, 3]), n) for i, Ti, n in res.recovered]
     if o.height_prior_sigma > 0 and vo.height.settled and fit is not None and vo.height.log[-1]["height"] is not None:
@@ -101,29 +104,35 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: 
     and a pending initialisation's anchor. BA's fixed copy of the retired keyframes
     (``Map.retired_ba``) is scaled with the map.
 
-    ``past`` says what becomes of the output before this correction: ``"scale"`` scales the
-    retired keyframes' output poses (``Map.retired_kfs``) with the map, for the settled scale
-    that the whole trajectory takes (its frames were held and are written scaled too);
-    ``"shift"`` keeps their shape and scale and moves them with the oldest active keyframe, so
-    that the keyframe trajectory stays continuous where the window begins (a correction of the
-    scale's drift applies from there on: the past was measured at its own scale), and counts the
-    correction in ``Map.kf_rescaled`` for the active keyframes whose own frame was output before
-    it: all but ``current``, the keyframe being made, whose frame is output after the correction
-    (``trajectory_ba`` scales the offsets of the frames around a keyframe by it).
+    ``past`` says what becomes of the output before this correction (``Map.retired_kfs``, the
+    retired keyframes' output poses, and ``Map.kf_rescaled``, the corrections a keyframe took
+    after its own frame was output, by which ``trajectory_ba`` scales the offsets of the frames
+    around it):
+
+    - ``"scale"``: the retired keyframes scale with the map; the settled scale, which the whole
+      trajectory takes (its frames were held and are written scaled too).
+    - ``"refine"``: the same, and every keyframe but ``current`` (the keyframe being made, whose
+      frame is output after the correction) counts it: a better estimate of the settled scale,
+      whose frames were output.
+    - ``"shift"``: the retired keyframes keep their shape and scale and move with the oldest
+      active keyframe, so that the keyframe trajectory stays continuous where the window begins
+      (a correction of the scale's drift applies from there on: the past was measured at its own
+      scale); the active keyframes but ``current`` count it.
     """
-    if past not in ("scale", "shift"):
-        raise ValueError(f"past must be 'scale' or 'shift', got {past!r}")
+    if past not in ("scale", "refine", "shift"):
+        raise ValueError(f"past must be 'scale', 'refine' or 'shift', got {past!r}")
     C = np.asarray(centre, float).reshape(3)
     m = vo.map
     m.retired_ba = {k: scaled_pose(m.retired_ba.get(k, T), c, C) for k, T in m.retired_kfs.items()}
-    if past == "scale":
-        m.retired_kfs = {k: scaled_pose(T, c, C) for k, T in m.retired_kfs.items()}
-    else:
+    if past == "shift":
         if m.retired_kfs and m.keyframes:
             shift = (c - 1.0) * (next(iter(m.keyframes.values())).T_w_c[:3, 3] - C)
             for T in m.retired_kfs.values():
                 T[:3, 3] += shift
-        for k in m.keyframes:
+    else:
+        m.retired_kfs = {k: scaled_pose(T, c, C) for k, T in m.retired_kfs.items()}
+    if past != "scale":
+        for k in [*m.retired_kfs, *m.keyframes] if past == "refine" else m.keyframes:
             if k != current:  # output in the units before this correction
                 m.kf_rescaled[k] = m.kf_rescaled.get(k, 1.0) * c
     for kf in vo.map.keyframes.values():

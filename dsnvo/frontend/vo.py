@@ -1,24 +1,19 @@
 """Semi-direct monocular visual odometry with depth-prior seeds (SVO + CNN-SVO): the façade.
 
-:meth:`SemiDirectVO.process` follows SVO's ``FrameHandlerMono::processFrame``
-(Forster et al., ICRA 2014): tracking (:mod:`.tracking`: sparse image
-alignment, map reprojection, pose optimisation), then mapping
-(:mod:`.mapping`: keyframe selection, new seeds, depth-filter updates,
-converged seeds become map points). Seeds start from the predicted depth
-(CNN-SVO, Loo et al. 2019). What happens to a frame depends on the state of
-:mod:`.state` (START, INITIALIZING, TRACKING, RELOCALIZING); each handler
-below reports one :class:`~.state.Event` and the transition table alone
-moves the state.
+:meth:`SemiDirectVO.process` follows SVO's ``FrameHandlerMono::processFrame`` (Forster et al., ICRA
+2014): tracking (:mod:`.tracking`: sparse image alignment, map reprojection, pose optimisation),
+then mapping (:mod:`.mapping`: keyframe selection, new seeds, depth-filter updates, converged seeds
+become map points). Seeds start from the predicted depth (CNN-SVO, Loo et al. 2019). What happens to
+a frame depends on the state of :mod:`.state` (START, INITIALIZING, TRACKING, RELOCALIZING); each
+handler below reports one :class:`~.state.Event` and the transition table alone moves the state.
 
-On loss it relocalises against recent keyframes (:mod:`.relocalizer`) from a
-constant-velocity prior; when that fails it starts a new map
-(:mod:`.first_map`: at once from the depth, or by a new two-view
-initialisation without depth) while the trajectory continues from the
-predicted pose; an unusable frame (black, saturated) is LOST without
-dropping the map. A two-view initialisation runs in standby while tracking
-is weak, and its map replaces the weak one (scaled to the motion measured
-meanwhile, checked against the depth when there is one) before the old one
-is lost. It never raises on bad tracking; only malformed input raises :class:`DataError`.
+On loss it relocalises against recent keyframes (:mod:`.relocalizer`) from a constant-velocity
+prior; when that fails it starts a new map (:mod:`.first_map`: at once from the depth, or by a new
+two-view initialisation without depth) while the trajectory continues from the predicted pose; an
+unusable frame (black, saturated) is LOST without dropping the map. A two-view initialisation runs
+in standby while tracking is weak, and its map replaces the weak one (scaled to the motion measured
+meanwhile, checked against the depth when there is one) before the old one is lost. It never raises
+on bad tracking; only malformed input raises :class:`DataError`.
 """
 
 from __future__ import annotations
@@ -41,7 +36,7 @@ from .features import detect_features, grid_size_for
 from .first_map import MapInitialiser
 from .ground_scale import HeightScale
 from .map import Map
-from .map_scale import height_scale_step, observe_range, rescale_map
+from .map_scale import height_scale_step, observe_range
 from .mapping import Mapper
 from .options import FrontendOptions
 from .pyramid import build_pyramid
@@ -205,12 +200,6 @@ class SemiDirectVO:
             return None
         return tv.first_index
 
-    def rescale(self, c: float, centre: np.ndarray, past: str = "shift", current: int | None = None) -> None:
-        """Scale the active map by ``c`` about the world point ``centre`` (3,); ``past``: what the
-        retired keyframes' output poses do, ``current``: the keyframe being made
-        (:func:`.map_scale.rescale_map`)."""
-        rescale_map(self, c, centre, past, current)
-
     def process_dropped(self, index: int, timestamp: float) -> FrameResult:
         """A frame that could not be read: pose from constant velocity, status DROPPED."""
         T = np.eye(4) if self.T_w_last is None else self.T_w_last @ self.velocity
@@ -229,12 +218,9 @@ class SemiDirectVO:
         return out
 
     def keyframe_scales(self) -> dict[int, float]:
-        """Frame index -> the product of the scale corrections applied to a keyframe after its own
-        frame was output (only keyframes that took one), for ``trajectory_ba``
-        (:func:`dsnvo.data.rundir.reanchored_on_keyframes`)."""
-        out = dict(getattr(self, "_old_kf_rescaled", {}))  # a snapshot written before it had none
-        out.update(self.map.kf_rescaled)
-        return out
+        """Frame index -> the scale corrections a keyframe took after its own frame was output
+        (``Map.kf_rescaled``, of every map; :func:`dsnvo.data.rundir.reanchored_on_keyframes`)."""
+        return {**getattr(self, "_old_kf_rescaled", {}), **self.map.kf_rescaled}  # older snapshots: none
 
     def ba_problem(self, window: int = 10, depth_priors: bool = True, retired: bool = True) -> BAProblem | None:
         """The local-BA window of the current map (:func:`.ba_export.map_problem`)."""

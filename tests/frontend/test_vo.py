@@ -381,17 +381,21 @@ def test_ba_retired_keyframes_fixed_points_free(street):
 
 
 def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
-    """A scale correction of the active map (``shift``): the active keyframes scale about the
-    centre and, but for the keyframe being made, count it in ``kf_rescaled``; the retired keyframes' output poses keep their shape
-    and move with the oldest active one, so no step opens where the window begins, while BA's
-    fixed copy of them scales with the map. The settled scale (``scale``) scales them all."""
+    """A scale correction of the active map (``shift``): the active keyframes scale about the centre
+    and, but for the keyframe being made, count it in ``kf_rescaled``; the retired keyframes'
+    output poses keep their shape and move with the oldest active one, so no step opens where
+    the window begins, while BA's fixed copy of them scales with the map. The settled scale
+    (``scale``) scales them all, and a refinement of it (``refine``) scales them all and counts
+    it in every keyframe."""
+    from dsnvo.frontend.map_scale import rescale_map
+
     vo, _ = run(street, True, n=70, kf_window=4)
     m = vo.map
     assert len(m.retired_kfs) >= 2
     ret, act = list(m.retired_kfs), list(m.keyframes)
     P = {k: T[:3, 3].copy() for k, T in {**m.retired_kfs, **{k: kf.T_w_c for k, kf in m.keyframes.items()}}.items()}
     C = P[act[-1]]
-    vo.rescale(1.1, C.copy(), "shift", current=act[-1])
+    rescale_map(vo, 1.1, C.copy(), "shift", current=act[-1])
     for k in act:
         assert m.keyframes[k].T_w_c[:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
     # the keyframe being made is output after the correction: it does not count it
@@ -405,12 +409,19 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
         assert m.retired_ba[k][:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
     assert vo.keyframe_scales() == {k: pytest.approx(1.1) for k in act[:-1]}
     before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
-    vo.rescale(2.0, C.copy(), "scale")
+    rescale_map(vo, 2.0, C.copy(), "scale")
     for k in ret:
         assert m.retired_kfs[k][:3, 3] == pytest.approx(C + 2.0 * (before[k] - C))
     assert m.kf_rescaled[act[0]] == pytest.approx(1.1)  # the settled scale is the output's too
+    # a refinement of the settled scale: the retired keyframes scale too, and count it as well
+    before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
+    rescale_map(vo, 0.5, C.copy(), "refine", current=act[-1])
+    for k in ret:
+        assert m.retired_kfs[k][:3, 3] == pytest.approx(C + 0.5 * (before[k] - C))
+        assert m.kf_rescaled[k] == pytest.approx(0.5)
+    assert m.kf_rescaled[act[0]] == pytest.approx(0.55) and act[-1] not in m.kf_rescaled
     with pytest.raises(ValueError, match="past"):
-        vo.rescale(1.0, C, "both")
+        rescale_map(vo, 1.0, C, "both")
 
 
 def test_lazy_depth_gives_identical_trajectory(street):

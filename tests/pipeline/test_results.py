@@ -49,8 +49,9 @@ def test_cell_result_json_forms():
     assert c.method == "none + BA" and c.name() == "none-ba-r1"
     ok = CellResult.from_metrics(c, RunMetrics.from_json(_metrics_dict()), "/x", reused=True)
     assert list(ok.to_json()) == ["cell", "failed", "reused", "ate", "scale", "tracked", "t_rel", "r_rel", "ate_se3",
-                                  "run_dir"]
+                                  "ate_ba", "run_dir"]
     assert ok.to_json()["cell"] == dataclasses.asdict(c) and ok.ate == 0.5 and ok.scale == 1.02 and ok.ate_se3 == 0.6
+    assert ok.ate_ba == 0.5  # eval_ba is the same evaluation here
     err = CellResult(cell=c, failed=True, error="bad")
     assert list(err.to_json()) == ["cell", "failed", "error", "reused"]
     crash = CellResult(cell=c, failed=True, error="ValueError: x", traceback="tb")
