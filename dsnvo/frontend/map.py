@@ -132,10 +132,11 @@ class Map:
         self.keyframes: OrderedDict[int, Keyframe] = OrderedDict()  # active keyframes, oldest first
         self.points: dict[int, MapPoint] = {}  # active points
         self.retired_points: dict[int, np.ndarray] = {}
-        self.retired_kfs: dict[int, np.ndarray] = {}  # id -> T_w_c of keyframes out of the window
+        #: id -> output T_w_c of keyframes out of the window: where BA left them, moved along by a
+        #: later scale correction (:func:`.map_scale.rescale_map`) so that the trajectory stays whole
+        self.retired_kfs: dict[int, np.ndarray] = {}
         #: id -> T_w_c of a retired keyframe in the map's current scale, where a scale correction
-        #: (:meth:`SemiDirectVO.rescale`) moved the map after it retired; BA's fixed cameras use it,
-        #: the outputs keep ``retired_kfs`` (where the keyframe was when it was made)
+        #: moved the map after it retired; BA's fixed cameras use it
         self.retired_ba: dict[int, np.ndarray] = {}
         #: keyframe id -> the product of the scale corrections applied to the keyframe after its own
         #: frame was output (the offsets of the frames around it in the output are older than them)
