@@ -33,6 +33,7 @@ from benchmarks._doc import SHARED, commit, run_medians  # noqa: E402
 from benchmarks.height_scale import clips, run_cell  # noqa: E402
 from dsnvo.core.errors import DsnvoError  # noqa: E402
 from dsnvo.pipeline.config import build_config  # noqa: E402
+from dsnvo.pipeline.sources import depth_spec  # noqa: E402
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -79,8 +80,9 @@ def main(argv=None) -> int:
         except DsnvoError as exc:
             raise SystemExit(f"sweep.py: variant {name!r}: {exc}")
     want = set(args.clips.split(",")) if args.clips else None
+    stereo = depth_spec(args.depth).needs_right  # stereo, stereo,corners=0, ...: clips with right images only
     todo = [(root, seq) for root, seq, right in clips(Path(args.shared))
-            if (want is None or seq in want) and (args.depth != "stereo" or right)]
+            if (want is None or seq in want) and (not stereo or right)]
     if not todo:
         print(f"{args.shared}: no clip to run (--clips {args.clips}, --depth {args.depth})", file=sys.stderr)
         return 2
