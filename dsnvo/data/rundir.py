@@ -190,12 +190,12 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     translation into the keyframe's final units: ``kf_scales[k]`` (the scale corrections the
     keyframe took after its frame was output; 1 when absent) times ``scale_height`` of the
     keyframe's row over that of frame ``i``'s (the corrections made between the two outputs).
-    Between two keyframes ``a`` and ``b`` of one stretch of tracked
-    frames, the pose blends ``T_i^a`` into ``T_i^b`` by the frame's position between them
-    (positions linearly, rotations along the geodesic), so that the trajectory has no step
-    at ``b`` where BA moved ``b`` otherwise than ``a``. Frames after the last keyframe, or
-    followed by an untracked frame before the next one, follow ``a`` alone; frames before
-    the first keyframe are unchanged.
+    Between two keyframes ``a`` and ``b`` of one stretch of tracked frames, the pose blends
+    ``T_i^a`` into ``T_i^b`` by the frame's position between them (positions linearly,
+    rotations along the geodesic), so that the trajectory has no step at ``b`` where BA moved
+    ``b`` otherwise than ``a``. Frames after the last keyframe, or between two keyframes with
+    an untracked frame between them, follow ``a`` alone; frames before the first keyframe are
+    unchanged.
     """
     import dataclasses
 
@@ -216,10 +216,9 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
         return kf_poses[i] @ rel
 
     for j, a in enumerate(kf_rows):
-        b = kf_rows[j + 1] if j + 1 < len(kf_rows) else None
-        if b is not None and not all(tracked[a + 1:b]):
-            b = None  # a map was lost and made anew in between: no blend across it
-        end = len(rows) if b is None else b
+        end = kf_rows[j + 1] if j + 1 < len(kf_rows) else len(rows)
+        # no blend after the last keyframe, nor across a map lost and made anew
+        b = end if end < len(rows) and all(tracked[a + 1:end]) else None
         for k in range(a, end):
             Ta = anchored(k, a)
             if b is None or k == a:
