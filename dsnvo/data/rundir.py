@@ -199,7 +199,7 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     """
     import dataclasses
 
-    from scipy.spatial.transform import Rotation
+    from dsnvo.core.lie import inverse_matrix, so3_exp, so3_log
 
     kf_scales = kf_scales or {}
     online = np.array(est.poses, dtype=float)
@@ -208,10 +208,11 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     tracked = [TrackStatus[r["status"]].tracked for r in rows]
     units = [float(r.get("scale_height") or 1.0) for r in rows]  # the height scale each frame was output in
     kf_rows = [k for k, i in enumerate(index) if i in kf_poses]
+    kf_inv = {at: inverse_matrix(online[at]) for at in kf_rows}  # T_kf_online^-1, once per keyframe
 
     def anchored(k: int, at: int) -> np.ndarray:
         i = index[at]
-        rel = np.linalg.inv(online[at]) @ online[k]
+        rel = kf_inv[at] @ online[k]
         rel[:3, 3] *= float(kf_scales.get(i, 1.0)) * units[at] / units[k]
         return kf_poses[i] @ rel
 
@@ -228,8 +229,7 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
             Tb = anchored(k, b)
             out = np.eye(4)
             out[:3, 3] = (1 - w) * Ta[:3, 3] + w * Tb[:3, 3]
-            dR = Rotation.from_matrix(Ta[:3, :3].T @ Tb[:3, :3]).as_rotvec()
-            out[:3, :3] = Ta[:3, :3] @ Rotation.from_rotvec(w * dR).as_matrix()
+            out[:3, :3] = Ta[:3, :3] @ so3_exp(w * so3_log(Ta[:3, :3].T @ Tb[:3, :3]))
             poses[k] = out
     return dataclasses.replace(est, poses=poses)
 
