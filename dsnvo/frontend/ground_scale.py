@@ -72,9 +72,6 @@ class ScaleOptions:
         keyframe's median point depth in camera heights, the road region's yardstick (KITTI: about 7).
     height_lag : The plane is fit under the keyframe this many keyframes back (0: the newest), whose road
         region the later keyframes have seen and the keyframe BA has refined (1-2 measured worse on 06, 07, 0009).
-    height_min_keyframes : A keyframe is measured only when its map holds at least this many keyframes: the
-        first map's two views triangulate the road from the shortest baseline, and their plane is the noisiest
-        (2: every keyframe of a map is measured).
     height_min_obs : Points observed in fewer keyframes than this are left out of the fit (2 measured worse: too
         few road points on 07).
     height_window : Keyframe measurements in the running median of the scale.
@@ -113,7 +110,6 @@ class ScaleOptions:
     height_pick: str = "most"
     height_median_depth: float = 7.0
     height_lag: int = 0
-    height_min_keyframes: int = 2
     height_min_obs: int = 1
     height_window: int = 9
     height_settle: int = 5
@@ -141,8 +137,8 @@ class ScaleOptions:
             raise ConfigError(f"frontend.height_median_depth must be > 0, got {self.height_median_depth}")
         if self.height_min_inliers < 3 or not 0 <= self.height_min_inlier_frac <= 1 or self.height_iterations < 1:
             raise ConfigError("frontend.height_min_inliers must be >= 3, height_min_inlier_frac in [0, 1], height_iterations >= 1")
-        if self.height_lag < 0 or self.height_min_obs < 1 or self.height_min_keyframes < 1:
-            raise ConfigError("frontend.height_lag must be >= 0, height_min_obs >= 1 and height_min_keyframes >= 1")
+        if self.height_lag < 0 or self.height_min_obs < 1:
+            raise ConfigError("frontend.height_lag must be >= 0 and height_min_obs >= 1")
         if not self.height_gate > 0 or self.height_hold_frames < 0:
             raise ConfigError("frontend.height_gate must be > 0 and height_hold_frames >= 0")
         if self.height_window < 1 or self.height_settle < 0 or not self.height_max_step > 0 or self.height_deadband < 0:

@@ -27,7 +27,7 @@ def height_scale_step(vo, res, has_depth: bool) -> None:
     keyframes, and apply the height filter's correction (:mod:`.ground_scale`) as a similarity
     about the newest keyframe's camera centre."""
     kfs = list(vo.map.keyframes.values())
-    if len(kfs) < max(1, vo.o.height_min_keyframes) or not vo.map.points:
+    if not kfs or not vo.map.points:
         return
     o = vo.o
     kf = kfs[-1 - min(o.height_lag, len(kfs) - 1)]
