@@ -144,15 +144,15 @@ _LEARNED = {
     "standby_with_depth": ("always", "never"),
     "first_map": ("two_view", "depth"),
     "init_ransac_method": ("usac_accurate", "ransac"),
-    "ba_prior_range_provider": ("always", "never"),
 }
 
 
 def frontend_options(cfg: PipelineOptions, ds=None):
     """``cfg.frontend`` with the ``"learned"`` values resolved for this run's provider: for network
     depth (:data:`~dsnvo.depth.providers.base.NETWORK_KINDS`) ``standby_with_depth = "always"``,
-    ``first_map = "two_view"``, ``init_ransac_method = "usac_accurate"`` and
-    ``ba_prior_range_provider = "always"``, else "never", "depth", "ransac" and "never";
+    ``first_map = "two_view"`` and ``init_ransac_method = "usac_accurate"``, else "never", "depth"
+    and "ransac"; ``ba_prior_range_provider = "learned"``: "always" for network depth and stereo
+    (both have a sigma of their own and are least sure far away), else "never";
     ``ba_prior_mode = "learned"``: "point" for stereo (a sigma from its disparity model, errors
     independent per pixel), else "keyframe"; ``kf_min_dist = -1``: 0.06 for stereo, else 0.12
     (:data:`~dsnvo.frontend.mapping.KF_MIN_DIST`); and
@@ -167,6 +167,9 @@ def frontend_options(cfg: PipelineOptions, ds=None):
         o = dataclasses.replace(o, camera_height=h)
     if o.ba_prior_mode == "learned":
         o = dataclasses.replace(o, ba_prior_mode="point" if spec.kind == "stereo" else "keyframe")
+    if o.ba_prior_range_provider == "learned":
+        o = dataclasses.replace(o, ba_prior_range_provider="always" if spec.is_network or spec.kind == "stereo"
+                                else "never")
     if o.kf_min_dist < 0:
         from dsnvo.frontend.mapping import KF_MIN_DIST
 

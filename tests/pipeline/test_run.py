@@ -209,9 +209,10 @@ def test_standby_with_depth_learned_is_resolved_per_provider():
     cfg.frontend.init_ransac_method = "usac_accurate"
     cfg.depth.provider = "none"
     assert frontend_options(cfg).init_ransac_method == "usac_accurate"
-    # ba_prior_range_provider = "learned": a network's own sigma is range-weighted, stereo's is not
+    # ba_prior_range_provider = "learned": a network's own sigma and stereo's are range-weighted
     assert PipelineOptions().frontend.ba_prior_range_provider == "learned"
-    for spec, want in (("dsn", "always"), ("torchscript:/x.pt", "always"), ("stereo", "never"), ("gt", "never")):
+    for spec, want in (("dsn", "always"), ("torchscript:/x.pt", "always"), ("stereo", "always"),
+                       ("stereo,corners=0", "always"), ("gt", "never"), ("none", "never")):
         cfg.depth.provider = spec
         assert frontend_options(cfg).ba_prior_range_provider == want, spec
     # ba_prior_mode = "learned": one scale prior per keyframe for a network's correlated errors,
