@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.dsnvo-installed
 TORCH  ?= torch==2.13.0
-# The library versions the published figures were measured with; `make setup CONSTRAINTS=`
+# The library versions the published figures were measured with; `make clean setup CONSTRAINTS=`
 # installs the newest releases instead.
 CONSTRAINTS ?= constraints.txt
 PIP_C  := $(if $(CONSTRAINTS),-c $(CONSTRAINTS))
