@@ -28,12 +28,7 @@ CNN-SVO has nothing of the kind. Here, at every keyframe:
    default only without a depth source, whose map's scale drifts; a depth prior,
    rescaled by the first correction, holds it), the correction towards the median is
    bounded by ``height_max_step`` per keyframe; changes under ``height_deadband`` are
-   not applied. ``height_resettle`` gated planes in a row that agree with one another
-   (within ``height_gate`` of their median) mean the map's scale has moved by more than
-   the gate (a monocular re-initialisation takes its scale from the speed coasted
-   through the loss; a stretch of weak tracking drifts): while following, their median
-   becomes the scale, applied whole, and the running median restarts from them, so the
-   gate cannot lock the filter out for the rest of the run;
+   not applied;
 3. the front end (:meth:`~dsnvo.frontend.vo.SemiDirectVO`) applies it as a
    similarity about the keyframe's camera centre to the active map (keyframe
    positions, points, seeds, depth priors) and to the depth of later frames, so the
@@ -85,9 +80,6 @@ class ScaleOptions:
         bounded by height_max_step.
     height_gate : After settling, a measurement more than this far (relative) from the current scale is
         another surface than the road and is rejected.
-    height_resettle : While following, this many gated planes in a row that agree within height_gate of their
-        median re-settle the scale on that median, applied whole (the map's scale moved past the gate: a monocular
-        re-initialisation, a drift through weak tracking); 0: never. Keyframes without road keep the count.
     height_hold_frames : Most frames held back while the scale settles (after that they are written as they are).
     height_follow : After the first correction, keep correcting the scale towards the running median: "always",
         "never", or "auto": always without a depth source (a monocular map's scale drifts), never with one (the depth
@@ -122,7 +114,6 @@ class ScaleOptions:
     height_window: int = 9
     height_settle: int = 5
     height_gate: float = 0.25
-    height_resettle: int = 5
     height_hold_frames: int = 100
     height_follow: str = "auto"
     height_prior_sigma: float = 0.0
@@ -148,8 +139,8 @@ class ScaleOptions:
             raise ConfigError("frontend.height_min_inliers must be >= 3, height_min_inlier_frac in [0, 1], height_iterations >= 1")
         if self.height_lag < 0 or self.height_min_obs < 1:
             raise ConfigError("frontend.height_lag must be >= 0 and height_min_obs >= 1")
-        if not self.height_gate > 0 or self.height_hold_frames < 0 or self.height_resettle < 0:
-            raise ConfigError("frontend.height_gate must be > 0, height_hold_frames >= 0 and height_resettle >= 0")
+        if not self.height_gate > 0 or self.height_hold_frames < 0:
+            raise ConfigError("frontend.height_gate must be > 0 and height_hold_frames >= 0")
         if self.height_window < 1 or self.height_settle < 0 or not self.height_max_step > 0 or self.height_deadband < 0:
             raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0, height_max_step > 0, height_deadband >= 0")
         if self.height_follow not in ("auto", "always", "never"):
@@ -264,9 +255,8 @@ class HeightScale:
     ``measure(...)`` with a keyframe's plane height gives the correction to apply now
     (1.0 = none); ``total`` is the product of the corrections applied, ``log`` one
     entry per keyframe for metrics.json: the frame, the plane's height in the map's
-    units before this keyframe's correction (None: no road found; ``gated``: the height
-    of a plane the gate rejected), inlier and region point counts, the correction applied
-    and the scale after it (``resettle``: the gated planes re-settled it).
+    units before this keyframe's correction (None: no road found), inlier and region
+    point counts, the correction applied and the scale after it.
     """
 
     def __init__(self, camera_height: float, options: ScaleOptions):
@@ -276,10 +266,8 @@ class HeightScale:
         self.o = options
         self.total = 1.0  #: product of the corrections applied so far
         self._abs: list[float] = []  # log(H / h) + log(total at the measurement): the map's absolute scale error
-        self._gated: list[float] = []  # the same of the gated planes since the last accepted one
         self.log: list[dict] = []
         self.rejected = 0
-        self.resettles = 0  #: times the gated planes re-settled the scale (``height_resettle``)
 
     @property
     def height_unit(self) -> float | None:
@@ -300,14 +288,10 @@ class HeightScale:
         m = float(np.log(self.H / fit.height) + np.log(self.total))
         cur = np.log(self.total)
         if self.settled and abs(m - cur) > np.log1p(o.height_gate):
-            self._gated.append(m)
-            if follow and self._agreeing_gated():
-                return self._resettle(frame_index, fit)
             self.rejected += 1  # far from the settled scale: another surface than the road
             self.log.append({"frame": int(frame_index), "height": None, "gated": float(fit.height),
                              "candidates": fit.candidates, "correction": 1.0, "scale": self.total})
             return 1.0
-        self._gated = []
         self._abs.append(m)
         target = float(np.median(self._abs[-o.height_window:]))
         step = target - cur
@@ -322,32 +306,11 @@ class HeightScale:
                          "candidates": fit.candidates, "correction": c, "scale": self.total})
         return c
 
-    def _agreeing_gated(self) -> bool:
-        """True when the last ``height_resettle`` planes were all gated and agree within ``height_gate``
-        of their median: one surface, at a scale the map has moved to."""
-        n = self.o.height_resettle
-        if n < 1 or len(self._gated) < n:
-            return False
-        g = np.array(self._gated[-n:])
-        return bool(np.all(np.abs(g - np.median(g)) <= np.log1p(self.o.height_gate)))
-
-    def _resettle(self, frame_index: int, fit: PlaneFit) -> float:
-        """Take the median of the agreeing gated planes as the scale, whole; the running median restarts from them."""
-        self._abs = self._gated[-self.o.height_resettle:]
-        self._gated = []
-        self.resettles += 1
-        c = float(np.exp(np.median(self._abs) - np.log(self.total)))
-        self.total *= c
-        self.log.append({"frame": int(frame_index), "height": float(fit.height), "inliers": fit.inliers,
-                         "candidates": fit.candidates, "correction": c, "scale": self.total, "resettle": True})
-        return c
-
     @property
     def whole_run(self) -> bool:
-        """True while the running median still holds every plane measured (at most ``height_window``)
-        and has never re-settled: a correction then refines the one scale of the whole run rather than
-        following a drift."""
-        return self.resettles == 0 and len(self._abs) <= self.o.height_window
+        """True while the running median still holds every plane measured (at most ``height_window``):
+        a correction then refines the one scale of the whole run rather than following a drift."""
+        return len(self._abs) <= self.o.height_window
 
     @property
     def settled(self) -> bool:
@@ -357,5 +320,5 @@ class HeightScale:
     def summary(self) -> dict:
         """For metrics.json: the camera height, accepted / rejected keyframes, the final scale and the log."""
         acc = [e for e in self.log if e["height"] is not None]
-        return {"camera_height": self.H, "accepted": len(acc), "rejected": self.rejected, "resettles": self.resettles,
-                "scale": self.total, "keyframes": self.log}
+        return {"camera_height": self.H, "accepted": len(acc), "rejected": self.rejected, "scale": self.total,
+                "keyframes": self.log}

@@ -128,42 +128,6 @@ def test_filter_settles_then_gates_and_bounds():
         ScaleOptions(height_pick="highest").validate()
 
 
-def test_filter_resettles_after_agreeing_gated_planes():
-    """A monocular re-initialisation hands the map a scale 8x off: every plane is gated. Three gated
-    planes in a row that agree (a keyframe without road between them keeps the count) re-settle the
-    scale on their median, whole; planes that disagree, or a run that does not follow, never do."""
-    o = ScaleOptions(height_settle=3, height_resettle=3, height_window=5, height_gate=0.25)
-    f = HeightScale(H, o)
-    for k, s_map in enumerate((2.0, 2.1, 1.9)):  # settles at 2.0
-        f.measure(k, _Fit(H / s_map))
-    assert f.total == pytest.approx(2.0) and f.whole_run
-    # the new map is 8x too large in the settled units: H * 8 per plane, +-5 %
-    assert f.measure(3, _Fit(H * 8 * 1.05)) == 1.0
-    assert f.measure(4, None) == 1.0  # no road: the count goes on
-    assert f.measure(5, _Fit(H * 8 * 0.97)) == 1.0
-    c = f.measure(6, _Fit(H * 8))
-    assert c == pytest.approx(1 / 8) and f.total == pytest.approx(2.0 / 8)
-    assert f.resettles == 1 and f.log[-1]["resettle"] and not f.whole_run
-    assert f.summary()["resettles"] == 1
-    # from the re-settled scale on the planes are accepted again, and a later jump needs three more
-    assert f.measure(7, _Fit(H)) == 1.0 and "gated" not in f.log[-1]
-    # gated planes that do not agree with one another (other surfaces) never re-settle
-    g = HeightScale(H, o)
-    for k in range(3):
-        g.measure(k, _Fit(H))
-    for k, s_map in enumerate((3.0, 0.3, 3.0, 0.3, 3.0, 0.3)):
-        assert g.measure(3 + k, _Fit(H * s_map)) == 1.0
-    assert g.resettles == 0 and g.total == 1.0 and g.rejected == 6
-    # not following (a depth source holds the scale) or height_resettle = 0: gated for good
-    for follow, n in ((False, 3), (True, 0)):
-        h = HeightScale(H, ScaleOptions(height_settle=1, height_resettle=n))
-        h.measure(0, _Fit(H), follow=follow)
-        assert all(h.measure(1 + k, _Fit(H * 8), follow=follow) == 1.0 for k in range(6))
-        assert h.resettles == 0 and h.total == 1.0
-    with pytest.raises(ConfigError):
-        ScaleOptions(height_resettle=-1).validate()
-
-
 def _run_vo(street, n, depth_scale, camera_height):
     o = FrontendOptions(grid_size=20, camera_height=camera_height)
     vo = SemiDirectVO(street.camera, o)
