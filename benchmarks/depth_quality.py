@@ -27,7 +27,11 @@ Every set is evaluated three times: the network on the whole image (``dsn``), wi
 its zoomed centre crops (``dsn,zoom=Z``, ``--zoom``; ``--zoom ""`` skips it) and
 with the camera-height scale adapter (``dsn,scale=height,height=H``, ``--height``,
 KITTI's 1.65 m; ``--height ""`` skips it; a fresh adapter per set, so its running
-factor starts anew on each drive).
+factor starts anew on each drive). The stereo provider (``stereo``, matched at the
+front end's corners) is evaluated too on the LiDAR sets with right images (drive
+0009): its bias per range and whether its sigma (the disparity model) covers its
+error. For every provider with a sigma, the median of |error| / sigma per range bin
+(0.67 where the sigma is a calibrated Gaussian's; larger: the sigma is too small).
 """
 
 from __future__ import annotations
@@ -66,18 +70,25 @@ def evaluate(provider, items, name: str) -> dict:
     out = {"set": name, "frames": m["frames"], "abs_rel": m["abs_rel"], "d1": m["d1"], "rmse": m["rmse"],
            "bins": m["bins"], "corner_bins": m["corner_bins"], "frame_ratio": m["frame_ratio"]}
     if provider.has_sigma:
-        errs, uncs, nll = [], [], []
+        from dsnvo.depth.eval.metrics import RANGE_BINS
+
+        errs, uncs, nll, true, z = [], [], [], [], []
         for fr, cam, gt in items:
             dm = provider.predict(fr, cam)
-            ok = eval_mask(gt) & (dm.depth > 0) & (dm.sigma > 0)
+            ok = eval_mask(gt) & (dm.depth > 0) & np.isfinite(dm.sigma) & (dm.sigma > 0)
             r = np.abs(dm.depth[ok] - gt[ok]) / gt[ok]
             b = dm.sigma[ok] / dm.depth[ok] / np.sqrt(2.0)  # Laplace scale of the log error
             lr = np.abs(np.log(dm.depth[ok]) - np.log(gt[ok]))
             errs.append(r)
             uncs.append(b)
             nll.append(lr / b + np.log(b) + np.log(2.0))
+            true.append(gt[ok])
+            z.append(np.abs(dm.depth[ok] - gt[ok]) / dm.sigma[ok])
         out["nll"] = float(np.mean(np.concatenate(nll)))
         out["sparsification"] = sparsification(np.concatenate(errs), np.concatenate(uncs))
+        g, z = np.concatenate(true), np.concatenate(z)
+        out["err_sigma"] = [float(np.median(z[(g > lo) & (g <= hi)])) if np.any((g > lo) & (g <= hi)) else float("nan")
+                            for lo, hi in RANGE_BINS]
     return out
 
 
@@ -130,6 +141,10 @@ def main() -> None:
             r = evaluate(p, items, name)
             r["provider"] = spec.replace(base, "dsn", 1)
             res.append(r)
+        if "LiDAR" in name and all(fr.right is not None for fr, _, _ in items):
+            r = evaluate(make_provider("stereo"), items, name)
+            r["provider"] = "stereo"
+            res.append(r)
     prov = stateless[base]
     print(f"checkpoint: {prov.notes[0]}")
     for r in res:
@@ -139,7 +154,8 @@ def main() -> None:
         line = (f"{r['set']:<30} {r['provider']:<14} AbsRel {r['abs_rel']:.3f} d1 {r['d1']:.3f} | pred/true {bins} | corners {cb}"
                 + (f" | per frame p10-p90 {fr['p10']:.3f}-{fr['p90']:.3f}" if fr["frames"] else ""))
         if "nll" in r:
-            line += f" | NLL {r['nll']:.3f} AUSE {r['sparsification']['ause']:.4f}"
+            line += (f" | NLL {r['nll']:.3f} AUSE {r['sparsification']['ause']:.4f} | |err|/sigma "
+                     + " ".join(f"{v:.2f}" for v in r["err_sigma"]))
         print(line)
         if "sparsification" in r:
             sp = r["sparsification"]
@@ -166,9 +182,12 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
              "from scene to scene); "
              "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`); "
              "`dsn,scale=height,height=H`: with the camera-height scale adapter (road plane rescaled to H m, "
-             "running median over the set's frames).", "",
-             "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | per frame | NLL | AUSE |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "running median over the set's frames); `stereo`: the stereo provider at the front end's corners, on the "
+             "LiDAR sets with right images; |err| / sigma: the median per range bin of the error over the provider's "
+             "sigma (0.67 for a calibrated Gaussian sigma; larger: the sigma is too small).", "",
+             "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | per frame | NLL | AUSE | "
+             "\\|err\\| / sigma |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in res:
         bins = " / ".join(f"{b['ratio']:.2f}" for b in r["bins"])
         cb = " / ".join(f"{b['ratio']:.2f}" for b in r["corner_bins"])
@@ -176,7 +195,9 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
         ause = f"{r['sparsification']['ause']:.4f}" if "sparsification" in r else "-"
         fr = r["frame_ratio"]
         pf = f"{fr['p10']:.2f}-{fr['p90']:.2f}" if fr["frames"] else "-"
-        lines.append(f"| {r['set']} | `{r['provider']}` | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {pf} | {nll} | {ause} |")
+        es = " / ".join(f"{v:.2f}" for v in r["err_sigma"]) if "err_sigma" in r else "-"
+        lines.append(f"| {r['set']} | `{r['provider']}` | {r['abs_rel']:.3f} | {r['d1']:.3f} | {bins} | {cb} | {pf} | {nll} | "
+                     f"{ause} | {es} |")
     return "\n".join(lines)
 
 
