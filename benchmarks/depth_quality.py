@@ -27,11 +27,13 @@ Every set is evaluated three times: the network on the whole image (``dsn``), wi
 its zoomed centre crops (``dsn,zoom=Z``, ``--zoom``; ``--zoom ""`` skips it) and
 with the camera-height scale adapter (``dsn,scale=height,height=H``, ``--height``,
 KITTI's 1.65 m; ``--height ""`` skips it; a fresh adapter per set, so its running
-factor starts anew on each drive). The stereo provider (``stereo``, matched at the
-front end's corners) is evaluated too on the LiDAR sets with right images (drive
-0009): its bias per range and whether its sigma (the disparity model) covers its
-error. For every provider with a sigma, the median of |error| / sigma per range bin
-(0.67 where the sigma is a calibrated Gaussian's; larger: the sigma is too small).
+factor starts anew on each drive). On the LiDAR sets with right images (drive
+0009) the stereo provider is evaluated too: its dense SGBM map (``stereo,corners=0``)
+and its own matches at the corners the front end detects (``stereo``, what the front
+end reads; each matched corner takes the nearest LiDAR pixel within 2 px): its bias
+per range and whether its sigma (the disparity model) covers its error. For every
+provider with a sigma, the median of |error| / sigma per range bin (0.67 where the
+sigma is a calibrated Gaussian's; larger: the sigma is too small).
 """
 
 from __future__ import annotations
@@ -92,6 +94,50 @@ def evaluate(provider, items, name: str) -> dict:
     return out
 
 
+def corner_matches(provider, items, name: str, radius: int = 2) -> dict:
+    """The stereo provider's own matches at the corners the front end detects (what the front end
+    reads: :meth:`CornerStereoDepth.sample`) against the reference, each matched corner taking the
+    nearest valid reference pixel within ``radius`` px: a row of the table (per range bin the median
+    pred/true, AbsRel, delta1 and the median |error| / sigma)."""
+    import cv2
+
+    from dsnvo.depth.eval.metrics import RANGE_BINS, eval_mask
+    from dsnvo.frontend.features import detect_corners
+    from dsnvo.frontend.options import FrontendOptions
+
+    k = np.arange(-radius, radius + 1)
+    du, dv = (a.ravel() for a in np.meshgrid(k, k))
+    near = np.argsort(du**2 + dv**2, kind="stable")  # offsets, nearest first
+    du, dv = du[near], dv[near]
+    pred, true, sig = [], [], []
+    for fr, cam, gt in items:
+        img = np.asarray(fr.image)
+        uv, _ = detect_corners(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img, FrontendOptions())
+        d, sd = provider.predict(fr, cam).sample(uv)
+        ok, (h, w) = eval_mask(gt), gt.shape
+        u = np.rint(uv[:, 0]).astype(int)[:, None] + du[None]
+        v = np.rint(uv[:, 1]).astype(int)[:, None] + dv[None]
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        valid = np.zeros(u.shape, bool)
+        valid[inside] = ok[v[inside], u[inside]]
+        rows = np.flatnonzero(valid.any(1) & np.isfinite(d) & (d > 0) & np.isfinite(sd) & (sd > 0))
+        j = np.argmax(valid[rows], 1)
+        pred.append(d[rows])
+        sig.append(sd[rows])
+        true.append(gt[v[rows, j], u[rows, j]])
+    p, g, sd = (np.concatenate(a) for a in (pred, true, sig))
+    r, z = p / g, np.abs(p - g) / sd
+    bins, err_sigma = [], []
+    for lo, hi in RANGE_BINS:
+        b = (g > lo) & (g <= hi)
+        bins.append({"lo": lo, "hi": hi, "n": int(b.sum()), "ratio": float(np.median(r[b])) if b.any() else float("nan"),
+                     "abs_rel": float(np.mean(np.abs(r[b] - 1))) if b.any() else float("nan")})
+        err_sigma.append(float(np.median(z[b])) if b.any() else float("nan"))
+    return {"set": name, "frames": len(items), "abs_rel": float(np.mean(np.abs(r - 1))),
+            "d1": float(np.mean(np.maximum(r, 1 / r) < 1.25)), "rmse": float(np.sqrt(np.mean((p - g) ** 2))),
+            "bins": bins, "corner_bins": bins, "frame_ratio": {"frames": 0}, "err_sigma": err_sigma, "matches": int(len(g))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ckpt", default=None)
@@ -142,7 +188,10 @@ def main() -> None:
             r["provider"] = spec.replace(base, "dsn", 1)
             res.append(r)
         if "LiDAR" in name and all(fr.right is not None for fr, _, _ in items):
-            r = evaluate(make_provider("stereo"), items, name)
+            r = evaluate(make_provider("stereo,corners=0"), items, name)
+            r["provider"] = "stereo,corners=0"
+            res.append(r)
+            r = corner_matches(make_provider("stereo"), items, name)
             r["provider"] = "stereo"
             res.append(r)
     prov = stateless[base]
@@ -182,8 +231,9 @@ def markdown(res: list[dict], sha: str, checkpoint: str, wall: float) -> str:
              "from scene to scene); "
              "`dsn,zoom=Z`: the same network with its zoomed centre crops (`DSNProvider`); "
              "`dsn,scale=height,height=H`: with the camera-height scale adapter (road plane rescaled to H m, "
-             "running median over the set's frames); `stereo`: the stereo provider at the front end's corners, on the "
-             "LiDAR sets with right images; |err| / sigma: the median per range bin of the error over the provider's "
+             "running median over the set's frames); on the LiDAR sets with right images, `stereo,corners=0`: the "
+             "stereo provider's dense SGBM map, `stereo`: its own matches at the front end's corners (what the front end "
+             "reads; the nearest LiDAR pixel within 2 px of each; pred/true over the matches); |err| / sigma: the median per range bin of the error over the provider's "
              "sigma (0.67 for a calibrated Gaussian sigma; larger: the sigma is too small).", "",
              "| set | provider | AbsRel | delta1 | pred/true (all) | pred/true (corners) | per frame | NLL | AUSE | "
              "\\|err\\| / sigma |",
