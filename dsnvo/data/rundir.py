@@ -180,7 +180,7 @@ def keyframe_trajectory(rows: list[dict], kf_poses: dict) -> Trajectory:
 
 
 def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
-                            kf_scales: dict | None = None) -> Trajectory:
+                            kf_scales: dict | None = None, kf_tracked: dict | None = None) -> Trajectory:
     """The all-frame trajectory after bundle adjustment.
 
     A keyframe of ``kf_poses`` takes its BA pose (a map's first keyframe too, which
@@ -195,7 +195,9 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     rotations along the geodesic), so that the trajectory has no step at ``b`` where BA moved
     ``b`` otherwise than ``a``. Frames after the last keyframe, or between two keyframes with
     an untracked frame between them, follow ``a`` alone; frames before the first keyframe are
-    unchanged.
+    unchanged. ``kf_tracked`` (frame index -> pose): the pose the frames after keyframe ``a`` were
+    tracked against (its pose after its own BA), which replaces ``T_a_online`` in their anchoring
+    on ``a``; ``b`` is anchored on its online pose, which the frames before it share.
     """
     import dataclasses
 
@@ -209,10 +211,12 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     units = [float(r.get("scale_height") or 1.0) for r in rows]  # the height scale each frame was output in
     kf_rows = [k for k, i in enumerate(index) if i in kf_poses]
     kf_inv = {at: inverse_matrix(online[at]) for at in kf_rows}  # T_kf_online^-1, once per keyframe
+    kf_tracked = kf_tracked or {}
+    ref_inv = {at: inverse_matrix(kf_tracked[index[at]]) if index[at] in kf_tracked else kf_inv[at] for at in kf_rows}
 
-    def anchored(k: int, at: int) -> np.ndarray:
+    def anchored(k: int, at: int, after: bool = False) -> np.ndarray:
         i = index[at]
-        rel = kf_inv[at] @ online[k]
+        rel = (ref_inv[at] if after and k != at else kf_inv[at]) @ online[k]
         rel[:3, 3] *= float(kf_scales.get(i, 1.0)) * units[at] / units[k]
         return kf_poses[i] @ rel
 
@@ -221,7 +225,7 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
         # no blend after the last keyframe, nor across a map lost and made anew
         b = end if end < len(rows) and all(tracked[a + 1:end]) else None
         for k in range(a, end):
-            Ta = anchored(k, a)
+            Ta = anchored(k, a, after=True)
             if b is None or k == a:
                 poses[k] = Ta
                 continue

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +45,10 @@ class FinishedRun:
         One :func:`dsnvo.pipeline.ba.ba_info` per BA.
     wall_s : float
         Wall time of the frame loop (s).
+    kf_tracked : dict
+        Frame index -> a keyframe's pose as the frames after it were tracked against (after its
+        own inline BA); the reference of their offsets in ``trajectory_ba`` (empty: the
+        keyframe's online pose).
     """
 
     ds: object
@@ -57,6 +61,7 @@ class FinishedRun:
     notes: list
     ba_log: list
     wall_s: float
+    kf_tracked: dict = field(default_factory=dict)
 
 
 def aligned_for_plot(gt: Trajectory, est: Trajectory) -> Trajectory:
@@ -97,7 +102,7 @@ def finish_run(run: FinishedRun) -> RunMetrics:
     kf_traj = keyframe_trajectory(rows, kf_poses)
     write_trajectory_pair(run_dir, "keyframes", kf_traj)
     kf_scales = vo.keyframe_scales() if hasattr(vo, "keyframe_scales") else None  # a front end that rescales its map
-    est_ba = reanchored_on_keyframes(est, rows, kf_poses, kf_scales)
+    est_ba = reanchored_on_keyframes(est, rows, kf_poses, kf_scales, run.kf_tracked)
     write_trajectory_pair(run_dir, "trajectory_ba", est_ba)
     write_map(run_dir / "map.ply", vo.map_points())
 

@@ -13,7 +13,7 @@ import json
 import sys
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +86,9 @@ class _RunState:
     n_keyframes: int
     timing: dict
     ba_job: BAJob | None = None  # asynchronous BA in flight
+    #: frame index -> a keyframe's pose as the frames after it were tracked against (after its own
+    #: inline BA): the reference of their offsets in ``trajectory_ba``
+    kf_tracked: dict = field(default_factory=dict)
 
 
 class _MemoDepth:
@@ -408,6 +411,9 @@ class SequenceRun:
                     t_ba += time.perf_counter() - t2
                     self.ba_log += infos
                     info = infos[-1] if infos else None
+                kf = getattr(getattr(vo, "map", None), "keyframes", {}).get(res.index)
+                if kf is not None:
+                    state.kf_tracked[res.index] = kf.T_w_c.copy()
         t_front = float(sum(res.timings.values())) if res.timings else 0.0
         if self.lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
             t_front = max(t_front - t_depth, 0.0)
@@ -464,7 +470,7 @@ class SequenceRun:
                 info["final"] = True
                 self.ba_log.append(info)
         wall = time.perf_counter() - self.t_wall
-        metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg,
+        metrics = finish_run(FinishedRun(ds=ds, vo=vo, run_dir=run_dir, seq=seq, cfg=cfg, kf_tracked=self.state.kf_tracked,
                                          frame_range=(self.start_index, self.stop_index), timing=self.state.timing,
                                          notes=self.notes, ba_log=self.ba_log, wall_s=wall))
         if self.adapting:
