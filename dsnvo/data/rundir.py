@@ -195,9 +195,12 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     rotations along the geodesic), so that the trajectory has no step at ``b`` where BA moved
     ``b`` otherwise than ``a``. Frames after the last keyframe, or between two keyframes with
     an untracked frame between them, follow ``a`` alone; frames before the first keyframe are
-    unchanged. ``kf_tracked`` (frame index -> pose): the pose the frames after keyframe ``a`` were
-    tracked against (its pose after its own BA), which replaces ``T_a_online`` in their anchoring
-    on ``a``; ``b`` is anchored on its online pose, which the frames before it share.
+    unchanged. ``kf_tracked`` (frame index -> ``(D, s)``): the step ``D = T_a_online^-1 T_a_tracked``
+    from keyframe ``a``'s output pose to the pose the frames after it were tracked against (its pose
+    after its own BA), in the camera-height scale ``s``; ``T_a_online D`` (``D``'s translation brought
+    into the units ``a``'s row was output in, ``scale_height / s``: the frames held until the scale
+    settled were written rescaled) replaces ``T_a_online`` in their anchoring on ``a``. ``b`` is
+    anchored on its output pose, which the frames before it were tracked with.
     """
     import dataclasses
 
@@ -211,8 +214,13 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     units = [float(r.get("scale_height") or 1.0) for r in rows]  # the height scale each frame was output in
     kf_rows = [k for k, i in enumerate(index) if i in kf_poses]
     kf_inv = {at: inverse_matrix(online[at]) for at in kf_rows}  # T_kf_online^-1, once per keyframe
-    kf_tracked = kf_tracked or {}
-    ref_inv = {at: inverse_matrix(kf_tracked[index[at]]) if index[at] in kf_tracked else kf_inv[at] for at in kf_rows}
+    ref_inv = dict(kf_inv)
+    for at in kf_rows:
+        if index[at] in (kf_tracked or {}):
+            D, s = kf_tracked[index[at]]
+            D = np.array(D, dtype=float)
+            D[:3, 3] *= units[at] / float(s)
+            ref_inv[at] = inverse_matrix(online[at] @ D)
 
     def anchored(k: int, at: int, after: bool = False) -> np.ndarray:
         i = index[at]

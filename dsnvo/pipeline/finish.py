@@ -46,9 +46,9 @@ class FinishedRun:
     wall_s : float
         Wall time of the frame loop (s).
     kf_tracked : dict
-        Frame index -> a keyframe's pose as the frames after it were tracked against (after its
-        own inline BA); the reference of their offsets in ``trajectory_ba`` (empty: the
-        keyframe's online pose).
+        Frame index -> ``(D, scale)``: a keyframe's step from its output pose to the pose the
+        frames after it were tracked against (after its own inline BA) and the camera-height scale
+        of both; the reference of their offsets in ``trajectory_ba`` (empty: the output pose).
     """
 
     ds: object

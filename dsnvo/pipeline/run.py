@@ -22,6 +22,7 @@ from dsnvo import __version__
 from dsnvo.core import config as cfgmod
 from dsnvo.core.errors import ConfigError, DataError, DepthError
 from dsnvo.core.fileio import atomic_write_text
+from dsnvo.core.lie import inverse_matrix
 from dsnvo.core.snapshot import load_snapshot, save_snapshot
 from dsnvo.core.types import TrackStatus
 
@@ -86,8 +87,9 @@ class _RunState:
     n_keyframes: int
     timing: dict
     ba_job: BAJob | None = None  # asynchronous BA in flight
-    #: frame index -> a keyframe's pose as the frames after it were tracked against (after its own
-    #: inline BA): the reference of their offsets in ``trajectory_ba``
+    #: frame index -> (D, scale): the step ``T_output^-1 T_tracked`` from a keyframe's output pose to
+    #: the pose the frames after it were tracked against (after its own inline BA), and the
+    #: camera-height scale both were in; the reference of their offsets in ``trajectory_ba``
     kf_tracked: dict = field(default_factory=dict)
 
 
@@ -308,6 +310,7 @@ class SequenceRun:
             state = load_snapshot(self.state_path)
             if not isinstance(state, _RunState):
                 raise DataError(f"{self.state_path}: not a dsnvo run snapshot")
+            state.__dict__.setdefault("kf_tracked", {})  # a snapshot of an earlier dsnvo version
         if not resume and self.state_path.exists():
             self.state_path.unlink()
         self.metrics_path.unlink(missing_ok=True)
@@ -412,8 +415,9 @@ class SequenceRun:
                     self.ba_log += infos
                     info = infos[-1] if infos else None
                 kf = getattr(getattr(vo, "map", None), "keyframes", {}).get(res.index)
-                if kf is not None:
-                    state.kf_tracked[res.index] = kf.T_w_c.copy()
+                if kf is not None:  # its BA's step from the output pose, and the scale both are in
+                    state.kf_tracked[res.index] = (inverse_matrix(res.T_w_c) @ kf.T_w_c,
+                                                   float(getattr(vo, "scale_correction", 1.0)))
         t_front = float(sum(res.timings.values())) if res.timings else 0.0
         if self.lazy_ok and t_depth > 0:  # depth computed inside the front end's stages
             t_front = max(t_front - t_depth, 0.0)

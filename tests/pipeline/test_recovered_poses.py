@@ -137,3 +137,37 @@ def test_trajectory_after_ba_follows_each_keyframe_and_its_scale_corrections():
     lost = [dict(r, status="LOST") if r["index"] == "2" else r for r in rows]
     cut = reanchored_on_keyframes(est, lost, kf_poses)
     assert cut.poses[:3, 0, 3].tolist() == pytest.approx([10.0, 11.0, 12.0])
+
+
+def test_trajectory_after_ba_anchors_frames_on_the_keyframe_pose_they_were_tracked_against():
+    """A keyframe's own BA moves it before the next frame is tracked: the frames after it are tracked
+    against that pose, so their offsets are taken from it (``kf_tracked``: the step from the output
+    pose, in the camera-height scale of both), not from the keyframe's online pose, and a frame where
+    the map put it stays there when no later BA moves the keyframe. Rows rewritten into a settled
+    scale bring the step into it."""
+    from dsnvo.core.types import Trajectory
+    from dsnvo.data.rundir import reanchored_on_keyframes
+
+    # keyframe 0 output at x = 0, moved to 0.5 by its own BA; frames 1-3 tracked 1 m apart from there;
+    # keyframe 4 (x = 4.5 online) is not moved by any BA
+    xs = [0.0, 1.5, 2.5, 3.5, 4.5, 5.5]
+    est = Trajectory(np.arange(6) * 0.1, np.stack([_pose(x) for x in xs]))
+    rows = [{"index": str(i), "keyframe": "1" if i == 4 else "0", "status": "GOOD", "scale_height": ""}
+            for i in range(6)]
+    kf_poses = {0: _pose(0.5), 4: _pose(4.5)}
+    step = (_pose(0.5), 1.0)  # keyframe 0's BA step from its output pose, in scale 1
+    tracked = reanchored_on_keyframes(est, rows, kf_poses, kf_tracked={0: step})
+    assert tracked.poses[:, 0, 3].tolist() == pytest.approx([0.5, 1.5, 2.5, 3.5, 4.5, 5.5])
+    # from the online pose instead, the frames near keyframe 0 take its BA step a second time
+    online = reanchored_on_keyframes(est, rows, kf_poses)
+    assert online.poses[1, 0, 3] == pytest.approx(0.75 * 2.0 + 0.25 * 1.5)
+    # a later BA that moves keyframe 0 by another metre moves the frames anchored on it with it
+    moved = reanchored_on_keyframes(est, rows, {0: _pose(1.5), 4: _pose(4.5)}, kf_tracked={0: step})
+    assert moved.poses[1:4, 0, 3].tolist() == pytest.approx([0.75 * 2.5 + 0.25 * 1.5, 0.5 * 3.5 + 0.5 * 2.5,
+                                                             0.25 * 4.5 + 0.75 * 3.5])
+    # the same run whose scale settled at 2 after the step was recorded: every row was rewritten in
+    # the settled units (positions doubled, scale_height 2), the step was recorded in scale 1
+    settled = Trajectory(est.timestamps, np.stack([_pose(2 * x) for x in xs]))
+    rows2 = [dict(r, scale_height="2.000000") for r in rows]
+    out = reanchored_on_keyframes(settled, rows2, {0: _pose(1.0), 4: _pose(9.0)}, kf_tracked={0: step})
+    assert out.poses[:, 0, 3].tolist() == pytest.approx([1.0, 3.0, 5.0, 7.0, 9.0, 11.0])
