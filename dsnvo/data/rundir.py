@@ -206,7 +206,7 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
 
     from dsnvo.core.lie import inverse_matrix, so3_exp, so3_log
 
-    kf_scales = kf_scales or {}
+    kf_scales, kf_tracked = kf_scales or {}, kf_tracked or {}
     online = np.array(est.poses, dtype=float)
     poses = online.copy()
     index = [int(r["index"]) for r in rows]
@@ -216,7 +216,7 @@ def reanchored_on_keyframes(est: Trajectory, rows: list[dict], kf_poses: dict,
     kf_inv = {at: inverse_matrix(online[at]) for at in kf_rows}  # T_kf_online^-1, once per keyframe
     ref_inv = dict(kf_inv)
     for at in kf_rows:
-        if index[at] in (kf_tracked or {}):
+        if index[at] in kf_tracked:
             D, s = kf_tracked[index[at]]
             D = np.array(D, dtype=float)
             D[:3, 3] *= units[at] / float(s)

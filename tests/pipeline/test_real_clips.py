@@ -41,8 +41,8 @@ def test_trajectory_after_ba_keeps_the_scale_corrections_of_a_monocular_run(shar
     """06 ``none``, seeds 2 and 3: the camera-height scale settles and then takes 5 % steps. The
     keyframes and every frame re-anchored on them (``trajectory_ba``) take the steps without a
     jump: no frame moves more than 1.2 times its online motion, and the after-BA trajectory's Sim(3)
-    ATE is within twice the online one (seed 2: 0.064 against 0.200 m; seed 3, whose scale settled
-    8 % off and is corrected from the window on: 0.296 against 0.181 m). A step where the window
+    ATE is within twice the online one (seed 2: 0.065 against 0.200 m; seed 3, whose scale settled
+    8 % off and is corrected from the window on: 0.299 against 0.181 m). A step where the window
     begins puts them at 2.6 and 5 times."""
     import numpy as np
 
