@@ -362,3 +362,31 @@ def test_corner_stereo_matches_ground_truth_at_corners_and_stays_sparse():
     assert dm.depth.shape == left.shape and dm._dense is not None  # the dense map, on demand
     with pytest.raises(ConfigError, match="corners= must be 0 or 1"):
         make_provider("stereo,corners=2", camera=cam)
+
+
+def test_corner_stereo_sigma_is_the_disparity_term_plus_a_relative_depth_error():
+    """``sigma = z^2 / (fx b) * sigma_disp + sigma_rel * z`` at every matched corner, worked by hand
+    from the returned depth: 0.02 by default, ``stereo,sigma_rel=R`` sets it; R outside [0, 1), a
+    non-number, or the option on the dense provider is refused with the spec named."""
+    from dsnvo.data.synthetic import StreetWorld, SynthOptions, camera_path, synth_camera
+    from dsnvo.frontend.features import detect_features
+
+    cfg = SynthOptions(path="straight", n_frames=3, width=640, height=192, seed=0)
+    poses = camera_path(cfg)
+    world, cam = StreetWorld(cfg, poses), synth_camera(cfg)
+    left, right, _ = world.render_stereo(poses[1], cam)
+    uv, _ = detect_features(left.astype(np.float32), 20, 20.0)
+    fb = cam.fx * cam.baseline
+    for spec, rel in (("stereo", 0.02), ("stereo,sigma_rel=0", 0.0), ("stereo,sigma_rel=0.05", 0.05)):
+        p = make_provider(spec, camera=cam)
+        z, s = p.predict(Frame(1, 0.1, left, right), cam).sample(uv)
+        ok = np.isfinite(z)
+        assert ok.sum() > 20
+        np.testing.assert_allclose(s[ok], z[ok] ** 2 / fb * 0.5 + rel * z[ok], rtol=1e-12)
+        assert f"+ {rel:g} z" in p.notes[0]
+    for spec, what in (("stereo,sigma_rel=1.5", "must be in \\[0, 1\\)"), ("stereo,sigma_rel=-0.1", "must be in"),
+                       ("stereo,sigma_rel=x", "sigma_rel must be a number"),
+                       ("stereo,corners=0,sigma_rel=0.02", "corner matches'")):
+        with pytest.raises(ConfigError, match=what) as e:
+            make_provider(spec, camera=cam)
+        assert spec in str(e.value)

@@ -17,8 +17,13 @@ Per asked pixel (u, v) of the left image:
   row, must land within ``max_lr_diff`` px of u;
 * the disparity is refined to sub-pixel by a parabola through the three scores
   around the peak;
-* ``depth = fx b / d``, ``sigma = depth^2 / (fx b) * sigma_disp`` (as the dense
-  provider). Rejected pixels are NaN (invalid).
+* ``depth = fx b / d``, ``sigma = depth^2 / (fx b) * sigma_disp + sigma_rel * depth``: the dense
+  provider's disparity noise plus an error proportional to the depth. Against the LiDAR of
+  KITTI raw drive 0009 the matches err more than the disparity term alone says, most at short
+  range (slanted road patches, corners on depth edges): their median |error| / sigma is
+  1.7 / 1.3 / 0.9 / 0.9 in the 0-10 / 10-20 / 20-40 / 40-80 m bins with ``sigma_rel = 0``,
+  against 0.67 for a calibrated sigma; ``sigma_rel`` 0.015-0.02 brings every bin to 0.5-0.75
+  (docs/design.md, "Stereo depth at range"). Rejected pixels are NaN (invalid).
 
 The returned :class:`CornerStereoDepth` answers :meth:`~CornerStereoDepth.sample`
 this way and computes the dense SGBM map (the :class:`~.stereo.StereoProvider`)
@@ -31,6 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from dsnvo.core.camera import PinholeCamera
+from dsnvo.core.errors import ConfigError
 from dsnvo.core.types import DepthMap, Frame
 
 from .stereo import stereo_pair
@@ -109,11 +115,13 @@ class CornerStereoDepth:
     fb : ``fx * baseline`` (pixel metres).
     sigma_disp : disparity noise (px) of ``sigma``.
     dense : zero-argument callable giving the dense :class:`DepthMap` (computed on first use).
+    sigma_rel : relative depth error added to ``sigma`` (``sigma_rel * depth``).
     match : keyword arguments of :func:`match_rows`.
     """
 
-    def __init__(self, left, right, fb: float, sigma_disp: float, dense, **match):
+    def __init__(self, left, right, fb: float, sigma_disp: float, dense, sigma_rel: float = 0.0, **match):
         self._l, self._r, self.fb, self.sigma_disp = left, right, float(fb), float(sigma_disp)
+        self.sigma_rel = float(sigma_rel)
         self._dense_fn, self._dense = dense, None
         self._match = match
         self._disp: dict[tuple[int, int], float] = {}  # (u, v) -> disparity (NaN: rejected), matched once
@@ -132,7 +140,7 @@ class CornerStereoDepth:
             self._disp.update(zip(new, match_rows(self._l, self._r, np.array(new, float), **self._match)))
         disp = np.array([self._disp[k] for k in keys], float)
         z = self.fb / disp
-        return z, z**2 / self.fb * self.sigma_disp
+        return z, z**2 / self.fb * self.sigma_disp + self.sigma_rel * z
 
     def _dense_map(self) -> DepthMap:
         if self._dense is None:
@@ -160,8 +168,11 @@ class CornerStereoProvider:
 
     Parameters
     ----------
-    dense : the :class:`~.stereo.StereoProvider` used where a dense map is read.
+    dense : the :class:`~.stereo.StereoProvider` used where a dense map is read (its ``sigma_disp``
+        is the matches' disparity noise too).
     half, num_disparities, min_ncc, uniqueness, max_lr_diff : see :func:`match_rows`.
+    sigma_rel : the matches' relative depth error, added to the disparity term of ``sigma``
+        (module docstring; ``stereo,sigma_rel=R``).
     """
 
     name = "stereo"
@@ -170,16 +181,19 @@ class CornerStereoProvider:
     sparse = True  # its maps answer sample(); check_depth_units would force the dense map
 
     def __init__(self, dense, half: int = 5, num_disparities: int = 128, min_ncc: float = 0.8, uniqueness: float = 0.02,
-                 max_lr_diff: float = 1.0):
+                 max_lr_diff: float = 1.0, sigma_rel: float = 0.02):
+        if not 0.0 <= sigma_rel < 1.0:
+            raise ConfigError(f"stereo sigma_rel must be in [0, 1), got {sigma_rel}")
         self.dense = dense
+        self.sigma_rel = float(sigma_rel)
         self.match = dict(half=int(half), num_disparities=int(num_disparities), min_disparity=dense.min_disparity_px,
                           min_ncc=float(min_ncc), uniqueness=float(uniqueness), max_lr_diff=float(max_lr_diff))
         self.notes = [f"stereo matched at the front end's corners only (NCC {2 * half + 1}x{2 * half + 1} patches along the "
-                      f"rectified rows, >= {min_ncc:g}, left-right check); dense SGBM where a map is read: "
-                      + dense.notes[0]]
+                      f"rectified rows, >= {min_ncc:g}, left-right check; sigma = z^2 / (fx b) * {dense.sigma_disp:g} px "
+                      f"+ {sigma_rel:g} z); dense SGBM where a map is read: " + dense.notes[0]]
 
     def predict(self, frame: Frame, camera: PinholeCamera) -> CornerStereoDepth:
         """The frame's :class:`CornerStereoDepth` (no matching happens until it is sampled)."""
         left, right = stereo_pair(frame, camera)
         return CornerStereoDepth(left, right, camera.fx * camera.baseline, self.dense.sigma_disp,
-                                 lambda: self.dense.predict(frame, camera), **self.match)
+                                 lambda: self.dense.predict(frame, camera), self.sigma_rel, **self.match)

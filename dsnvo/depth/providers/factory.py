@@ -55,7 +55,7 @@ def _float_option(o: dict, key: str, spec: str, what: str = "a number") -> float
 #: the options ``_with_options`` takes per kind (``gt`` and others: the camera-height adapter only)
 _KIND_OPTIONS = {"dsn": {"scale", "height", "sparse", "engine", "zoom", "calib", "adapt", "adapt_steps", "adapt_every",
                          "adapt_lr", "adapt_sparse", "adapt_sources", "adapt_level"},
-                 "stereo": {"scale", "height", "lr", "corners"}}
+                 "stereo": {"scale", "height", "lr", "corners", "sigma_rel"}}
 
 
 def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
@@ -67,6 +67,8 @@ def _with_options(ds: DepthSpec, *, camera, device, threads, camera_height):
       halves SGBM's cost, the texture and uniqueness tests stay);
     * ``corners=0|1`` (stereo only): 1 (default) matches only the pixels the front end
       samples (:mod:`.corner_stereo`), dense SGBM only where a map is read; 0: dense SGBM;
+    * ``sigma_rel=R`` (stereo with ``corners=1`` only): the matches' relative depth error in their
+      sigma (default 0.02, :class:`~.corner_stereo.CornerStereoProvider`);
     * ``engine=E``, ``sparse=DIR|none``, ``zoom=Z[+Z2...]`` (zoomed centre crops, see
       :class:`~.network.DSNProvider`) and ``calib=DIR`` (images calibrating
       ``engine=openvino-int8``): dsn only;
@@ -157,13 +159,23 @@ def _zoom_option(o: dict, spec: str) -> tuple:
 
 
 def _stereo_provider(o: dict, spec: str, numeric_scale: bool = True):
-    """``stereo`` with its options ``o`` (``scale=S`` when ``numeric_scale``, ``lr=``, ``corners=``):
-    matched at the corners (:class:`~.corner_stereo.CornerStereoProvider`) unless ``corners=0``."""
+    """``stereo`` with its options ``o`` (``scale=S`` when ``numeric_scale``, ``lr=``, ``corners=``,
+    ``sigma_rel=``): matched at the corners (:class:`~.corner_stereo.CornerStereoProvider`) unless
+    ``corners=0``."""
     from .corner_stereo import CornerStereoProvider
 
     downscale = _float_option(o, "scale", spec, "a number or 'height'") if numeric_scale and "scale" in o else 1.0
     dense = StereoProvider(downscale=downscale, lr_check=o.get("lr", "1") == "1")
-    return dense if o.get("corners", "1") == "0" else CornerStereoProvider(dense)
+    if o.get("corners", "1") == "0":
+        if "sigma_rel" in o:
+            raise ConfigError(f"depth provider {spec!r}: sigma_rel= is the corner matches' (corners=1), not SGBM's")
+        return dense
+    if "sigma_rel" not in o:
+        return CornerStereoProvider(dense)
+    try:
+        return CornerStereoProvider(dense, sigma_rel=_float_option(o, "sigma_rel", spec))
+    except ConfigError as e:
+        raise ConfigError(f"depth provider {spec!r}: {e}") from None
 
 
 def split_depth_specs(text: str) -> list[str]:
