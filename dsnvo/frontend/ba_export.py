@@ -51,11 +51,10 @@ class BAExportOptions:
         the same way (times max(1, d / ba_prior_range_ref)); "never": it is used
         as it is; "learned" (default): "always" for network depth (dsn,
         torchscript, folder), whose sigma is learned on the training drives and
-        misses the range bias on others, and for stereo, whose disparity model
-        (sigma = z^2 / (fx b) x 0.5 px) understates the error of its matches against
-        the LiDAR of drive 0009 and whose far matches err the most in metres
-        (docs/design.md); "never" otherwise (ground truth, LiDAR: no sigma of their own).
-        Stereo, BA on, "never" -> "always" (sigma_px 0.99 / 1.0 / 1.01): Sim(3) ATE
+        misses the range bias on others, and for stereo, whose far matches err the most
+        in metres (docs/design.md); "never" otherwise (ground truth, LiDAR: no sigma of
+        their own). Stereo, BA on, with the disparity term of its sigma alone
+        (``stereo,sigma_rel=0``), "never" -> "always" (sigma_px 0.99 / 1.0 / 1.01): Sim(3) ATE
         KITTI 06 0.0193 / 0.0193 / 0.0212 -> 0.0183 / 0.0184 / 0.0179 m, drive 0009
         0.0939 / 0.0940 / 0.0945 -> 0.0932 / 0.0936 / 0.0932 m; SE(3) 0009 0.168-0.172
         -> 0.150-0.157 m.

@@ -67,8 +67,8 @@ class SeedOptions:
         seeds 0-4, cnn -> provider: KITTI 06 0.066 -> 0.044 m, 07 0.441 -> 0.369 m
         (``none``: 0.059 / 0.296 m); synthetic, seed 0: sim01 0.91 -> 0.40, sim02 0.84
         -> 0.62, sim03 8.52 -> 7.39, sim04 1.22 -> 1.05 m; seeds 0-2: sim00 0.176 ->
-        0.234, sim05 1.50 -> 1.71 m; ``stereo`` (corner sigma z^2 / (f b) * 0.5 px)
-        on 06: 0.021 -> 0.022 m. Inflating or shrinking the provider's sigma by 2 made
+        0.234, sim05 1.50 -> 1.71 m; ``stereo`` (corner sigma z^2 / (f b) * 0.5 px,
+        ``sigma_rel=0``) on 06: 0.021 -> 0.022 m. Inflating or shrinking the provider's sigma by 2 made
         06 and 07 worse (docs/design.md).
     seed_cnn_divisor : divisor of the CNN-SVO rule (6).
     none_seed_neighbours : without depth, a new seed's mean is the median depth

@@ -196,14 +196,15 @@ def kitti06_stereo():
     return ds, [p.predict(fr, ds.camera) for fr in ds.iter_frames()]
 
 
-# Measured at 629388d on the 51-frame, 59.9 m clip, front end alone:
+# Measured on the 51-frame, 59.9 m clip, front end alone (the corner matches' sigma with its
+# relative term, sigma_rel 0.02; with 0 the provider rule gives 0.162 m / 0.0188 m / 0.991):
 #   rule      ATE SE3   ATE Sim3   Sim3 scale
 #   cnn       0.215 m   0.023 m    0.988
-#   provider  0.163 m   0.019 m    0.991
+#   provider  0.190 m   0.0175 m   0.989
 # Bounds: each measured error + 30 % (scale: its measured distance from 1 + 30 %).
 KITTI06_STEREO_BOUNDS = {  # rule: (SE3 rmse m, Sim3 rmse m, |scale - 1|)
     "cnn": (1.3 * 0.215, 1.3 * 0.023, 1.3 * 0.012),
-    "provider": (1.3 * 0.163, 1.3 * 0.019, 1.3 * 0.009),
+    "provider": (1.3 * 0.190, 1.3 * 0.0175, 1.3 * 0.011),
 }
 
 

@@ -31,9 +31,11 @@
 ``folder:DIR[,ref=stereo|gt]``                          precomputed maps ``DIR/NNNNNN.npy`` (metres,
                                                         float) or ``DIR/NNNNNN.png`` (uint16, m*256)
 ``stereo[,corners=0|1][,scale=S][,lr=0|1]``             stereo matched at the front end's corners
-                                                        (``corners=1``, default; dense SGBM on
-                                                        demand) or OpenCV StereoSGBM everywhere
-                                                        (``corners=0``; S < 1: on images
+``        [,sigma_rel=R]``                              (``corners=1``, default; dense SGBM on
+                                                        demand; its sigma adds a relative depth
+                                                        error R, default 0.02) or OpenCV
+                                                        StereoSGBM everywhere (``corners=0``;
+                                                        S < 1: on images
                                                         downscaled by S; lr: left-right check)
 ``gt``                                                  the dataset's ground-truth depth
 ``lidar[,fill=K]``                                      a KITTI raw drive's LiDAR scans projected into

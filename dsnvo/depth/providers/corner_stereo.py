@@ -21,8 +21,8 @@ Per asked pixel (u, v) of the left image:
   provider's disparity noise plus an error proportional to the depth. Against the LiDAR of
   KITTI raw drive 0009 the matches err more than the disparity term alone says, most at short
   range (slanted road patches, corners on depth edges): their median |error| / sigma is
-  1.7 / 1.3 / 0.9 / 0.9 in the 0-10 / 10-20 / 20-40 / 40-80 m bins with ``sigma_rel = 0``,
-  against 0.67 for a calibrated sigma; ``sigma_rel`` 0.015-0.02 brings every bin to 0.5-0.75
+  1.72 / 1.27 / 0.91 / 0.93 in the 0-10 / 10-20 / 20-40 / 40-80 m bins with ``sigma_rel = 0``,
+  against 0.67 for a calibrated sigma, and 0.55 / 0.59 / 0.59 / 0.72 with the default 0.02
   (docs/design.md, "Stereo depth at range"). Rejected pixels are NaN (invalid).
 
 The returned :class:`CornerStereoDepth` answers :meth:`~CornerStereoDepth.sample`
