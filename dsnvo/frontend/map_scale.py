@@ -109,8 +109,10 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: 
     after its own frame was output, by which ``trajectory_ba`` scales the offsets of the frames
     around it):
 
-    - ``"scale"``: the retired keyframes scale with the map; the settled scale, which the whole
-      trajectory takes (its frames were held and are written scaled too).
+    - ``"scale"``: the retired keyframes scale with the map, and so do the keyframes of the maps
+      before it (``vo._old_kf_poses``: a map lost or swapped for a standby one before the scale
+      settled); the settled scale, which the whole trajectory takes (its frames were held and are
+      written scaled too).
     - ``"refine"``: the same, and every keyframe but ``current`` (the keyframe being made, whose
       frame is output after the correction) counts it: a better estimate of the settled scale,
       whose frames were output.
@@ -131,6 +133,12 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: 
                 T[:3, 3] += shift
     else:
         m.retired_kfs = {k: scaled_pose(T, c, C) for k, T in m.retired_kfs.items()}
+        old = getattr(vo, "_old_kf_poses", {})
+        old.update({k: scaled_pose(T, c, C) for k, T in old.items()})
+    if past == "refine":
+        old_rescaled = getattr(vo, "_old_kf_rescaled", {})
+        for k in getattr(vo, "_old_kf_poses", {}):
+            old_rescaled[k] = old_rescaled.get(k, 1.0) * c
     if past != "scale":
         for k in [*m.retired_kfs, *m.keyframes] if past == "refine" else m.keyframes:
             if k != current:  # output in the units before this correction

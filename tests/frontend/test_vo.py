@@ -387,12 +387,16 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
     output poses keep their shape and move with the oldest active one, so no step opens where
     the window begins, while BA's fixed copy of them scales with the map. The settled scale
     (``scale``) scales them all, and a refinement of it (``refine``) scales them all and counts
-    it in every keyframe."""
+    it in every keyframe; both take the keyframes of the maps before this one (lost or swapped
+    for a standby map before the scale settled) along, which a drift's ``shift`` leaves."""
     from dsnvo.frontend.map_scale import rescale_map
 
     vo, _ = run(street, True, n=70, kf_window=4)
     m = vo.map
     assert len(m.retired_kfs) >= 2
+    old_map = {-2: np.eye(4), -1: np.eye(4)}  # the keyframes of an earlier map
+    old_map[-1][:3, 3] = [0.5, 0.0, 1.0]
+    vo._old_kf_poses = {k: T.copy() for k, T in old_map.items()}
     ret, act = list(m.retired_kfs), list(m.keyframes)
     P = {k: T[:3, 3].copy() for k, T in {**m.retired_kfs, **{k: kf.T_w_c for k, kf in m.keyframes.items()}}.items()}
     C = P[act[-1]]
@@ -409,11 +413,16 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
     for k in ret:
         assert m.retired_ba[k][:3, 3] == pytest.approx(C + 1.1 * (P[k] - C))
     assert vo.keyframe_scales() == {k: pytest.approx(1.1) for k in act[:-1]}
+    assert all(np.array_equal(vo._old_kf_poses[k], T) for k, T in old_map.items())  # a drift: the past stays
     before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
     rescale_map(vo, 2.0, C.copy(), "scale")
     for k in ret:
         assert m.retired_kfs[k][:3, 3] == pytest.approx(C + 2.0 * (before[k] - C))
+    for k, T in old_map.items():
+        assert vo.keyframe_poses()[k][:3, 3] == pytest.approx(C + 2.0 * (T[:3, 3] - C))
+        assert np.array_equal(vo.keyframe_poses()[k][:3, :3], T[:3, :3])
     assert m.kf_rescaled[act[0]] == pytest.approx(1.1)  # the settled scale is the output's too
+    assert not set(vo.keyframe_scales()) & set(old_map)
     # a refinement of the settled scale: the retired keyframes scale too, and count it as well
     before = {k: T[:3, 3].copy() for k, T in m.retired_kfs.items()}
     rescale_map(vo, 0.5, C.copy(), "refine", current=act[-1])
@@ -421,6 +430,9 @@ def test_rescale_keeps_the_keyframe_trajectory_continuous(street):
         assert m.retired_kfs[k][:3, 3] == pytest.approx(C + 0.5 * (before[k] - C))
         assert m.kf_rescaled[k] == pytest.approx(0.5)
     assert m.kf_rescaled[act[0]] == pytest.approx(0.55) and act[-1] not in m.kf_rescaled
+    for k, T in old_map.items():
+        assert vo.keyframe_poses()[k][:3, 3] == pytest.approx(C + 0.5 * (C + 2.0 * (T[:3, 3] - C) - C))
+        assert vo.keyframe_scales()[k] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="past"):
         rescale_map(vo, 1.0, C, "both")
 
