@@ -48,7 +48,10 @@ import numpy as np
 
 from dsnvo.core.errors import ConfigError
 
-__all__ = ["ScaleOptions", "fit_road_plane", "road_region", "HeightScale", "PlaneFit"]
+__all__ = ["ScaleOptions", "fit_road_plane", "road_region", "HeightScale", "PlaneFit", "HEIGHT_SETTLE"]
+
+#: ``height_settle = -1`` per provider: a map without depth settles on more planes (see :class:`ScaleOptions`)
+HEIGHT_SETTLE = {"none": 7, "default": 5}
 
 
 @dataclass
@@ -77,7 +80,11 @@ class ScaleOptions:
     height_window : Keyframe measurements in the running median of the scale.
     height_settle : Measurements before the first correction, which is their median applied whole (the
         initial scale; the frames tracked until then are held back and rescaled with it); later changes are
-        bounded by height_max_step.
+        bounded by height_max_step. -1 (default): the provider's, resolved by the pipeline,
+        :data:`HEIGHT_SETTLE`: 7 without a depth source, whose first map's scale is arbitrary and held by
+        nothing but the planes, 5 with one (a front end built without it uses 5). Median Sim(3) ATE,
+        ``none``, BA on, 5 -> 7: KITTI 06 0.100 -> 0.052, 07 0.415 -> 0.262, drive 0009 0.104 -> 0.098 m;
+        ``dsn`` loses with 7 (docs/design.md).
     height_gate : After settling, a measurement more than this far (relative) from the current scale is
         another surface than the road and is rejected.
     height_hold_frames : Most frames held back while the scale settles (after that they are written as they are).
@@ -112,7 +119,7 @@ class ScaleOptions:
     height_lag: int = 0
     height_min_obs: int = 1
     height_window: int = 9
-    height_settle: int = 5
+    height_settle: int = -1
     height_gate: float = 0.25
     height_hold_frames: int = 100
     height_follow: str = "auto"
@@ -141,8 +148,9 @@ class ScaleOptions:
             raise ConfigError("frontend.height_lag must be >= 0 and height_min_obs >= 1")
         if not self.height_gate > 0 or self.height_hold_frames < 0:
             raise ConfigError("frontend.height_gate must be > 0 and height_hold_frames >= 0")
-        if self.height_window < 1 or self.height_settle < 0 or not self.height_max_step > 0 or self.height_deadband < 0:
-            raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0, height_max_step > 0, height_deadband >= 0")
+        if self.height_window < 1 or self.height_settle < -1 or not self.height_max_step > 0 or self.height_deadband < 0:
+            raise ConfigError("frontend.height_window must be >= 1, height_settle >= 0 or -1 (the provider's), "
+                              "height_max_step > 0, height_deadband >= 0")
         if self.height_follow not in ("auto", "always", "never"):
             raise ConfigError(f"frontend.height_follow must be auto, always or never, got {self.height_follow!r}")
         if not (self.height_prior_sigma >= 0 and self.height_prior_tilt >= 0):
@@ -264,10 +272,16 @@ class HeightScale:
             raise ConfigError(f"camera height must be > 0 m, got {camera_height}")
         self.H = float(camera_height)
         self.o = options
+        #: measurements before the first correction (``height_settle``; -1, unresolved: the default's)
+        self.n_settle = options.height_settle if options.height_settle >= 0 else HEIGHT_SETTLE["default"]
         self.total = 1.0  #: product of the corrections applied so far
         self._abs: list[float] = []  # log(H / h) + log(total at the measurement): the map's absolute scale error
         self.log: list[dict] = []
         self.rejected = 0
+
+    def __setstate__(self, state):
+        state.setdefault("n_settle", state["o"].height_settle)  # a snapshot's filter: an explicit count
+        self.__dict__.update(state)
 
     @property
     def height_unit(self) -> float | None:
@@ -284,7 +298,7 @@ class HeightScale:
             self.log.append({"frame": int(frame_index), "height": None, "candidates": int(candidates),
                              "correction": 1.0, "scale": self.total})
             return 1.0
-        o = self.o
+        o, n = self.o, self.n_settle
         m = float(np.log(self.H / fit.height) + np.log(self.total))
         cur = np.log(self.total)
         if self.settled and abs(m - cur) > np.log1p(o.height_gate):
@@ -295,11 +309,11 @@ class HeightScale:
         self._abs.append(m)
         target = float(np.median(self._abs[-o.height_window:]))
         step = target - cur
-        if len(self._abs) < o.height_settle:
+        if len(self._abs) < n:
             step = 0.0  # not settled: the first correction waits for height_settle measurements
-        elif len(self._abs) > o.height_settle:
+        elif len(self._abs) > n:
             step = float(np.clip(step, -np.log1p(o.height_max_step), np.log1p(o.height_max_step))) if follow else 0.0
-        first = len(self._abs) == o.height_settle  # the settled scale: taken whole, however small
+        first = len(self._abs) == n  # the settled scale: taken whole, however small
         c = float(np.exp(step)) if first or abs(step) >= np.log1p(o.height_deadband) else 1.0
         self.total *= c
         self.log.append({"frame": int(frame_index), "height": float(fit.height), "inliers": fit.inliers,
@@ -315,7 +329,7 @@ class HeightScale:
     @property
     def settled(self) -> bool:
         """True once ``height_settle`` keyframes have been measured (the initial scale is set)."""
-        return len(self._abs) >= self.o.height_settle
+        return len(self._abs) >= self.n_settle
 
     def summary(self) -> dict:
         """For metrics.json: the camera height, accepted / rejected keyframes, the final scale and the log."""

@@ -316,6 +316,22 @@ def test_keyframe_distance_default_per_provider():
         KeyframeOptions(kf_min_dist=0.0)
 
 
+def test_settle_count_default_per_provider():
+    """height_settle = -1 resolves to 7 planes for none (no depth holds its first map's scale) and to
+    5 for every other provider; an explicit count applies to every provider, and a filter built
+    without the pipeline reads -1 as 5 (the first correction comes at the fifth plane)."""
+    for prov, want in [("none", 7), ("dsn", 5), ("torchscript:x.pt", 5), ("stereo", 5), ("gt", 5)]:
+        assert _resolved(prov).height_settle == want, prov
+    assert _resolved("none", "frontend.height_settle=5").height_settle == 5
+    f = HeightScale(H, ScaleOptions())
+    assert f.n_settle == 5 and HeightScale(H, ScaleOptions(height_settle=2)).n_settle == 2
+    assert [f.measure(k, _Fit(H / 2.0)) for k in range(5)] == [1.0] * 4 + [pytest.approx(2.0)]
+    seven = HeightScale(H, ScaleOptions(height_settle=_resolved("none").height_settle))
+    assert [seven.measure(k, _Fit(H / 2.0)) for k in range(7)] == [1.0] * 6 + [pytest.approx(2.0)]
+    with pytest.raises(ConfigError, match="height_settle"):
+        ScaleOptions(height_settle=-2).validate()
+
+
 def test_reader_knows_a_synthetic_rigs_height(tmp_path):
     """A synthetic sequence rendered with another camera height is read with it (config.json); an
     Odometry tree without one has the KITTI rig's 1.65 m."""
