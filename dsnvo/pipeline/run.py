@@ -161,11 +161,10 @@ def frontend_options(cfg: PipelineOptions, ds=None):
     ``ba_prior_mode = "learned"``: "point" for stereo (a sigma from its disparity model, errors
     independent per pixel), else "keyframe"; ``kf_min_dist = -1``: 0.06 for stereo, else 0.12
     (:data:`~dsnvo.frontend.mapping.KF_MIN_DIST`); ``height_settle = -1``: 7 for ``none``, else 5
-    (:data:`~dsnvo.frontend.ground_scale.HEIGHT_SETTLE`); and
-    ``mono_standby_mode = "auto"``: "points" with the keyframe BA on, "swap" without; and
-    ``camera_height = -1``: the reader's rig height (``ds.camera_height``; 0 = off where it has none)
-    for network depth and ``none``; 0 (off) for the measured depth of ``stereo`` and ``gt``, whose
-    scale is the sensor's (a camera-height correction only adds the plane fit's noise to it)."""
+    (:data:`~dsnvo.frontend.ground_scale.HEIGHT_SETTLE`); ``mono_standby_mode = "auto"``: "points"
+    with the keyframe BA on, "swap" without; and ``camera_height = -1``: the reader's rig height
+    (``ds.camera_height``; 0 = off where it has none) for network depth and ``none``; 0 (off) for the
+    measured depth of ``stereo`` and ``gt``, whose scale is the sensor's (the plane fit adds noise)."""
     spec = depth_spec(cfg.depth.provider)
     o = cfg.frontend
     if o.camera_height < 0:
@@ -176,13 +175,12 @@ def frontend_options(cfg: PipelineOptions, ds=None):
     if o.ba_prior_range_provider == "learned":
         o = dataclasses.replace(o, ba_prior_range_provider="always" if spec.is_network or spec.kind == "stereo"
                                 else "never")
-    if o.kf_min_dist < 0:
-        from dsnvo.frontend.mapping import KF_MIN_DIST
+    from dsnvo.frontend.ground_scale import HEIGHT_SETTLE
+    from dsnvo.frontend.mapping import KF_MIN_DIST
 
+    if o.kf_min_dist < 0:
         o = dataclasses.replace(o, kf_min_dist=KF_MIN_DIST.get(spec.kind, KF_MIN_DIST["default"]))
     if o.height_settle < 0:
-        from dsnvo.frontend.ground_scale import HEIGHT_SETTLE
-
         o = dataclasses.replace(o, height_settle=HEIGHT_SETTLE.get(spec.kind, HEIGHT_SETTLE["default"]))
     if o.mono_standby_mode == "auto":
         o = dataclasses.replace(o, mono_standby_mode="points" if cfg.backend.enabled else "swap")
