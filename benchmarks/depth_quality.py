@@ -63,6 +63,14 @@ def sparsification(rel_err: np.ndarray, unc: np.ndarray, steps: int = 10) -> dic
     return {"fractions": fr.tolist(), "abs_rel": curve, "oracle": oracle, "ause": ause}
 
 
+def binned_median(values: np.ndarray, true: np.ndarray) -> list[float]:
+    """The median of ``values`` per ground-truth range bin of ``true`` (NaN for an empty bin)."""
+    from dsnvo.depth.eval.metrics import RANGE_BINS
+
+    sel = [(true > lo) & (true <= hi) for lo, hi in RANGE_BINS]
+    return [float(np.median(values[b])) if b.any() else float("nan") for b in sel]
+
+
 def evaluate(provider, items, name: str) -> dict:
     from dsnvo.depth.eval.evaluate import evaluate_provider
     from dsnvo.depth.eval.metrics import eval_mask
@@ -72,8 +80,6 @@ def evaluate(provider, items, name: str) -> dict:
     out = {"set": name, "frames": m["frames"], "abs_rel": m["abs_rel"], "d1": m["d1"], "rmse": m["rmse"],
            "bins": m["bins"], "corner_bins": m["corner_bins"], "frame_ratio": m["frame_ratio"]}
     if provider.has_sigma:
-        from dsnvo.depth.eval.metrics import RANGE_BINS
-
         errs, uncs, nll, true, z = [], [], [], [], []
         for fr, cam, gt in items:
             dm = provider.predict(fr, cam)
@@ -88,9 +94,7 @@ def evaluate(provider, items, name: str) -> dict:
             z.append(np.abs(dm.depth[ok] - gt[ok]) / dm.sigma[ok])
         out["nll"] = float(np.mean(np.concatenate(nll)))
         out["sparsification"] = sparsification(np.concatenate(errs), np.concatenate(uncs))
-        g, z = np.concatenate(true), np.concatenate(z)
-        out["err_sigma"] = [float(np.median(z[(g > lo) & (g <= hi)])) if np.any((g > lo) & (g <= hi)) else float("nan")
-                            for lo, hi in RANGE_BINS]
+        out["err_sigma"] = binned_median(np.concatenate(z), np.concatenate(true))
     return out
 
 
@@ -101,7 +105,7 @@ def corner_matches(provider, items, name: str, radius: int = 2) -> dict:
     pred/true, AbsRel, delta1 and the median |error| / sigma)."""
     import cv2
 
-    from dsnvo.depth.eval.metrics import RANGE_BINS, eval_mask
+    from dsnvo.depth.eval.metrics import RANGE_BINS, depth_errors, eval_mask
     from dsnvo.frontend.features import detect_corners
     from dsnvo.frontend.options import FrontendOptions
 
@@ -126,16 +130,16 @@ def corner_matches(provider, items, name: str, radius: int = 2) -> dict:
         sig.append(sd[rows])
         true.append(gt[v[rows, j], u[rows, j]])
     p, g, sd = (np.concatenate(a) for a in (pred, true, sig))
-    r, z = p / g, np.abs(p - g) / sd
-    bins, err_sigma = [], []
+    r = p / g
+    bins = []
     for lo, hi in RANGE_BINS:
         b = (g > lo) & (g <= hi)
         bins.append({"lo": lo, "hi": hi, "n": int(b.sum()), "ratio": float(np.median(r[b])) if b.any() else float("nan"),
                      "abs_rel": float(np.mean(np.abs(r[b] - 1))) if b.any() else float("nan")})
-        err_sigma.append(float(np.median(z[b])) if b.any() else float("nan"))
-    return {"set": name, "frames": len(items), "abs_rel": float(np.mean(np.abs(r - 1))),
-            "d1": float(np.mean(np.maximum(r, 1 / r) < 1.25)), "rmse": float(np.sqrt(np.mean((p - g) ** 2))),
-            "bins": bins, "corner_bins": bins, "frame_ratio": {"frames": 0}, "err_sigma": err_sigma, "matches": int(len(g))}
+    e = depth_errors(p, g)
+    return {"set": name, "frames": len(items), "abs_rel": e["abs_rel"], "d1": e["d1"], "rmse": e["rmse"],
+            "bins": bins, "corner_bins": bins, "frame_ratio": {"frames": 0},
+            "err_sigma": binned_median(np.abs(p - g) / sd, g), "matches": int(len(g))}
 
 
 def main() -> None:

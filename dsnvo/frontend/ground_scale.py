@@ -272,16 +272,17 @@ class HeightScale:
             raise ConfigError(f"camera height must be > 0 m, got {camera_height}")
         self.H = float(camera_height)
         self.o = options
-        #: measurements before the first correction (``height_settle``; -1, unresolved: the default's)
-        self.n_settle = options.height_settle if options.height_settle >= 0 else HEIGHT_SETTLE["default"]
         self.total = 1.0  #: product of the corrections applied so far
         self._abs: list[float] = []  # log(H / h) + log(total at the measurement): the map's absolute scale error
         self.log: list[dict] = []
         self.rejected = 0
 
-    def __setstate__(self, state):
-        state.setdefault("n_settle", state["o"].height_settle)  # a snapshot's filter: an explicit count
-        self.__dict__.update(state)
+    @property
+    def n_settle(self) -> int:
+        """Measurements before the first correction: ``height_settle``, or the default of
+        :data:`HEIGHT_SETTLE` where it is -1 (unresolved)."""
+        s = self.o.height_settle
+        return s if s >= 0 else HEIGHT_SETTLE["default"]
 
     @property
     def height_unit(self) -> float | None:

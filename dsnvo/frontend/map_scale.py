@@ -125,6 +125,7 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: 
         raise ValueError(f"past must be 'scale', 'refine' or 'shift', got {past!r}")
     C = np.asarray(centre, float).reshape(3)
     m = vo.map
+    old = getattr(vo, "_old_kf_poses", {})  # the keyframes of the maps before this one
     m.retired_ba = {k: scaled_pose(m.retired_ba.get(k, T), c, C) for k, T in m.retired_kfs.items()}
     if past == "shift":
         if m.retired_kfs and m.keyframes:
@@ -133,11 +134,10 @@ def rescale_map(vo, c: float, centre: np.ndarray, past: str = "shift", current: 
                 T[:3, 3] += shift
     else:
         m.retired_kfs = {k: scaled_pose(T, c, C) for k, T in m.retired_kfs.items()}
-        old = getattr(vo, "_old_kf_poses", {})
         old.update({k: scaled_pose(T, c, C) for k, T in old.items()})
     if past == "refine":
         old_rescaled = getattr(vo, "_old_kf_rescaled", {})
-        for k in getattr(vo, "_old_kf_poses", {}):
+        for k in old:
             old_rescaled[k] = old_rescaled.get(k, 1.0) * c
     if past != "scale":
         for k in [*m.retired_kfs, *m.keyframes] if past == "refine" else m.keyframes:
